@@ -1,0 +1,167 @@
+"""The ``slam`` command line: thin tools over the pipeline.
+
+Exit status: 0 success, 2 bad input (unknown format, missing path, unreadable or unwritable file,
+bad config), 1 an unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from slam.config import RunConfig
+
+DEFAULT_DEMO = "synthetic:hallway"
+
+
+class UsageError(Exception):
+    """Bad input from the user: reported on stderr with exit status 2."""
+
+
+def _progress(enabled: bool):
+    if not enabled:
+        return None
+
+    def show(n: int, total: int) -> None:
+        if n == total or n % 25 == 0:
+            sys.stderr.write(f"\rframes {n}/{total}")
+            if n == total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+    return show
+
+
+def _writable_file(path: Path) -> Path:
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a directory, expected a map file path")
+    if not parent.is_dir():
+        raise UsageError(f"{path}: cannot write: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UsageError(f"{path}: cannot write: permission denied")
+    return path
+
+
+def _load_config(path: str | None) -> RunConfig:
+    if path is None:
+        return RunConfig()
+    try:
+        return RunConfig.load(path)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def _run(spec: str, fmt: str | None, out: Path, config: RunConfig, plot: Path | None, as_json: bool,
+         progress: bool) -> int:
+    from slam.io import SequenceError, open_sequence
+    from slam.mapstore import load_map
+    from slam.pipeline import run_sequence
+    from slam.report import plot_top_view, text_summary
+
+    try:
+        sequence = open_sequence(spec, fmt)
+    except SequenceError as exc:
+        raise UsageError(str(exc)) from exc
+    result = run_sequence(sequence, out, config, _progress(progress))
+    data = load_map(out)
+    if plot is not None:
+        plot_top_view(data, plot)
+    if as_json:
+        print(json.dumps({**result.summary, "map": str(out), "plot": str(plot) if plot else None}))
+    else:
+        print(text_summary(data, out))
+        if plot is not None:
+            print(f"  top view        {plot}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    out_dir = Path(args.out)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out_dir}: cannot create output directory: {exc.strerror}") from exc
+    out = _writable_file(out_dir / "map.db")
+    return _run(args.sequence, None, out, _load_config(args.config), out_dir / "top_view.png", args.json,
+                args.progress)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    out = _writable_file(Path(args.out))
+    plot = _writable_file(Path(args.plot)) if args.plot else None
+    return _run(args.sequence, args.format, out, _load_config(args.config), plot, args.json, args.progress)
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from slam.mapstore import MapFileError, load_map
+    from slam.report import plot_top_view, text_summary
+
+    try:
+        data = load_map(args.map)
+    except MapFileError as exc:
+        raise UsageError(str(exc)) from exc
+    plot = None
+    if args.report:
+        report = Path(args.report)
+        try:
+            report.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"{report}: cannot create report directory: {exc.strerror}") from exc
+        plot = plot_top_view(data, _writable_file(report / "top_view.png"))
+    if args.json:
+        print(json.dumps({**data.summary, "map": args.map, "plot": str(plot) if plot else None}))
+    else:
+        print(text_summary(data, args.map))
+        if plot:
+            print(f"  top view        {plot}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="slam", description="Offline visual SLAM with salient-patch landmarks.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="run the main job on the embedded rendered hallway")
+    demo.add_argument("--out", default="slam-demo", help="output directory (default: ./slam-demo)")
+    demo.add_argument("--sequence", default=DEFAULT_DEMO, help=argparse.SUPPRESS)
+    demo.add_argument("--config", help="TOML file overriding stage defaults")
+    demo.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
+    demo.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    demo.set_defaults(func=cmd_demo)
+
+    run = sub.add_parser("run", help="offline SLAM on a sequence")
+    run.add_argument("sequence", help="e.g. synthetic:hallway?seed=1&laps=3&size=small&resolution=640x480")
+    run.add_argument("--format", help="force the sequence format")
+    run.add_argument("--out", required=True, help="map file to write (SQLite)")
+    run.add_argument("--config", help="TOML file overriding stage defaults")
+    run.add_argument("--plot", help="also write a top-view PNG here")
+    run.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
+    run.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    run.set_defaults(func=cmd_run)
+
+    ins = sub.add_parser("inspect", help="summarise a map file, optionally write plots")
+    ins.add_argument("map", help="map file (map.db)")
+    ins.add_argument("--report", help="directory for the top-view PNG")
+    ins.add_argument("--json", action="store_true", help="print the stored summary as JSON")
+    ins.set_defaults(func=cmd_inspect)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as exc:
+        print(f"slam {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

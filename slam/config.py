@@ -1,0 +1,215 @@
+"""Run configuration: one dataclass per pipeline stage, with documented defaults.
+
+A config file (TOML) holds one table per stage, e.g.::
+
+    [keyframes]
+    min_distance_m = 0.3
+
+    [loops]
+    min_similarity = 0.85
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class KeyframeConfig:
+    """Keyframe selection from odometry.
+
+    Attributes
+    ----------
+    min_distance_m : float
+        A new keyframe once the robot has travelled this far since the last one.
+    min_rotation_deg : float
+        ... or has turned this much.
+    """
+
+    min_distance_m: float = 0.3
+    min_rotation_deg: float = 12.0
+
+
+@dataclass
+class FrontendConfig:
+    """Landmark detection, tracking over consecutive keyframes and learning.
+
+    Attributes
+    ----------
+    detector, descriptor : str
+        Methods of :func:`landmarks.detect_regions` and :func:`landmarks.describe_regions`.
+    min_patch_contrast : float
+        Patches whose grey-level standard deviation is lower carry too little texture for NCC.
+    twin_similarity : float
+        Distinctiveness within one image (seed 000): a region whose descriptor is this similar to
+        another region of the same image is dropped, both being ambiguous.
+    track_similarity : float
+        Descriptor similarity for a tentative match between consecutive keyframes.
+    min_views : int
+        A landmark is learned only once seen in this many consecutive keyframes (3 in seed 000).
+    max_views : int
+        Candidates are followed for up to this many keyframes before they are triangulated: a
+        longer baseline gives better depth.
+    max_reprojection_px : float
+        Triangulated landmark points must reproject within this error in every view.
+    min_parallax_deg : float
+        Points triangulated from less parallax are too uncertain in depth and are dropped.
+    min_landmark_points : int
+        Landmarks need this many triangulated interior points.
+    """
+
+    detector: str = "mst-laf"
+    descriptor: str = "patch"
+    min_patch_contrast: float = 10.0
+    twin_similarity: float = 0.9
+    track_similarity: float = 0.7
+    min_views: int = 3
+    max_views: int = 6
+    max_reprojection_px: float = 2.0
+    min_parallax_deg: float = 3.0
+    min_landmark_points: int = 6
+
+
+@dataclass
+class LoopConfig:
+    """Loop hypotheses from the location database, their verification and relative pose.
+
+    Attributes
+    ----------
+    enabled : bool
+        Search for loop closures at all.
+    min_similarity : float
+        T_A, descriptor similarity (NCC of low-resolution patches) of a tentative match.
+    top_k : int
+        Landmarks considered per query region.
+    min_separation_m : float
+        Landmarks learned within this odometry path length of the query are not loop candidates.
+    look_alike_similarity : float
+        When learned, a landmark this similar to (and verified against) one learned elsewhere
+        makes both non-distinctive: they are the repeated structure (doors) the seeds warn about.
+    look_alike_min_distance_m : float
+        "Elsewhere" means at least this far apart by odometry ...
+    odometry_drift_fraction : float
+        ... and further than odometry may have drifted over the path between them (metres per
+        metre travelled; a bound, not a sigma).
+    min_landmarks : int
+        Distinct verified landmarks an accepted closure needs.
+    min_inliers : int
+        PnP inliers an accepted closure needs.
+    ransac_px : float
+        PnP RANSAC reprojection threshold.
+    max_rmse_px : float
+        Largest inlier reprojection RMSE of an accepted closure.
+    max_link_distance_m, max_link_angle_deg : float
+        A closure links the query to the nearest old keyframe; it is rejected when even that one
+        is further than this (the views are then too different to trust the local odometry that
+        moves landmarks between keyframes).
+    link_search_keyframes : int
+        Old keyframes on each side of the landmarks' anchor searched for the nearest one.
+    """
+
+    enabled: bool = True
+    min_similarity: float = 0.8
+    top_k: int = 3
+    min_separation_m: float = 8.0
+    look_alike_similarity: float = 0.7
+    look_alike_min_distance_m: float = 1.0
+    odometry_drift_fraction: float = 0.1
+    min_landmarks: int = 2
+    min_inliers: int = 12
+    ransac_px: float = 2.0
+    max_rmse_px: float = 1.5
+    max_link_distance_m: float = 0.45
+    max_link_angle_deg: float = 30.0
+    link_search_keyframes: int = 6
+
+
+@dataclass
+class GraphConfig:
+    """Factor graph noise models and optimiser.
+
+    Attributes
+    ----------
+    odometry_sigma_forward, odometry_sigma_lateral : float
+        Odometry translation noise, metres per sqrt(metre) travelled.
+    odometry_sigma_yaw : float
+        Odometry heading noise, radians per sqrt(metre) travelled.
+    odometry_sigma_planar : float
+        Noise of the motion components a ground robot does not have (height, roll, pitch); small.
+    odometry_sigma_floor : float
+        Smallest translation sigma of an odometry factor, metres (and radians / 10 for rotation).
+    prior_sigma : float
+        Sigma of the prior that anchors the first pose.
+    robust_kernel : str
+        "huber", "cauchy" or "none", on loop-closure factors.
+    robust_parameter : float
+        Kernel width, in whitened units.
+    loop_covariance_scale : float
+        Inflation of the PnP fit covariance (model error beyond pixel noise).
+    outlier_chi2 : float
+        A closure whose Mahalanobis error after optimisation exceeds this (chi-square, 6 dof,
+        99.9 %) is rejected and the graph re-optimised without it.
+    max_iterations : int
+        Levenberg-Marquardt iterations.
+    """
+
+    odometry_sigma_forward: float = 0.02
+    odometry_sigma_lateral: float = 0.01
+    odometry_sigma_yaw: float = 0.01
+    odometry_sigma_planar: float = 0.001
+    odometry_sigma_floor: float = 0.002
+    prior_sigma: float = 1e-3
+    robust_kernel: str = "huber"
+    robust_parameter: float = 1.345
+    loop_covariance_scale: float = 4.0
+    outlier_chi2: float = 22.46
+    max_iterations: int = 100
+
+
+@dataclass
+class RunConfig:
+    """Everything that configures one run; stored in the map file."""
+
+    keyframes: KeyframeConfig = field(default_factory=KeyframeConfig)
+    frontend: FrontendConfig = field(default_factory=FrontendConfig)
+    loops: LoopConfig = field(default_factory=LoopConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "config") -> RunConfig:
+        cfg = cls()
+        for section, values in data.items():
+            if section not in {f.name for f in dataclasses.fields(cls)}:
+                raise ValueError(f"{source}: unknown section [{section}]")
+            target = getattr(cfg, section)
+            known = {f.name: f for f in dataclasses.fields(target)}
+            for key, value in values.items():
+                if key not in known:
+                    raise ValueError(f"{source}: unknown key {key!r} in [{section}]")
+                default = getattr(target, key)
+                if isinstance(default, bool) and not isinstance(value, bool):
+                    raise ValueError(f"{source}: [{section}] {key} must be true or false")
+                if isinstance(default, int | float) and not isinstance(default, bool):
+                    if not isinstance(value, int | float) or isinstance(value, bool):
+                        raise ValueError(f"{source}: [{section}] {key} must be a number, got {value!r}")
+                    value = type(default)(value)
+                setattr(target, key, value)
+        return cfg
+
+    @classmethod
+    def load(cls, path: str | Path) -> RunConfig:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read config: {exc.strerror}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"{path}: not valid TOML: {exc}") from exc
+        return cls.from_dict(data, source=str(path))

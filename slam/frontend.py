@@ -1,0 +1,309 @@
+"""Front end: keyframes, salient-patch landmarks and loop hypotheses, one keyframe at a time.
+
+For each keyframe: detect and normalise regions, drop flat and twin (ambiguous) ones, query the
+location database for a loop closure, extend the tracks of landmark candidates from the previous
+keyframe, and learn the candidates seen in ``min_views`` consecutive keyframes: their verified
+interior points are triangulated with the local odometry and the landmark enters the database
+unless a look-alike of it was learned elsewhere (both are then marked non-distinctive).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from geometry.camera import PinholeCamera
+from geometry.se3 import invert, pose_distance
+from geometry.triangulation import projection_matrix, triangulate_points
+from landmarks import (
+    Landmark,
+    LocationDatabase,
+    MatchResult,
+    Patch,
+    Region,
+    detect_regions,
+    extract_patches,
+    verify_match,
+)
+from landmarks.patch_descriptor import describe_patch, patch_contrast
+from landmarks.verify import patch_corners
+from slam.config import RunConfig
+from slam.loops import LoopHypothesis, detect_loop
+from slam.sequence import Frame, Sequence
+
+
+@dataclass
+class Keyframe:
+    """A keyframe of the run (its image is not kept)."""
+
+    id: int
+    frame_index: int
+    timestamp: float
+    odometry_pose: np.ndarray
+    gt_pose: np.ndarray | None
+    path_length: float
+    num_regions: int = 0
+
+
+@dataclass
+class _Track:
+    """A landmark candidate followed through consecutive keyframes."""
+
+    anchor: int
+    region: Region
+    patch: Patch
+    corners: np.ndarray  # (m, 2) in anchor-patch coordinates
+    descriptor: np.ndarray  # of the latest view, to find the next one
+    views: dict[int, np.ndarray] = field(default_factory=dict)  # keyframe -> (m, 2) pixels, NaN if lost
+    descriptors: list[np.ndarray] = field(default_factory=list)  # of views matched through a region
+    view_transforms: list[np.ndarray] = field(default_factory=list)  # anchor patch -> that region's patch
+
+
+@dataclass
+class FrontendResult:
+    keyframes: list[Keyframe]
+    landmarks: list[Landmark]
+    hypotheses: list[LoopHypothesis]
+    num_frames: int
+    seconds: float
+    stats: dict = field(default_factory=dict)
+
+
+def select_keyframe(last: np.ndarray | None, pose: np.ndarray, cfg) -> bool:
+    """A keyframe when the odometry moved ``min_distance_m`` or turned ``min_rotation_deg``."""
+    if last is None:
+        return True
+    dist, angle = pose_distance(last, pose)
+    return dist >= cfg.min_distance_m or angle >= cfg.min_rotation_deg
+
+
+def _twins(descriptors: np.ndarray, threshold: float) -> np.ndarray:
+    """Rows that have a look-alike among the other rows (seed 000's distinctiveness test)."""
+    if len(descriptors) < 2:
+        return np.zeros(len(descriptors), bool)
+    sim = descriptors @ descriptors.T
+    np.fill_diagonal(sim, -1.0)
+    return sim.max(axis=1) >= threshold
+
+
+class Frontend:
+    """Stateful front end; feed it frames in order with :meth:`process`."""
+
+    def __init__(self, camera: PinholeCamera, config: RunConfig) -> None:
+        self.camera = camera
+        self.cfg = config
+        self.database = LocationDatabase()
+        self.keyframes: list[Keyframe] = []
+        self.hypotheses: list[LoopHypothesis] = []
+        self._tracks: list[_Track] = []
+        self._last_pose: np.ndarray | None = None
+        self._path = 0.0
+        self._prev_odometry: np.ndarray | None = None
+        self._prev_image: np.ndarray | None = None
+        self.stats = {"regions": 0, "twins_dropped": 0, "flat_dropped": 0, "candidates": 0,
+                      "track_extensions": 0, "triangulation_failed": 0, "look_alikes": 0,
+                      "look_alike_places": 0}
+
+    def process(self, frame: Frame) -> Keyframe | None:
+        if frame.odometry_pose is None:
+            raise ValueError(f"frame {frame.index} has no odometry pose; this pipeline needs odometry")
+        if self._prev_odometry is not None:
+            self._path += float(np.linalg.norm(frame.odometry_pose[:3, 3] - self._prev_odometry[:3, 3]))
+        self._prev_odometry = frame.odometry_pose
+        if not select_keyframe(self._last_pose, frame.odometry_pose, self.cfg.keyframes):
+            return None
+        self._last_pose = frame.odometry_pose
+        kf = Keyframe(
+            id=len(self.keyframes), frame_index=frame.index, timestamp=frame.timestamp,
+            odometry_pose=frame.odometry_pose, gt_pose=frame.gt_pose, path_length=self._path,
+        )
+        self.keyframes.append(kf)
+        regions, patches, descriptors = self._describe(frame.image)
+        kf.num_regions = len(regions)
+        poses = [k.odometry_pose for k in self.keyframes]
+        path = [k.path_length for k in self.keyframes]
+        if self.cfg.loops.enabled:
+            hyp = detect_loop(kf.id, frame.image, patches, descriptors, self.database, poses, path,
+                              self.camera, self.cfg.loops)
+            if hyp is not None:
+                self.hypotheses.append(hyp)
+                if hyp.look_alike:
+                    for lm_id in hyp.landmark_ids:
+                        self.database.landmarks[lm_id].distinctive = False
+                    self.stats["look_alike_places"] += 1
+        self._track(kf, frame.image, regions, patches, descriptors)
+        return kf
+
+    def _describe(self, image: np.ndarray) -> tuple[list[Region], list[Patch], np.ndarray]:
+        cfg = self.cfg.frontend
+        regions = detect_regions(image, cfg.detector)
+        patches = extract_patches(image, regions)
+        keep = [i for i, p in enumerate(patches) if patch_contrast(p.pixels) >= cfg.min_patch_contrast]
+        self.stats["flat_dropped"] += len(regions) - len(keep)
+        regions = [regions[i] for i in keep]
+        patches = [patches[i] for i in keep]
+        descriptors = np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
+        twins = _twins(descriptors, cfg.twin_similarity)
+        self.stats["twins_dropped"] += int(twins.sum())
+        self.stats["regions"] += int((~twins).sum())
+        regions = [r for r, t in zip(regions, twins, strict=True) if not t]
+        patches = [p for p, t in zip(patches, twins, strict=True) if not t]
+        return regions, patches, descriptors[~twins]
+
+    def _track(self, kf: Keyframe, image, regions, patches, descriptors) -> None:
+        cfg = self.cfg.frontend
+        taken: set[int] = set()
+        survivors: list[_Track] = []
+        for track in self._tracks:
+            res, j = self._follow(track, image, patches, descriptors, taken)
+            if res is None:
+                if len(track.views) >= cfg.min_views:
+                    self._learn(track)
+                continue
+            if j is not None:
+                taken.add(j)
+                track.descriptor = descriptors[j]
+                track.descriptors.append(descriptors[j])
+                track.view_transforms.append(np.linalg.inv(patches[j].image_T_patch) @ res.homography)
+            self.stats["track_extensions"] += 1
+            pts = np.full_like(track.corners, np.nan)
+            pts[res.point_indices] = res.points_image
+            track.views[kf.id] = pts
+            if len(track.views) >= cfg.max_views:
+                self._learn(track)
+            else:
+                survivors.append(track)
+        for j, (region, patch) in enumerate(zip(regions, patches, strict=True)):
+            if j in taken:
+                continue
+            corners = patch_corners(patch.pixels)
+            if len(corners) < cfg.min_landmark_points:
+                continue
+            survivors.append(_Track(kf.id, region, patch, corners, descriptors[j],
+                                    {kf.id: patch.to_image(corners)}, [descriptors[j]], [np.eye(3)]))
+            self.stats["candidates"] += 1
+        self._tracks = survivors
+        self._prev_image = image
+
+    def _follow(self, track: _Track, image, patches, descriptors, taken) -> tuple[MatchResult | None, int | None]:
+        """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
+        cfg = self.cfg.frontend
+        if len(descriptors):
+            sim = descriptors @ track.descriptor
+            for j in np.argsort(-sim)[:2]:
+                if sim[j] < cfg.track_similarity or int(j) in taken:
+                    continue
+                res = verify_match(track.patch.pixels, image, patches[j].image_T_patch, corners=track.corners)
+                if res.verified:
+                    return res, int(j)
+        # Regions are not perfectly repeatable; the corners themselves move little between
+        # keyframes, so pyramidal Lucas-Kanade from the last view predicts the patch's homography.
+        last = track.views[max(track.views)]
+        ok = np.isfinite(last[:, 0])
+        if ok.sum() < cfg.min_landmark_points or self._prev_image is None:
+            return None, None
+        moved, status, _ = cv2.calcOpticalFlowPyrLK(
+            self._prev_image, image, last[ok].astype(np.float32).reshape(-1, 1, 2), None,
+            winSize=(15, 15), maxLevel=3)
+        good = status.ravel() == 1
+        if good.sum() < cfg.min_landmark_points:
+            return None, None
+        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.RANSAC, 2.0)
+        if H is None:
+            return None, None
+        res = verify_match(track.patch.pixels, image, H, corners=track.corners)
+        return (res, None) if res.verified else (None, None)
+
+    def finish(self) -> None:
+        """Learn the candidates still being tracked when the sequence ends."""
+        for track in self._tracks:
+            if len(track.views) >= self.cfg.frontend.min_views:
+                self._learn(track)
+        self._tracks = []
+
+    def _learn(self, track: _Track) -> None:
+        """Triangulate a candidate's points over its views; add it to the database if enough hold."""
+        cfg = self.cfg.frontend
+        views = sorted(track.views)
+        obs = np.stack([track.views[k] for k in views])  # (n_views, m, 2)
+        seen = np.isfinite(obs[..., 0])  # (n_views, m)
+        anchor_T_world = invert(self.keyframes[track.anchor].odometry_pose)
+        anchor_T_view = [anchor_T_world @ self.keyframes[k].odometry_pose for k in views]
+        Ps = [projection_matrix(self.camera.K, T) for T in anchor_T_view]
+        X = np.full((obs.shape[1], 3), np.nan)
+        good = np.zeros(obs.shape[1], bool)
+        for pattern in {tuple(col) for col in seen.T if col.sum() >= cfg.min_views}:
+            mask = np.array(pattern)
+            pts = np.flatnonzero((seen.T == mask).all(axis=1))
+            vi = np.flatnonzero(mask)
+            Xp, err = triangulate_points([Ps[v] for v in vi], [obs[v, pts] for v in vi])
+            a = Xp - anchor_T_view[vi[0]][:3, 3]
+            b = Xp - anchor_T_view[vi[-1]][:3, 3]
+            with np.errstate(invalid="ignore"):
+                cosang = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+            parallax = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+            ok = (err.max(axis=1) <= cfg.max_reprojection_px) & (parallax >= cfg.min_parallax_deg) & (Xp[:, 2] > 0)
+            X[pts] = Xp
+            good[pts] = ok
+        if good.sum() < cfg.min_landmark_points:
+            self.stats["triangulation_failed"] += 1
+            return
+        lm = Landmark(
+            id=len(self.database), keyframe=track.anchor, region=track.region, patch=track.patch,
+            descriptors=np.stack(track.descriptors), view_transforms=np.stack(track.view_transforms),
+            observations={k: np.nanmean(track.views[k], axis=0) for k in views},
+            points_patch=track.corners[good], points_3d=X[good],
+        )
+        self._mark_look_alikes(lm)
+        self.database.add(lm)
+
+    def _world_centre(self, lm: Landmark) -> np.ndarray:
+        T = self.keyframes[lm.keyframe].odometry_pose
+        return T[:3, :3] @ lm.points_3d.mean(axis=0) + T[:3, 3]
+
+    def _mark_look_alikes(self, lm: Landmark) -> None:
+        """Seed 000's distinctiveness, across the database: look-alikes elsewhere are ambiguous.
+
+        Two verified look-alikes are at different places when their odometry positions differ by
+        more than odometry could have drifted between them; otherwise (the same poster seen again
+        after a loop, or a door across the building) nothing is concluded here, and the query-time
+        test of :func:`slam.loops.detect_loop` (a region resembling two places) takes over.
+        """
+        if not len(self.database):
+            return
+        cfg = self.cfg.loops
+        here = self.keyframes[lm.keyframe].path_length
+        centre = self._world_centre(lm)
+        sim = self.database.similarities(lm.descriptors).max(axis=0)
+        for j in np.flatnonzero(sim >= cfg.look_alike_similarity):
+            other = self.database.landmarks[j]
+            separation = here - self.keyframes[other.keyframe].path_length
+            apart = float(np.linalg.norm(self._world_centre(other) - centre))
+            if apart <= max(cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * separation):
+                continue
+            if not verify_match(lm.patch.pixels, other.patch.pixels, np.eye(3)).verified:
+                continue
+            lm.distinctive = False
+            other.distinctive = False
+            self.stats["look_alikes"] += 1
+
+
+def run_frontend(
+    sequence: Sequence, config: RunConfig, progress: Callable[[int, int], None] | None = None
+) -> FrontendResult:
+    """Run the front end over a whole sequence."""
+    start = time.perf_counter()
+    fe = Frontend(sequence.camera, config)
+    n = 0
+    for frame in sequence:
+        fe.process(frame)
+        n += 1
+        if progress is not None:
+            progress(n, len(sequence))
+    fe.finish()
+    return FrontendResult(fe.keyframes, fe.database.landmarks, fe.hypotheses, n,
+                          time.perf_counter() - start, fe.stats)

@@ -1,0 +1,244 @@
+"""Loop hypotheses from the location database, their verification and relative pose.
+
+For a query keyframe: tentative matches of its regions against distinctive landmarks learned
+far enough back along the path (seed 001's T_A on low-resolution NCC); the best place (a run of
+consecutive anchor keyframes) is verified region by region with iterative homography refinement;
+the verified interior points, triangulated when their landmarks were learned, give 2D-3D
+correspondences and PnP (RANSAC, then Levenberg-Marquardt) the query camera in the old keyframe's
+frame, with a covariance from the fit.  The closure then links the query to the nearest old
+keyframe.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import cv2
+import gtsam
+import numpy as np
+
+from geometry.camera import PinholeCamera
+from geometry.se3 import invert, make_pose, pose_distance
+from landmarks import LocationDatabase, Patch, verify_match
+from slam.config import LoopConfig
+
+
+@dataclass
+class LoopHypothesis:
+    """One query keyframe's best loop candidate and what became of it.
+
+    ``relative_pose`` is ``match_T_query`` (4x4) and ``covariance`` its 6x6 covariance in gtsam's
+    Pose3 tangent order (rotation, translation), both set when the geometry was solved.
+    """
+
+    query: int
+    match: int
+    num_tentative: int
+    num_verified_landmarks: int = 0
+    num_points: int = 0
+    num_inliers: int = 0
+    rmse_px: float = float("nan")
+    score: float = 0.0
+    accepted: bool = False
+    reason: str = ""
+    relative_pose: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    landmark_ids: list[int] = field(default_factory=list)
+    look_alike: bool = False  # verified, but at a different place: its landmarks repeat
+
+
+def _pnp_covariance(
+    points: np.ndarray, camera_T_ref: np.ndarray, camera: PinholeCamera, sigma_px: float
+) -> np.ndarray:
+    """Covariance of ``ref_T_camera`` from the reprojection Jacobian, in gtsam Pose3 tangent order."""
+    ref_T_cam = gtsam.Pose3(invert(camera_T_ref))
+
+    def project(pose: gtsam.Pose3) -> np.ndarray:
+        cam_T_ref = invert(pose.matrix())
+        pc = points @ cam_T_ref[:3, :3].T + cam_T_ref[:3, 3]
+        uv, _ = camera.project(pc)
+        return uv.ravel()
+
+    base = project(ref_T_cam)
+    eps = 1e-6
+    J = np.empty((base.size, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = eps
+        J[:, k] = (project(ref_T_cam.retract(d)) - base) / eps
+    return sigma_px**2 * np.linalg.inv(J.T @ J + 1e-9 * np.eye(6))
+
+
+def _solve_pnp(points: np.ndarray, pixels: np.ndarray, camera: PinholeCamera, cfg: LoopConfig):
+    """RANSAC PnP then Levenberg-Marquardt; None when the points are too few or degenerate."""
+    try:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            points, pixels, camera.K, None, reprojectionError=cfg.ransac_px, iterationsCount=300,
+            confidence=0.999, flags=cv2.SOLVEPNP_SQPNP,
+        )
+    except cv2.error:  # degenerate configurations (e.g. nearly coincident points) assert inside
+        return None
+    if not ok or inliers is None or len(inliers) < 6:
+        return None
+    idx = inliers.ravel()
+    rvec, tvec = cv2.solvePnPRefineLM(points[idx], pixels[idx], camera.K, None, rvec, tvec)
+    cam_T_ref = make_pose(cv2.Rodrigues(rvec)[0], tvec.ravel())
+    proj, _ = camera.project(points @ cam_T_ref[:3, :3].T + cam_T_ref[:3, 3])
+    err = np.linalg.norm(proj - pixels, axis=1)
+    inl = err <= cfg.ransac_px
+    return cam_T_ref, inl, float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else float("inf")
+
+
+def detect_loop(
+    query_id: int,
+    image: np.ndarray,
+    patches: list[Patch],
+    descriptors: np.ndarray,
+    database: LocationDatabase,
+    keyframe_poses: list[np.ndarray],
+    keyframe_path: list[float],
+    camera: PinholeCamera,
+    cfg: LoopConfig,
+) -> LoopHypothesis | None:
+    """Find, verify and solve the best loop closure of keyframe ``query_id``; None if no candidate.
+
+    ``keyframe_poses`` are the current (odometry) estimates ``world_T_camera`` of keyframes
+    0..query_id and ``keyframe_path`` their odometry path length; both are used only locally,
+    to move landmark points between nearby old keyframes.
+    """
+    if not len(database) or not len(descriptors):
+        return None
+    here = keyframe_path[query_id]
+    old = np.array([here - keyframe_path[lm.keyframe] >= cfg.min_separation_m for lm in database.landmarks])
+    if not old.any():
+        return None
+    tentative = database.query(descriptors, min_similarity=cfg.min_similarity, top_k=cfg.top_k, allowed=old)
+    if not tentative:
+        return None
+
+    # Places: runs of anchor keyframes.
+    anchors = sorted({database.landmarks[m.landmark_index].keyframe for m in tentative})
+    place_of, place = {}, 0
+    for a, b in zip(anchors, [*anchors[1:], None], strict=True):
+        place_of[a] = place
+        if b is None or b - a > cfg.link_search_keyframes:
+            place += 1
+
+    # A query region is evidence only if all its look-alikes are distinctive and at one place:
+    # a region that resembles two places, or a landmark known to repeat (a door), proves nothing.
+    places_of_query: dict[int, set[int]] = defaultdict(set)
+    ambiguous: set[int] = set()
+    for m in tentative:
+        lm = database.landmarks[m.landmark_index]
+        places_of_query[m.query_index].add(place_of[lm.keyframe])
+        if not lm.distinctive:
+            ambiguous.add(m.query_index)
+    ambiguous |= {q for q, p in places_of_query.items() if len(p) > 1}
+    tentative = [m for m in tentative if m.query_index not in ambiguous]
+    if not tentative:
+        return None
+    score: dict[int, float] = defaultdict(float)
+    for m in tentative:
+        score[place_of[database.landmarks[m.landmark_index].keyframe]] += m.similarity
+    best_place = max(score, key=score.get)
+    candidates = [m for m in tentative if place_of[database.landmarks[m.landmark_index].keyframe] == best_place]
+    ref = database.landmarks[candidates[0].landmark_index].keyframe
+    hyp = LoopHypothesis(query=query_id, match=ref, num_tentative=len(candidates), score=float(score[best_place]))
+
+    # Verify each tentative pair; keep the best verified match per landmark and per query region.
+    world_T_ref = keyframe_poses[ref]
+    ref_T_world = invert(world_T_ref)
+    used_queries: set[int] = set()
+    used_landmarks: set[int] = set()
+    pts3d, pix = [], []
+    for m in candidates:
+        lm = database.landmarks[m.landmark_index]
+        if m.query_index in used_queries or lm.id in used_landmarks or not len(lm.points_3d):
+            continue
+        guess = patches[m.query_index].image_T_patch @ lm.view_transforms[m.view]
+        res = verify_match(lm.patch.pixels, image, guess, corners=lm.points_patch)
+        if not res.verified:
+            continue
+        used_queries.add(m.query_index)
+        used_landmarks.add(lm.id)
+        ref_T_anchor = ref_T_world @ keyframe_poses[lm.keyframe]
+        p = lm.points_3d[res.point_indices]
+        pts3d.append(p @ ref_T_anchor[:3, :3].T + ref_T_anchor[:3, 3])
+        pix.append(res.points_image)
+    # Guided verification: the place is known, so its other landmarks (including repeated
+    # structure such as doors, now at a predicted position) are looked for where the first
+    # verified ones put them.
+    if pts3d and len(np.concatenate(pts3d)) >= 6:
+        first = _solve_pnp(np.concatenate(pts3d), np.concatenate(pix), camera, cfg)
+        if first is not None:
+            query_T_ref = first[0]
+            for lm in database.landmarks:
+                if lm.id in used_landmarks or not len(lm.points_3d) or abs(lm.keyframe - ref) > cfg.link_search_keyframes:
+                    continue
+                if here - keyframe_path[lm.keyframe] < cfg.min_separation_m:
+                    continue
+                query_T_anchor = query_T_ref @ ref_T_world @ keyframe_poses[lm.keyframe]
+                pc = lm.points_3d @ query_T_anchor[:3, :3].T + query_T_anchor[:3, 3]
+                uv, z = camera.project(pc)
+                inside = (z > 0.1) & camera.contains(uv, margin=8)
+                if inside.sum() < 6:
+                    continue
+                G, _ = cv2.findHomography(lm.points_patch[inside], uv[inside], 0)
+                if G is None:
+                    continue
+                res = verify_match(lm.patch.pixels, image, G, corners=lm.points_patch)
+                if not res.verified:
+                    continue
+                used_landmarks.add(lm.id)
+                ref_T_anchor = ref_T_world @ keyframe_poses[lm.keyframe]
+                p = lm.points_3d[res.point_indices]
+                pts3d.append(p @ ref_T_anchor[:3, :3].T + ref_T_anchor[:3, 3])
+                pix.append(res.points_image)
+    hyp.landmark_ids = sorted(used_landmarks)
+    hyp.num_verified_landmarks = len(used_landmarks)
+    if hyp.num_verified_landmarks < cfg.min_landmarks:
+        hyp.reason = f"{hyp.num_verified_landmarks} verified landmark(s), need {cfg.min_landmarks}"
+        return hyp
+    points = np.concatenate(pts3d)
+    pixels = np.concatenate(pix)
+    hyp.num_points = len(points)
+    solved = _solve_pnp(points, pixels, camera, cfg)
+    if solved is None:
+        hyp.reason = "PnP failed"
+        return hyp
+    query_T_ref, inliers, rmse = solved
+    hyp.num_inliers, hyp.rmse_px = int(inliers.sum()), rmse
+    if hyp.num_inliers < cfg.min_inliers:
+        hyp.reason = f"{hyp.num_inliers} PnP inliers, need {cfg.min_inliers}"
+        return hyp
+    if rmse > cfg.max_rmse_px:
+        hyp.reason = f"reprojection RMSE {rmse:.2f} px > {cfg.max_rmse_px}"
+        return hyp
+
+    # Link the query to the nearest old keyframe around the reference.
+    world_T_query = world_T_ref @ invert(query_T_ref)
+    lo, hi = max(0, ref - cfg.link_search_keyframes), min(len(keyframe_poses), ref + cfg.link_search_keyframes + 1)
+    near = [k for k in range(lo, hi) if here - keyframe_path[k] >= cfg.min_separation_m]
+    link = min(near, key=lambda k: pose_distance(keyframe_poses[k], world_T_query)[0])
+    dist, angle = pose_distance(keyframe_poses[link], world_T_query)
+    hyp.match = link
+    if dist > cfg.max_link_distance_m or angle > cfg.max_link_angle_deg:
+        hyp.reason = f"nearest old keyframe {dist:.2f} m / {angle:.0f} deg away"
+        return hyp
+    # Odometry cannot have drifted arbitrarily: a closure that moves the query further than the
+    # drift bound over the path since the old keyframe is a look-alike place.
+    jump = float(np.linalg.norm(world_T_query[:3, 3] - keyframe_poses[query_id][:3, 3]))
+    bound = max(cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * (here - keyframe_path[link]))
+    if jump > bound:
+        hyp.reason = f"inconsistent with odometry: moves the query {jump:.1f} m (bound {bound:.1f} m)"
+        hyp.look_alike = True
+        return hyp
+    link_T_ref = invert(keyframe_poses[link]) @ world_T_ref
+    points_link = points[inliers] @ link_T_ref[:3, :3].T + link_T_ref[:3, 3]
+    query_T_link = query_T_ref @ invert(link_T_ref)
+    hyp.relative_pose = invert(query_T_link)
+    hyp.covariance = _pnp_covariance(points_link, query_T_link, camera, max(rmse, 0.3))
+    hyp.accepted = True
+    hyp.reason = "verified"
+    return hyp

@@ -1,0 +1,92 @@
+"""Offline SLAM on one sequence: front end, factor graph, optimisation, map file, evaluation."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from slam.config import RunConfig
+from slam.evaluate import LoopTruth, ate_rmse, revisited_stretches
+from slam.frontend import FrontendResult, run_frontend
+from slam.graph import OptimisationResult, make_factors, optimise
+from slam.mapstore import MapWriter
+from slam.sequence import Sequence
+
+
+@dataclass
+class RunResult:
+    frontend: FrontendResult
+    backend: OptimisationResult
+    summary: dict
+
+
+def summarise(frontend: FrontendResult, backend: OptimisationResult, loops_in_graph: list[bool],
+              config: RunConfig) -> dict:
+    """The figures of a run; ground-truth figures only when the sequence has ground truth."""
+    kfs = frontend.keyframes
+    accepted = [h for h, kept in zip(frontend.hypotheses, loops_in_graph, strict=True) if kept]
+    summary: dict = {
+        "frames": frontend.num_frames,
+        "keyframes": len(kfs),
+        "landmarks": len(frontend.landmarks),
+        "distinctive_landmarks": sum(lm.distinctive for lm in frontend.landmarks),
+        "loop_hypotheses": len(frontend.hypotheses),
+        "loop_closures_verified": sum(h.accepted for h in frontend.hypotheses),
+        "loop_closures_accepted": len(accepted),
+        "loop_closures_rejected_by_gate": len(backend.rejected_loops),
+        "graph_error_initial": backend.initial_error,
+        "graph_error_final": backend.final_error,
+        "frontend_stats": frontend.stats,
+    }
+    if kfs and all(k.gt_pose is not None for k in kfs):
+        gt = [k.gt_pose for k in kfs]
+        ts = [k.timestamp for k in kfs]
+        truth = LoopTruth()
+        true = [truth.is_true(kfs[h.query].gt_pose, kfs[h.match].gt_pose) for h in accepted]
+        stretches = revisited_stretches(gt, [k.path_length for k in kfs], config.loops.min_separation_m)
+        closed = [any(h.query in s for h in accepted) for s in stretches]
+        summary.update({
+            "loop_closures_true": int(sum(true)),
+            "loop_precision": float(np.mean(true)) if true else None,
+            "revisited_stretches": len(stretches),
+            "revisited_stretches_closed": int(sum(closed)),
+            "ate_odometry_m": ate_rmse(gt, [k.odometry_pose for k in kfs], ts),
+            "ate_optimized_m": ate_rmse(gt, backend.poses, ts),
+        })
+    return summary
+
+
+def run_sequence(
+    sequence: Sequence,
+    out: str | Path,
+    config: RunConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunResult:
+    """Run offline SLAM on ``sequence`` and write the map file ``out``."""
+    config = config or RunConfig()
+    start = time.perf_counter()
+    with MapWriter(out) as writer:
+        writer.write_run_info(sequence.source, sequence.camera, config.to_dict(), sequence.wall_model,
+                              sequence.metadata)
+        fe = run_frontend(sequence, config, progress)
+        writer.write_frontend(sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses)
+
+        accepted = [h for h in fe.hypotheses if h.accepted]
+        loops = [(h.match, h.query, h.relative_pose, h.covariance) for h in accepted]
+        factors = make_factors([k.odometry_pose for k in fe.keyframes], [k.path_length for k in fe.keyframes],
+                               loops, config.graph)
+        be = optimise(factors, [k.odometry_pose for k in fe.keyframes], config.graph)
+        loop_factors = [f for f in be.factors if f.kind == "loop"]
+        kept = iter([f.active for f in loop_factors])
+        loops_in_graph = [next(kept) if h.accepted else False for h in fe.hypotheses]
+        writer.write_backend(be.factors, be.poses, loops_in_graph)
+
+        summary = summarise(fe, be, loops_in_graph, config)
+        summary["seconds"] = time.perf_counter() - start
+        summary["frontend_seconds"] = fe.seconds
+        writer.write_summary(summary)
+    return RunResult(fe, be, summary)

@@ -1,0 +1,82 @@
+"""End to end through the CLI, and the CLI's answers to bad input."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+SMALL = "synthetic:hallway?size=small&laps=2&seed=0"
+
+
+def slam(*args, check=False):
+    return subprocess.run([sys.executable, "-m", "slam.cli", *args], capture_output=True, text=True, check=check)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    res = slam("run", SMALL, "--out", str(out / "map.db"), "--plot", str(out / "top.png"), "--json")
+    assert res.returncode == 0, res.stderr
+    return out, json.loads(res.stdout)
+
+
+@pytest.mark.slow
+def test_run_small_hallway_closes_loops_correctly(small_run):
+    out, s = small_run
+    assert s["frames"] > 200 and s["keyframes"] > 50
+    assert s["loop_closures_accepted"] >= 3
+    assert s["loop_precision"] == 1.0
+    assert s["revisited_stretches_closed"] == s["revisited_stretches"] > 0
+    assert s["ate_optimized_m"] <= 0.2 * s["ate_odometry_m"]
+    assert (out / "top.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_inspect_prints_summary_and_writes_plot(small_run, tmp_path):
+    out, s = small_run
+    res = slam("inspect", str(out / "map.db"), "--report", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    assert "loop hypotheses" in res.stdout and "ATE optimised" in res.stdout
+    assert (tmp_path / "top_view.png").is_file()
+    js = json.loads(slam("inspect", str(out / "map.db"), "--json").stdout)
+    assert js["loop_closures_accepted"] == s["loop_closures_accepted"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "tum:/nowhere", "--out", "x.db"], "tum:/nowhere: no such file or directory"),
+        (["run", "synthetic:hallway?laps=1", "--out", "x.db"], "laps"),
+        (["run", "synthetic:hallway?colour=red", "--out", "x.db"], "colour"),
+        (["run", SMALL, "--format", "kitti9", "--out", "x.db"], "unknown format 'kitti9'"),
+        (["run", SMALL, "--out", "/nonexistent-dir/map.db"], "/nonexistent-dir/map.db: cannot write"),
+        (["inspect", "missing.db"], "missing.db: no such map file"),
+    ],
+)
+def test_bad_input_exits_2_and_names_it(args, message, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = slam(*args)
+    assert res.returncode == 2
+    assert message in res.stderr
+
+
+def test_unknown_path_format(tmp_path):
+    seq = tmp_path / "frames"
+    seq.mkdir()
+    res = slam("run", str(seq), "--out", str(tmp_path / "m.db"))
+    assert res.returncode == 2 and "unknown sequence format" in res.stderr
+
+
+def test_inspect_rejects_a_file_that_is_not_a_map(tmp_path):
+    bogus = tmp_path / "notes.db"
+    bogus.write_text("hello")
+    res = slam("inspect", str(bogus))
+    assert res.returncode == 2 and str(bogus) in res.stderr and "not a" in res.stderr
+
+
+def test_bad_config_is_named(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[loops]\nmin_similarity = 'high'\n")
+    res = slam("run", SMALL, "--config", str(cfg), "--out", str(tmp_path / "m.db"))
+    assert res.returncode == 2 and "c.toml" in res.stderr and "min_similarity" in res.stderr

@@ -1,0 +1,96 @@
+"""The factor graph: odometry alone reproduces odometry; a correct loop closure removes drift."""
+
+import numpy as np
+import pytest
+
+from geometry.se3 import body_T_camera, invert, planar_pose, pose_distance, relative
+from slam.config import GraphConfig
+from slam.graph import make_factors, optimise
+
+CAM = body_T_camera(1.2)
+
+
+def square_loop(n_side: int = 10, side: float = 4.0) -> list[np.ndarray]:
+    """Camera poses of a robot driving a square twice around (true poses)."""
+    poses = []
+    step = side / n_side
+    x = y = yaw = 0.0
+    for _ in range(2):
+        for _ in range(4):
+            for _ in range(n_side):
+                poses.append(planar_pose(x, y, yaw) @ CAM)
+                x += step * np.cos(yaw)
+                y += step * np.sin(yaw)
+            yaw += np.pi / 2
+    poses.append(planar_pose(x, y, yaw) @ CAM)
+    return poses
+
+
+def drifted(true: list[np.ndarray], yaw_bias: float) -> list[np.ndarray]:
+    """Integrate the true relative motions with a heading bias per step (odometry drift)."""
+    out = [true[0]]
+    bias = invert(CAM) @ planar_pose(0, 0, yaw_bias) @ CAM
+    for a, b in zip(true[:-1], true[1:], strict=True):
+        out.append(out[-1] @ relative(a, b) @ bias)
+    return out
+
+
+def path_lengths(poses):
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(poses[:-1], poses[1:], strict=True)]
+    return list(np.concatenate([[0.0], np.cumsum(steps)]))
+
+
+def position_rmse(a, b):
+    return float(np.sqrt(np.mean([np.sum((x[:3, 3] - y[:3, 3]) ** 2) for x, y in zip(a, b, strict=True)])))
+
+
+def test_odometry_only_graph_reproduces_odometry():
+    true = square_loop()
+    odo = drifted(true, 0.01)
+    factors = make_factors(odo, path_lengths(odo), [], GraphConfig())
+    # Start away from the answer: the optimiser must pull the poses back onto the odometry chain.
+    rng = np.random.default_rng(0)
+    initial = [T @ planar_pose(*rng.normal(0, 0.05, 2), rng.normal(0, 0.02)) for T in odo]
+    result = optimise(factors, initial, GraphConfig())
+    assert position_rmse(result.poses, odo) < 1e-4
+    assert result.final_error < 1e-6
+
+
+def test_one_correct_loop_closure_removes_injected_drift():
+    true = square_loop()
+    odo = drifted(true, 0.003)  # 14 deg of heading drift over the two laps
+    drift_before = position_rmse(odo, true)
+    assert drift_before > 0.3
+    # The end of lap 2 sees the start again: the true relative pose, with a realistic covariance.
+    i, j = 80, 0
+    rel = relative(true[j], true[i])
+    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
+    factors = make_factors(odo, path_lengths(odo), [(j, i, rel, cov)], GraphConfig())
+    result = optimise(factors, odo, GraphConfig())
+    assert not result.rejected_loops
+    end_err, end_ang = pose_distance(result.poses[i], true[i])
+    assert end_err < 0.05 and end_ang < 2.0
+    assert position_rmse(result.poses, true) < 0.2 * drift_before
+
+
+def test_outlier_gate_rejects_a_wrong_closure():
+    true = square_loop()
+    odo = drifted(true, 0.002)
+    good = (0, 80, relative(true[0], true[80]), np.diag([1e-4] * 3 + [1e-3] * 3))
+    # A closure to the wrong corner: 4 m off (a look-alike door elsewhere).
+    wrong = (10, 50, relative(true[20], true[50]), np.diag([1e-4] * 3 + [1e-3] * 3))
+    factors = make_factors(odo, path_lengths(odo), [good, wrong], GraphConfig())
+    result = optimise(factors, odo, GraphConfig())
+    loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
+    assert result.rejected_loops == [loops[1]]
+    assert result.factors[loops[0]].active
+    assert position_rmse(result.poses, true) < position_rmse(odo, true)
+
+
+@pytest.mark.parametrize("kernel", ["none", "huber", "cauchy"])
+def test_robust_kernels_build(kernel):
+    true = square_loop(n_side=3)
+    cfg = GraphConfig(robust_kernel=kernel)
+    factors = make_factors(true, path_lengths(true), [(0, 12, relative(true[0], true[12]), np.eye(6) * 1e-3)], cfg)
+    result = optimise(factors, true, cfg)
+    assert result.final_error < 1e-6

@@ -1,0 +1,117 @@
+"""Landmarks on real images with exact ground truth (HPatches v_churchill) and unit behaviour."""
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared_dataset
+from landmarks import (
+    Landmark,
+    LocationDatabase,
+    describe_regions,
+    detect_regions,
+    extract_patches,
+    verify_match,
+)
+from landmarks.patch_descriptor import describe_patch
+
+WIDTH = 240  # v_churchill is 768x1024 (portrait); detect at a robot camera's resolution
+
+
+def _load(root, k):
+    img = cv2.imread(str(root / f"{k}.png"), cv2.IMREAD_GRAYSCALE)
+    s = WIDTH / img.shape[1]
+    return cv2.resize(img, (WIDTH, round(img.shape[0] * s)), interpolation=cv2.INTER_AREA), s
+
+
+def _homography(root, k, s):
+    S = np.diag([s, s, 1.0])
+    return S @ np.loadtxt(root / f"H_1_{k}") @ np.linalg.inv(S)
+
+
+def test_detect_and_describe_entry_points():
+    rng = np.random.default_rng(0)
+    img = np.full((240, 320), 128, np.uint8)
+    for _ in range(40):
+        x, y = rng.integers(20, 300), rng.integers(20, 220)
+        cv2.rectangle(img, (int(x), int(y)), (int(x) + 8, int(y) + 6), int(rng.integers(0, 255)), -1)
+    regions = detect_regions(img, "mst-laf")
+    assert regions, "a textured image has salient regions"
+    for r in regions:
+        assert 0 <= r.center[0] < 320 and 0 <= r.center[1] < 240 and r.scale > 0
+    d = describe_regions(img, regions, "patch")
+    assert d.shape == (len(regions), 225)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-9)
+    # Colour input gives the same regions as its grey version.
+    assert len(detect_regions(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))) == len(regions)
+    with pytest.raises(ValueError, match="unknown detector 'sift'"):
+        detect_regions(img, "sift")
+    with pytest.raises(ValueError, match="unknown descriptor"):
+        describe_regions(img, regions, "orb")
+
+
+def test_verified_matches_agree_with_ground_truth_homography():
+    """Every verified match must map its points where the true homography puts them."""
+    root = shared_dataset("hpatches-v-churchill")
+    img1, s = _load(root, 1)
+    r1 = detect_regions(img1)
+    p1 = extract_patches(img1, r1)
+    d1 = np.stack([describe_patch(p.pixels) for p in p1])
+    verified, wrong = 0, 0
+    for k in range(2, 7):
+        img2, _ = _load(root, k)
+        H = _homography(root, k, s)
+        r2 = detect_regions(img2)
+        p2 = extract_patches(img2, r2)
+        d2 = np.stack([describe_patch(p.pixels) for p in p2])
+        sim = d1 @ d2.T
+        for i in range(len(r1)):
+            for j in np.argsort(-sim[i])[:3]:
+                if sim[i, j] < 0.5:
+                    continue
+                m = verify_match(p1[i].pixels, img2, p2[j].image_T_patch)
+                if m.verified:
+                    truth = cv2.perspectiveTransform(p1[i].to_image(m.points_patch).reshape(-1, 1, 2), H)
+                    err = np.linalg.norm(truth.reshape(-1, 2) - m.points_image, axis=1)
+                    verified += 1
+                    wrong += int(np.median(err) > 2.0)
+                    break
+    # Measured 2026-12-13: 11 verified matches over pairs (1,2)..(1,6), every one with a median
+    # point error <= 0.35 px against the true homography.
+    assert verified >= 8
+    assert wrong == 0
+
+
+def test_verification_rejects_a_different_surface():
+    rng = np.random.default_rng(3)
+    a = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.5)
+    b = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.5)
+    A = np.array([[0.5, 0, 100], [0, 0.5, 80], [0, 0, 1.0]])
+    patch = cv2.warpAffine(a, A[:2], (60, 60), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    same = verify_match(patch, a, A @ np.array([[1, 0, 1.5], [0, 1, -1.0], [0, 0, 1]]))
+    other = verify_match(patch, b, A)
+    assert same.verified and same.num_points >= 8 and same.mean_ncc > 0.9
+    # The refinement recovers the 1.5 / -1 pixel misregistration of the initial frame.
+    np.testing.assert_allclose(same.homography, A, atol=0.05)
+    assert not other.verified
+
+
+def test_location_database_query():
+    db = LocationDatabase()
+    rng = np.random.default_rng(0)
+    descs = rng.normal(size=(5, 16))
+    descs /= np.linalg.norm(descs, axis=1, keepdims=True)
+    for i, d in enumerate(descs):
+        db.add(Landmark(id=i, keyframe=i, region=None, patch=None, descriptors=d[None]))
+    q = descs[[3, 1]] + 0.01
+    hits = db.query(q, min_similarity=0.9, top_k=1)
+    assert sorted((h.query_index, h.landmark_index) for h in hits) == [(0, 3), (1, 1)]
+    allowed = np.ones(5, bool)
+    allowed[3] = False
+    assert all(h.landmark_index != 3 for h in db.query(q, min_similarity=0.5, top_k=5, allowed=allowed))
+    # A landmark with two views is found through either.
+    db.add(Landmark(id=5, keyframe=9, region=None, patch=None, descriptors=np.stack([descs[0], -descs[0]])))
+    hit = db.query(-descs[0][None], min_similarity=0.99, top_k=1)
+    assert [(h.landmark_index, h.view) for h in hit] == [(5, 1)]
+    with pytest.raises(ValueError, match="dimensions"):
+        db.add(Landmark(id=9, keyframe=0, region=None, patch=None, descriptors=np.ones((1, 3))))
