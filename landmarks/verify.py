@@ -1,13 +1,15 @@
 """Verification of a tentative region match by iterative homography refinement (seed 001, Sec. 3).
 
-Corners are detected in the normalised patch of one region.  The other image is resampled into
-the same canonical frame through the current patch-to-image homography ``G``; if the
+Harris corners are detected in the normalised patch of one region.  The other image is resampled
+into the same canonical frame through the current patch-to-image homography ``G``; if the
 normalisation were exact, every corner would sit at the same patch coordinate in both.  Each
-round measures, by area-based sub-pixel matching (pyramidal Lucas-Kanade on the patches), how far
-every corner really moved, re-estimates a homography from the moved points, and composes it into
-``G``.  The accumulated displacement ``D`` (sum over corners) must shrink; iteration stops when it
-no longer improves.  A match is verified when enough corners end with a high normalised
-cross-correlation and a small residual displacement.
+round searches, for every corner, the position of highest normalised cross-correlation of its
+window within a small search window, refined to sub-pixel by a parabola through the correlation
+peak; a homography re-estimated (RANSAC) from the moved points is composed into ``G``.  The
+accumulated displacement ``D`` (sum over corners) must shrink; iteration stops when it no longer
+improves.  A match is verified when enough corners end with a high correlation and a small
+residual displacement.  Before the first round the whole patch is correlated over a wider range
+of shifts, because interest-point clusters are not exactly repeatable and their centres move.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ class VerifyParams:
         ``qualityLevel`` of ``cv2.goodFeaturesToTrack`` (relative to the strongest corner).
     window : int
         Half-size of the correlation window around each corner, in patch pixels.
+    search : int
+        Half-size of the search window of each corner, in patch pixels.
     max_iterations : int
         Refinement rounds at most.
     min_ncc : float
@@ -38,8 +42,6 @@ class VerifyParams:
         Displacement (patch pixels) a verified corner may still show after the last round.
     min_points : int
         Verified corners a match needs.
-    max_shift : float
-        Corners that move further than this in one round are treated as lost.
     search_radius : int
         Before refining, the whole patch is correlated over shifts of up to this many patch
         pixels, so that a region whose centre moved (interest-point clusters are not exactly
@@ -49,11 +51,11 @@ class VerifyParams:
     max_corners: int = 40
     corner_quality: float = 0.01
     window: int = 5
+    search: int = 4
     max_iterations: int = 6
     min_ncc: float = 0.8
     max_residual: float = 1.0
     min_points: int = 6
-    max_shift: float = 8.0
     search_radius: int = 20
 
 
@@ -108,18 +110,35 @@ def patch_corners(pixels: np.ndarray, params: VerifyParams = VerifyParams()) -> 
     return np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
 
 
-def _window_ncc(a: np.ndarray, b: np.ndarray, pts_a: np.ndarray, pts_b: np.ndarray, half: int) -> np.ndarray:
-    """NCC of the (2*half+1)^2 windows of ``a`` around ``pts_a`` and of ``b`` around ``pts_b``."""
+def _ncc_search(ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, radius: int):
+    """Best-correlation displacement of each corner's window, to sub-pixel, and its NCC.
+
+    ``wide`` is the other image resampled in the patch frame with a border of ``radius``
+    pixels, so patch coordinate p sits at ``p + radius`` in it.
+    """
     size = 2 * half + 1
-    out = np.empty(len(pts_a))
-    for k, (pa, pb) in enumerate(zip(pts_a, pts_b, strict=True)):
-        wa = cv2.getRectSubPix(a, (size, size), (float(pa[0]), float(pa[1]))).ravel()
-        wb = cv2.getRectSubPix(b, (size, size), (float(pb[0]), float(pb[1]))).ravel()
-        wa = wa - wa.mean()
-        wb = wb - wb.mean()
-        den = np.sqrt((wa @ wa) * (wb @ wb))
-        out[k] = wa @ wb / den if den > 1e-6 else 0.0
-    return out
+    shift = np.full((len(pts), 2), np.nan)
+    score = np.full(len(pts), -1.0)
+    for k, (x, y) in enumerate(pts):
+        tmpl = cv2.getRectSubPix(ref, (size, size), (float(x), float(y)))
+        area = cv2.getRectSubPix(wide, (size + 2 * radius, size + 2 * radius),
+                                 (float(x) + radius, float(y) + radius))
+        if tmpl.std() < 1e-3 or area.std() < 1e-3:
+            continue
+        r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(r)
+        dx, dy = float(bx), float(by)
+        if 0 < bx < r.shape[1] - 1:
+            a, b, c = r[by, bx - 1], r[by, bx], r[by, bx + 1]
+            den = a - 2 * b + c
+            dx += 0.5 * (a - c) / den if den < 0 else 0.0
+        if 0 < by < r.shape[0] - 1:
+            a, b, c = r[by - 1, bx], r[by, bx], r[by + 1, bx]
+            den = a - 2 * b + c
+            dy += 0.5 * (a - c) / den if den < 0 else 0.0
+        shift[k] = (dx - radius, dy - radius)
+        score[k] = best
+    return shift, score
 
 
 def _warp(image: np.ndarray, G: np.ndarray, size: int) -> np.ndarray:
@@ -175,46 +194,41 @@ def verify_match(
     ref = reference_patch.astype(np.float32)
     img = image.astype(np.float32)
     pts = patch_corners(ref, params) if corners is None else np.asarray(corners, float)
-    G = np.asarray(patch_to_image, dtype=np.float64).copy()
+    G = _coarse_align(ref, img, np.asarray(patch_to_image, dtype=np.float64), params.search_radius)
     failed = MatchResult(False, G, float("inf"), 0, 0.0)
     if len(pts) < params.min_points:
         return failed
-    lk = dict(winSize=(2 * params.window + 1, 2 * params.window + 1), maxLevel=1,
-              criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03))
-    ref8 = np.clip(ref, 0, 255).astype(np.uint8)
-    G = _coarse_align(ref, img, G, params.search_radius)
+    r = params.search
+
+    def measure(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        wide = _warp(img, G @ _translation(-r, -r), size + 2 * r)
+        return _ncc_search(ref, wide, pts, params.window, r)
+
     best_D = float("inf")
-    p0 = pts.astype(np.float32).reshape(-1, 1, 2)
     for _ in range(params.max_iterations):
-        warped = _warp(img, G, size)
-        p1, status, _ = cv2.calcOpticalFlowPyrLK(ref8, np.clip(warped, 0, 255).astype(np.uint8), p0, None, **lk)
-        shift = np.linalg.norm(p1.reshape(-1, 2) - pts, axis=1)
-        ok = (status.ravel() == 1) & (shift < params.max_shift)
+        shift, ncc = measure(G)
+        ok = ncc >= params.min_ncc
         if ok.sum() < params.min_points:
             return failed
-        D = float(shift[ok].sum())
+        D = float(np.linalg.norm(shift[ok], axis=1).sum())
         if D >= best_D * 0.98 or D < 0.05 * ok.sum():
             break
         best_D = D
-        H, inl = cv2.findHomography(pts[ok], p1.reshape(-1, 2)[ok], cv2.RANSAC, 1.5)
+        H, _ = cv2.findHomography(pts[ok], pts[ok] + shift[ok], cv2.RANSAC, 1.5)
         if H is None:
             return failed
         G = G @ H
-    warped = _warp(img, G, size)
-    p1, status, _ = cv2.calcOpticalFlowPyrLK(ref8, np.clip(warped, 0, 255).astype(np.uint8), p0, None, **lk)
-    p1 = p1.reshape(-1, 2)
-    residual = np.linalg.norm(p1 - pts, axis=1)
-    ncc = _window_ncc(ref, warped, pts, pts, params.window)
-    good = (status.ravel() == 1) & (residual <= params.max_residual) & (ncc >= params.min_ncc)
+    shift, ncc = measure(G)
+    residual = np.linalg.norm(shift, axis=1)
+    good = (ncc >= params.min_ncc) & (residual <= params.max_residual)
     n = int(good.sum())
-    mean_ncc = float(ncc[good].mean()) if n else 0.0
     pts_img = cv2.perspectiveTransform(pts[good].reshape(-1, 1, 2), G).reshape(-1, 2) if n else np.zeros((0, 2))
     return MatchResult(
         verified=n >= params.min_points,
         homography=G,
         displacement=float(residual[good].sum()) if n else float("inf"),
         num_points=n,
-        mean_ncc=mean_ncc,
+        mean_ncc=float(ncc[good].mean()) if n else 0.0,
         points_patch=pts[good],
         points_image=pts_img,
         point_indices=np.flatnonzero(good),

@@ -96,6 +96,9 @@ class LoopConfig:
     odometry_drift_fraction : float
         ... and further than odometry may have drifted over the path between them (metres per
         metre travelled; a bound, not a sigma).
+    max_places : int
+        Candidate places verified per query, best first (the right place is not always the one
+        with the most similar regions).
     min_landmarks : int
         Distinct verified landmarks an accepted closure needs.
     min_inliers : int
@@ -119,6 +122,7 @@ class LoopConfig:
     look_alike_similarity: float = 0.7
     look_alike_min_distance_m: float = 1.0
     odometry_drift_fraction: float = 0.1
+    max_places: int = 3
     min_landmarks: int = 2
     min_inliers: int = 12
     ransac_px: float = 2.0

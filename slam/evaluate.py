@@ -43,26 +43,33 @@ def revisited_stretches(
     min_separation_m: float,
     stretch_length_m: float = 10.0,
     truth: LoopTruth = LoopTruth(),
+    max_gap: int = 3,
 ) -> list[list[int]]:
-    """Keyframes that revisit an earlier place, cut into stretches of at most ``stretch_length_m``.
+    """Keyframes that revisit an earlier place, grouped into stretches of about ``stretch_length_m``.
 
     A keyframe revisits a place when an earlier keyframe at least ``min_separation_m`` back along
-    the path is a true loop partner.  Consecutive revisiting keyframes form a stretch; a stretch
-    is cut every ``stretch_length_m`` metres of path.
+    the path is a true loop partner.  Revisiting keyframes at most ``max_gap`` keyframes apart
+    form a run; a run of path length L is cut into ``max(1, round(L / stretch_length_m))``
+    stretches of equal length.
     """
     pos = np.array([T[:3, 3] for T in gt_poses])
-    path = np.asarray(path_lengths)
-    stretches: list[list[int]] = []
-    current: list[int] = []
+    path = np.asarray(path_lengths, dtype=float)
+    revisits = []
     for i in range(len(gt_poses)):
         earlier = np.flatnonzero(path[i] - path >= min_separation_m)
         near = earlier[np.linalg.norm(pos[earlier] - pos[i], axis=1) <= truth.max_distance_m]
-        revisit = any(truth.is_true(gt_poses[i], gt_poses[j]) for j in near)
-        if revisit and current and (i - current[-1] > 3 or path[i] - path[current[0]] > stretch_length_m):
-            stretches.append(current)
-            current = []
-        if revisit:
-            current.append(i)
-    if current:
-        stretches.append(current)
-    return stretches
+        if any(truth.is_true(gt_poses[i], gt_poses[j]) for j in near):
+            revisits.append(i)
+    runs: list[list[int]] = []
+    for i in revisits:
+        if runs and i - runs[-1][-1] <= max_gap:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    stretches = []
+    for run in runs:
+        start, length = path[run[0]], path[run[-1]] - path[run[0]]
+        n = max(1, round(length / stretch_length_m))
+        part = np.minimum(((path[run] - start) / max(length, 1e-9) * n).astype(int), n - 1)
+        stretches.extend([[i for i, p in zip(run, part, strict=True) if p == k] for k in range(n)])
+    return [s for s in stretches if s]

@@ -1,12 +1,18 @@
 """Loop hypotheses from the location database, their verification and relative pose.
 
-For a query keyframe: tentative matches of its regions against distinctive landmarks learned
-far enough back along the path (seed 001's T_A on low-resolution NCC); the best place (a run of
-consecutive anchor keyframes) is verified region by region with iterative homography refinement;
-the verified interior points, triangulated when their landmarks were learned, give 2D-3D
-correspondences and PnP (RANSAC, then Levenberg-Marquardt) the query camera in the old keyframe's
-frame, with a covariance from the fit.  The closure then links the query to the nearest old
-keyframe.
+For a query keyframe:
+
+1. tentative matches of its regions against landmarks learned far enough back along the path
+   (seed 001's T_A on the NCC of low-resolution patches); regions that resemble two places or a
+   landmark known to repeat (a door) are dropped as ambiguous;
+2. places (runs of anchor keyframes) ranked by the similarity of their tentative matches; the
+   best few are verified region by region with iterative homography refinement, then, guided by
+   a first pose, the place's other landmarks are looked for where that pose puts them;
+3. the verified interior points, triangulated when their landmarks were learned, give 2D-3D
+   correspondences, and PnP (RANSAC, then Levenberg-Marquardt) the query camera in the old
+   keyframe's frame, with a covariance from the fit;
+4. the closure links the query to the nearest old keyframe, and is rejected when it would move
+   the query further than odometry can have drifted (a look-alike place).
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, make_pose, pose_distance
-from landmarks import LocationDatabase, Patch, verify_match
+from landmarks import Landmark, LocationDatabase, Patch, TentativeMatch, verify_match
 from slam.config import LoopConfig
 
 
@@ -90,6 +96,42 @@ def _solve_pnp(points: np.ndarray, pixels: np.ndarray, camera: PinholeCamera, cf
     return cam_T_ref, inl, float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else float("inf")
 
 
+@dataclass
+class _Context:
+    """What one query shares across the places it verifies."""
+
+    query_id: int
+    image: np.ndarray
+    database: LocationDatabase
+    keyframe_poses: list[np.ndarray]
+    keyframe_path: list[float]
+    camera: PinholeCamera
+    cfg: LoopConfig
+
+    @property
+    def here(self) -> float:
+        return self.keyframe_path[self.query_id]
+
+    def is_old(self, keyframe: int) -> bool:
+        return self.here - self.keyframe_path[keyframe] >= self.cfg.min_separation_m
+
+    def points_in(self, ref: int, lm: Landmark, indices: np.ndarray) -> np.ndarray:
+        """Landmark points (anchor frame) moved into keyframe ``ref``'s frame by local odometry."""
+        ref_T_anchor = invert(self.keyframe_poses[ref]) @ self.keyframe_poses[lm.keyframe]
+        return lm.points_3d[indices] @ ref_T_anchor[:3, :3].T + ref_T_anchor[:3, 3]
+
+
+def _places(anchors: list[int], gap: int) -> dict[int, int]:
+    """Place index of each anchor keyframe: runs of anchors at most ``gap`` keyframes apart."""
+    place_of, place = {}, 0
+    ordered = sorted(set(anchors))
+    for a, b in zip(ordered, [*ordered[1:], None], strict=True):
+        place_of[a] = place
+        if b is None or b - a > gap:
+            place += 1
+    return place_of
+
+
 def detect_loop(
     query_id: int,
     image: np.ndarray,
@@ -105,105 +147,97 @@ def detect_loop(
 
     ``keyframe_poses`` are the current (odometry) estimates ``world_T_camera`` of keyframes
     0..query_id and ``keyframe_path`` their odometry path length; both are used only locally,
-    to move landmark points between nearby old keyframes.
+    to move landmark points between nearby old keyframes, and to bound the drift.
     """
     if not len(database) or not len(descriptors):
         return None
-    here = keyframe_path[query_id]
-    old = np.array([here - keyframe_path[lm.keyframe] >= cfg.min_separation_m for lm in database.landmarks])
+    ctx = _Context(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg)
+    old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
     if not old.any():
         return None
     tentative = database.query(descriptors, min_similarity=cfg.min_similarity, top_k=cfg.top_k, allowed=old)
     if not tentative:
         return None
+    place_of = _places([database.landmarks[m.landmark_index].keyframe for m in tentative], cfg.link_search_keyframes)
 
-    # Places: runs of anchor keyframes.
-    anchors = sorted({database.landmarks[m.landmark_index].keyframe for m in tentative})
-    place_of, place = {}, 0
-    for a, b in zip(anchors, [*anchors[1:], None], strict=True):
-        place_of[a] = place
-        if b is None or b - a > cfg.link_search_keyframes:
-            place += 1
+    def place(m: TentativeMatch) -> int:
+        return place_of[database.landmarks[m.landmark_index].keyframe]
 
     # A query region is evidence only if all its look-alikes are distinctive and at one place:
     # a region that resembles two places, or a landmark known to repeat (a door), proves nothing.
     places_of_query: dict[int, set[int]] = defaultdict(set)
     ambiguous: set[int] = set()
     for m in tentative:
-        lm = database.landmarks[m.landmark_index]
-        places_of_query[m.query_index].add(place_of[lm.keyframe])
-        if not lm.distinctive:
+        places_of_query[m.query_index].add(place(m))
+        if not database.landmarks[m.landmark_index].distinctive:
             ambiguous.add(m.query_index)
     ambiguous |= {q for q, p in places_of_query.items() if len(p) > 1}
     tentative = [m for m in tentative if m.query_index not in ambiguous]
-    if not tentative:
-        return None
     score: dict[int, float] = defaultdict(float)
     for m in tentative:
-        score[place_of[database.landmarks[m.landmark_index].keyframe]] += m.similarity
-    best_place = max(score, key=score.get)
-    candidates = [m for m in tentative if place_of[database.landmarks[m.landmark_index].keyframe] == best_place]
-    ref = database.landmarks[candidates[0].landmark_index].keyframe
-    hyp = LoopHypothesis(query=query_id, match=ref, num_tentative=len(candidates), score=float(score[best_place]))
+        score[place(m)] += m.similarity
+    ranked = sorted(score, key=score.get, reverse=True)[: cfg.max_places]
+    best: LoopHypothesis | None = None
+    for p in ranked:
+        hyp = _verify_place(ctx, patches, [m for m in tentative if place(m) == p], score[p])
+        if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
+            best = hyp
+        if best.accepted or best.look_alike:
+            break
+    return best
 
-    # Verify each tentative pair; keep the best verified match per landmark and per query region.
-    world_T_ref = keyframe_poses[ref]
-    ref_T_world = invert(world_T_ref)
+
+def _verify_place(ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch],
+                  score: float) -> LoopHypothesis:
+    cfg, db = ctx.cfg, ctx.database
+    ref = db.landmarks[candidates[0].landmark_index].keyframe
+    hyp = LoopHypothesis(query=ctx.query_id, match=ref, num_tentative=len(candidates), score=float(score))
+
+    # Verify each tentative pair; at most one verified match per landmark and per query region.
     used_queries: set[int] = set()
-    used_landmarks: set[int] = set()
+    used: set[int] = set()
     pts3d, pix = [], []
     for m in candidates:
-        lm = database.landmarks[m.landmark_index]
-        if m.query_index in used_queries or lm.id in used_landmarks or not len(lm.points_3d):
+        lm = db.landmarks[m.landmark_index]
+        if m.query_index in used_queries or lm.id in used or not len(lm.points_3d):
             continue
         guess = patches[m.query_index].image_T_patch @ lm.view_transforms[m.view]
-        res = verify_match(lm.patch.pixels, image, guess, corners=lm.points_patch)
-        if not res.verified:
-            continue
-        used_queries.add(m.query_index)
-        used_landmarks.add(lm.id)
-        ref_T_anchor = ref_T_world @ keyframe_poses[lm.keyframe]
-        p = lm.points_3d[res.point_indices]
-        pts3d.append(p @ ref_T_anchor[:3, :3].T + ref_T_anchor[:3, 3])
-        pix.append(res.points_image)
-    # Guided verification: the place is known, so its other landmarks (including repeated
-    # structure such as doors, now at a predicted position) are looked for where the first
-    # verified ones put them.
-    if pts3d and len(np.concatenate(pts3d)) >= 6:
-        first = _solve_pnp(np.concatenate(pts3d), np.concatenate(pix), camera, cfg)
-        if first is not None:
-            query_T_ref = first[0]
-            for lm in database.landmarks:
-                if lm.id in used_landmarks or not len(lm.points_3d) or abs(lm.keyframe - ref) > cfg.link_search_keyframes:
-                    continue
-                if here - keyframe_path[lm.keyframe] < cfg.min_separation_m:
-                    continue
-                query_T_anchor = query_T_ref @ ref_T_world @ keyframe_poses[lm.keyframe]
-                pc = lm.points_3d @ query_T_anchor[:3, :3].T + query_T_anchor[:3, 3]
-                uv, z = camera.project(pc)
-                inside = (z > 0.1) & camera.contains(uv, margin=8)
-                if inside.sum() < 6:
-                    continue
-                G, _ = cv2.findHomography(lm.points_patch[inside], uv[inside], 0)
-                if G is None:
-                    continue
-                res = verify_match(lm.patch.pixels, image, G, corners=lm.points_patch)
-                if not res.verified:
-                    continue
-                used_landmarks.add(lm.id)
-                ref_T_anchor = ref_T_world @ keyframe_poses[lm.keyframe]
-                p = lm.points_3d[res.point_indices]
-                pts3d.append(p @ ref_T_anchor[:3, :3].T + ref_T_anchor[:3, 3])
+        res = verify_match(lm.patch.pixels, ctx.image, guess, corners=lm.points_patch)
+        if res.verified:
+            used_queries.add(m.query_index)
+            used.add(lm.id)
+            pts3d.append(ctx.points_in(ref, lm, res.point_indices))
+            pix.append(res.points_image)
+
+    # Guided verification: the place is known, so its other landmarks (repeated structure such
+    # as doors included, now at a predicted position) are looked for where a first pose puts them.
+    first = _solve_pnp(np.concatenate(pts3d), np.concatenate(pix), ctx.camera, cfg) if pts3d else None
+    if first is not None:
+        for lm in db.landmarks:
+            if lm.id in used or not len(lm.points_3d) or abs(lm.keyframe - ref) > cfg.link_search_keyframes:
+                continue
+            if not ctx.is_old(lm.keyframe):
+                continue
+            uv, z = ctx.camera.project(ctx.points_in(ref, lm, slice(None)) @ first[0][:3, :3].T + first[0][:3, 3])
+            inside = (z > 0.1) & ctx.camera.contains(uv, margin=8)
+            if inside.sum() < 6:
+                continue
+            G, _ = cv2.findHomography(lm.points_patch[inside], uv[inside], 0)
+            if G is None:
+                continue
+            res = verify_match(lm.patch.pixels, ctx.image, G, corners=lm.points_patch)
+            if res.verified:
+                used.add(lm.id)
+                pts3d.append(ctx.points_in(ref, lm, res.point_indices))
                 pix.append(res.points_image)
-    hyp.landmark_ids = sorted(used_landmarks)
-    hyp.num_verified_landmarks = len(used_landmarks)
+    hyp.landmark_ids = sorted(used)
+    hyp.num_verified_landmarks = len(used)
     if hyp.num_verified_landmarks < cfg.min_landmarks:
         hyp.reason = f"{hyp.num_verified_landmarks} verified landmark(s), need {cfg.min_landmarks}"
         return hyp
     points = np.concatenate(pts3d)
-    pixels = np.concatenate(pix)
     hyp.num_points = len(points)
-    solved = _solve_pnp(points, pixels, camera, cfg)
+    solved = _solve_pnp(points, np.concatenate(pix), ctx.camera, cfg)
     if solved is None:
         hyp.reason = "PnP failed"
         return hyp
@@ -217,28 +251,29 @@ def detect_loop(
         return hyp
 
     # Link the query to the nearest old keyframe around the reference.
-    world_T_query = world_T_ref @ invert(query_T_ref)
-    lo, hi = max(0, ref - cfg.link_search_keyframes), min(len(keyframe_poses), ref + cfg.link_search_keyframes + 1)
-    near = [k for k in range(lo, hi) if here - keyframe_path[k] >= cfg.min_separation_m]
-    link = min(near, key=lambda k: pose_distance(keyframe_poses[k], world_T_query)[0])
-    dist, angle = pose_distance(keyframe_poses[link], world_T_query)
+    poses = ctx.keyframe_poses
+    world_T_query = poses[ref] @ invert(query_T_ref)
+    lo, hi = max(0, ref - cfg.link_search_keyframes), min(len(poses), ref + cfg.link_search_keyframes + 1)
+    link = min((k for k in range(lo, hi) if ctx.is_old(k)),
+               key=lambda k: pose_distance(poses[k], world_T_query)[0])
+    dist, angle = pose_distance(poses[link], world_T_query)
     hyp.match = link
     if dist > cfg.max_link_distance_m or angle > cfg.max_link_angle_deg:
         hyp.reason = f"nearest old keyframe {dist:.2f} m / {angle:.0f} deg away"
         return hyp
     # Odometry cannot have drifted arbitrarily: a closure that moves the query further than the
     # drift bound over the path since the old keyframe is a look-alike place.
-    jump = float(np.linalg.norm(world_T_query[:3, 3] - keyframe_poses[query_id][:3, 3]))
-    bound = max(cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * (here - keyframe_path[link]))
+    jump = float(np.linalg.norm(world_T_query[:3, 3] - poses[ctx.query_id][:3, 3]))
+    bound = max(cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * (ctx.here - ctx.keyframe_path[link]))
     if jump > bound:
         hyp.reason = f"inconsistent with odometry: moves the query {jump:.1f} m (bound {bound:.1f} m)"
         hyp.look_alike = True
         return hyp
-    link_T_ref = invert(keyframe_poses[link]) @ world_T_ref
+    link_T_ref = invert(poses[link]) @ poses[ref]
     points_link = points[inliers] @ link_T_ref[:3, :3].T + link_T_ref[:3, 3]
     query_T_link = query_T_ref @ invert(link_T_ref)
     hyp.relative_pose = invert(query_T_link)
-    hyp.covariance = _pnp_covariance(points_link, query_T_link, camera, max(rmse, 0.3))
+    hyp.covariance = _pnp_covariance(points_link, query_T_link, ctx.camera, max(rmse, 0.3))
     hyp.accepted = True
     hyp.reason = "verified"
     return hyp

@@ -10,9 +10,10 @@ at most ``max_turn_deg`` per frame; frames come at 10 Hz, ``step`` metres apart 
 
 Appearance: plain, low-contrast walls (with a skirting board), floor and ceiling; identical
 panelled doors with a handle on both sides and at the corridor ends (18 default, 10 small);
-distinct, procedurally generated high-contrast posters (8 default, 4 small) on some doors, at
-eye height, spread evenly along the loop (at most ~8.5 m apart) so that one is in view most of
-the time.  The lighting (gain 0.9-1.1 and a gradient of up to 8 %) varies slowly over time.
+distinct, procedurally generated high-contrast posters (10 default, 6 small; about A1 size) on
+some doors, at eye height: one on each corridor-end door, which the camera sees head-on while it
+approaches a corner, the others on side doors chosen to fill the largest gaps along the loop
+(at most ~9 m apart), so that one is in view most of the time.  The lighting (gain 0.9-1.1 and a gradient of up to 8 %) varies slowly over time.
 
 Odometry model (wheel odometry)
 -------------------------------
@@ -57,8 +58,8 @@ from geometry.walls import Wall, WallModel
 from slam.sequence import Frame, Sequence
 
 SIZES: dict[str, dict[str, float]] = {
-    "default": {"length": 18.0, "width": 8.0, "posters": 8},
-    "small": {"length": 8.0, "width": 5.0, "posters": 4},
+    "default": {"length": 18.0, "width": 8.0, "posters": 10},
+    "small": {"length": 8.0, "width": 5.0, "posters": 6},
 }
 DOOR_WIDTH, DOOR_HEIGHT = 0.92, 2.1  # metres, frame included
 FRAME_RATE = 10.0
@@ -548,17 +549,21 @@ def hallway_layout(config: HallwayConfig) -> tuple[WallModel, list[dict], list[d
         doors.append({"id": len(doors), "wall": model.walls[wi].name, "wall_index": wi, "along": along,
                       "width": DOOR_WIDTH, "height": DOOR_HEIGHT, "center": [float(xy[0]), float(xy[1])],
                       "side": side, "path_s": float(s), "poster": None})
-    # Posters on doors spread evenly along the loop, numbered in driving order.
-    n_posters, lap, phase = int(SIZES[config.size]["posters"]), cl.lap_length, rng.uniform(0, 1)
-    chosen: list[dict] = []
-    for j in range(n_posters):
-        free = [d for d in doors if d not in chosen]
-        target = (j + phase) * lap / n_posters
-        chosen.append(min(free, key=lambda d: abs((d["path_s"] - target + lap / 2) % lap - lap / 2)))
+    # Posters: one on each corridor-end door (seen head-on along the whole approach), the rest
+    # on side doors spread evenly along the loop; numbered in driving order.
+    n_posters, lap = int(SIZES[config.size]["posters"]), cl.lap_length
+    chosen: list[dict] = [d for d in doors if d["side"] == "end"][:n_posters]
+    def gap(d: dict) -> float:  # path distance (around the loop) to the nearest chosen poster
+        return min(abs((d["path_s"] - c["path_s"] + lap / 2) % lap - lap / 2) for c in chosen)
+
+    while len(chosen) < n_posters:
+        free = [d for d in doors if d not in chosen and d["side"] != "end"]
+        # Farthest point first, ties broken by the seed: fills the largest gap between posters.
+        chosen.append(max(free, key=lambda d: gap(d) + 1e-3 * rng.uniform()))
     prng, posters = _streams(config.seed)["posters"], []
     for j, door in enumerate(sorted(chosen, key=lambda d: d["path_s"])):
         door["poster"] = j
-        width, height, bottom = prng.uniform(0.5, 0.65), prng.uniform(0.5, 0.65), 1.15 + prng.uniform(0, 0.05)
+        width, height, bottom = prng.uniform(0.6, 0.75), prng.uniform(0.7, 0.85), 1.0 + prng.uniform(0, 0.05)
         wall = model.walls[door["wall_index"]]
         base = np.array(wall.start) + door["along"] * wall.direction
         corners = [[*(base + sa * width / 2 * wall.direction), z]

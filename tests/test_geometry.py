@@ -52,3 +52,19 @@ def test_wall_model_json_roundtrip_and_errors(tmp_path):
     bad.write_text('{"walls": [{"start": [0, 0], "height": 2}]}')
     with pytest.raises(ValueError, match=r"bad\.json: wall 0"):
         WallModel.load(bad)
+
+
+def test_revisited_stretches_split_runs_evenly():
+    from slam.evaluate import revisited_stretches
+
+    # Two laps of a 20 m circle, keyframes 0.5 m apart.
+    n = 40
+    poses, path = [], []
+    for k in range(2 * n + 1):
+        a = 2 * np.pi * k / n
+        poses.append(planar_pose(20 / (2 * np.pi) * np.cos(a), 20 / (2 * np.pi) * np.sin(a), a + np.pi / 2))
+        path.append(0.5 * k)
+    st = revisited_stretches(poses, path, min_separation_m=8.0, stretch_length_m=10.0)
+    # Keyframes 39..80 revisit (39 is 0.5 m from 0): one 20.5 m run, cut into two equal stretches.
+    assert [len(s) for s in st] == [21, 21]
+    assert st[0][0] == n - 1 and st[-1][-1] == 2 * n

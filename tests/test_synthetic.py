@@ -138,7 +138,8 @@ def test_doors_identical_and_posters_distinct(small_scene) -> None:
         if d["poster"] is None:
             assert np.array_equal(block, np.clip(door, 0, 1))
         else:
-            assert np.array_equal(block[-round(1.1 * tpm) :], np.clip(door, 0, 1)[-round(1.1 * tpm) :])
+            # Below the poster (its bottom is at least 1.0 m up) the door is the same door.
+            assert np.array_equal(block[-round(0.95 * tpm) :], np.clip(door, 0, 1)[-round(0.95 * tpm) :])
     small = [cv2.resize(p, (48, 48), interpolation=cv2.INTER_AREA).ravel() for p in hs.poster_textures]
     for p in small:
         assert p.std() > 0.2  # high contrast
@@ -157,9 +158,11 @@ def test_default_layout_has_enough_doors_and_posters() -> None:
     assert {d["side"] for d in doors} == {"inner", "outer", "end"}
     s = np.sort([p["path_s"] for p in posters])
     lap = hallway_trajectory(config).lap_length
-    assert np.diff(np.r_[s, s[0] + lap]).max() <= 8.5
+    assert np.diff(np.r_[s, s[0] + lap]).max() <= 9.0
     for p in posters:
-        assert 1.1 <= p["bottom"] and p["bottom"] + p["height"] <= 1.9 and 0.5 <= p["width"] <= 0.7
+        assert 1.0 <= p["bottom"] and p["bottom"] + p["height"] <= 1.95 and 0.6 <= p["width"] <= 0.75
+    # Every corridor-end door, seen head-on while approaching a corner, carries a poster.
+    assert all(d["poster"] is not None for d in doors if d["side"] == "end")
 
 
 def test_posters_render_where_the_metadata_puts_them() -> None:
