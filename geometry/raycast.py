@@ -307,8 +307,10 @@ def render(
 
     # Floor (rows below the horizon) and ceiling (above): depth depends on the row only.
     down, up = np.flatnonzero(kv > 1e-9), np.flatnonzero(kv < -1e-9)
-    planes = ((at.floor_item, scene.floor_texture, down, c[2]),
-              (at.ceiling_item, scene.ceiling_texture, up, scene.ceiling_height - c[2]))
+    planes = (
+        (at.floor_item, scene.floor_texture, down, c[2]),
+        (at.ceiling_item, scene.ceiling_texture, up, scene.ceiling_height - c[2]),
+    )
     for item, tex, rows, rise in planes:
         if item < 0 or rise <= 0 or rows.size == 0:
             continue

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def triangulate_points(projections: list[np.ndarray], points: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def triangulate_points(
+    projections: list[np.ndarray], points: list[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate m points seen in n views.
 
     Parameters

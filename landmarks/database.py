@@ -46,8 +46,10 @@ class LocationDatabase:
         """Add a landmark; returns its index in the database."""
         d = np.atleast_2d(np.asarray(landmark.descriptors, dtype=np.float64))
         if self._rows and d.shape[1:] != self._rows[0].shape:
-            raise ValueError(f"descriptors of landmark {landmark.id} have {d.shape[1]} dimensions, expected "
-                             f"{self._rows[0].shape[0]}")
+            raise ValueError(
+                f"descriptors of landmark {landmark.id} have {d.shape[1]} dimensions, expected "
+                f"{self._rows[0].shape[0]}"
+            )
         index = len(self.landmarks)
         self.landmarks.append(landmark)
         for v, row in enumerate(d):

@@ -112,7 +112,7 @@ def interest_points(image: np.ndarray, params: MstLafParams = MstLafParams()) ->
         size = 2 * params.nms_radius + 1
         local_max = cv2.dilate(v, np.ones((size, size), np.uint8))
         v = np.where((v >= local_max) & (v > 0), v, 0.0)
-    n = int(round(params.num_points * image.size / (320 * 240)))
+    n = round(params.num_points * image.size / (320 * 240))
     flat = v.ravel()
     n = min(n, int(np.count_nonzero(flat)))
     if n == 0:
@@ -177,7 +177,9 @@ def detect(image: np.ndarray, params: MstLafParams | None = None) -> list[Region
         if np.sqrt(evals[1] / evals[0]) > params.max_elongation:
             continue
         regions.append(
-            Region(center=center, shape=shape, scale=radius, saliency=float(len(cluster)), detector=DETECTOR_NAME)
+            Region(
+                center=center, shape=shape, scale=radius, saliency=float(len(cluster)), detector=DETECTOR_NAME
+            )
         )
     regions.sort(key=lambda r: -r.saliency)
     return regions

@@ -121,8 +121,9 @@ def _ncc_search(ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, r
     score = np.full(len(pts), -1.0)
     for k, (x, y) in enumerate(pts):
         tmpl = cv2.getRectSubPix(ref, (size, size), (float(x), float(y)))
-        area = cv2.getRectSubPix(wide, (size + 2 * radius, size + 2 * radius),
-                                 (float(x) + radius, float(y) + radius))
+        area = cv2.getRectSubPix(
+            wide, (size + 2 * radius, size + 2 * radius), (float(x) + radius, float(y) + radius)
+        )
         if tmpl.std() < 1e-3 or area.std() < 1e-3:
             continue
         r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
@@ -222,7 +223,9 @@ def verify_match(
     residual = np.linalg.norm(shift, axis=1)
     good = (ncc >= params.min_ncc) & (residual <= params.max_residual)
     n = int(good.sum())
-    pts_img = cv2.perspectiveTransform(pts[good].reshape(-1, 1, 2), G).reshape(-1, 2) if n else np.zeros((0, 2))
+    pts_img = (
+        cv2.perspectiveTransform(pts[good].reshape(-1, 1, 2), G).reshape(-1, 2) if n else np.zeros((0, 2))
+    )
     return MatchResult(
         verified=n >= params.min_points,
         homography=G,

@@ -55,8 +55,9 @@ def _load_config(path: str | None) -> RunConfig:
         raise UsageError(str(exc)) from exc
 
 
-def _run(spec: str, fmt: str | None, out: Path, config: RunConfig, plot: Path | None, as_json: bool,
-         progress: bool) -> int:
+def _run(
+    spec: str, fmt: str | None, out: Path, config: RunConfig, plot: Path | None, as_json: bool, progress: bool
+) -> int:
     from slam.io import SequenceError, open_sequence
     from slam.mapstore import load_map
     from slam.pipeline import run_sequence
@@ -86,8 +87,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"{out_dir}: cannot create output directory: {exc.strerror}") from exc
     out = _writable_file(out_dir / "map.db")
-    return _run(args.sequence, None, out, _load_config(args.config), out_dir / "top_view.png", args.json,
-                args.progress)
+    return _run(
+        args.sequence,
+        None,
+        out,
+        _load_config(args.config),
+        out_dir / "top_view.png",
+        args.json,
+        args.progress,
+    )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -159,7 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"slam {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr)
+        print(
+            f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr
+        )
         return 130
 
 

@@ -104,9 +104,16 @@ class Frontend:
         self._path = 0.0
         self._prev_odometry: np.ndarray | None = None
         self._prev_image: np.ndarray | None = None
-        self.stats = {"regions": 0, "twins_dropped": 0, "flat_dropped": 0, "candidates": 0,
-                      "track_extensions": 0, "triangulation_failed": 0, "look_alikes": 0,
-                      "look_alike_places": 0}
+        self.stats = {
+            "regions": 0,
+            "twins_dropped": 0,
+            "flat_dropped": 0,
+            "candidates": 0,
+            "track_extensions": 0,
+            "triangulation_failed": 0,
+            "look_alikes": 0,
+            "look_alike_places": 0,
+        }
 
     def process(self, frame: Frame) -> Keyframe | None:
         if frame.odometry_pose is None:
@@ -118,8 +125,12 @@ class Frontend:
             return None
         self._last_pose = frame.odometry_pose
         kf = Keyframe(
-            id=len(self.keyframes), frame_index=frame.index, timestamp=frame.timestamp,
-            odometry_pose=frame.odometry_pose, gt_pose=frame.gt_pose, path_length=self._path,
+            id=len(self.keyframes),
+            frame_index=frame.index,
+            timestamp=frame.timestamp,
+            odometry_pose=frame.odometry_pose,
+            gt_pose=frame.gt_pose,
+            path_length=self._path,
         )
         self.keyframes.append(kf)
         regions, patches, descriptors = self._describe(frame.image)
@@ -127,8 +138,17 @@ class Frontend:
         poses = [k.odometry_pose for k in self.keyframes]
         path = [k.path_length for k in self.keyframes]
         if self.cfg.loops.enabled:
-            hyp = detect_loop(kf.id, frame.image, patches, descriptors, self.database, poses, path,
-                              self.camera, self.cfg.loops)
+            hyp = detect_loop(
+                kf.id,
+                frame.image,
+                patches,
+                descriptors,
+                self.database,
+                poses,
+                path,
+                self.camera,
+                self.cfg.loops,
+            )
             if hyp is not None:
                 self.hypotheses.append(hyp)
                 if hyp.look_alike:
@@ -183,13 +203,25 @@ class Frontend:
             corners = patch_corners(patch.pixels)
             if len(corners) < cfg.min_landmark_points:
                 continue
-            survivors.append(_Track(kf.id, region, patch, corners, descriptors[j],
-                                    {kf.id: patch.to_image(corners)}, [descriptors[j]], [np.eye(3)]))
+            survivors.append(
+                _Track(
+                    kf.id,
+                    region,
+                    patch,
+                    corners,
+                    descriptors[j],
+                    {kf.id: patch.to_image(corners)},
+                    [descriptors[j]],
+                    [np.eye(3)],
+                )
+            )
             self.stats["candidates"] += 1
         self._tracks = survivors
         self._prev_image = image
 
-    def _follow(self, track: _Track, image, patches, descriptors, taken) -> tuple[MatchResult | None, int | None]:
+    def _follow(
+        self, track: _Track, image, patches, descriptors, taken
+    ) -> tuple[MatchResult | None, int | None]:
         """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
         cfg = self.cfg.frontend
         if len(descriptors):
@@ -207,8 +239,13 @@ class Frontend:
         if ok.sum() < cfg.min_landmark_points or self._prev_image is None:
             return None, None
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev_image, image, last[ok].astype(np.float32).reshape(-1, 1, 2), None,
-            winSize=(15, 15), maxLevel=3)
+            self._prev_image,
+            image,
+            last[ok].astype(np.float32).reshape(-1, 1, 2),
+            None,
+            winSize=(15, 15),
+            maxLevel=3,
+        )
         good = status.ravel() == 1
         if good.sum() < cfg.min_landmark_points:
             return None, None
@@ -246,17 +283,26 @@ class Frontend:
             with np.errstate(invalid="ignore"):
                 cosang = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
             parallax = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-            ok = (err.max(axis=1) <= cfg.max_reprojection_px) & (parallax >= cfg.min_parallax_deg) & (Xp[:, 2] > 0)
+            ok = (
+                (err.max(axis=1) <= cfg.max_reprojection_px)
+                & (parallax >= cfg.min_parallax_deg)
+                & (Xp[:, 2] > 0)
+            )
             X[pts] = Xp
             good[pts] = ok
         if good.sum() < cfg.min_landmark_points:
             self.stats["triangulation_failed"] += 1
             return
         lm = Landmark(
-            id=len(self.database), keyframe=track.anchor, region=track.region, patch=track.patch,
-            descriptors=np.stack(track.descriptors), view_transforms=np.stack(track.view_transforms),
+            id=len(self.database),
+            keyframe=track.anchor,
+            region=track.region,
+            patch=track.patch,
+            descriptors=np.stack(track.descriptors),
+            view_transforms=np.stack(track.view_transforms),
             observations={k: np.nanmean(track.views[k], axis=0) for k in views},
-            points_patch=track.corners[good], points_3d=X[good],
+            points_patch=track.corners[good],
+            points_3d=X[good],
         )
         self._mark_look_alikes(lm)
         self.database.add(lm)
@@ -305,5 +351,6 @@ def run_frontend(
         if progress is not None:
             progress(n, len(sequence))
     fe.finish()
-    return FrontendResult(fe.keyframes, fe.database.landmarks, fe.hypotheses, n,
-                          time.perf_counter() - start, fe.stats)
+    return FrontendResult(
+        fe.keyframes, fe.database.landmarks, fe.hypotheses, n, time.perf_counter() - start, fe.stats
+    )

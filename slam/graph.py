@@ -60,18 +60,29 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
     d = max(path_length, 1e-3)
     s = np.sqrt(d)
     floor = cfg.odometry_sigma_floor
-    sig_rot = [cfg.odometry_sigma_planar, max(cfg.odometry_sigma_yaw * s, floor / 10), cfg.odometry_sigma_planar]
-    sig_t = [max(cfg.odometry_sigma_lateral * s, floor), cfg.odometry_sigma_planar,
-             max(cfg.odometry_sigma_forward * s, floor)]
+    sig_rot = [
+        cfg.odometry_sigma_planar,
+        max(cfg.odometry_sigma_yaw * s, floor / 10),
+        cfg.odometry_sigma_planar,
+    ]
+    sig_t = [
+        max(cfg.odometry_sigma_lateral * s, floor),
+        cfg.odometry_sigma_planar,
+        max(cfg.odometry_sigma_forward * s, floor),
+    ]
     return np.diag(np.square(sig_rot + sig_t))
 
 
 def _noise(f: Factor, cfg: GraphConfig) -> gtsam.noiseModel.Base:
     gaussian = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
     if f.robust == "huber":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.robust_parameter), gaussian)
+        return gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(cfg.robust_parameter), gaussian
+        )
     if f.robust == "cauchy":
-        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(cfg.robust_parameter), gaussian)
+        return gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Cauchy.Create(cfg.robust_parameter), gaussian
+        )
     return gaussian
 
 
@@ -83,7 +94,11 @@ def build_graph(factors: list[Factor], cfg: GraphConfig) -> gtsam.NonlinearFacto
         if f.kind == "prior":
             graph.add(gtsam.PriorFactorPose3(X(f.keys[0]), gtsam.Pose3(f.measurement), _noise(f, cfg)))
         else:
-            graph.add(gtsam.BetweenFactorPose3(X(f.keys[0]), X(f.keys[1]), gtsam.Pose3(f.measurement), _noise(f, cfg)))
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    X(f.keys[0]), X(f.keys[1]), gtsam.Pose3(f.measurement), _noise(f, cfg)
+                )
+            )
     return graph
 
 

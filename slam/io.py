@@ -36,5 +36,6 @@ def open_sequence(spec: str, fmt: str | None = None) -> Sequence:
     path = Path(spec)
     if not path.exists():
         raise SequenceError(f"{spec}: no such file or directory")
-    raise SequenceError(f"{spec}: unknown sequence format; supported: {', '.join(FORMATS)} "
-                        "(e.g. synthetic:hallway)")
+    raise SequenceError(
+        f"{spec}: unknown sequence format; supported: {', '.join(FORMATS)} (e.g. synthetic:hallway)"
+    )

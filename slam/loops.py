@@ -80,8 +80,14 @@ def _solve_pnp(points: np.ndarray, pixels: np.ndarray, camera: PinholeCamera, cf
     """RANSAC PnP then Levenberg-Marquardt; None when the points are too few or degenerate."""
     try:
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            points, pixels, camera.K, None, reprojectionError=cfg.ransac_px, iterationsCount=300,
-            confidence=0.999, flags=cv2.SOLVEPNP_SQPNP,
+            points,
+            pixels,
+            camera.K,
+            None,
+            reprojectionError=cfg.ransac_px,
+            iterationsCount=300,
+            confidence=0.999,
+            flags=cv2.SOLVEPNP_SQPNP,
         )
     except cv2.error:  # degenerate configurations (e.g. nearly coincident points) assert inside
         return None
@@ -158,7 +164,9 @@ def detect_loop(
     tentative = database.query(descriptors, min_similarity=cfg.min_similarity, top_k=cfg.top_k, allowed=old)
     if not tentative:
         return None
-    place_of = _places([database.landmarks[m.landmark_index].keyframe for m in tentative], cfg.link_search_keyframes)
+    place_of = _places(
+        [database.landmarks[m.landmark_index].keyframe for m in tentative], cfg.link_search_keyframes
+    )
 
     def place(m: TentativeMatch) -> int:
         return place_of[database.landmarks[m.landmark_index].keyframe]
@@ -187,8 +195,9 @@ def detect_loop(
     return best
 
 
-def _verify_place(ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch],
-                  score: float) -> LoopHypothesis:
+def _verify_place(
+    ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch], score: float
+) -> LoopHypothesis:
     cfg, db = ctx.cfg, ctx.database
     ref = db.landmarks[candidates[0].landmark_index].keyframe
     hyp = LoopHypothesis(query=ctx.query_id, match=ref, num_tentative=len(candidates), score=float(score))
@@ -218,7 +227,9 @@ def _verify_place(ctx: _Context, patches: list[Patch], candidates: list[Tentativ
                 continue
             if not ctx.is_old(lm.keyframe):
                 continue
-            uv, z = ctx.camera.project(ctx.points_in(ref, lm, slice(None)) @ first[0][:3, :3].T + first[0][:3, 3])
+            uv, z = ctx.camera.project(
+                ctx.points_in(ref, lm, slice(None)) @ first[0][:3, :3].T + first[0][:3, 3]
+            )
             inside = (z > 0.1) & ctx.camera.contains(uv, margin=8)
             if inside.sum() < 6:
                 continue
@@ -254,8 +265,9 @@ def _verify_place(ctx: _Context, patches: list[Patch], candidates: list[Tentativ
     poses = ctx.keyframe_poses
     world_T_query = poses[ref] @ invert(query_T_ref)
     lo, hi = max(0, ref - cfg.link_search_keyframes), min(len(poses), ref + cfg.link_search_keyframes + 1)
-    link = min((k for k in range(lo, hi) if ctx.is_old(k)),
-               key=lambda k: pose_distance(poses[k], world_T_query)[0])
+    link = min(
+        (k for k in range(lo, hi) if ctx.is_old(k)), key=lambda k: pose_distance(poses[k], world_T_query)[0]
+    )
     dist, angle = pose_distance(poses[link], world_T_query)
     hyp.match = link
     if dist > cfg.max_link_distance_m or angle > cfg.max_link_angle_deg:
@@ -264,7 +276,9 @@ def _verify_place(ctx: _Context, patches: list[Patch], candidates: list[Tentativ
     # Odometry cannot have drifted arbitrarily: a closure that moves the query further than the
     # drift bound over the path since the old keyframe is a look-alike place.
     jump = float(np.linalg.norm(world_T_query[:3, 3] - poses[ctx.query_id][:3, 3]))
-    bound = max(cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * (ctx.here - ctx.keyframe_path[link]))
+    bound = max(
+        cfg.look_alike_min_distance_m, cfg.odometry_drift_fraction * (ctx.here - ctx.keyframe_path[link])
+    )
     if jump > bound:
         hyp.reason = f"inconsistent with odometry: moves the query {jump:.1f} m (bound {bound:.1f} m)"
         hyp.look_alike = True

@@ -34,7 +34,8 @@ CREATE TABLE keyframes (
 CREATE TABLE landmarks (
     id INTEGER PRIMARY KEY, keyframe INTEGER NOT NULL REFERENCES keyframes(id),
     detector TEXT NOT NULL, center BLOB NOT NULL, shape BLOB NOT NULL, scale REAL NOT NULL,
-    saliency REAL NOT NULL, descriptors BLOB NOT NULL, view_transforms BLOB NOT NULL, patch BLOB NOT NULL, image_T_patch BLOB NOT NULL,
+    saliency REAL NOT NULL, descriptors BLOB NOT NULL, view_transforms BLOB NOT NULL,
+    patch BLOB NOT NULL, image_T_patch BLOB NOT NULL,
     points_patch BLOB NOT NULL, points_3d BLOB NOT NULL, observations BLOB NOT NULL,
     place TEXT NOT NULL, distinctive INTEGER NOT NULL);
 CREATE TABLE walls (
@@ -112,53 +113,127 @@ class MapWriter:
     def _meta(self, key: str, value) -> None:
         self.conn.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
 
-    def write_run_info(self, source: str, camera: PinholeCamera, config: dict, walls: WallModel | None,
-                       metadata: dict | None = None) -> None:
+    def write_run_info(
+        self,
+        source: str,
+        camera: PinholeCamera,
+        config: dict,
+        walls: WallModel | None,
+        metadata: dict | None = None,
+    ) -> None:
         with self.conn:
             self._meta("source", source)
             self._meta("camera", camera.to_dict())
             self._meta("config", config)
             self._meta("metadata", metadata or {})
             for i, w in enumerate(walls.walls if walls else []):
-                self.conn.execute("INSERT INTO walls VALUES (?, ?, ?, ?, ?, ?, ?)",
-                                  (i, *w.start, *w.end, w.height, w.name))
+                self.conn.execute(
+                    "INSERT INTO walls VALUES (?, ?, ?, ?, ?, ?, ?)", (i, *w.start, *w.end, w.height, w.name)
+                )
 
-    def write_frontend(self, source: str, keyframes: list[Keyframe], landmarks: list[Landmark],
-                       hypotheses: list[LoopHypothesis]) -> None:
+    def write_frontend(
+        self,
+        source: str,
+        keyframes: list[Keyframe],
+        landmarks: list[Landmark],
+        hypotheses: list[LoopHypothesis],
+    ) -> None:
         with self.conn:
             self.conn.executemany(
                 "INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, NULL, ?)",
-                [(k.id, k.frame_index, k.timestamp, f"{source}#{k.frame_index}", k.path_length, k.num_regions,
-                  to_npy(k.odometry_pose), to_npy(k.gt_pose)) for k in keyframes],
+                [
+                    (
+                        k.id,
+                        k.frame_index,
+                        k.timestamp,
+                        f"{source}#{k.frame_index}",
+                        k.path_length,
+                        k.num_regions,
+                        to_npy(k.odometry_pose),
+                        to_npy(k.gt_pose),
+                    )
+                    for k in keyframes
+                ],
             )
             self.conn.executemany(
                 "INSERT INTO landmarks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(lm.id, lm.keyframe, lm.region.detector, to_npy(lm.region.center), to_npy(lm.region.shape),
-                  lm.region.scale, lm.region.saliency, to_npy(lm.descriptors), to_npy(lm.view_transforms),
-                  to_npy(lm.patch.pixels),
-                  to_npy(lm.patch.image_T_patch), to_npy(lm.points_patch), to_npy(lm.points_3d),
-                  to_npy(np.array([[k, *xy] for k, xy in sorted(lm.observations.items())]).reshape(-1, 3)),
-                  lm.place, int(lm.distinctive)) for lm in landmarks],
+                [
+                    (
+                        lm.id,
+                        lm.keyframe,
+                        lm.region.detector,
+                        to_npy(lm.region.center),
+                        to_npy(lm.region.shape),
+                        lm.region.scale,
+                        lm.region.saliency,
+                        to_npy(lm.descriptors),
+                        to_npy(lm.view_transforms),
+                        to_npy(lm.patch.pixels),
+                        to_npy(lm.patch.image_T_patch),
+                        to_npy(lm.points_patch),
+                        to_npy(lm.points_3d),
+                        to_npy(
+                            np.array([[k, *xy] for k, xy in sorted(lm.observations.items())]).reshape(-1, 3)
+                        ),
+                        lm.place,
+                        int(lm.distinctive),
+                    )
+                    for lm in landmarks
+                ],
             )
             self.conn.executemany(
                 "INSERT INTO loop_hypotheses VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(i, h.query, h.match, h.num_tentative, h.num_verified_landmarks, h.num_points, h.num_inliers,
-                  h.rmse_px, h.score, int(h.accepted), h.reason, to_npy(h.relative_pose), to_npy(h.covariance),
-                  json.dumps(h.landmark_ids), int(h.accepted)) for i, h in enumerate(hypotheses)],
+                [
+                    (
+                        i,
+                        h.query,
+                        h.match,
+                        h.num_tentative,
+                        h.num_verified_landmarks,
+                        h.num_points,
+                        h.num_inliers,
+                        h.rmse_px,
+                        h.score,
+                        int(h.accepted),
+                        h.reason,
+                        to_npy(h.relative_pose),
+                        to_npy(h.covariance),
+                        json.dumps(h.landmark_ids),
+                        int(h.accepted),
+                    )
+                    for i, h in enumerate(hypotheses)
+                ],
             )
 
-    def write_backend(self, factors: list[Factor], optimized_poses: list[np.ndarray],
-                      loops_in_graph: list[bool]) -> None:
+    def write_backend(
+        self, factors: list[Factor], optimized_poses: list[np.ndarray], loops_in_graph: list[bool]
+    ) -> None:
         with self.conn:
             self.conn.executemany(
                 "INSERT INTO factors VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(i, f.kind, f.keys[0], f.keys[1] if len(f.keys) > 1 else None, to_npy(f.measurement),
-                  to_npy(f.covariance), f.robust, int(f.active), f.chi2) for i, f in enumerate(factors)],
+                [
+                    (
+                        i,
+                        f.kind,
+                        f.keys[0],
+                        f.keys[1] if len(f.keys) > 1 else None,
+                        to_npy(f.measurement),
+                        to_npy(f.covariance),
+                        f.robust,
+                        int(f.active),
+                        f.chi2,
+                    )
+                    for i, f in enumerate(factors)
+                ],
             )
-            self.conn.executemany("UPDATE keyframes SET optimized_pose = ? WHERE id = ?",
-                                  [(to_npy(T), i) for i, T in enumerate(optimized_poses)])
-            self.conn.executemany("UPDATE loop_hypotheses SET in_graph = ? WHERE id = ?",
-                                  [(int(v), i) for i, v in enumerate(loops_in_graph)])
+            self.conn.executemany(
+                "UPDATE keyframes SET optimized_pose = ? WHERE id = ?",
+                [(to_npy(T), i) for i, T in enumerate(optimized_poses)],
+            )
+            self.conn.executemany(
+                "UPDATE loop_hypotheses SET in_graph = ? WHERE id = ?",
+                [(int(v), i) for i, v in enumerate(loops_in_graph)],
+            )
 
     def write_summary(self, summary: dict) -> None:
         with self.conn:
@@ -198,44 +273,96 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         raise MapFileError(f"{path}: not a map file (no meta table)") from exc
     version = int(meta.get("schema_version", "0"))
     if version != SCHEMA_VERSION:
-        raise MapFileError(f"{path}: map schema version {version}, this toolkit reads version {SCHEMA_VERSION}")
+        raise MapFileError(
+            f"{path}: map schema version {version}, this toolkit reads version {SCHEMA_VERSION}"
+        )
     if "camera" not in meta:
         raise MapFileError(f"{path}: incomplete map file (the run stopped before writing its camera)")
 
     def j(key: str, default):
         return json.loads(meta[key]) if key in meta else default
 
-    data = MapData(source=j("source", ""), camera=PinholeCamera.from_dict(j("camera", {})), config=j("config", {}),
-                   summary=j("summary", {}), metadata=j("metadata", {}))
-    rows = conn.execute("SELECT id, frame_index, timestamp, path_length, num_regions, odometry_pose, optimized_pose, "
-                        "gt_pose FROM keyframes ORDER BY id").fetchall()
-    data.keyframes = [Keyframe(id=r[0], frame_index=r[1], timestamp=r[2], path_length=r[3], num_regions=r[4],
-                               odometry_pose=from_npy(r[5]), gt_pose=from_npy(r[7])) for r in rows]
+    data = MapData(
+        source=j("source", ""),
+        camera=PinholeCamera.from_dict(j("camera", {})),
+        config=j("config", {}),
+        summary=j("summary", {}),
+        metadata=j("metadata", {}),
+    )
+    rows = conn.execute(
+        "SELECT id, frame_index, timestamp, path_length, num_regions, odometry_pose, optimized_pose, "
+        "gt_pose FROM keyframes ORDER BY id"
+    ).fetchall()
+    data.keyframes = [
+        Keyframe(
+            id=r[0],
+            frame_index=r[1],
+            timestamp=r[2],
+            path_length=r[3],
+            num_regions=r[4],
+            odometry_pose=from_npy(r[5]),
+            gt_pose=from_npy(r[7]),
+        )
+        for r in rows
+    ]
     optimized = [from_npy(r[6]) for r in rows]
     data.optimized_poses = optimized if rows and all(T is not None for T in optimized) else None
     for r in conn.execute("SELECT * FROM landmarks ORDER BY id"):
         obs = from_npy(r[13])
-        data.landmarks.append(Landmark(
-            id=r[0], keyframe=r[1],
-            region=Region(center=from_npy(r[3]), shape=from_npy(r[4]), scale=r[5], saliency=r[6], detector=r[2]),
-            patch=Patch(pixels=from_npy(r[9]), image_T_patch=from_npy(r[10])),
-            descriptors=from_npy(r[7]), view_transforms=from_npy(r[8]), observations={int(o[0]): o[1:] for o in obs},
-            points_patch=from_npy(r[11]), points_3d=from_npy(r[12]), place=r[14], distinctive=bool(r[15]),
-        ))
+        data.landmarks.append(
+            Landmark(
+                id=r[0],
+                keyframe=r[1],
+                region=Region(
+                    center=from_npy(r[3]), shape=from_npy(r[4]), scale=r[5], saliency=r[6], detector=r[2]
+                ),
+                patch=Patch(pixels=from_npy(r[9]), image_T_patch=from_npy(r[10])),
+                descriptors=from_npy(r[7]),
+                view_transforms=from_npy(r[8]),
+                observations={int(o[0]): o[1:] for o in obs},
+                points_patch=from_npy(r[11]),
+                points_3d=from_npy(r[12]),
+                place=r[14],
+                distinctive=bool(r[15]),
+            )
+        )
     walls = conn.execute("SELECT x0, y0, x1, y1, height, name FROM walls ORDER BY id").fetchall()
     if walls:
-        data.walls = WallModel.from_dict({"walls": [{"start": w[0:2], "end": w[2:4], "height": w[4], "name": w[5]}
-                                                    for w in walls]})
-    for r in conn.execute("SELECT kind, key_a, key_b, measurement, covariance, robust, active, chi2 FROM factors "
-                          "ORDER BY id"):
+        data.walls = WallModel.from_dict(
+            {"walls": [{"start": w[0:2], "end": w[2:4], "height": w[4], "name": w[5]} for w in walls]}
+        )
+    for r in conn.execute(
+        "SELECT kind, key_a, key_b, measurement, covariance, robust, active, chi2 FROM factors ORDER BY id"
+    ):
         keys = (r[1],) if r[2] is None else (r[1], r[2])
-        data.factors.append(Factor(r[0], keys, from_npy(r[3]), from_npy(r[4]), r[5], bool(r[6]),
-                                   float("nan") if r[7] is None else r[7]))
+        data.factors.append(
+            Factor(
+                r[0],
+                keys,
+                from_npy(r[3]),
+                from_npy(r[4]),
+                r[5],
+                bool(r[6]),
+                float("nan") if r[7] is None else r[7],
+            )
+        )
     for r in conn.execute("SELECT * FROM loop_hypotheses ORDER BY id"):
-        data.hypotheses.append(LoopHypothesis(
-            query=r[1], match=r[2], num_tentative=r[3], num_verified_landmarks=r[4], num_points=r[5],
-            num_inliers=r[6], rmse_px=float("nan") if r[7] is None else r[7], score=r[8], accepted=bool(r[9]),
-            reason=r[10], relative_pose=from_npy(r[11]), covariance=from_npy(r[12]), landmark_ids=json.loads(r[13]),
-        ))
+        data.hypotheses.append(
+            LoopHypothesis(
+                query=r[1],
+                match=r[2],
+                num_tentative=r[3],
+                num_verified_landmarks=r[4],
+                num_points=r[5],
+                num_inliers=r[6],
+                rmse_px=float("nan") if r[7] is None else r[7],
+                score=r[8],
+                accepted=bool(r[9]),
+                reason=r[10],
+                relative_pose=from_npy(r[11]),
+                covariance=from_npy(r[12]),
+                landmark_ids=json.loads(r[13]),
+            )
+        )
         data.loops_in_graph.append(bool(r[14]))
     return data

@@ -24,8 +24,9 @@ class RunResult:
     summary: dict
 
 
-def summarise(frontend: FrontendResult, backend: OptimisationResult, loops_in_graph: list[bool],
-              config: RunConfig) -> dict:
+def summarise(
+    frontend: FrontendResult, backend: OptimisationResult, loops_in_graph: list[bool], config: RunConfig
+) -> dict:
     """The figures of a run; ground-truth figures only when the sequence has ground truth."""
     kfs = frontend.keyframes
     accepted = [h for h, kept in zip(frontend.hypotheses, loops_in_graph, strict=True) if kept]
@@ -49,14 +50,16 @@ def summarise(frontend: FrontendResult, backend: OptimisationResult, loops_in_gr
         true = [truth.is_true(kfs[h.query].gt_pose, kfs[h.match].gt_pose) for h in accepted]
         stretches = revisited_stretches(gt, [k.path_length for k in kfs], config.loops.min_separation_m)
         closed = [any(h.query in s for h in accepted) for s in stretches]
-        summary.update({
-            "loop_closures_true": int(sum(true)),
-            "loop_precision": float(np.mean(true)) if true else None,
-            "revisited_stretches": len(stretches),
-            "revisited_stretches_closed": int(sum(closed)),
-            "ate_odometry_m": ate_rmse(gt, [k.odometry_pose for k in kfs], ts),
-            "ate_optimized_m": ate_rmse(gt, backend.poses, ts),
-        })
+        summary.update(
+            {
+                "loop_closures_true": int(sum(true)),
+                "loop_precision": float(np.mean(true)) if true else None,
+                "revisited_stretches": len(stretches),
+                "revisited_stretches_closed": int(sum(closed)),
+                "ate_odometry_m": ate_rmse(gt, [k.odometry_pose for k in kfs], ts),
+                "ate_optimized_m": ate_rmse(gt, backend.poses, ts),
+            }
+        )
     return summary
 
 
@@ -70,15 +73,20 @@ def run_sequence(
     config = config or RunConfig()
     start = time.perf_counter()
     with MapWriter(out) as writer:
-        writer.write_run_info(sequence.source, sequence.camera, config.to_dict(), sequence.wall_model,
-                              sequence.metadata)
+        writer.write_run_info(
+            sequence.source, sequence.camera, config.to_dict(), sequence.wall_model, sequence.metadata
+        )
         fe = run_frontend(sequence, config, progress)
         writer.write_frontend(sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses)
 
         accepted = [h for h in fe.hypotheses if h.accepted]
         loops = [(h.match, h.query, h.relative_pose, h.covariance) for h in accepted]
-        factors = make_factors([k.odometry_pose for k in fe.keyframes], [k.path_length for k in fe.keyframes],
-                               loops, config.graph)
+        factors = make_factors(
+            [k.odometry_pose for k in fe.keyframes],
+            [k.path_length for k in fe.keyframes],
+            loops,
+            config.graph,
+        )
         be = optimise(factors, [k.odometry_pose for k in fe.keyframes], config.graph)
         loop_factors = [f for f in be.factors if f.kind == "loop"]
         kept = iter([f.active for f in loop_factors])

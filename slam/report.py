@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -14,23 +15,31 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     s = data.summary
     lines = [f"map {path}" if path else "map", f"  source          {data.source}"]
     lines.append(f"  keyframes       {len(data.keyframes)}  (of {s.get('frames', '?')} frames)")
-    lines.append(f"  landmarks       {len(data.landmarks)}  ({sum(lm.distinctive for lm in data.landmarks)} distinctive)")
+    distinctive = sum(lm.distinctive for lm in data.landmarks)
+    lines.append(f"  landmarks       {len(data.landmarks)}  ({distinctive} distinctive)")
     lines.append(f"  walls           {len(data.walls.walls) if data.walls else 0}")
     kinds = Counter(f.kind for f in data.factors if f.active)
     lines.append("  factors         " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
     lines.append(f"  loop hypotheses {len(data.hypotheses)}")
     kept = sum(data.loops_in_graph)
     verified = sum(h.accepted for h in data.hypotheses)
-    lines.append(f"    accepted      {kept}  (verified {verified}, dropped by the outlier gate {verified - kept})")
-    reasons = Counter(h.reason.split(",")[0] if h.reason else "?" for h in data.hypotheses if not h.accepted)
+    lines.append(
+        f"    accepted      {kept}  (verified {verified}, dropped by the outlier gate {verified - kept})"
+    )
+    # Group verdicts by their wording, numbers left out ("N verified landmark(s), need N").
+    reasons = Counter(re.sub(r"\d+(\.\d+)?", "N", h.reason) for h in data.hypotheses if not h.accepted)
     for reason, n in reasons.most_common(5):
         lines.append(f"    rejected      {n}  {reason}")
     if "loop_precision" in s:
         p = s["loop_precision"]
-        lines.append(f"    precision     {'n/a' if p is None else f'{p:.3f}'}  "
-                     f"({s.get('loop_closures_true', 0)} true against ground truth)")
-        lines.append(f"    revisits      {s.get('revisited_stretches_closed', 0)} of "
-                     f"{s.get('revisited_stretches', 0)} revisited stretches closed")
+        lines.append(
+            f"    precision     {'n/a' if p is None else f'{p:.3f}'}  "
+            f"({s.get('loop_closures_true', 0)} true against ground truth)"
+        )
+        lines.append(
+            f"    revisits      {s.get('revisited_stretches_closed', 0)} of "
+            f"{s.get('revisited_stretches', 0)} revisited stretches closed"
+        )
     if "ate_odometry_m" in s:
         ratio = s["ate_optimized_m"] / s["ate_odometry_m"] if s["ate_odometry_m"] > 0 else float("nan")
         lines.append(f"  ATE odometry    {s['ate_odometry_m']:.3f} m")
@@ -51,7 +60,9 @@ def plot_top_view(data: MapData, out: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(10, 6), dpi=110)
     if data.walls:
         for w in data.walls.walls:
-            ax.plot([w.start[0], w.end[0]], [w.start[1], w.end[1]], color="0.35", lw=2.0, solid_capstyle="butt")
+            ax.plot(
+                [w.start[0], w.end[0]], [w.start[1], w.end[1]], color="0.35", lw=2.0, solid_capstyle="butt"
+            )
     odo = np.array([k.odometry_pose[:3, 3] for k in data.keyframes])
     if all(k.gt_pose is not None for k in data.keyframes) and data.keyframes:
         gt = np.array([k.gt_pose[:3, 3] for k in data.keyframes])
@@ -62,20 +73,37 @@ def plot_top_view(data: MapData, out: str | Path) -> Path:
         opt = np.array([T[:3, 3] for T in data.optimized_poses])
         ax.plot(opt[:, 0], opt[:, 1], color="tab:blue", lw=1.4, label="optimised")
     base = opt if opt is not None else odo
-    labelled = set()
-    for h, kept in zip(data.hypotheses, data.loops_in_graph or [False] * len(data.hypotheses), strict=True):
-        if not (h.accepted or h.num_verified_landmarks):
-            continue
+    kept_flags = data.loops_in_graph or [False] * len(data.hypotheses)
+    rejected = [
+        h for h, k in zip(data.hypotheses, kept_flags, strict=True) if not k and h.num_verified_landmarks
+    ]
+    accepted = [h for h, k in zip(data.hypotheses, kept_flags, strict=True) if k]
+    for n, h in enumerate(rejected):  # verified regions, but no closure: look-alikes, bad geometry
         a, b = base[h.query], base[h.match]
-        style = ("tab:green", 1.2, "accepted loop") if kept else ("tab:orange", 0.6, "rejected loop")
-        ax.plot([a[0], b[0]], [a[1], b[1]], color=style[0], lw=style[1],
-                label=None if style[2] in labelled else style[2])
-        labelled.add(style[2])
+        ax.plot(
+            [a[0], b[0]],
+            [a[1], b[1]],
+            color="tab:orange",
+            lw=0.6,
+            alpha=0.6,
+            label="rejected loop" if n == 0 else None,
+        )
+    for n, h in enumerate(accepted):
+        a, b = base[h.query], base[h.match]
+        ax.plot(
+            [a[0], b[0]],
+            [a[1], b[1]],
+            color="tab:green",
+            lw=1.5,
+            marker="o",
+            ms=2.5,
+            label="accepted loop" if n == 0 else None,
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{data.source}: {len(data.keyframes)} keyframes, {sum(data.loops_in_graph)} loop closures")
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out)

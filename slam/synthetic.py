@@ -13,7 +13,8 @@ panelled doors with a handle on both sides and at the corridor ends (18 default,
 distinct, procedurally generated high-contrast posters (10 default, 6 small; about A1 size) on
 some doors, at eye height: one on each corridor-end door, which the camera sees head-on while it
 approaches a corner, the others on side doors chosen to fill the largest gaps along the loop
-(at most ~9 m apart), so that one is in view most of the time.  The lighting (gain 0.9-1.1 and a gradient of up to 8 %) varies slowly over time.
+(at most ~9 m apart), so that one is in view most of the time.  The lighting (gain 0.9-1.1 and
+a gradient of up to 8 %) varies slowly over time.
 
 Odometry model (wheel odometry)
 -------------------------------
@@ -128,21 +129,33 @@ class HallwayConfig:
     def __post_init__(self) -> None:
         res, r = self.resolution, self.corner_radius
         checks = (
-            (isinstance(self.seed, int) and self.seed >= 0,
-             f"seed must be an integer >= 0, got {self.seed!r}"),
-            (isinstance(self.laps, int) and self.laps >= 2,
-             f"laps must be an integer >= 2 (every place is revisited), got {self.laps!r}"),
+            (
+                isinstance(self.seed, int) and self.seed >= 0,
+                f"seed must be an integer >= 0, got {self.seed!r}",
+            ),
+            (
+                isinstance(self.laps, int) and self.laps >= 2,
+                f"laps must be an integer >= 2 (every place is revisited), got {self.laps!r}",
+            ),
             (self.size in SIZES, f"size must be one of {', '.join(map(repr, SIZES))}, got {self.size!r}"),
-            (len(res) == 2 and all(isinstance(v, int) and 16 <= v <= 4096 for v in res),
-             f"resolution must be two integers (width, height) in 16..4096, got {res!r}"),
+            (
+                len(res) == 2 and all(isinstance(v, int) and 16 <= v <= 4096 for v in res),
+                f"resolution must be two integers (width, height) in 16..4096, got {res!r}",
+            ),
             (10.0 <= self.hfov_deg <= 150.0, f"hfov_deg must be in [10, 150], got {self.hfov_deg!r}"),
-            (0.1 <= self.camera_height < self.wall_height,
-             f"camera_height must be in [0.1, wall_height), got {self.camera_height!r}"),
+            (
+                0.1 <= self.camera_height < self.wall_height,
+                f"camera_height must be in [0.1, wall_height), got {self.camera_height!r}",
+            ),
             (0.0 < r < self.corridor_width / 2, f"corner_radius must be in (0, corridor_width/2), got {r!r}"),
-            (0.0 <= self.lateral_offset_max < r,
-             f"lateral_offset_max must be in [0, corner_radius), got {self.lateral_offset_max!r}"),
-            *((getattr(self, k) > 0, f"{k} must be > 0, got {getattr(self, k)!r}")
-              for k in ("step", "max_turn_deg", "texels_per_metre")),
+            (
+                0.0 <= self.lateral_offset_max < r,
+                f"lateral_offset_max must be in [0, corner_radius), got {self.lateral_offset_max!r}",
+            ),
+            *(
+                (getattr(self, k) > 0, f"{k} must be > 0, got {getattr(self, k)!r}")
+                for k in ("step", "max_turn_deg", "texels_per_metre")
+            ),
         )
         for ok, message in checks:
             if not ok:
@@ -209,8 +222,13 @@ def corridor_walls(config: HallwayConfig) -> WallModel:
     outer = [(-h, -h), (L + h, -h), (L + h, Wd + h), (-h, Wd + h)]
     inner = [(L - h, h), (h, h), (h, Wd - h), (L - h, Wd - h)]
     rings = (("outer", outer, "south east north west"), ("inner", inner, "south west north east"))
-    return WallModel([Wall(pts[k], pts[(k + 1) % 4], H, f"{prefix}-{side}")
-                      for prefix, pts, names in rings for k, side in enumerate(names.split())])
+    return WallModel(
+        [
+            Wall(pts[k], pts[(k + 1) % 4], H, f"{prefix}-{side}")
+            for prefix, pts, names in rings
+            for k, side in enumerate(names.split())
+        ]
+    )
 
 
 class _Centreline:
@@ -290,8 +308,10 @@ class HallwayTrajectory:
         """Per lap: the largest and the final odometry position error (m)."""
         err = self.position_error()
         laps = [err[self.lap == k] for k in np.unique(self.lap)]
-        return [{"lap": k, "max_error_m": float(e.max()), "final_error_m": float(e[-1])}
-                for k, e in enumerate(laps)]
+        return [
+            {"lap": k, "max_error_m": float(e.max()), "final_error_m": float(e[-1])}
+            for k, e in enumerate(laps)
+        ]
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -344,8 +364,11 @@ def hallway_trajectory(config: HallwayConfig) -> HallwayTrajectory:
     d, beta, dth = np.hypot(fwd, left), np.arctan2(left, fwd), np.diff(gt[:, 2])
     noise = rng["odometry"].standard_normal((n - 1, 2))
     d_m = d * (1 + config.odo_scale_bias) + config.odo_sigma_d * np.sqrt(d) * noise[:, 0]
-    dth_m = (dth * (1 + config.odo_yaw_scale_bias) + config.odo_sigma_theta * np.sqrt(d) * noise[:, 1]
-             + config.odo_yaw_drift * d)
+    dth_m = (
+        dth * (1 + config.odo_yaw_scale_bias)
+        + config.odo_sigma_theta * np.sqrt(d) * noise[:, 1]
+        + config.odo_yaw_drift * d
+    )
     odo = np.zeros_like(gt)
     odo[0] = gt[0]
     odo[1:, 2] = gt[0, 2] + np.cumsum(dth_m)
@@ -543,16 +566,31 @@ def hallway_layout(config: HallwayConfig) -> tuple[WallModel, list[dict], list[d
         spots.append((cl.corners[(k + 1) % 4] + h * u, "end", cl.straight_start(k) + cl.sides[k] - 2 * cl.r))
     doors = []
     for xy, side, s in spots:
-        wi = next(i for i, w in enumerate(model.walls) if abs(np.dot(xy - w.start, w.normal)) < 1e-6
-                  and 0 < np.dot(xy - w.start, w.direction) < w.length)
+        wi = next(
+            i
+            for i, w in enumerate(model.walls)
+            if abs(np.dot(xy - w.start, w.normal)) < 1e-6 and 0 < np.dot(xy - w.start, w.direction) < w.length
+        )
         along = float(np.dot(xy - model.walls[wi].start, model.walls[wi].direction))
-        doors.append({"id": len(doors), "wall": model.walls[wi].name, "wall_index": wi, "along": along,
-                      "width": DOOR_WIDTH, "height": DOOR_HEIGHT, "center": [float(xy[0]), float(xy[1])],
-                      "side": side, "path_s": float(s), "poster": None})
+        doors.append(
+            {
+                "id": len(doors),
+                "wall": model.walls[wi].name,
+                "wall_index": wi,
+                "along": along,
+                "width": DOOR_WIDTH,
+                "height": DOOR_HEIGHT,
+                "center": [float(xy[0]), float(xy[1])],
+                "side": side,
+                "path_s": float(s),
+                "poster": None,
+            }
+        )
     # Posters: one on each corridor-end door (seen head-on along the whole approach), the rest
     # on side doors spread evenly along the loop; numbered in driving order.
     n_posters, lap = int(SIZES[config.size]["posters"]), cl.lap_length
     chosen: list[dict] = [d for d in doors if d["side"] == "end"][:n_posters]
+
     def gap(d: dict) -> float:  # path distance (around the loop) to the nearest chosen poster
         return min(abs((d["path_s"] - c["path_s"] + lap / 2) % lap - lap / 2) for c in chosen)
 
@@ -566,12 +604,25 @@ def hallway_layout(config: HallwayConfig) -> tuple[WallModel, list[dict], list[d
         width, height, bottom = prng.uniform(0.6, 0.75), prng.uniform(0.7, 0.85), 1.0 + prng.uniform(0, 0.05)
         wall = model.walls[door["wall_index"]]
         base = np.array(wall.start) + door["along"] * wall.direction
-        corners = [[*(base + sa * width / 2 * wall.direction), z]
-                   for sa, z in ((-1, bottom), (1, bottom), (1, bottom + height), (-1, bottom + height))]
-        posters.append({"id": j, "door": door["id"], "wall": wall.name, "wall_index": door["wall_index"],
-                        "along": door["along"], "width": width, "height": height, "bottom": bottom,
-                        "center": [float(base[0]), float(base[1]), bottom + height / 2],
-                        "corners": [[float(v) for v in p] for p in corners], "path_s": door["path_s"]})
+        corners = [
+            [*(base + sa * width / 2 * wall.direction), z]
+            for sa, z in ((-1, bottom), (1, bottom), (1, bottom + height), (-1, bottom + height))
+        ]
+        posters.append(
+            {
+                "id": j,
+                "door": door["id"],
+                "wall": wall.name,
+                "wall_index": door["wall_index"],
+                "along": door["along"],
+                "width": width,
+                "height": height,
+                "bottom": bottom,
+                "center": [float(base[0]), float(base[1]), bottom + height / 2],
+                "corners": [[float(v) for v in p] for p in corners],
+                "path_s": door["path_s"],
+            }
+        )
     return model, doors, posters
 
 
@@ -586,8 +637,10 @@ def build_hallway_scene(config: HallwayConfig) -> HallwayScene:
     rng = _streams(config.seed)
     tpm = config.texels_per_metre
     door = door_texture(tpm)
-    poster_tex = [poster_texture(np.random.default_rng([config.seed, 100, p["id"]]), p["width"], p["height"],
-                                 tpm) for p in posters]
+    poster_tex = [
+        poster_texture(np.random.default_rng([config.seed, 100, p["id"]]), p["width"], p["height"], tpm)
+        for p in posters
+    ]
     rows = round(config.wall_height * tpm)
     walls = []
     for wi, w in enumerate(model.walls):
@@ -631,8 +684,15 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
         scene = cache["scene"].scene
         for i in range(len(traj.timestamps)):
             image, depth = render(scene, camera, traj.gt_poses[i], traj.gain[i], tuple(traj.gradient[i]))
-            yield Frame(index=i, timestamp=float(traj.timestamps[i]), image=image, camera=camera, depth=depth,
-                        odometry_pose=traj.odometry_poses[i].copy(), gt_pose=traj.gt_poses[i].copy())
+            yield Frame(
+                index=i,
+                timestamp=float(traj.timestamps[i]),
+                image=image,
+                camera=camera,
+                depth=depth,
+                odometry_pose=traj.odometry_poses[i].copy(),
+                gt_pose=traj.gt_poses[i].copy(),
+            )
 
     odo = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name.startswith("odo_")}
     metadata = {
@@ -646,5 +706,12 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
         "odometry_drift": traj.drift_per_lap(),
         "frame_rate": FRAME_RATE,
     }
-    return Sequence(name="hallway", source=config.source, camera=camera, num_frames=len(traj.timestamps),
-                    frames=frames, wall_model=model, metadata=metadata)
+    return Sequence(
+        name="hallway",
+        source=config.source,
+        camera=camera,
+        num_frames=len(traj.timestamps),
+        frames=frames,
+        wall_model=model,
+        metadata=metadata,
+    )

@@ -10,7 +10,9 @@ SMALL = "synthetic:hallway?size=small&laps=2&seed=0"
 
 
 def slam(*args, check=False):
-    return subprocess.run([sys.executable, "-m", "slam.cli", *args], capture_output=True, text=True, check=check)
+    return subprocess.run(
+        [sys.executable, "-m", "slam.cli", *args], capture_output=True, text=True, check=check
+    )
 
 
 @pytest.fixture(scope="module")

@@ -37,8 +37,8 @@ def test_triangulation_recovers_points_from_three_views():
     Xhat, err = triangulate_points(Ps, obs)
     np.testing.assert_allclose(Xhat, X, atol=1e-8)
     assert err.max() < 1e-6
-    # Noise of one pixel gives small errors; a point behind a camera is flagged with inf.
-    Xbad, errbad = triangulate_points(Ps, [o + [0.0, 0.0] for o in obs[:2]] + [obs[2] + 50.0])
+    # A view that disagrees by 50 pixels shows up in the reprojection errors.
+    _, errbad = triangulate_points(Ps, [*obs[:2], obs[2] + 50.0])
     assert np.all(errbad.max(axis=1) > 5)
 
 

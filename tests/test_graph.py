@@ -1,5 +1,7 @@
 """The factor graph: odometry alone reproduces odometry; a correct loop closure removes drift."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -30,13 +32,13 @@ def drifted(true: list[np.ndarray], yaw_bias: float) -> list[np.ndarray]:
     """Integrate the true relative motions with a heading bias per step (odometry drift)."""
     out = [true[0]]
     bias = invert(CAM) @ planar_pose(0, 0, yaw_bias) @ CAM
-    for a, b in zip(true[:-1], true[1:], strict=True):
+    for a, b in itertools.pairwise(true):
         out.append(out[-1] @ relative(a, b) @ bias)
     return out
 
 
 def path_lengths(poses):
-    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in zip(poses[:-1], poses[1:], strict=True)]
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in itertools.pairwise(poses)]
     return list(np.concatenate([[0.0], np.cumsum(steps)]))
 
 
@@ -91,6 +93,8 @@ def test_outlier_gate_rejects_a_wrong_closure():
 def test_robust_kernels_build(kernel):
     true = square_loop(n_side=3)
     cfg = GraphConfig(robust_kernel=kernel)
-    factors = make_factors(true, path_lengths(true), [(0, 12, relative(true[0], true[12]), np.eye(6) * 1e-3)], cfg)
+    factors = make_factors(
+        true, path_lengths(true), [(0, 12, relative(true[0], true[12]), np.eye(6) * 1e-3)], cfg
+    )
     result = optimise(factors, true, cfg)
     assert result.final_error < 1e-6

@@ -3,8 +3,8 @@
 import cv2
 import numpy as np
 import pytest
-
 from conftest import shared_dataset
+
 from landmarks import (
     Landmark,
     LocationDatabase,

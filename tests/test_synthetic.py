@@ -118,8 +118,14 @@ def test_odometry_drifts_at_least_a_metre_in_lap_two() -> None:
 
 
 def test_noise_free_odometry_is_ground_truth() -> None:
-    quiet = HallwayConfig(size="small", odo_scale_bias=0.0, odo_yaw_scale_bias=0.0, odo_sigma_d=0.0,
-                          odo_sigma_theta=0.0, odo_yaw_drift=0.0)
+    quiet = HallwayConfig(
+        size="small",
+        odo_scale_bias=0.0,
+        odo_yaw_scale_bias=0.0,
+        odo_sigma_d=0.0,
+        odo_sigma_theta=0.0,
+        odo_yaw_drift=0.0,
+    )
     traj = hallway_trajectory(quiet)
     assert traj.position_error().max() < 1e-9
     assert np.allclose(traj.odometry_poses, traj.gt_poses, atol=1e-9)
@@ -194,8 +200,10 @@ def test_posters_render_where_the_metadata_puts_them() -> None:
     [
         ("synthetic:hallway", HallwayConfig()),
         ("synthetic:hallway?", HallwayConfig()),
-        ("synthetic:hallway?seed=3&laps=3&size=small&resolution=640x480",
-         HallwayConfig(seed=3, laps=3, size="small", resolution=(640, 480))),
+        (
+            "synthetic:hallway?seed=3&laps=3&size=small&resolution=640x480",
+            HallwayConfig(seed=3, laps=3, size="small", resolution=(640, 480)),
+        ),
         ("synthetic:hallway?hfov_deg=90&odo_yaw_drift=0", HallwayConfig(hfov_deg=90.0, odo_yaw_drift=0.0)),
     ],
 )
