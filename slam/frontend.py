@@ -20,6 +20,8 @@ from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
 from geometry.triangulation import projection_matrix, triangulate_points
 from landmarks import (
+    DESCRIPTORS,
+    DETECTORS,
     Landmark,
     LocationDatabase,
     MatchResult,
@@ -94,6 +96,14 @@ class Frontend:
     """Stateful front end; feed it frames in order with :meth:`process`."""
 
     def __init__(self, camera: PinholeCamera, config: RunConfig) -> None:
+        if config.frontend.detector not in DETECTORS:
+            raise ValueError(
+                f"unknown detector {config.frontend.detector!r}; choose one of {sorted(DETECTORS)}"
+            )
+        if config.frontend.descriptor not in DESCRIPTORS:
+            raise ValueError(
+                f"unknown descriptor {config.frontend.descriptor!r}; choose one of {list(DESCRIPTORS)}"
+            )
         self.camera = camera
         self.cfg = config
         self.database = LocationDatabase()
@@ -174,7 +184,14 @@ class Frontend:
         patches = [p for p, t in zip(patches, twins, strict=True) if not t]
         return regions, patches, descriptors[~twins]
 
-    def _track(self, kf: Keyframe, image, regions, patches, descriptors) -> None:
+    def _track(
+        self,
+        kf: Keyframe,
+        image: np.ndarray,
+        regions: list[Region],
+        patches: list[Patch],
+        descriptors: np.ndarray,
+    ) -> None:
         cfg = self.cfg.frontend
         taken: set[int] = set()
         survivors: list[_Track] = []
@@ -220,7 +237,7 @@ class Frontend:
         self._prev_image = image
 
     def _follow(
-        self, track: _Track, image, patches, descriptors, taken
+        self, track: _Track, image: np.ndarray, patches: list[Patch], descriptors: np.ndarray, taken: set[int]
     ) -> tuple[MatchResult | None, int | None]:
         """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
         cfg = self.cfg.frontend

@@ -82,3 +82,28 @@ def test_bad_config_is_named(tmp_path):
     cfg.write_text("[loops]\nmin_similarity = 'high'\n")
     res = slam("run", SMALL, "--config", str(cfg), "--out", str(tmp_path / "m.db"))
     assert res.returncode == 2 and "c.toml" in res.stderr and "min_similarity" in res.stderr
+
+
+@pytest.mark.slow
+def test_demo_meets_the_foundation_targets(tmp_path):
+    """The embedded default: precision 1.0, a closure in every revisited stretch, ATE cut tenfold."""
+    res = slam("demo", "--out", str(tmp_path / "demo"), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    for key in (
+        "frames",
+        "keyframes",
+        "landmarks",
+        "loop_hypotheses",
+        "loop_closures_accepted",
+        "loop_precision",
+        "ate_odometry_m",
+        "ate_optimized_m",
+        "seconds",
+    ):
+        assert key in s
+    assert s["loop_precision"] == 1.0 and s["loop_closures_accepted"] >= 10
+    assert s["revisited_stretches_closed"] == s["revisited_stretches"] >= 4
+    assert s["ate_odometry_m"] >= 0.5  # the drift is real ...
+    assert s["ate_optimized_m"] <= 0.1 * s["ate_odometry_m"]  # ... and closing loops removes it
+    assert (tmp_path / "demo" / "map.db").is_file() and (tmp_path / "demo" / "top_view.png").is_file()

@@ -76,9 +76,9 @@ def test_verified_matches_agree_with_ground_truth_homography():
                     verified += 1
                     wrong += int(np.median(err) > 2.0)
                     break
-    # Measured 2026-12-13: 11 verified matches over pairs (1,2)..(1,6), every one with a median
-    # point error <= 0.35 px against the true homography.
-    assert verified >= 8
+    # Measured 2026-12-13: 17 verified matches over the pairs (1,2)..(1,6), every one with a
+    # median point error <= 0.95 px (at 240 px width) against the true homography.
+    assert verified >= 12
     assert wrong == 0
 
 
