@@ -9,7 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from landmarks import mst_laf
+from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
+from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
 from landmarks.patch_descriptor import describe_patch
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
@@ -22,11 +24,14 @@ __all__ = [
     "DETECTORS",
     "Landmark",
     "LocationDatabase",
+    "LocationDecision",
+    "LocationDecisionParams",
     "MatchResult",
     "Patch",
     "Region",
     "TentativeMatch",
     "VerifyParams",
+    "decide_location",
     "describe_regions",
     "detect_regions",
     "extract_patches",
@@ -72,7 +77,7 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
 def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 60) -> list[Patch]:
     """Normalise each region's local affine frame into an upright ``patch_size`` square."""
     grey = _grey(image)
-    return [mst_laf.normalise(grey, r, patch_size) for r in regions]
+    return [normalise(grey, r, patch_size) for r in regions]
 
 
 def describe_regions(image: np.ndarray, regions: list[Region], method: str = "patch") -> np.ndarray:

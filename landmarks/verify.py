@@ -42,6 +42,9 @@ class VerifyParams:
         Displacement (patch pixels) a verified corner may still show after the last round.
     min_points : int
         Verified corners a match needs.
+    min_homography_points : int
+        Fewer points (or points spread less than 8 patch pixels across) update the frame by an
+        affine map instead of a homography.
     search_radius : int
         Before refining, the whole patch is correlated over shifts of up to this many patch
         pixels, so that a region whose centre moved (interest-point clusters are not exactly
@@ -56,6 +59,7 @@ class VerifyParams:
     min_ncc: float = 0.8
     max_residual: float = 1.0
     min_points: int = 6
+    min_homography_points: int = 12
     search_radius: int = 20
 
 
@@ -152,6 +156,20 @@ def _translation(dx: float, dy: float) -> np.ndarray:
     return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
 
 
+def _fit_update(src: np.ndarray, dst: np.ndarray, min_homography_points: int) -> np.ndarray | None:
+    """RANSAC homography from well-spread points, else an affine map (fewer degrees of freedom).
+
+    A homography fitted to a few clustered points extrapolates badly to the rest of the patch;
+    over a small planar patch the affine approximation is what seed 001's frame assumes anyway.
+    """
+    spread = np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[0]) if len(src) > 2 else 0.0
+    if len(src) >= min_homography_points and spread >= 8.0:
+        H, _ = cv2.findHomography(src, dst, cv2.RANSAC, 1.5)
+        return H
+    A, _ = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=1.5)
+    return None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])
+
+
 def _coarse_align(ref: np.ndarray, image: np.ndarray, G: np.ndarray, radius: int) -> np.ndarray:
     """Compose into ``G`` the patch translation (within ``radius``) that correlates best."""
     if radius <= 0:
@@ -215,7 +233,7 @@ def verify_match(
         if D >= best_D * 0.98 or D < 0.05 * ok.sum():
             break
         best_D = D
-        H, _ = cv2.findHomography(pts[ok], pts[ok] + shift[ok], cv2.RANSAC, 1.5)
+        H = _fit_update(pts[ok], pts[ok] + shift[ok], params.min_homography_points)
         if H is None:
             return failed
         G = G @ H

@@ -1,0 +1,66 @@
+"""Zahn's minimum-spanning-tree clustering with a local, self-adaptive inconsistency rule.
+
+Seed 001, Sec. 2.1: the interest points are the nodes of a graph weighted by their distances;
+its minimum spanning tree mostly joins near points, and removing its *inconsistent* edges splits
+it into clusters.  The threshold is local: for a node, T is the mean distance to its k nearest
+neighbours, and tree edges at the node longer than T are cut.  An edge here is cut when it is
+longer than ``inconsistency_factor * T`` at both of its end nodes, so that a dense cluster next
+to a sparse one keeps its own scale on each side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class ZahnParams:
+    """Parameters of the clustering.
+
+    Attributes
+    ----------
+    knn : int
+        k, the neighbours whose mean distance is a node's threshold T.
+    inconsistency_factor : float
+        Edges longer than this times T (at both end nodes) are inconsistent; 1 is the paper's rule.
+    min_cluster_size : int
+        Clusters with fewer points are dropped.
+    """
+
+    knn: int = 10
+    inconsistency_factor: float = 1.0
+    min_cluster_size: int = 8
+
+
+def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[np.ndarray]:
+    """Indices of the points of each cluster of at least ``min_cluster_size`` points.
+
+    The tree is built on the k-nearest-neighbour graph (a sparse matrix), which holds every
+    spanning-tree edge between points that are within each other's k nearest neighbours; the
+    longer edges it lacks join far groups and would be cut anyway.  This keeps the cost
+    O(n log n) for thousands of points.
+    """
+    params = params or ZahnParams()
+    n = len(points)
+    if n < max(params.min_cluster_size, 2):
+        return []
+    k = min(params.knn, n - 1)
+    dist, nbr = cKDTree(points).query(points, k=k + 1)
+    dist, nbr = dist[:, 1:], nbr[:, 1:]
+    threshold = dist.mean(axis=1)
+    rows = np.repeat(np.arange(n), k)
+    # +1e-9: coincident points must still be edges (a sparse matrix drops explicit zeros).
+    graph = coo_matrix((dist.ravel() + 1e-9, (rows, nbr.ravel())), shape=(n, n)).tocsr()
+    mst = minimum_spanning_tree(graph).tocoo()
+    limit = params.inconsistency_factor * np.maximum(threshold[mst.row], threshold[mst.col])
+    keep = mst.data <= limit
+    forest = coo_matrix((np.ones(keep.sum()), (mst.row[keep], mst.col[keep])), shape=(n, n))
+    _, labels = connected_components(forest, directed=False)
+    order = np.argsort(labels, kind="stable")
+    splits = np.flatnonzero(np.diff(labels[order])) + 1
+    return [c for c in np.split(order, splits) if len(c) >= params.min_cluster_size]
