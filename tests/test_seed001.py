@@ -6,8 +6,8 @@ import csv
 import cv2
 import numpy as np
 import pytest
-
 from conftest import shared_dataset
+
 from landmarks import (
     LocationDecisionParams,
     MatchResult,
@@ -74,7 +74,7 @@ def test_affine_warp_is_matched_and_its_map_recovered():
 def test_mst_clustering_separates_distant_blobs_and_keeps_one_whole():
     rng = np.random.default_rng(1)
     blob = rng.normal(size=(200, 2)) * 3.0
-    two = np.r_[blob, blob + [60.0, 0.0]]
+    two = np.vstack([blob, blob + np.array([60.0, 0.0])])
     clusters = mst_clusters(two, ZahnParams())
     assert sorted(len(c) for c in clusters) == [200, 200]
     assert {frozenset(c) for c in clusters} == {frozenset(range(200)), frozenset(range(200, 400))}
