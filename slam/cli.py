@@ -129,6 +129,13 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run_options(parser: argparse.ArgumentParser) -> None:
+    """Options shared by the commands that run the pipeline."""
+    parser.add_argument("--config", help="TOML file overriding stage defaults")
+    parser.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
+    parser.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="slam", description="Offline visual SLAM with salient-patch landmarks.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -136,19 +143,15 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main job on the embedded rendered hallway")
     demo.add_argument("--out", default="slam-demo", help="output directory (default: ./slam-demo)")
     demo.add_argument("--sequence", default=DEFAULT_DEMO, help=argparse.SUPPRESS)
-    demo.add_argument("--config", help="TOML file overriding stage defaults")
-    demo.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
-    demo.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    _add_run_options(demo)
     demo.set_defaults(func=cmd_demo)
 
     run = sub.add_parser("run", help="offline SLAM on a sequence")
     run.add_argument("sequence", help="e.g. synthetic:hallway?seed=1&laps=3&size=small&resolution=640x480")
     run.add_argument("--format", help="force the sequence format")
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
-    run.add_argument("--config", help="TOML file overriding stage defaults")
     run.add_argument("--plot", help="also write a top-view PNG here")
-    run.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
-    run.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    _add_run_options(run)
     run.set_defaults(func=cmd_run)
 
     ins = sub.add_parser("inspect", help="summarise a map file, optionally write plots")

@@ -1,32 +1,16 @@
-"""Landmarks on real images with exact ground truth (HPatches v_churchill) and unit behaviour."""
+"""Landmark entry points, verification and the location database (real-image figures: test_seed001)."""
 
 import cv2
 import numpy as np
 import pytest
-from conftest import shared_dataset
 
 from landmarks import (
     Landmark,
     LocationDatabase,
     describe_regions,
     detect_regions,
-    extract_patches,
     verify_match,
 )
-from landmarks.patch_descriptor import describe_patch
-
-WIDTH = 240  # v_churchill is 768x1024 (portrait); detect at a robot camera's resolution
-
-
-def _load(root, k):
-    img = cv2.imread(str(root / f"{k}.png"), cv2.IMREAD_GRAYSCALE)
-    s = WIDTH / img.shape[1]
-    return cv2.resize(img, (WIDTH, round(img.shape[0] * s)), interpolation=cv2.INTER_AREA), s
-
-
-def _homography(root, k, s):
-    S = np.diag([s, s, 1.0])
-    return S @ np.loadtxt(root / f"H_1_{k}") @ np.linalg.inv(S)
 
 
 def test_detect_and_describe_entry_points():
@@ -48,38 +32,6 @@ def test_detect_and_describe_entry_points():
         detect_regions(img, "sift")
     with pytest.raises(ValueError, match="unknown descriptor"):
         describe_regions(img, regions, "orb")
-
-
-def test_verified_matches_agree_with_ground_truth_homography():
-    """Every verified match must map its points where the true homography puts them."""
-    root = shared_dataset("hpatches-v-churchill")
-    img1, s = _load(root, 1)
-    r1 = detect_regions(img1)
-    p1 = extract_patches(img1, r1)
-    d1 = np.stack([describe_patch(p.pixels) for p in p1])
-    verified, wrong = 0, 0
-    for k in range(2, 7):
-        img2, _ = _load(root, k)
-        H = _homography(root, k, s)
-        r2 = detect_regions(img2)
-        p2 = extract_patches(img2, r2)
-        d2 = np.stack([describe_patch(p.pixels) for p in p2])
-        sim = d1 @ d2.T
-        for i in range(len(r1)):
-            for j in np.argsort(-sim[i])[:3]:
-                if sim[i, j] < 0.5:
-                    continue
-                m = verify_match(p1[i].pixels, img2, p2[j].image_T_patch)
-                if m.verified:
-                    truth = cv2.perspectiveTransform(p1[i].to_image(m.points_patch).reshape(-1, 1, 2), H)
-                    err = np.linalg.norm(truth.reshape(-1, 2) - m.points_image, axis=1)
-                    verified += 1
-                    wrong += int(np.median(err) > 2.0)
-                    break
-    # Measured 2026-12-13: 17 verified matches over the pairs (1,2)..(1,6), every one with a
-    # median point error <= 0.95 px (at 240 px width) against the true homography.
-    assert verified >= 12
-    assert wrong == 0
 
 
 def test_verification_rejects_a_different_surface():
