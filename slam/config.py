@@ -149,7 +149,8 @@ class GraphConfig:
     prior_sigma : float
         Sigma of the prior that anchors the first pose.
     robust_kernel : str
-        "huber", "cauchy" or "none", on loop-closure factors.
+        "huber", "cauchy" or "none" on loop-closure factors, or "gnc": graduated non-convexity
+        (truncated least squares) decides which closures are inliers before the gate.
     robust_parameter : float
         Kernel width, in whitened units.
     loop_covariance_scale : float

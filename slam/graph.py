@@ -9,7 +9,10 @@ Everything gtsam is in this module and visible on one page, as in GTSAM's exampl
 - ``BetweenFactorPose3`` for every accepted loop closure, with the PnP covariance wrapped in a
   robust (Huber by default) noise model;
 - batch Levenberg-Marquardt, then an outlier gate: the closure with the largest Mahalanobis
-  error above a chi-square bound is dropped and the graph re-optimised, until none is left.
+  error above a chi-square bound is dropped and the graph re-optimised, until none is left;
+- with ``robust_kernel = "gnc"``, graduated non-convexity (``gtsam.GncLMOptimizer``, truncated
+  least squares, prior and odometry known inliers) decides the closures first;
+- :func:`optimise_incremental` feeds the same factors to iSAM2 keyframe by keyframe.
 """
 
 from __future__ import annotations
@@ -73,7 +76,11 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
     return np.diag(np.square(sig_rot + sig_t))
 
 
+ROBUST_KERNELS = ("none", "huber", "cauchy", "gnc")
+
+
 def _noise(f: Factor, cfg: GraphConfig) -> gtsam.noiseModel.Base:
+    # "gnc" weights the factors itself: its closures keep their Gaussian model.
     gaussian = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
     if f.robust == "huber":
         return gtsam.noiseModel.Robust.Create(
@@ -119,15 +126,41 @@ def make_factors(
     return factors
 
 
-def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig) -> OptimisationResult:
-    """Levenberg-Marquardt from ``initial`` with the loop-closure outlier gate."""
+def _values(poses: list[np.ndarray]) -> gtsam.Values:
     values = gtsam.Values()
-    for i, T in enumerate(initial):
+    for i, T in enumerate(poses):
         values.insert(X(i), gtsam.Pose3(T))
+    return values
+
+
+def _gnc_outliers(factors: list[Factor], values: gtsam.Values, cfg: GraphConfig) -> list[int]:
+    """Indices (into ``factors``) of the active loop closures GNC gives a weight below 0.5."""
+    active = [k for k, f in enumerate(factors) if f.active]
+    graph = build_graph(factors, cfg)  # the graph's factor order is that of ``active``
+    params = gtsam.GncLMParams()
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers([n for n, k in enumerate(active) if factors[k].kind != "loop"])
+    optimizer = gtsam.GncLMOptimizer(graph, values, params)
+    # A closure is an inlier while its whitened error is within the chi-square bound.
+    optimizer.setInlierCostThresholds(cfg.outlier_chi2 / 2.0)
+    optimizer.optimize()
+    weights = np.asarray(optimizer.getWeights())
+    return [k for n, k in enumerate(active) if factors[k].kind == "loop" and weights[n] < 0.5]
+
+
+def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig) -> OptimisationResult:
+    """Levenberg-Marquardt from ``initial`` with the loop-closure outlier gate (and GNC first if asked)."""
+    if cfg.robust_kernel not in ROBUST_KERNELS:
+        raise ValueError(f"unknown robust_kernel {cfg.robust_kernel!r}; choose one of {ROBUST_KERNELS}")
+    values = _values(initial)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
-    rejected: list[int] = []
     initial_error = build_graph(factors, cfg).error(values)
+    rejected: list[int] = []
+    if cfg.robust_kernel == "gnc" and any(f.kind == "loop" and f.active for f in factors):
+        for k in _gnc_outliers(factors, values, cfg):
+            factors[k].active = False
+            rejected.append(k)
     iterations = 0
     while True:
         graph = build_graph(factors, cfg)
@@ -149,6 +182,37 @@ def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig)
         rejected.append(worst)
     poses = [result.atPose3(X(i)).matrix() for i in range(len(initial))]
     return OptimisationResult(poses, factors, initial_error, graph.error(result), iterations, rejected)
+
+
+def optimise_incremental(
+    factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig
+) -> list[np.ndarray]:
+    """iSAM2 over the active factors, adding keyframe ``i`` with every factor whose newest key is ``i``.
+
+    Each new pose is initialised from the previous estimate composed with the initial relative
+    motion (the odometry).  Returns the final estimate of every pose.
+    """
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(0.01)
+    isam = gtsam.ISAM2(params)
+    by_newest: dict[int, list[Factor]] = {}
+    for f in factors:
+        if f.active:
+            by_newest.setdefault(max(f.keys), []).append(f)
+    estimate = None
+    for i in range(len(initial)):
+        graph = build_graph(by_newest.get(i, []), cfg)
+        values = gtsam.Values()
+        if i == 0:
+            values.insert(X(0), gtsam.Pose3(initial[0]))
+        else:
+            guess = estimate.atPose3(X(i - 1)).matrix() @ relative(initial[i - 1], initial[i])
+            values.insert(X(i), gtsam.Pose3(guess))
+        isam.update(graph, values)
+        estimate = isam.calculateEstimate()
+    isam.update()  # one more relinearisation pass once everything is in
+    estimate = isam.calculateEstimate()
+    return [estimate.atPose3(X(i)).matrix() for i in range(len(initial))]
 
 
 def write_g2o(factors: list[Factor], poses: list[np.ndarray], path: str, cfg: GraphConfig) -> None:

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 SMALL = "synthetic:hallway?size=small&laps=2&seed=0"
@@ -107,3 +108,36 @@ def test_demo_meets_the_foundation_targets(tmp_path):
     assert s["ate_odometry_m"] >= 0.5  # the drift is real ...
     assert s["ate_optimized_m"] <= 0.1 * s["ate_odometry_m"]  # ... and closing loops removes it
     assert (tmp_path / "demo" / "map.db").is_file() and (tmp_path / "demo" / "top_view.png").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kernel", ["huber", "gnc"])
+def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, kernel):
+    """A closure that puts a lap-2 keyframe at a look-alike door 4+ m away must not bend the map."""
+    from geometry.se3 import relative
+    from slam.config import GraphConfig
+    from slam.graph import Factor, optimise
+    from slam.mapstore import load_map
+
+    out, _ = small_run
+    data = load_map(out / "map.db")
+    cfg = GraphConfig(**{**data.config["graph"], "robust_kernel": kernel})
+    gt = [k.gt_pose for k in data.keyframes]
+    odo = [k.odometry_pose for k in data.keyframes]
+
+    def fresh():
+        return [Factor(f.kind, f.keys, f.measurement, f.covariance, f.robust) for f in data.factors]
+
+    clean = optimise(fresh(), odo, cfg)
+    # Query: a lap-2 keyframe; its true partner p in lap 1; the wrong partner w: a lap-1 keyframe
+    # 4-6 m away along the corridor. The closure claims the query is seen from w as from p.
+    n = len(gt)
+    i = int(0.8 * n)
+    p = min(range(n // 2), key=lambda k: np.linalg.norm(gt[k][:3, 3] - gt[i][:3, 3]))
+    w = next(k for k in range(p + 1, n // 2) if 4.0 < np.linalg.norm(gt[k][:3, 3] - gt[p][:3, 3]) < 6.0)
+    loop_cov = next(f.covariance for f in data.factors if f.kind == "loop")
+    wrong = Factor("loop", (w, i), relative(gt[p], gt[i]), loop_cov, robust=cfg.robust_kernel)
+    result = optimise([*fresh(), wrong], odo, cfg)
+    assert len(data.factors) in result.rejected_loops  # the injected one, at the end
+    shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(result.poses, clean.poses, strict=True))
+    assert shift < 0.01

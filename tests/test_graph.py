@@ -7,7 +7,7 @@ import pytest
 
 from geometry.se3 import body_T_camera, invert, planar_pose, pose_distance, relative
 from slam.config import GraphConfig
-from slam.graph import make_factors, optimise
+from slam.graph import make_factors, optimise, optimise_incremental
 
 CAM = body_T_camera(1.2)
 
@@ -98,3 +98,36 @@ def test_robust_kernels_build(kernel):
     )
     result = optimise(factors, true, cfg)
     assert result.final_error < 1e-6
+
+
+def _hallway_like():
+    true = square_loop()
+    odo = drifted(true, 0.003)
+    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
+    good = [(j, j + 40, relative(true[j], true[j + 40]), cov) for j in range(0, 40, 5)]
+    return true, odo, good, cov
+
+
+@pytest.mark.parametrize("kernel", ["huber", "gnc"])
+def test_a_wrong_closure_between_look_alike_doors_leaves_the_map_unchanged(kernel):
+    true, odo, good, cov = _hallway_like()
+    cfg = GraphConfig(robust_kernel=kernel)
+    clean = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    # Keyframe 62 "recognises" keyframe 25: the same door 1 m further along (a look-alike).
+    door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
+    wrong = (25, 62, relative(true[25], true[62]) @ door, cov)
+    result = optimise(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
+    loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
+    assert result.rejected_loops == [loops[-1]]
+    assert position_rmse(result.poses, clean.poses) < 0.01
+
+
+def test_isam2_ends_at_the_batch_solution():
+    _, odo, good, _ = _hallway_like()
+    cfg = GraphConfig()
+    factors = make_factors(odo, path_lengths(odo), good, cfg)
+    batch = optimise(factors, odo, cfg)
+    incremental = optimise_incremental(factors, odo, cfg)
+    assert (
+        max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(incremental, batch.poses, strict=True)) < 0.01
+    )
