@@ -129,6 +129,40 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from slam.export import write_tum
+    from slam.graph import write_g2o
+    from slam.mapstore import MapFileError, load_map
+
+    if not (args.g2o or args.tum or args.tum_gt):
+        raise UsageError("nothing to export: give --g2o, --tum and/or --tum-gt")
+    try:
+        data = load_map(args.map)
+    except MapFileError as exc:
+        raise UsageError(str(exc)) from exc
+    if data.optimized_poses is None:
+        raise UsageError(
+            f"{args.map}: the run stopped before optimisation; no optimised trajectory to export"
+        )
+    stamps = [k.timestamp for k in data.keyframes]
+    written = []
+    if args.tum:
+        written.append(write_tum(_writable_file(Path(args.tum)), stamps, data.optimized_poses))
+    if args.tum_gt:
+        if any(k.gt_pose is None for k in data.keyframes):
+            raise UsageError(f"{args.map}: the sequence had no ground truth for every keyframe")
+        written.append(
+            write_tum(_writable_file(Path(args.tum_gt)), stamps, [k.gt_pose for k in data.keyframes])
+        )
+    if args.g2o:
+        path = _writable_file(Path(args.g2o))
+        write_g2o(data.factors, data.optimized_poses, str(path))
+        written.append(path)
+    for path in written:
+        print(path)
+    return 0
+
+
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by the commands that run the pipeline."""
     parser.add_argument("--config", help="TOML file overriding stage defaults")
@@ -159,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--report", help="directory for the top-view PNG")
     ins.add_argument("--json", action="store_true", help="print the stored summary as JSON")
     ins.set_defaults(func=cmd_inspect)
+
+    exp = sub.add_parser("export", help="write a map's trajectory and graph in formats other tools read")
+    exp.add_argument("map", help="map file (map.db)")
+    exp.add_argument("--tum", help="optimised keyframe trajectory, TUM format (evo reads it)")
+    exp.add_argument("--tum-gt", help="ground truth at the same keyframes, TUM format")
+    exp.add_argument("--g2o", help="the active pose graph (odometry and kept loop closures) at the optimum")
+    exp.set_defaults(func=cmd_export)
     return p
 
 

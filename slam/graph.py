@@ -215,7 +215,7 @@ def optimise_incremental(
     return [estimate.atPose3(X(i)).matrix() for i in range(len(initial))]
 
 
-def write_g2o(factors: list[Factor], poses: list[np.ndarray], path: str, cfg: GraphConfig) -> None:
+def write_g2o(factors: list[Factor], poses: list[np.ndarray], path: str) -> None:
     """Write the active graph and ``poses`` in g2o format (readable by g2o and gtsam.readG2o)."""
     values = gtsam.Values()
     for i, T in enumerate(poses):

@@ -141,3 +141,32 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
     assert len(data.factors) in result.rejected_loops  # the injected one, at the end
     shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(result.poses, clean.poses, strict=True))
     assert shift < 0.01
+
+
+@pytest.mark.slow
+def test_export_tum_and_g2o_read_back(small_run, tmp_path):
+    import gtsam
+    from evo.tools import file_interface
+
+    from slam.mapstore import load_map
+
+    out, s = small_run
+    tum, gt, g2o = tmp_path / "est.tum", tmp_path / "gt.tum", tmp_path / "graph.g2o"
+    res = slam("export", str(out / "map.db"), "--tum", str(tum), "--tum-gt", str(gt), "--g2o", str(g2o))
+    assert res.returncode == 0, res.stderr
+    data = load_map(out / "map.db")
+    est = file_interface.read_tum_trajectory_file(str(tum))
+    assert est.num_poses == s["keyframes"]
+    np.testing.assert_allclose(est.positions_xyz, [T[:3, 3] for T in data.optimized_poses], atol=1e-6)
+    # evo's own APE on the exported files equals the run's ATE.
+    from evo.core import metrics, sync  # noqa: F401
+
+    ref = file_interface.read_tum_trajectory_file(str(gt))
+    est.align(ref)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    assert ape.get_statistic(metrics.StatisticsType.rmse) == pytest.approx(s["ate_optimized_m"], abs=1e-6)
+    graph, values = gtsam.readG2o(str(g2o), True)
+    assert values.size() == s["keyframes"]
+    assert graph.size() == s["keyframes"] - 1 + s["loop_closures_accepted"]
+    assert slam("export", str(out / "map.db")).returncode == 2
