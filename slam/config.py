@@ -107,6 +107,9 @@ class LoopConfig:
         PnP RANSAC reprojection threshold.
     max_rmse_px : float
         Largest inlier reprojection RMSE of an accepted closure.
+    max_sigma_m, max_sigma_deg : float
+        A closure whose PnP covariance leaves the pose less certain than this in its worst
+        direction is degenerate (nearly collinear or distant points) and is rejected.
     max_link_distance_m, max_link_angle_deg : float
         A closure links the query to the nearest old keyframe; it is rejected when even that one
         is further than this (the views are then too different to trust the local odometry that
@@ -127,6 +130,8 @@ class LoopConfig:
     min_inliers: int = 12
     ransac_px: float = 2.0
     max_rmse_px: float = 1.5
+    max_sigma_m: float = 0.2
+    max_sigma_deg: float = 5.0
     max_link_distance_m: float = 0.45
     max_link_angle_deg: float = 30.0
     link_search_keyframes: int = 6

@@ -288,6 +288,13 @@ def _verify_place(
     query_T_link = query_T_ref @ invert(link_T_ref)
     hyp.relative_pose = invert(query_T_link)
     hyp.covariance = _pnp_covariance(points_link, query_T_link, ctx.camera, max(rmse, 0.3))
+    # Degenerate geometry (points nearly collinear, or all far away) leaves the pose poorly
+    # constrained in some direction even when the reprojection fits.
+    sigma_t = float(np.sqrt(np.linalg.eigvalsh(hyp.covariance[3:, 3:])[-1]))
+    sigma_r = float(np.degrees(np.sqrt(np.linalg.eigvalsh(hyp.covariance[:3, :3])[-1])))
+    if sigma_t > cfg.max_sigma_m or sigma_r > cfg.max_sigma_deg:
+        hyp.reason = f"degenerate geometry: pose sigma {sigma_t:.2f} m / {sigma_r:.1f} deg"
+        return hyp
     hyp.accepted = True
     hyp.reason = "verified"
     return hyp
