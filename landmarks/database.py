@@ -2,8 +2,9 @@
 
 Descriptors are unit-norm, so similarity is a dot product (for the "patch" descriptor it is the
 normalised cross-correlation of the low-resolution patches, seed 001).  The index is an exact
-numpy matrix product: at the sizes of one building's map (thousands of landmarks) it answers a
-keyframe's query in well under a millisecond.
+numpy matrix product over every descriptor row, reduced to the best row per landmark: at the
+sizes of one building's map it answers a keyframe's 30 query regions against 1000 landmarks in
+about a millisecond (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -66,26 +67,22 @@ class LocationDatabase:
             self._matrix = np.stack(self._rows) if self._rows else np.zeros((0, 0))
         return self._matrix
 
+    def _row_similarities(self, descriptors: np.ndarray) -> np.ndarray:
+        q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
+        if not self._rows or q.shape[0] == 0:
+            return np.zeros((q.shape[0], 0))
+        return q @ self.descriptors.T
+
+    def _starts(self) -> np.ndarray:
+        """First row of each landmark (rows are stored landmark by landmark)."""
+        return np.flatnonzero(np.diff(np.r_[-1, self._row_landmark]))
+
     def similarities(self, descriptors: np.ndarray) -> np.ndarray:
         """Similarity (q, n) of query descriptors to every landmark (best over its rows)."""
-        best, _ = self._landmark_similarities(descriptors)
-        return best
-
-    def _landmark_similarities(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
-        n = len(self.landmarks)
-        if not n or q.shape[0] == 0:
-            return np.zeros((q.shape[0], n)), np.zeros((q.shape[0], n), dtype=int)
-        rows = q @ self.descriptors.T
-        owner = np.asarray(self._row_landmark)
-        best = np.full((q.shape[0], n), -np.inf)
-        np.maximum.at(best, (slice(None), owner), rows)
-        # The row achieving the best similarity of each landmark.
-        is_best = rows >= best[:, owner]
-        view = np.zeros((q.shape[0], n), dtype=int)
-        qi, ri = np.nonzero(is_best)
-        view[qi, owner[ri]] = np.asarray(self._row_view)[ri]
-        return best, view
+        rows = self._row_similarities(descriptors)
+        if rows.shape[1] == 0:
+            return np.zeros((rows.shape[0], len(self.landmarks)))
+        return np.maximum.reduceat(rows, self._starts(), axis=1)
 
     def query(
         self,
@@ -107,9 +104,12 @@ class LocationDatabase:
         allowed : ndarray of bool, shape (n,), optional
             Landmarks that may be returned (e.g. not learned in the last few metres).
         """
-        sim, view = self._landmark_similarities(descriptors)
-        if sim.size == 0:
+        rows = self._row_similarities(descriptors)
+        if rows.size == 0:
             return []
+        starts = self._starts()
+        sim = np.maximum.reduceat(rows, starts, axis=1)
+        ends = np.r_[starts[1:], rows.shape[1]]
         if allowed is not None:
             sim = np.where(allowed[None, :], sim, -np.inf)
         k = min(top_k, sim.shape[1])
@@ -118,6 +118,7 @@ class LocationDatabase:
         for q in range(sim.shape[0]):
             for j in best[q]:
                 if sim[q, j] >= min_similarity:
-                    out.append(TentativeMatch(q, int(j), float(sim[q, j]), int(view[q, j])))
+                    view = int(np.argmax(rows[q, starts[j] : ends[j]]))
+                    out.append(TentativeMatch(q, int(j), float(sim[q, j]), view))
         out.sort(key=lambda m: -m.similarity)
         return out

@@ -40,10 +40,12 @@ class ZahnParams:
 def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[np.ndarray]:
     """Indices of the points of each cluster of at least ``min_cluster_size`` points.
 
-    The tree is built on the k-nearest-neighbour graph (a sparse matrix), which holds every
-    spanning-tree edge between points that are within each other's k nearest neighbours; the
-    longer edges it lacks join far groups and would be cut anyway.  This keeps the cost
-    O(n log n) for thousands of points.
+    The tree is built on the k-nearest-neighbour graph (a sparse matrix), which keeps the cost
+    O(n log n) for thousands of points.  On real interest points, which come in tight groups,
+    that graph is not connected, so the result is a spanning forest that lacks the long bridging
+    edges of the exact MST; those would be cut by the rule anyway.  Measured
+    (docs/benchmarks.md): clusters identical to the exact MST's at 3000 points of a 240x320
+    image, 2 of 695 clusters (0.16 % of the points) different at 30 720 points.
     """
     params = params or ZahnParams()
     n = len(points)

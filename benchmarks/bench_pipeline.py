@@ -1,0 +1,246 @@
+"""Where the time of a whole offline run goes, against the cost of producing its frames.
+
+Baseline: iterating the sequence alone (for ``synthetic:hallway``: building the textures once and
+rendering every frame), measured in the same run.  Then ``slam.pipeline.run_sequence`` on a fresh
+copy of the same sequence with the stage functions wrapped by timers (monkeypatched at runtime,
+here only, and restored afterwards), where the pipeline modules look them up:
+
+- scene textures   ``slam.synthetic.build_hallway_scene``
+- rendering        ``slam.synthetic.render`` (``geometry.raycast.render``)
+- detection        ``slam.frontend.detect_regions``, and inside it ``landmarks.mst_laf``'s
+                   ``interest_points`` and ``mst_clusters``
+- patches          ``slam.frontend.extract_patches``
+- description      ``slam.frontend.describe_patch``
+- loop detection   ``slam.frontend.detect_loop``
+- verification     ``slam.loops.verify_match`` (loop places) and ``slam.frontend.verify_match``
+                   (landmark tracking and the look-alike test)
+- optimisation     ``slam.pipeline.optimise``
+
+Verification inside loop detection, and interest points and clustering inside detection, are
+nested: the "own s" column gives each stage's own (exclusive) time, so that the rows add up to
+the run; "incl. s" includes the stages called from it.
+"other" is the rest of the run (tracking by optical flow, triangulation, the database,
+map writing, evaluation).
+
+    python benchmarks/bench_pipeline.py [--sequence synthetic:hallway] [--repeats 1] [--plain]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import importlib
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+
+from _common import environment, median, table
+
+from slam.config import RunConfig
+from slam.io import open_sequence
+from slam.pipeline import run_sequence
+
+STAGES = [
+    ("slam.synthetic", "build_hallway_scene", "scene textures"),
+    ("slam.synthetic", "render", "rendering"),
+    ("slam.frontend", "detect_regions", "region detection (own time)"),
+    ("landmarks.mst_laf", "interest_points", "detection: interest points"),
+    ("landmarks.mst_laf", "mst_clusters", "detection: MST clustering"),
+    ("slam.frontend", "extract_patches", "patch extraction"),
+    ("slam.frontend", "describe_patch", "description"),
+    ("slam.frontend", "detect_loop", "loop detection (own time)"),
+    ("slam.loops", "verify_match", "verification: loop places"),
+    ("slam.frontend", "verify_match", "verification: tracking, look-alikes"),
+    ("slam.pipeline", "optimise", "optimisation"),
+]
+QUALITY = [
+    "frames",
+    "keyframes",
+    "landmarks",
+    "loop_hypotheses",
+    "loop_closures_accepted",
+    "loop_closures_true",
+    "loop_precision",
+    "revisited_stretches_closed",
+    "revisited_stretches",
+    "ate_odometry_m",
+    "ate_optimized_m",
+]
+
+
+class StageTimer:
+    """Wraps functions with timers; nested calls are subtracted from their caller's own time."""
+
+    def __init__(self) -> None:
+        self.inclusive: dict[str, float] = defaultdict(float)
+        self.exclusive: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._stack: list[float] = []  # time spent in wrapped callees, per open call
+        self._saved: list[tuple[object, str, Callable]] = []
+
+    def wrap(self, label: str, fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            self._stack.append(0.0)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                inner = self._stack.pop()
+                self.inclusive[label] += dt
+                self.exclusive[label] += dt - inner
+                self.calls[label] += 1
+                if self._stack:
+                    self._stack[-1] += dt
+
+        return timed
+
+    def install(self, stages: list[tuple[str, str, str]]) -> list[str]:
+        """Patch every stage that exists; return the ones that could not be found."""
+        missing = []
+        for module_name, attr, label in stages:
+            module = importlib.import_module(module_name)
+            fn = getattr(module, attr, None)
+            if fn is None:
+                missing.append(f"{module_name}.{attr}")
+                continue
+            self._saved.append((module, attr, fn))
+            setattr(module, attr, self.wrap(label, fn))
+        return missing
+
+    def uninstall(self) -> None:
+        for module, attr, fn in reversed(self._saved):
+            setattr(module, attr, fn)
+        self._saved.clear()
+
+
+def _num(v: object) -> object:
+    return f"{v:.3f}" if isinstance(v, float) else v
+
+
+def render_only(spec: str) -> tuple[float, float, int]:
+    """Seconds to iterate the sequence alone, of which building the scene; number of frames."""
+    timer = StageTimer()
+    timer.install(STAGES[:1])
+    try:
+        seq = open_sequence(spec)
+        t0 = time.perf_counter()
+        n = sum(1 for _ in seq)
+        total = time.perf_counter() - t0
+    finally:
+        timer.uninstall()
+    return total, timer.inclusive["scene textures"], n
+
+
+def slam_run(spec: str, out: Path, instrument: bool) -> tuple[float, StageTimer, dict, list[str]]:
+    timer = StageTimer()
+    missing = timer.install(STAGES) if instrument else []
+    try:
+        seq = open_sequence(spec)
+        t0 = time.perf_counter()
+        result = run_sequence(seq, out, RunConfig())
+        total = time.perf_counter() - t0
+    finally:
+        timer.uninstall()
+    return total, timer, result.summary, missing
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sequence", default="synthetic:hallway", help="sequence spec for slam.io.open_sequence")
+    ap.add_argument(
+        "--repeats", type=int, default=1, help="baseline + instrumented run pairs (median reported)"
+    )
+    ap.add_argument(
+        "--plain", action="store_true", help="also time a run without timers in each repeat (their overhead)"
+    )
+    args = ap.parse_args()
+    print(environment())
+    print(f"sequence {args.sequence}, {args.repeats} repeat(s)\n")
+
+    base, build, runs, plains, summaries = [], [], [], [], []
+    stage_ex: dict[str, list[float]] = defaultdict(list)
+    stage_in: dict[str, list[float]] = defaultdict(list)
+    calls: dict[str, int] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(args.repeats):
+            t_base, t_build, n_frames = render_only(args.sequence)
+            base.append(t_base)
+            build.append(t_build)
+            total, timer, summary, missing = slam_run(args.sequence, Path(tmp) / f"run{r}.db", True)
+            if missing:
+                print(f"not timed (not found in this version of the code): {', '.join(missing)}")
+            runs.append(total)
+            summaries.append(summary)
+            for _, _, label in STAGES:
+                stage_ex[label].append(timer.exclusive.get(label, 0.0))
+                stage_in[label].append(timer.inclusive.get(label, 0.0))
+                calls[label] = timer.calls.get(label, 0)
+            line = f"repeat {r + 1}: rendering alone {t_base:.1f} s, SLAM run with timers {total:.1f} s"
+            if args.plain:
+                plains.append(slam_run(args.sequence, Path(tmp) / f"plain{r}.db", False)[0])
+                line += f", without timers {plains[-1]:.1f} s"
+            print(line)
+
+    t_base, t_run = median(base), median(runs)
+    rows = [
+        ["baseline: iterate the sequence alone", n_frames, t_base, t_base, "", 1.0],
+        ["  of which scene textures", 1, median(build), median(build), "", median(build) / t_base],
+    ]
+    accounted = 0.0
+    for _, _, label in STAGES:
+        own, incl = median(stage_ex[label]), median(stage_in[label])
+        accounted += own
+        rows.append([label, calls[label], own, incl, 100 * own / t_run, own / t_base])
+    other = t_run - accounted
+    rows.append(
+        [
+            "other (tracking, triangulation, DB, map I/O, eval)",
+            "",
+            other,
+            "",
+            100 * other / t_run,
+            other / t_base,
+        ]
+    )
+    rows.append(["whole SLAM run", "", t_run, t_run, 100.0, t_run / t_base])
+    slam_only = t_run - median(stage_ex["rendering"]) - median(stage_ex["scene textures"])
+    rows.append(
+        [
+            "whole SLAM run minus rendering and textures",
+            "",
+            slam_only,
+            "",
+            100 * slam_only / t_run,
+            slam_only / t_base,
+        ]
+    )
+    print("\nPer-stage time (median over repeats); x baseline = seconds / rendering the sequence alone:")
+    print(table(["stage", "calls", "own s", "incl. s", "% of run (own)", "x baseline (own)"], rows))
+    verify = sum(
+        median(stage_ex[k]) for k in ("verification: loop places", "verification: tracking, look-alikes")
+    )
+    print(f"\nverification, all callers: {verify:.2f} s ({100 * verify / t_run:.1f} % of run)")
+    if plains:
+        plain = median(plains)
+        print(
+            f"run without timers: {plain:.1f} s (with / without timers - 1 = "
+            f"{100 * (t_run / plain - 1):+.1f} %: timer overhead plus run-to-run noise)"
+        )
+
+    s = summaries[-1]
+    print("\nQuality of the run (summary of the last repeat):")
+    print(table(["figure", "value"], [[k, _num(s.get(k))] for k in QUALITY]))
+    same = all({k: x.get(k) for k in QUALITY} == {k: s.get(k) for k in QUALITY} for x in summaries)
+    print(f"summaries identical across repeats: {same}")
+    print(
+        f"run's own clock: seconds {s.get('seconds', float('nan')):.1f}, "
+        f"frontend_seconds {s.get('frontend_seconds', float('nan')):.1f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
