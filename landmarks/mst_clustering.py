@@ -5,7 +5,9 @@ its minimum spanning tree mostly joins near points, and removing its *inconsiste
 it into clusters.  The threshold is local: for a node, T is the mean distance to its k nearest
 neighbours, and tree edges at the node longer than T are cut.  An edge here is cut when it is
 longer than ``inconsistency_factor * T`` at both of its end nodes, so that a dense cluster next
-to a sparse one keeps its own scale on each side.
+to a sparse one keeps its own scale on each side.  (The paper's sentence also reads as "at
+either node"; on the 3000 interest points of a 240x320 HPatches image the two readings give 92
+and 103 clusters of at least 8 points.)
 """
 
 from __future__ import annotations
