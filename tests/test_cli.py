@@ -170,3 +170,30 @@ def test_export_tum_and_g2o_read_back(small_run, tmp_path):
     assert values.size() == s["keyframes"]
     assert graph.size() == s["keyframes"] - 1 + s["loop_closures_accepted"]
     assert slam("export", str(out / "map.db")).returncode == 2
+
+
+def test_optimize_g2o_through_the_cli(tmp_path):
+    from conftest import shared_dataset
+
+    src = shared_dataset("pose-graphs") / "smallGrid3D.g2o"
+    out = tmp_path / "opt.g2o"
+    res = slam("optimize", str(src), "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    for key in ("initial_error", "final_error", "iterations", "seconds", "init", "outliers_rejected"):
+        assert key in s
+    assert s["init"] == "chordal" and s["outliers_rejected"] == 0 and s["final_error"] < s["initial_error"]
+    # The written graph is the optimum: optimising it again changes nothing.
+    again = json.loads(
+        slam(
+            "optimize", str(out), "--out", str(tmp_path / "again.g2o"), "--json", "--init", "odometry"
+        ).stdout
+    )
+    assert again["final_error"] == pytest.approx(s["final_error"], rel=1e-6)
+
+
+def test_optimize_names_the_bad_line(tmp_path):
+    bad = tmp_path / "bad.g2o"
+    bad.write_text("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 zero 1 0 0 1 0 1\n")
+    res = slam("optimize", str(bad), "--out", str(tmp_path / "o.g2o"))
+    assert res.returncode == 2 and f"{bad}:3" in res.stderr
