@@ -166,7 +166,7 @@ def test_default_layout_has_enough_doors_and_posters() -> None:
     lap = hallway_trajectory(config).lap_length
     assert np.diff(np.r_[s, s[0] + lap]).max() <= 9.0
     for p in posters:
-        assert 1.0 <= p["bottom"] and p["bottom"] + p["height"] <= 1.95 and 0.6 <= p["width"] <= 0.75
+        assert p["bottom"] >= 1.0 and p["bottom"] + p["height"] <= 1.95 and 0.6 <= p["width"] <= 0.75
     # Every corridor-end door, seen head-on while approaching a corner, carries a poster.
     assert all(d["poster"] is not None for d in doors if d["side"] == "end")
 
