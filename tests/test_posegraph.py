@@ -270,3 +270,21 @@ def test_empty_or_missing_files(tmp_path):
         P.load_g2o(empty)
     with pytest.raises(P.PoseGraphError, match="cannot read"):
         P.load_g2o(tmp_path / "missing.g2o")
+
+
+def test_pcm_rejects_injected_false_closures_on_intel_and_gnc_limits_the_damage():
+    pg = P.load_g2o(g2o("intel"))
+    clean = P.optimise(pg)
+    extent = P.map_extent(clean.values, pg.is3d)
+    dirty, injected = P.inject_outliers(pg, 0.1, seed=0)
+
+    def damage(result):
+        return P.position_rmse(result.values, clean.values, pg.is3d)
+
+    pcm, gnc, plain = (P.optimise(dirty, robust=r) for r in ("pcm", "gnc", "none"))
+    found, true = set(pcm.outliers.tolist()), set(injected.tolist())
+    # Measured (10 % = 79 false closures): PCM precision 1.00, recall 1.00, RMSE 0.000 m; GNC
+    # 0.90 m (2.5 % of the 36 m extent); plain LM 9.1 m (25 %).
+    assert len(found & true) >= 0.9 * len(true) and len(found & true) >= 0.9 * len(found)
+    assert damage(pcm) <= 0.01 * extent
+    assert damage(gnc) < damage(plain) / 5
