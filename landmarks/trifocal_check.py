@@ -1,0 +1,285 @@
+"""Trifocal check of landmark candidates seen in three consecutive keyframes (seed 000, future work).
+
+A candidate followed through keyframes k, k+1, k+2 has, in each of them, the positions of its
+verified interior points (NaN where a point was lost).  If it is one physical surface patch and
+the tracking is right, every point seen in all three keyframes satisfies the trifocal transfer
+(H&Z Sec. 15.3): transferred from views 1 and 2, it lands where it was found in view 3; and its
+views 1 and 2 satisfy the epipolar constraint of the tensor's ``F21``.  A candidate whose track
+jumped to another region (a look-alike door panel, a region on a moving person, the flow
+slipping along an edge) fails that test and is not learned.
+
+The tensor comes either from the keyframes' current pose estimates and the intrinsics (mode
+``"poses"``: :func:`geometry.trifocal.tensor_from_cameras`), or, when those poses are not
+trusted, from the point tracks of the frames (mode ``"tracks"``: RANSAC over all tracked
+triplets of the three keyframes, :func:`geometry.trifocal.estimate_trifocal`; the candidate's
+own points may be among them, RANSAC gives them no special weight).
+
+The candidate is judged by the median of its per-point errors, so that one badly tracked corner
+does not condemn a good patch while a patch whose points are mostly off is rejected; the region
+centre (the mean of the points seen in all three views, which is the projection of their 3D
+centroid up to second-order perspective effects on a small patch) is one more point.
+
+Everything is a plain function over arrays; the front end calls :func:`check_candidate` from its
+reliability step and records the result (``accepted``, ``median_error`` and ``reason``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from geometry.trifocal import MIN_TRIPLETS, estimate_trifocal, tensor_from_cameras, triplet_errors
+
+MODES = ("poses", "tracks")
+
+
+@dataclass(frozen=True)
+class TrifocalCheckParams:
+    """Parameters of the trifocal landmark check.
+
+    Attributes
+    ----------
+    mode : {"poses", "tracks"}
+        Where the tensor comes from: the keyframes' pose estimates with the intrinsics, or
+        RANSAC over the frames' point tracks.
+    threshold_px : float
+        Largest median per-point error (pixels) of an accepted candidate.  3 px: on real EuRoC
+        frames with ground-truth poses correct KLT tracks have a median transfer error of about
+        0.2-0.6 px (95th percentile about 1.5 px; docs/trifocal.md), while a track swapped to
+        another point misses by tens of pixels; 3 px leaves room for odometry poses that are
+        less exact than ground truth and for tracks from the NCC verification (sub-pixel, but on
+        a 60x60 resampled patch), and still rejects 97-99 % of swapped tracks.
+    min_points : int
+        Points (centre included) seen in all three views needed to judge a candidate; with
+        fewer the candidate is rejected (there is nothing to vouch for it).
+    ransac_threshold_px : float
+        Inlier threshold of the tensor estimated from tracks (mode ``"tracks"``).
+    min_track_triplets : int
+        Track triplets needed to estimate a tensor in mode ``"tracks"`` (RANSAC on too few
+        triplets fits noise).
+    seed : int
+        RANSAC seed (mode ``"tracks"``), so that runs are reproducible.
+    """
+
+    mode: str = "poses"
+    threshold_px: float = 3.0
+    min_points: int = 4
+    ransac_threshold_px: float = 1.5
+    min_track_triplets: int = 20
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"trifocal check mode must be one of {list(MODES)}, got {self.mode!r}")
+        if not self.threshold_px > 0 or not self.ransac_threshold_px > 0:
+            raise ValueError("trifocal check thresholds must be positive")
+        if self.min_points < 1:
+            raise ValueError(f"min_points must be at least 1, got {self.min_points}")
+        if self.min_track_triplets < MIN_TRIPLETS:
+            raise ValueError(
+                f"min_track_triplets must be at least {MIN_TRIPLETS}, got {self.min_track_triplets}"
+            )
+
+
+@dataclass
+class TrifocalCheckResult:
+    """Outcome of checking one candidate.
+
+    Attributes
+    ----------
+    accepted : bool
+    errors : ndarray, shape (m + 1,)
+        Per-point error in pixels: the larger of the transfer error in view 3 and the epipolar
+        (Sampson) distance of views 1-2; the last entry is the region centre; NaN for points
+        not seen in all three views or where the transfer is undefined.
+    transfer_errors, epipolar_errors : ndarray, shape (m + 1,)
+        The two parts of ``errors``.
+    median_error : float
+        Median of the finite ``errors`` (NaN when there are none).
+    num_points : int
+        Finite entries of ``errors``.
+    reason : str
+        Why it was accepted or rejected, with the numbers, for the run's record.
+    tensor : ndarray, shape (3, 3, 3) or None
+        The tensor used (to reuse for other candidates of the same keyframes).
+    """
+
+    accepted: bool
+    errors: np.ndarray
+    transfer_errors: np.ndarray
+    epipolar_errors: np.ndarray
+    median_error: float
+    num_points: int
+    reason: str
+    tensor: np.ndarray | None = field(default=None, repr=False)
+
+
+def tensor_from_poses(K: np.ndarray, poses: Sequence[np.ndarray]) -> np.ndarray:
+    """Tensor of three calibrated views at ``world_T_camera`` poses (H&Z eq. 15.1 via the cameras).
+
+    The cameras are ``K [R^T | -R^T c]`` relative to the first pose (better conditioned than in
+    world coordinates far from the origin).
+    """
+    K = np.asarray(K, dtype=float)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must be 3x3, got shape {K.shape}")
+    if len(poses) != 3:
+        raise ValueError(f"need three poses, got {len(poses)}")
+    T0 = np.asarray(poses[0], dtype=float)
+    Ps = []
+    for k, pose in enumerate(poses):
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise ValueError(f"pose {k} must be a finite 4x4 world_T_camera matrix")
+        rel = np.linalg.solve(T0, pose)  # first_T_k
+        R, c = rel[:3, :3], rel[:3, 3]
+        Ps.append(K @ np.c_[R.T, -R.T @ c])
+    return tensor_from_cameras(*Ps)
+
+
+def tensor_from_tracks(
+    tracks: Sequence[np.ndarray], params: TrifocalCheckParams = TrifocalCheckParams()
+) -> tuple[np.ndarray | None, str]:
+    """RANSAC tensor from the frames' point tracks (three (n, 2) arrays, NaN where lost).
+
+    Returns the tensor (None when it cannot be estimated) and a note on how it was obtained.
+    """
+    x = _three(tracks, "tracks")
+    seen = np.isfinite(x).all(axis=(0, 2))
+    n = int(seen.sum())
+    if n < params.min_track_triplets:
+        return None, f"only {n} track triplets in the three keyframes (need {params.min_track_triplets})"
+    try:
+        T, inl = estimate_trifocal(
+            *(v[seen] for v in x), threshold=params.ransac_threshold_px, seed=params.seed
+        )
+    except ValueError as exc:
+        return None, f"no tensor from {n} track triplets: {exc}"
+    return T, f"tensor from {int(inl.sum())} of {n} track triplets"
+
+
+def _three(arrays: Sequence[np.ndarray], what: str) -> np.ndarray:
+    if len(arrays) != 3:
+        raise ValueError(f"{what}: need three views, got {len(arrays)}")
+    x = [np.asarray(a, dtype=float) for a in arrays]
+    for k, a in enumerate(x):
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise ValueError(f"{what}: view {k} must be pixel coordinates of shape (n, 2), got {a.shape}")
+    if not len(x[0]) == len(x[1]) == len(x[2]):
+        raise ValueError(f"{what}: the three views hold {len(x[0])}, {len(x[1])}, {len(x[2])} points")
+    if np.isinf(np.stack(x)).any():
+        raise ValueError(f"{what}: infinite coordinates (use NaN for points not seen)")
+    return np.stack(x)
+
+
+def _rotation_homographies(K: np.ndarray, poses: Sequence[np.ndarray]) -> list[np.ndarray] | None:
+    """``K R_k^T R_1 K^-1`` when the three centres coincide (no tensor exists, H&Z Sec. 15.1)."""
+    c = np.stack([np.asarray(p, dtype=float)[:3, 3] for p in poses])
+    if np.abs(c - c[0]).max() > 1e-12:
+        return None
+    R1 = np.asarray(poses[0], dtype=float)[:3, :3]
+    Kinv = np.linalg.inv(K)
+    return [K @ np.asarray(p, dtype=float)[:3, :3].T @ R1 @ Kinv for p in poses[1:]]
+
+
+def check_candidate(
+    views: Sequence[np.ndarray],
+    params: TrifocalCheckParams = TrifocalCheckParams(),
+    *,
+    K: np.ndarray | None = None,
+    poses: Sequence[np.ndarray] | None = None,
+    tracks: Sequence[np.ndarray] | None = None,
+    tensor: np.ndarray | None = None,
+) -> TrifocalCheckResult:
+    """Accept or reject a landmark candidate by the trifocal transfer of its points.
+
+    Parameters
+    ----------
+    views : sequence of three ndarray, shape (m, 2)
+        The candidate's points in keyframes k, k+1, k+2 (the same m points in each, NaN where
+        lost), e.g. ``[track.views[k] for k in three consecutive keyframes]``.
+    params : TrifocalCheckParams
+    K : ndarray, shape (3, 3), optional
+        Intrinsics (mode ``"poses"``).
+    poses : sequence of three ndarray, shape (4, 4), optional
+        ``world_T_camera`` pose estimates of the three keyframes (mode ``"poses"``).
+    tracks : sequence of three ndarray, shape (n, 2), optional
+        Point tracks of the three keyframes, NaN where lost (mode ``"tracks"``): e.g. the points
+        of every candidate followed through them.
+    tensor : ndarray, shape (3, 3, 3), optional
+        A tensor already computed for these keyframes (from an earlier result's ``tensor``);
+        it overrides ``poses`` and ``tracks``.
+
+    Returns
+    -------
+    TrifocalCheckResult
+
+    Raises
+    ------
+    ValueError
+        Malformed inputs, or the inputs the mode needs are missing.
+    """
+    x = _three(views, "views")
+    seen = np.isfinite(x).all(axis=(0, 2))
+    centre = x[:, seen].mean(axis=1) if seen.any() else np.full((3, 2), np.nan)
+    pts = np.concatenate([x, centre[:, None]], axis=1)  # (3, m + 1, 2)
+    ok = np.r_[seen, seen.any()]
+    nan = np.full(pts.shape[1], np.nan)
+    transfer, epipolar = nan.copy(), nan.copy()
+
+    def result(accepted: bool, reason: str, T: np.ndarray | None) -> TrifocalCheckResult:
+        err = np.fmax(transfer, epipolar)
+        err[np.isnan(transfer) | np.isnan(epipolar)] = np.nan
+        fin = err[np.isfinite(err)]
+        med = float(np.median(fin)) if len(fin) else float("nan")
+        return TrifocalCheckResult(accepted, err, transfer, epipolar, med, len(fin), reason, T)
+
+    homographies = None
+    if tensor is None and params.mode == "poses":
+        if K is None or poses is None:
+            raise ValueError('mode "poses" needs K and the three keyframe poses')
+        homographies = _rotation_homographies(np.asarray(K, dtype=float), poses)
+        T = None if homographies is not None else tensor_from_poses(K, poses)
+        how = "poses"
+    elif tensor is None:
+        if tracks is None:
+            raise ValueError('mode "tracks" needs the point tracks of the three keyframes')
+        T, how = tensor_from_tracks(tracks, params)
+        if T is None:
+            return result(False, f"rejected: {how}", None)
+    else:
+        T, how = np.asarray(tensor, dtype=float), "given tensor"
+    if ok.sum() < params.min_points:
+        return result(
+            False, f"rejected: {int(ok.sum())} points seen in all three views (need {params.min_points})", T
+        )
+    if homographies is not None:
+        # Three views from one centre: points must map by the rotation homographies.
+        h1 = np.c_[pts[0, ok], np.ones(int(ok.sum()))]
+        for H, target, out in (
+            (homographies[0], pts[1, ok], epipolar),
+            (homographies[1], pts[2, ok], transfer),
+        ):
+            m = h1 @ H.T
+            out[ok] = np.linalg.norm(m[:, :2] / m[:, 2:] - target, axis=1)
+        how = "rotation-only poses (coincident centres): homography transfer"
+    else:
+        transfer[ok], epipolar[ok] = triplet_errors(T, pts[0, ok], pts[1, ok], pts[2, ok])
+    res = result(False, "", T)
+    if res.num_points < params.min_points:
+        res.reason = (
+            f"rejected: transfer undefined for all but {res.num_points} points (need {params.min_points}; "
+            f"points at the epipoles), {how}"
+        )
+    elif res.median_error > params.threshold_px:
+        res.reason = (
+            f"rejected: median trifocal error {res.median_error:.2f} px > {params.threshold_px} px ({how})"
+        )
+    else:
+        res.accepted = True
+        res.reason = (
+            f"accepted: median trifocal error {res.median_error:.2f} px <= {params.threshold_px} px ({how})"
+        )
+    return res
