@@ -2,13 +2,19 @@
 
 Public entry points (see DESIGN.md): :func:`detect_regions`, :func:`describe_regions`,
 :func:`extract_patches` and :class:`LocationDatabase`.
+
+Two methods of each kind: seed 001's ``"mst-laf"`` regions with the ``"patch"`` descriptor (unit
+norm, dot products are NCC), and seed 000's ``"kadir-brady"`` regions with the ``"gabor"``
+descriptor (48 Gabor texture features, compared by :func:`landmarks.gabor.gabor_distance` with
+the alphas of a reference set; :mod:`landmarks.distinctiveness`, :mod:`landmarks.reliability` and
+:mod:`landmarks.classify` hold the rest of seed 000's method).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from landmarks import mst_laf
+from landmarks import gabor, kadir_brady, mst_laf
 from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
@@ -16,8 +22,8 @@ from landmarks.patch_descriptor import describe_patch
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
 
-DETECTORS = {"mst-laf": mst_laf.detect}
-DESCRIPTORS = ("patch",)
+DETECTORS = {"mst-laf": mst_laf.detect, "kadir-brady": kadir_brady.detect}
+DESCRIPTORS = ("patch", "gabor")
 
 __all__ = [
     "DESCRIPTORS",
@@ -57,10 +63,12 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
     ----------
     image : ndarray, shape (H, W) or (H, W, 3)
         Grey or BGR image.
-    method : {"mst-laf"}
-        Detector (``"kadir-brady"`` joins with seed 000's issue).
+    method : {"mst-laf", "kadir-brady"}
+        Detector: seed 001's interest-point clusters (:mod:`landmarks.mst_laf`) or seed 000's
+        scale saliency (:mod:`landmarks.kadir_brady`, circular regions).
     params : optional
-        The detector's parameters dataclass; its defaults are the paper's values.
+        The detector's parameters dataclass (``MstLafParams`` or ``KadirBradyParams``); its
+        defaults are the paper's values.
 
     Returns
     -------
@@ -80,10 +88,32 @@ def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 
     return [normalise(grey, r, patch_size) for r in regions]
 
 
-def describe_regions(image: np.ndarray, regions: list[Region], method: str = "patch") -> np.ndarray:
-    """One descriptor row per region (unit norm; dot products are similarities)."""
+def describe_regions(
+    image: np.ndarray, regions: list[Region], method: str = "patch", params: object | None = None
+) -> np.ndarray:
+    """One descriptor row per region.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W) or (H, W, 3)
+        Grey or BGR image, the one the regions' coordinates refer to (full resolution).
+    regions : list of Region
+    method : {"patch", "gabor"}
+        ``"patch"``: seed 001's 15x15 level of the 60x60 normalised patch, zero-mean and unit
+        norm (225 values; dot products are NCC similarities).  ``"gabor"``: seed 000's 48
+        Manjunath–Ma features (:mod:`landmarks.gabor`); compare them with
+        :func:`landmarks.gabor.gabor_distance` (smaller is more alike), never by dot products.
+    params : GaborParams, optional
+        Parameters of the ``"gabor"`` descriptor.
+
+    Returns
+    -------
+    ndarray, shape (len(regions), 225) or (len(regions), 48)
+    """
     if method not in DESCRIPTORS:
         raise ValueError(f"unknown descriptor {method!r}; choose one of {list(DESCRIPTORS)}")
+    if method == "gabor":
+        return gabor.describe(_grey(image), regions, params)
     patches = extract_patches(image, regions)
     if not patches:
         return np.zeros((0, 225))

@@ -144,9 +144,9 @@ def _plan(scales: int, orientations: int, ul: float, uh: float, size: int, margi
         bank = _transfer(m, orientations, ul, uh, scales, size, grid)
         pos = np.arange(grid) * size / grid  # patch coordinates of the samples
         c = (size - 1) / 2.0
-        mask = (
-            ((pos[None, :] - c) ** 2 + (pos[:, None] - c) ** 2) <= (size / (2.0 * margin)) ** 2
-        ).astype(np.float32)
+        mask = (((pos[None, :] - c) ** 2 + (pos[:, None] - c) ** 2) <= (size / (2.0 * margin)) ** 2).astype(
+            np.float32
+        )
         rows = np.r_[0 : (grid + 1) // 2, size - grid // 2 : size]  # the grid's frequencies
         bank.setflags(write=False)
         plan.append((grid, rows, bank, mask.ravel() / mask.sum(), (grid / size) ** 2))
@@ -203,9 +203,7 @@ def describe_patches(patches: np.ndarray, params: GaborParams | None = None) -> 
     return out.reshape(n, -1)
 
 
-def region_patches(
-    image: np.ndarray, regions: list[Region], params: GaborParams | None = None
-) -> np.ndarray:
+def region_patches(image: np.ndarray, regions: list[Region], params: GaborParams | None = None) -> np.ndarray:
     """Resample each region into a ``patch_size`` square covering ``margin`` x its diameter.
 
     The image is a grey (H, W) array; each patch is sampled (bilinear, reflected borders) from the

@@ -70,7 +70,8 @@ class KadirBradyParams:
     disc_steps : int
         Centred rectangles whose union approximates each circular window (equal area).
     max_regions : int
-        At most this many regions, most salient first (seed 000 finds 10-20 per image).
+        At most this many regions, most salient first (seed 000, sec. 4.4: "about 10-20 salient
+        regions per image").
     min_saliency_fraction : float
         Peaks less salient than this fraction of the image's most salient one are ignored (the
         global saliency threshold of Kadir, Zisserman and Brady; seed 000 gives none).
@@ -82,7 +83,7 @@ class KadirBradyParams:
     n_bins: int = 16
     stride: int = 2
     disc_steps: int = 3
-    max_regions: int = 30
+    max_regions: int = 20
     min_saliency_fraction: float = 0.1
 
 
@@ -117,22 +118,36 @@ class SaliencyMaps:
 def disc_rectangles(diameter: float, steps: int = 3) -> list[tuple[int, int]]:
     """Half-extents ``(a, b)`` of centred rectangles ``[-a, a] x [-b, b]`` whose union is a disc.
 
-    The corners lie on a circle at angles ``(2i - 1) * 90 / (2 * steps)`` degrees, scaled so that
-    the union has the disc's area ``pi d^2 / 4``.  Widths decrease and heights increase.
+    The corners lie on a circle at angles ``(2i - 1) * 90 / (2 * steps)`` degrees, whose radius is
+    chosen so that the union has (nearly) the disc's area ``pi d^2 / 4`` in whole pixels.  Widths
+    decrease and heights increase.
     """
     if diameter <= 0 or steps < 1:
         raise ValueError(f"disc needs a positive diameter and >= 1 step, got {diameter}, {steps}")
     phi = (2 * np.arange(1, steps + 1) - 1) * np.pi / (4 * steps)
     cos, sin = np.cos(phi), np.sin(phi)
-    unit_area = 4 * (np.sum(cos * sin) - np.sum(cos[1:] * sin[:-1]))
-    r = diameter / 2 * np.sqrt(np.pi / unit_area)
-    rects = []
-    for c, s in zip(cos, sin, strict=True):
-        # a pixel-centred rectangle [-a, a] spans 2a + 1 pixels
-        a, b = max(0, round(r * c - 0.5)), max(0, round(r * s - 0.5))
-        if not rects or (a, b) != rects[-1]:
-            rects.append((a, b))
-    return rects
+    target = np.pi * diameter**2 / 4
+    best: tuple[float, list[tuple[int, int]]] = (np.inf, [])
+    # Integer half-extents cannot hit the area exactly: try corner radii around the disc's and
+    # keep the staircase whose pixel count is nearest to it.
+    for r in np.linspace(0.45, 0.65, 41) * diameter:
+        rects: list[tuple[int, int]] = []
+        for c, s in zip(cos, sin, strict=True):
+            # a pixel-centred rectangle [-a, a] spans 2a + 1 pixels
+            a, b = max(0, round(r * c - 0.5)), max(0, round(r * s - 0.5))
+            if not rects or (a, b) != rects[-1]:
+                rects.append((a, b))
+        area = _staircase_area(rects)
+        if abs(area - target) < best[0]:
+            best = (abs(area - target), rects)
+    return best[1]
+
+
+def _staircase_area(rects: list[tuple[int, int]]) -> int:
+    area = (2 * rects[0][0] + 1) * (2 * rects[0][1] + 1)
+    for (_, b0), (a1, b1) in itertools.pairwise(rects):
+        area += (2 * a1 + 1) * (2 * b1 - 2 * b0)
+    return area
 
 
 def _quantise(image: np.ndarray, n_bins: int) -> np.ndarray:
@@ -213,13 +228,11 @@ def window_histograms(
         acc = counts[k]
         acc[...] = 0
         box(*rs[0], acc, True)
-        area = (2 * rs[0][0] + 1) * (2 * rs[0][1] + 1)
         for (_, b0), (a1, b1) in itertools.pairwise(rs):
             # staircase: add the taller, narrower rectangle minus its overlap with the previous
             box(a1, b1, acc, True)
             box(a1, b0, acc, False)
-            area += (2 * a1 + 1) * (2 * b1 + 1) - (2 * a1 + 1) * (2 * b0 + 1)
-        areas[k] = area
+        areas[k] = _staircase_area(rs)
     return counts, areas, margin
 
 
@@ -232,16 +245,17 @@ def _xlogx_table(n: int) -> np.ndarray:
 def entropy_from_counts(counts: np.ndarray, area: float | np.ndarray) -> np.ndarray:
     """Shannon entropy in bits of histograms ``counts`` (last axis: bins) of ``area`` pixels.
 
-    ``H = log2 N - sum_d c_d log2 c_d / N`` with a look-up table of ``c log2 c`` over the integer
-    counts (no logarithm per bin).
+    ``H = log2 N - sum_d c_d log2 c_d / N``, in float64 (the detector's fast path uses a float32
+    table of ``c log2 c`` over the integer counts instead).
     """
     counts = np.asarray(counts)
     area = np.asarray(area, dtype=np.float64)
     if np.any(area <= 0):
         raise ValueError("histogram area must be positive")
-    table = _xlogx_table(int(counts.max(initial=0)))
-    s = table[counts].sum(axis=-1, dtype=np.float32)
-    return (np.log2(area) - s / area).astype(np.float32)
+    c = counts.astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(c > 0, c * np.log2(c), 0.0).sum(axis=-1)
+    return np.maximum(np.log2(area) - s / area, 0.0)
 
 
 def local_entropy(image: np.ndarray, diameter: int, n_bins: int = 16, stride: int = 1) -> np.ndarray:
@@ -358,7 +372,7 @@ def detect(image: np.ndarray, params: KadirBradyParams | None = None) -> list[Re
     regions = []
     for i in kept:
         # grid -> coarse pixel centres -> input pixel centres
-        centre = (np.array([cx[i], cy[i]]) * st + off + 0.5) * f - 0.5
+        centre = (np.array([cx[i], cy[i]], np.float64) * st + off + 0.5) * f - 0.5
         radius = float(r[i] * st * f)
         regions.append(Region(centre, np.eye(2) * radius**2, radius, float(sal[i]), DETECTOR_NAME))
     return regions

@@ -13,7 +13,18 @@ import numpy as np
 
 from landmarks.types import Region
 
-__all__ = ["Repeatability", "local_scale", "map_points", "repeatability", "roc_auc"]
+__all__ = [
+    "Repeatability",
+    "Separation",
+    "homography_pairs",
+    "local_scale",
+    "map_points",
+    "mapped_regions",
+    "repeatability",
+    "roc_auc",
+    "separation",
+    "track_regions",
+]
 
 
 @dataclass(frozen=True)
@@ -90,7 +101,9 @@ def repeatability(
     mr = ra * local_scale(H, ca)
     h, w = shape_b
     inside = (
-        (mapped[:, 0] - mr >= 0) & (mapped[:, 1] - mr >= 0) & (mapped[:, 0] + mr <= w - 1)
+        (mapped[:, 0] - mr >= 0)
+        & (mapped[:, 1] - mr >= 0)
+        & (mapped[:, 0] + mr <= w - 1)
         & (mapped[:, 1] + mr <= h - 1)
     )
     idx = np.flatnonzero(inside)
@@ -129,3 +142,143 @@ def roc_auc(positives: np.ndarray, negatives: np.ndarray) -> float:
     ranks = (sums / counts)[inv]
     u = ranks[len(pos) :].sum() - len(neg) * (len(neg) + 1) / 2  # negatives ranked above positives
     return float(u / (len(pos) * len(neg)))
+
+
+@dataclass(frozen=True)
+class Separation:
+    """Distances of true correspondences against non-correspondences (seed 000, sec. 4.3).
+
+    Attributes
+    ----------
+    match_mean, match_max : float
+        Of the true correspondences.
+    non_match_mean, non_match_min : float
+        Of the non-correspondences.
+    auc : float
+        ROC AUC of telling them apart by the distance (1: every match closer than every
+        non-match; 0.5: chance).
+    matches, non_matches : int
+        How many of each.
+    """
+
+    match_mean: float
+    match_max: float
+    non_match_mean: float
+    non_match_min: float
+    auc: float
+    matches: int
+    non_matches: int
+
+
+def separation(match_distances: np.ndarray, non_match_distances: np.ndarray) -> Separation:
+    """Seed 000's figures (mean and max of matches, mean and min of non-matches) and ROC AUC."""
+    pos = np.asarray(match_distances, np.float64).ravel()
+    neg = np.asarray(non_match_distances, np.float64).ravel()
+    auc = roc_auc(pos, neg)
+    return Separation(
+        float(pos.mean()), float(pos.max()), float(neg.mean()), float(neg.min()), auc, len(pos), len(neg)
+    )
+
+
+def homography_pairs(
+    regions_a: list[Region],
+    regions_b: list[Region],
+    H: np.ndarray,
+    shape_b: tuple[int, int],
+    max_distance: float,
+    max_scale_ratio: float = 1.3,
+) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """True and false region pairs ``(i, j)`` of images A and B under the homography ``H``.
+
+    True: ``j`` is the counterpart of ``i`` by the rule of :func:`repeatability`.  False: ``i`` is
+    visible in B and the windows of ``H c_i`` and ``c_j`` do not overlap
+    (``|H c_i - c_j| > r_i s_i + r_j``).
+    """
+    rep = repeatability(regions_a, regions_b, H, shape_b, max_distance, max_scale_ratio)
+    if not regions_a or not regions_b:
+        return [], []
+    ca = np.array([r.center for r in regions_a], np.float64)
+    ra = np.array([r.scale for r in regions_a], np.float64)
+    mapped, mr = map_points(H, ca), ra * local_scale(H, ca)
+    cb = np.array([r.center for r in regions_b], np.float64)
+    rb = np.array([r.scale for r in regions_b], np.float64)
+    h, w = shape_b
+    inside = (
+        (mapped[:, 0] - mr >= 0)
+        & (mapped[:, 1] - mr >= 0)
+        & (mapped[:, 0] + mr <= w - 1)
+        & (mapped[:, 1] + mr <= h - 1)
+    )
+    idx = np.flatnonzero(inside)
+    true = [(int(i), int(j)) for i, j in zip(idx, rep.matches, strict=True) if j >= 0]
+    false = []
+    for i in idx:
+        d = np.linalg.norm(cb - mapped[i], axis=1)
+        false += [(int(i), int(j)) for j in np.flatnonzero(d > mr[i] + rb)]
+    return true, false
+
+
+def mapped_regions(regions: list[Region], H: np.ndarray) -> list[Region]:
+    """The regions carried into another image by the homography ``H``: centre ``H c``, radius
+    ``r s`` with ``s`` the local scale of ``H`` at ``c`` (circles stay circles)."""
+    if not regions:
+        return []
+    c = np.array([r.center for r in regions], np.float64)
+    mc, s = map_points(H, c), local_scale(H, c)
+    return [
+        Region(mc[i], np.eye(2) * (r.scale * s[i]) ** 2, float(r.scale * s[i]), r.saliency, r.detector)
+        for i, r in enumerate(regions)
+    ]
+
+
+def track_regions(
+    image_a: np.ndarray,
+    image_b: np.ndarray,
+    regions: list[Region],
+    ring: float = 0.7,
+    max_fb_error: float = 1.0,
+    min_ring_points: int = 6,
+) -> tuple[list[Region], np.ndarray]:
+    """Follow regions from image A into image B with pyramidal Lucas–Kanade (ground truth by
+    tracking for sequences without homographies).
+
+    The centre and 12 points on a ring of ``ring`` x the radius are tracked forward and back;
+    a region is followed when its centre and at least ``min_ring_points`` ring points come back
+    within ``max_fb_error`` pixels.  Its radius in B is scaled by the median ratio of the ring
+    points' distances to the centre.
+
+    Returns
+    -------
+    regions_b : list of Region
+        The followed regions in B (one per input region; meaningless where ``ok`` is False).
+    ok : ndarray of bool
+    """
+    if not regions:
+        return [], np.zeros(0, bool)
+    angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    pts = []
+    for r in regions:
+        pts.append(r.center[None])
+        pts.append(r.center + ring * r.scale * unit)
+    p0 = np.concatenate(pts).astype(np.float32).reshape(-1, 1, 2)
+    lk = {"winSize": (21, 21), "maxLevel": 3}
+    p1, st1, _ = cv2.calcOpticalFlowPyrLK(image_a, image_b, p0, None, **lk)
+    p2, st2, _ = cv2.calcOpticalFlowPyrLK(image_b, image_a, p1, None, **lk)
+    good = (
+        (st1.ravel() == 1)
+        & (st2.ravel() == 1)
+        & (np.linalg.norm((p2 - p0).reshape(-1, 2), axis=1) <= max_fb_error)
+    )
+    p1 = p1.reshape(-1, 13, 2)
+    good = good.reshape(-1, 13)
+    out, ok = [], np.zeros(len(regions), bool)
+    for i, r in enumerate(regions):
+        c = p1[i, 0].astype(np.float64)
+        ringb = p1[i, 1:][good[i, 1:]]
+        scale = r.scale
+        if good[i, 0] and len(ringb) >= min_ring_points:
+            ok[i] = True
+            scale = float(r.scale * np.median(np.linalg.norm(ringb - c, axis=1) / (ring * r.scale)))
+        out.append(Region(c, np.eye(2) * scale**2, scale, r.saliency, r.detector))
+    return out, ok
