@@ -144,7 +144,7 @@ def tensor_from_cameras(P1: np.ndarray, P2: np.ndarray, P3: np.ndarray) -> np.nd
         If a matrix is not 3x4 and finite, or ``P1`` has rank below 3.
     """
     P1, P2, P3 = _camera(P1, "P1"), _camera(P2, "P2"), _camera(P3, "P3")
-    u, s, vt = np.linalg.svd(P1)
+    _u, s, vt = np.linalg.svd(P1)
     if s[2] <= 1e-12 * s[0]:
         raise ValueError("P1 has rank below 3: it is not a camera matrix")
     H = np.c_[np.linalg.pinv(P1), vt[-1]]
@@ -168,9 +168,12 @@ def epipoles(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Unit-norm homogeneous epipoles.
     """
     T = _tensor(T)
-    U = np.stack([_null(T[i].T) for i in range(3)])  # rows u_i^T
-    V = np.stack([_null(T[i]) for i in range(3)])  # rows v_i^T
-    return _null(U), _null(V)
+    # Batched SVDs (one call for the six null vectors, one for the two epipoles): RANSAC calls
+    # this for every sample, and numpy's per-call overhead dominates on 3x3 matrices.
+    M = np.concatenate([T.transpose(0, 2, 1), T])  # T_i^T (left null vectors u_i), then T_i (v_i)
+    nulls = np.linalg.svd(M)[2][:, -1, :]
+    e = np.linalg.svd(np.stack([nulls[:3], nulls[3:]]))[2][:, -1, :]
+    return e[0], e[1]
 
 
 def fundamental_matrices(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -224,10 +227,33 @@ def _transfer(T: np.ndarray, F21: np.ndarray, h1: np.ndarray, x2: np.ndarray) ->
         out = x3h[:, :2] / x3h[:, 2:3]
     # Degenerate: x1 at the epipole of view 1 (no epipolar line), or x3h ~ 0 (x2 at e', or a
     # point on the baseline), or a transferred point at infinity.
-    bad = (scale <= 1e-12 * np.linalg.norm(le, axis=1).clip(1e-300)) | ~np.isfinite(out).all(axis=1)
+    bad = (scale <= 1e-10 * np.linalg.norm(F21) * np.linalg.norm(h1, axis=1)) | ~np.isfinite(out).all(axis=1)
     bad |= np.linalg.norm(x3h, axis=1) <= 1e-14 * np.linalg.norm(lp, axis=1) * np.linalg.norm(h1, axis=1)
     out[bad] = np.nan
     return out
+
+
+def _correct(F21: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal correction (H&Z Alg. 12.1) by ``cv2.correctMatches``; raw points where it fails.
+
+    OpenCV's sixth-degree solver asserts on a vanishing leading coefficient (e.g. a pair already
+    on its epipolar lines in special positions); such pairs are retried one by one and left as
+    they are if they fail again.
+    """
+    try:
+        c1, c2 = cv2.correctMatches(F21, a.reshape(1, -1, 2), b.reshape(1, -1, 2))
+        c1, c2 = c1.reshape(-1, 2), c2.reshape(-1, 2)
+    except cv2.error:
+        c1, c2 = a.copy(), b.copy()
+        for n in range(len(a)):
+            try:
+                p, q = cv2.correctMatches(F21, a[n].reshape(1, 1, 2), b[n].reshape(1, 1, 2))
+                c1[n], c2[n] = p.ravel(), q.ravel()
+            except cv2.error:
+                pass
+    bad = ~(np.isfinite(c1).all(axis=1) & np.isfinite(c2).all(axis=1))
+    c1[bad], c2[bad] = a[bad], b[bad]
+    return c1, c2
 
 
 def transfer_point(T: np.ndarray, x1: np.ndarray, x2: np.ndarray, correct: bool = True) -> np.ndarray:
@@ -268,10 +294,7 @@ def transfer_point(T: np.ndarray, x1: np.ndarray, x2: np.ndarray, correct: bool 
         return np.zeros((0, 2))
     F21, _ = fundamental_matrices(T)
     if correct:
-        c1, c2 = cv2.correctMatches(F21, a.reshape(1, -1, 2), b.reshape(1, -1, 2))
-        ok = np.isfinite(c1).all() and np.isfinite(c2).all()
-        if ok:  # correctMatches cannot fail on finite input in practice; keep the raw points if it does
-            a, b = c1.reshape(-1, 2), c2.reshape(-1, 2)
+        a, b = _correct(F21, a, b)
     return _transfer(T, F21, _h(a), b)
 
 
@@ -357,6 +380,11 @@ def _valid_from_epipoles(A: np.ndarray, e2: np.ndarray, e3: np.ndarray) -> tuple
 
 def _algebraic(A: np.ndarray, refine: bool) -> np.ndarray:
     """Linear solution of A t = 0, then geometric validity through its epipoles (Alg. 16.1-16.2)."""
+    if refine and len(A) > 27:
+        # |A t| = |S V^T t| for A = U S V^T: the same objective on a 27x27 matrix, whatever the
+        # point count (numpy's QR of tall matrices was far slower than the thin SVD here).
+        _, sv, vt = np.linalg.svd(A, full_matrices=False)
+        A = sv[:, None] * vt
     T0 = _null(A).reshape(3, 3, 3)
     e2, e3 = epipoles(T0)
     T, _ = _valid_from_epipoles(A, e2, e3)
@@ -425,6 +453,16 @@ def _ransac_errors(T: np.ndarray, h1: np.ndarray, x2: np.ndarray, x3: np.ndarray
     err = np.maximum(transfer, _sampson(F21, h1, _h(x2)))
     err[~np.isfinite(err)] = np.inf
     return err
+
+
+def _samples_needed(w: float, confidence: float, cap: int) -> int:
+    """``log(1 - confidence) / log(1 - w^7)`` samples (H&Z Alg. 4.5), at most ``cap``."""
+    p = w**MIN_TRIPLETS
+    if p >= 1:
+        return 0
+    if p < 1e-12:
+        return cap
+    return int(min(cap, np.ceil(np.log(1 - confidence) / np.log1p(-p))))
 
 
 def estimate_trifocal(
@@ -497,9 +535,20 @@ def estimate_trifocal(
             continue
         inliers = _ransac_errors(T, h1, b, c) <= threshold
         if inliers.sum() > best.sum():
+            # Local optimisation (Chum et al.'s LO-RANSAC): a 7-triplet solution is noisy, so a
+            # good sample finds only part of the inliers; re-fitting on them finds the rest and
+            # lets the adaptive sample count fall as it should.
+            for _ in range(3):
+                if inliers.sum() <= MIN_TRIPLETS:
+                    break
+                T_lo = _denormalise(_algebraic(rows[inliers].reshape(-1, 27), refine=False), *N)
+                inl_lo = _ransac_errors(T_lo, h1, b, c) <= threshold
+                if inl_lo.sum() <= inliers.sum():
+                    break
+                T, inliers = T_lo, inl_lo
             best, best_T = inliers, T
             w = best.sum() / n
-            needed = 0 if w >= 1 else int(np.ceil(np.log(1 - confidence) / np.log(1 - w**MIN_TRIPLETS)))
+            needed = _samples_needed(w, confidence, max_iterations)
     if best_T is None or best.sum() < MIN_TRIPLETS:
         raise ValueError(
             f"RANSAC found no tensor with {MIN_TRIPLETS} inliers among {n} triplets "

@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from geometry.trifocal import MIN_TRIPLETS, estimate_trifocal, tensor_from_cameras, triplet_errors
@@ -160,6 +161,53 @@ def tensor_from_tracks(
     return T, f"tensor from {int(inl.sum())} of {n} track triplets"
 
 
+def track_points(
+    images: Sequence[np.ndarray],
+    max_points: int = 500,
+    min_distance: int = 7,
+    fb_px: float = 0.5,
+    mask: np.ndarray | None = None,
+) -> list[np.ndarray]:
+    """Point tracks of three frames for mode ``"tracks"``: Shi-Tomasi corners of the first,
+    followed by pyramidal Lucas-Kanade into the next two.
+
+    A track is kept only where the backward flow returns within ``fb_px`` pixels of where it
+    started (forward-backward check), in both steps.
+
+    Parameters
+    ----------
+    images : sequence of three grey uint8 images
+    max_points, min_distance : int
+        ``cv2.goodFeaturesToTrack`` settings.
+    fb_px : float
+        Forward-backward tolerance, pixels.
+    mask : ndarray, optional
+        Where corners may be taken in the first image (e.g. inside a fisheye circle).
+
+    Returns
+    -------
+    list of three ndarray, shape (n, 2)
+    """
+    if len(images) != 3:
+        raise ValueError(f"need three images, got {len(images)}")
+    grey = [np.asarray(im) for im in images]
+    if any(g.ndim != 2 or g.dtype != np.uint8 for g in grey):
+        raise ValueError("track_points needs grey uint8 images")
+    p = cv2.goodFeaturesToTrack(grey[0], max_points, 0.01, min_distance, mask=mask)
+    if p is None:
+        return [np.zeros((0, 2))] * 3
+    pts = [p.reshape(-1, 2).astype(np.float32)]
+    keep = np.ones(len(pts[0]), bool)
+    lk = {"winSize": (21, 21), "maxLevel": 3}
+    for a, b in ((grey[0], grey[1]), (grey[1], grey[2])):
+        q, st, _ = cv2.calcOpticalFlowPyrLK(a, b, pts[-1].reshape(-1, 1, 2), None, **lk)
+        r, st2, _ = cv2.calcOpticalFlowPyrLK(b, a, q, None, **lk)
+        fb = np.linalg.norm(r.reshape(-1, 2) - pts[-1], axis=1)
+        keep &= (st.ravel() == 1) & (st2.ravel() == 1) & (fb <= fb_px)
+        pts.append(q.reshape(-1, 2))
+    return [x[keep].astype(float) for x in pts]
+
+
 def _three(arrays: Sequence[np.ndarray], what: str) -> np.ndarray:
     if len(arrays) != 3:
         raise ValueError(f"{what}: need three views, got {len(arrays)}")
@@ -283,3 +331,53 @@ def check_candidate(
             f"accepted: median trifocal error {res.median_error:.2f} px <= {params.threshold_px} px ({how})"
         )
     return res
+
+
+def check_views(
+    views: Sequence[np.ndarray],
+    params: TrifocalCheckParams = TrifocalCheckParams(),
+    *,
+    K: np.ndarray | None = None,
+    poses: Sequence[np.ndarray] | None = None,
+    tracks: Sequence[np.ndarray] | None = None,
+) -> TrifocalCheckResult:
+    """Check a candidate followed through n >= 3 consecutive keyframes, triple by triple.
+
+    Every consecutive triple (k, k+1, k+2) must pass :func:`check_candidate`; the first failing
+    triple's result is returned (its reason names the triple), else that of the triple with the
+    largest median error.
+
+    Parameters
+    ----------
+    views : sequence of n ndarray, shape (m, 2)
+        The candidate's points in its n keyframes, in order, NaN where lost.
+    params, K : as for :func:`check_candidate`
+    poses : sequence of n ndarray, shape (4, 4), optional
+        Mode ``"poses"``: the keyframes' ``world_T_camera`` estimates.
+    tracks : sequence of n ndarray, shape (N, 2), optional
+        Mode ``"tracks"``: point tracks of the n keyframes (the same N tracks in each, NaN where
+        lost).
+    """
+    n = len(views)
+    if n < 3:
+        raise ValueError(f"need at least three views, got {n}")
+    for what, arr in (("poses", poses), ("tracks", tracks)):
+        if arr is not None and len(arr) != n:
+            raise ValueError(f"{what}: need one per view ({n}), got {len(arr)}")
+    worst: TrifocalCheckResult | None = None
+    for s in range(n - 2):
+        r = check_candidate(
+            views[s : s + 3],
+            params,
+            K=K,
+            poses=None if poses is None else poses[s : s + 3],
+            tracks=None if tracks is None else tracks[s : s + 3],
+        )
+        if n > 3:
+            r.reason = f"views {s + 1}-{s + 3} of {n}, {r.reason}"
+        if not r.accepted:
+            return r
+        if worst is None or r.median_error > worst.median_error:
+            worst = r
+    assert worst is not None
+    return worst
