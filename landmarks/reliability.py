@@ -7,10 +7,18 @@ first included.  Regions are linked between consecutive views by the minimum Gab
 
 Seed 000's conclusion announces a geometric check on top of the texture match: "estimate the
 trifocal geometry of three subsequent views and check if landmark candidates fulfill the
-trifocal constraints".  :func:`reliable_tracks` takes it as a callable (:data:`TrifocalCheck`,
-built in ``landmarks/trifocal_check.py``): every triple of consecutive views of a track is
-checked, in one call per view triple for all tracks through it, and a track is reliable when
-``min_views`` consecutive views of it pass.
+trifocal constraints".  :func:`reliable_tracks` takes it as a callable (:data:`TrifocalCheck`):
+every triple of consecutive views of a track is checked, in one call per view triple for all
+tracks through it, and a track is reliable when ``min_views`` consecutive views of it pass.  The
+callable receives region indices, so that it can look up whatever it needs (region centres,
+verified interior points, the keyframes' poses); with ``landmarks/trifocal_check.py``::
+
+    def hook(first_view, regions):  # regions: (n, 3) region indices in views first_view + 0, 1, 2
+        return np.array([
+            check_candidate([points[first_view + o][r[o]] for o in range(3)], K=K,
+                            poses=poses[first_view : first_view + 3]).accepted
+            for r in regions
+        ])
 """
 
 from __future__ import annotations
@@ -31,9 +39,10 @@ __all__ = [
     "track_views",
 ]
 
-TrifocalCheck = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-"""``check(x1, x2, x3) -> ok``: pixel centres (n, 2) of n candidates in three consecutive views;
-returns a bool array (n,), True where the three positions satisfy the trifocal constraints."""
+TrifocalCheck = Callable[[int, np.ndarray], np.ndarray]
+"""``check(first_view, regions) -> ok``: ``regions`` (n, 3) holds, for n candidates, their region
+indices in views ``first_view``, ``first_view + 1`` and ``first_view + 2``; returns a bool array
+(n,), True where the candidate satisfies the trifocal constraints of the three views."""
 
 
 @dataclass(frozen=True)
@@ -126,7 +135,6 @@ def reliable_tracks(
     alphas: np.ndarray,
     params: ReliabilityParams | None = None,
     *,
-    centres: Sequence[np.ndarray] | None = None,
     trifocal_check: TrifocalCheck | None = None,
 ) -> list[RegionTrack]:
     """Tracks found in at least ``min_views`` consecutive views (and passing the trifocal check).
@@ -138,10 +146,8 @@ def reliable_tracks(
     alphas : ndarray, shape (48,)
         Normalisation of the distance (:func:`landmarks.gabor.fit_alphas`).
     params : ReliabilityParams, optional
-    centres : sequence of ndarray, shape (n_v, 2), optional
-        Region centres of each view, in pixels; needed by ``trifocal_check``.
     trifocal_check : TrifocalCheck, optional
-        Called once per triple of consecutive views with the centres of every track through it;
+        Called once per triple of consecutive views with the regions of every track through it;
         a track whose triple fails is cut there, and what remains must still span ``min_views``.
 
     Returns
@@ -152,11 +158,6 @@ def reliable_tracks(
     params = params or ReliabilityParams()
     if params.min_views < 1:
         raise ValueError(f"min_views must be >= 1, got {params.min_views}")
-    if trifocal_check is not None:
-        if centres is None:
-            raise ValueError("trifocal_check needs the region centres of every view")
-        if len(centres) != len(descriptors):
-            raise ValueError(f"{len(centres)} centre arrays for {len(descriptors)} views")
     tracks = [t for t in track_views(descriptors, alphas, params) if len(t.regions) >= params.min_views]
     if trifocal_check is None or not tracks:
         return tracks
@@ -167,11 +168,8 @@ def reliable_tracks(
         for k in range(len(t.regions) - 2):
             by_triple.setdefault(t.start + k, []).append((ti, k))
     for v, members in sorted(by_triple.items()):
-        xs = [
-            np.array([centres[v + o][tracks[ti].regions[k + o]] for ti, k in members], np.float64)
-            for o in range(3)
-        ]
-        passed = np.asarray(trifocal_check(*xs), bool).ravel()
+        regions = np.array([tracks[ti].regions[k : k + 3] for ti, k in members], np.int64)
+        passed = np.asarray(trifocal_check(v, regions), bool).ravel()
         if passed.shape != (len(members),):
             raise ValueError(f"trifocal_check returned shape {passed.shape}, expected ({len(members)},)")
         for (ti, k), p in zip(members, passed, strict=True):

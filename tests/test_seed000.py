@@ -5,7 +5,6 @@ The figures quoted in the comments are those of docs/seed000.md (measured 2026-1
 floors sit below them with the margin explained next to each.
 """
 
-
 import cv2
 import numpy as np
 import pytest
@@ -169,22 +168,20 @@ def test_trifocal_hook_is_called_per_view_triple_and_cuts_tracks():
     rng = np.random.default_rng(5)
     base = rng.normal(10, 2, (3, 48))
     desc = [base + rng.normal(0, 0.05, (3, 48)) for _ in range(4)]
-    centres = [np.arange(6, dtype=float).reshape(3, 2) + 10 * v for v in range(4)]
     calls = []
 
-    def check(x1, x2, x3):
-        calls.append((x1.shape, x2.shape, x3.shape))
-        ok = np.ones(len(x1), bool)
-        if x1[0, 0] == 10:  # the triple starting at view 1: region 0 fails
-            ok[0] = False
-        return ok
+    def check(first_view, regions):
+        calls.append((first_view, regions.tolist()))
+        return ~((first_view == 1) & (regions[:, 0] == 0))  # region 0 fails the triple of views 1-3
 
-    tracks = reliability.reliable_tracks(desc, np.full(48, 2.0), centres=centres, trifocal_check=check)
-    assert calls == [((3, 2), (3, 2), (3, 2))] * 2
+    tracks = reliability.reliable_tracks(desc, np.full(48, 2.0), trifocal_check=check)
+    assert calls == [(0, [[0, 0, 0], [1, 1, 1], [2, 2, 2]]), (1, [[0, 0, 0], [1, 1, 1], [2, 2, 2]])]
     spans = sorted((t.regions[0], t.start, len(t.regions)) for t in tracks)
     assert spans == [(0, 0, 3), (1, 0, 4), (2, 0, 4)]  # region 0 cut to views 0-2
-    with pytest.raises(ValueError, match="centres"):
-        reliability.reliable_tracks(desc, np.full(48, 2.0), trifocal_check=check)
+    strict = reliability.ReliabilityParams(min_views=4)
+    assert len(reliability.reliable_tracks(desc, np.full(48, 2.0), strict, trifocal_check=check)) == 2
+    with pytest.raises(ValueError, match="shape"):
+        reliability.reliable_tracks(desc, np.full(48, 2.0), trifocal_check=lambda v, r: np.ones(1, bool))
 
 
 def test_minimum_distance_classification_uses_each_landmarks_best_view():

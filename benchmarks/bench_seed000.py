@@ -1,0 +1,441 @@
+"""Seed 000's landmarks on real frames: speed beside OpenCV ORB, and accuracy against ground truth.
+
+Speed, per frame (each frame's time is the best of ``--repeats`` calls, interleaved ours / ORB so
+both see the same machine load; median and 90th percentile over the frames), single-threaded:
+``cv2.setNumThreads(1)`` and every loaded OpenBLAS set to one thread (as ``bench_seed001.py``);
+the Gabor FFTs run with ``workers=1``:
+
+- detect     ``landmarks.detect_regions(img, "kadir-brady")`` (on the 320x240-pixel coarse image)
+- describe   ``landmarks.describe_regions(img, regions, "gabor")`` (patches from ``img``)
+- total      detect + describe; the team's target is <= 20 ms median at 640x480 on one core
+- baseline   ``cv2.ORB_create(nfeatures=500).detectAndCompute(img, None)``
+
+Images: EuRoC V1_01 cam0 (752x480) centre-cropped to 640x480 and that crop halved to 320x240;
+corridor ``ref`` frames (160x120 colour) in grey, upsampled to 320x240.
+
+Accuracy (``--accuracy``, the figures of docs/seed000.md):
+
+- HPatches ``v_churchill`` resized to 480x640 (the paper's patch resolution; H_1_k rescaled):
+  repeatability of image 1's regions in image k (mapped centre within N px of a region of image
+  k, scale ratio < 1.3, N = 4, 6, 8 px at 480x640, i.e. 2, 3, 4 px of the coarse image), and the
+  Gabor distances of true correspondences against non-overlapping pairs;
+- EuRoC: frames i and i+4 (0.2 s), regions followed by Lucas–Kanade (forward-backward 1 px) and
+  kept when the followed centre agrees within 2 px with the ground-truth motion (the rotation
+  homography ``K R K^-1`` on undistorted points: over this clip the camera moves < 5 mm);
+- corridor: the distinctiveness filter on all 112 frames, counted by what the regions lie on
+  (look-alike green doors, the fisheye rim, the rest), and the figure docs/seed000_corridor.png.
+
+    python benchmarks/bench_seed000.py [--repeats 3] [--frames 30] [--accuracy] [--figure PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from _common import environment, table
+from bench_seed001 import limit_threads, load_datasets, restore_threads, thread_counts
+from scipy.spatial.transform import Rotation
+
+import landmarks
+from landmarks import distinctiveness, gabor
+from landmarks import region_metrics as rm
+
+DATA = Path("/work/shared/data")
+TARGET_MS = 20.0
+TOLERANCES = (4.0, 6.0, 8.0)  # churchill centre tolerance, px at 480x640
+EUROC_STEP = 4
+FIGURE = Path(__file__).resolve().parents[1] / "docs" / "seed000_corridor.png"
+
+
+@dataclass
+class Times:
+    detect: list[float] = field(default_factory=list)
+    describe: list[float] = field(default_factory=list)
+    total: list[float] = field(default_factory=list)
+    orb: list[float] = field(default_factory=list)
+    regions: list[int] = field(default_factory=list)
+    keypoints: list[int] = field(default_factory=list)
+
+
+def run_frames(images: list[np.ndarray], repeats: int) -> Times:
+    out = Times()
+    orb = cv2.ORB_create(nfeatures=500)
+    r0 = landmarks.detect_regions(images[0], "kadir-brady")  # warm-up: caches, allocator
+    landmarks.describe_regions(images[0], r0, "gabor")
+    orb.detectAndCompute(images[0], None)
+    gc.collect()
+    for img in images:
+        bd = bs = bt = bo = float("inf")
+        for _ in range(max(1, repeats)):
+            t0 = time.perf_counter()
+            regions = landmarks.detect_regions(img, "kadir-brady")
+            t1 = time.perf_counter()
+            landmarks.describe_regions(img, regions, "gabor")
+            t2 = time.perf_counter()
+            kps, _ = orb.detectAndCompute(img, None)
+            t3 = time.perf_counter()
+            bd, bs, bt, bo = min(bd, t1 - t0), min(bs, t2 - t1), min(bt, t2 - t0), min(bo, t3 - t2)
+        out.detect.append(bd * 1e3)
+        out.describe.append(bs * 1e3)
+        out.total.append(bt * 1e3)
+        out.orb.append(bo * 1e3)
+        out.regions.append(len(regions))
+        out.keypoints.append(len(kps))
+    return out
+
+
+def med(v) -> float:
+    return float(np.median(v)) if len(v) else float("nan")
+
+
+def p90(v) -> float:
+    return float(np.percentile(v, 90)) if len(v) else float("nan")
+
+
+def speed(args: argparse.Namespace) -> None:
+    datasets = load_datasets(args.frames)
+    if not datasets:
+        print("no dataset found: nothing to time")
+        return
+    saved = limit_threads(1)
+    try:
+        print(f"\n## Speed, single thread: {thread_counts()}\n")
+        rows, results = [], {}
+        for ds in datasets:
+            t = run_frames(ds.images, args.repeats)
+            results[ds.name] = t
+            om = med(t.orb)
+            for stage, v in (("detect", t.detect), ("describe", t.describe), ("detect + describe", t.total)):
+                rows.append([ds.name, stage, len(v), med(v), p90(v), om, p90(t.orb), med(v) / om])
+            rows.append(
+                [ds.name, "regions / ORB keypoints", len(t.regions), med(t.regions), "", med(t.keypoints)]
+            )
+        head = ["dataset", "stage", "frames", "ours med", "ours p90", "ORB med", "ORB p90", "ratio med"]
+        print(f"Per frame, ms (best of {args.repeats}; median / p90 over frames); ORB(500) detectAndCompute:")
+        print(table(head, [r + [""] * (len(head) - len(r)) for r in rows]))
+    finally:
+        restore_threads(saved)
+    key = next((k for k in results if k.startswith("EuRoC 640x480")), None)
+    if key:
+        t = results[key]
+        m = med(t.total)
+        verdict = "MET" if m <= TARGET_MS else f"NOT MET ({m / TARGET_MS:.2f}x the target)"
+        print(
+            f"\nTarget <= {TARGET_MS:.0f} ms at 640x480, one core: {key}: median {m:.1f} ms (detect "
+            f"{med(t.detect):.1f} + describe {med(t.describe):.1f}); ORB {med(t.orb):.1f} ms -> {verdict}"
+        )
+
+
+# --------------------------------------------------------------------------- accuracy
+
+
+def churchill() -> None:
+    root = DATA / "hpatches-v-churchill"
+    if not root.is_dir():
+        print(f"skipping churchill: {root} absent")
+        return
+    imgs = [
+        cv2.resize(
+            cv2.imread(str(root / f"{k}.png"), cv2.IMREAD_GRAYSCALE), (480, 640), interpolation=cv2.INTER_AREA
+        )
+        for k in range(1, 7)
+    ]
+    S = np.diag([480 / 768, 640 / 1024, 1.0])
+    Hs = [S @ np.loadtxt(root / f"H_1_{k}") @ np.linalg.inv(S) for k in range(2, 7)]
+    R = [landmarks.detect_regions(im, "kadir-brady") for im in imgs]
+    D = [landmarks.describe_regions(im, r, "gabor") for im, r in zip(imgs, R, strict=True)]
+    alphas = gabor.fit_alphas(np.vstack(D))
+    print(
+        "\n## HPatches v_churchill at 480x640 (regions per image: "
+        + ", ".join(str(len(r)) for r in R)
+        + ")\n"
+    )
+    rows = []
+    for k in range(2, 7):
+        H = Hs[k - 2]
+        scale = float(np.median(rm.local_scale(H, np.array([r.center for r in R[0]]))))
+        row = [f"(1, {k})", scale]
+        for tol in TOLERANCES:
+            rep = rm.repeatability(R[0], R[k - 1], H, imgs[k - 1].shape, tol)
+            row.append(f"{rep.repeated} / {rep.visible} = {rep.share:.2f}")
+        rows.append(row)
+    print("Repeatability (mapped centre within N px, scale ratio < 1.3):")
+    print(table(["pair", "median scale of H", *[f"N = {t:.0f} px" for t in TOLERANCES]], rows))
+    pos, neg, mapped = [], [], []
+    for k in range(2, 7):
+        true, false = rm.homography_pairs(R[0], R[k - 1], Hs[k - 2], imgs[k - 1].shape, 6.0)
+        d = gabor.gabor_distance(D[0], D[k - 1], alphas)
+        pos += [d[i, j] for i, j in true]
+        neg += [d[i, j] for i, j in false]
+        carried = rm.mapped_regions(R[0], Hs[k - 2])
+        h, w = imgs[k - 1].shape
+        keep = [
+            i
+            for i, r in enumerate(carried)
+            if min(r.center - r.scale) >= 0 and r.center[0] + r.scale < w and r.center[1] + r.scale < h
+        ]
+        dm = gabor.gabor_distance(
+            D[0][keep], landmarks.describe_regions(imgs[k - 1], [carried[i] for i in keep], "gabor"), alphas
+        )
+        mapped += list(np.diag(dm))
+    separation_table("churchill, pairs (1, k), k = 2..6", pos, neg, mapped, "carried by H")
+
+
+def separation_table(title: str, pos, neg, carried, carried_name: str) -> None:
+    rows = []
+    for name, p in (
+        ("detected regions (N = 6 px, ratio < 1.3)", pos),
+        (f"region {carried_name}, described there", carried),
+    ):
+        s = rm.separation(p, neg)
+        rows.append(
+            [
+                name,
+                s.matches,
+                s.match_mean,
+                s.match_max,
+                s.non_matches,
+                s.non_match_mean,
+                s.non_match_min,
+                s.auc,
+            ]
+        )
+    print(f"\nGabor distance, {title} (alphas: std over the data set's regions):")
+    print(table(["true correspondences", "n", "mean", "max", "non-matches", "mean", "min", "ROC AUC"], rows))
+
+
+def euroc_camera(root: Path):
+    txt = (root / "mav0" / "cam0" / "sensor.yaml").read_text()
+
+    def nums(key):
+        block = re.search(key + r":[^\[]*\[([^\]]*)\]", txt, re.S).group(1)
+        return [float(v) for v in block.replace("\n", " ").split(",")]
+
+    fu, fv, cu, cv = nums("intrinsics")
+    K = np.array([[fu, 0, cu], [0, fv, cv], [0, 0, 1.0]])
+    return K, np.array(nums("distortion_coefficients")), np.array(nums("data")).reshape(4, 4)
+
+
+def euroc() -> None:
+    root = DATA / "euroc-v1-01-start"
+    files = sorted((root / "mav0" / "cam0" / "data").glob("*.png"))
+    if not files:
+        print(f"skipping EuRoC: no frames in {root}")
+        return
+    K, dist, T_BS = euroc_camera(root)
+    gt = np.loadtxt(root / "groundtruth.txt")
+
+    def rotation(i):
+        j = int(np.argmin(np.abs(gt[:, 0] - int(files[i].stem) * 1e-9)))
+        return Rotation.from_quat(gt[j, 4:8]).as_matrix() @ T_BS[:3, :3], gt[j, 1:4]
+
+    def und(p):
+        return cv2.undistortPoints(np.asarray(p, np.float64).reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
+
+    imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+    pairs = [(i, i + EUROC_STEP) for i in range(0, len(imgs) - EUROC_STEP, EUROC_STEP)]
+    frames = sorted({i for p in pairs for i in p})
+    R = {i: landmarks.detect_regions(imgs[i], "kadir-brady") for i in frames}
+    D = {i: landmarks.describe_regions(imgs[i], R[i], "gabor") for i in frames}
+    alphas = gabor.fit_alphas(np.vstack(list(D.values())))
+    pos, neg, carried, followed, offered, moved = [], [], [], 0, 0, 0.0
+    for i, j in pairs:
+        (Ri, ti), (Rj, tj) = rotation(i), rotation(j)
+        moved = max(moved, float(np.linalg.norm(tj - ti)))
+        Hrot = K @ Rj.T @ Ri @ np.linalg.inv(K)  # camera j <- camera i, rotation only
+        tracked, ok = rm.track_regions(imgs[i], imgs[j], R[i])
+        offered += len(ok)
+        if not ok.any():
+            continue
+        ca = np.array([r.center for r in R[i]])
+        cb = np.array([r.center for r in tracked])
+        ok &= np.linalg.norm(rm.map_points(Hrot, und(ca)) - und(cb), axis=1) <= 2.0
+        followed += int(ok.sum())
+        d = gabor.gabor_distance(D[i], D[j], alphas)
+        cj = np.array([r.center for r in R[j]])
+        rj = np.array([r.scale for r in R[j]])
+        for a in np.flatnonzero(ok):
+            gap = np.linalg.norm(cj - cb[a], axis=1)
+            ratio = np.maximum(rj, tracked[a].scale) / np.minimum(rj, tracked[a].scale)
+            m = np.flatnonzero((gap <= 6.0) & (ratio < 1.3))
+            if len(m):
+                pos.append(d[a, m[np.argmin(gap[m])]])
+            neg += list(d[a, gap > tracked[a].scale + rj])
+        dm = gabor.gabor_distance(
+            D[i][ok],
+            landmarks.describe_regions(imgs[j], [tracked[a] for a in np.flatnonzero(ok)], "gabor"),
+            alphas,
+        )
+        carried += list(np.diag(dm))
+    print(
+        f"\n## EuRoC V1_01 start, {len(pairs)} pairs (i, i+{EUROC_STEP}); largest ground-truth "
+        f"translation in a pair {moved * 1e3:.1f} mm"
+    )
+    print(
+        f"regions followed and consistent with the ground truth: {followed} of {offered}; "
+        f"of those, re-detected: {len(pos)}"
+    )
+    separation_table(f"EuRoC frames (i, i+{EUROC_STEP})", pos, neg, carried, "followed by Lucas-Kanade")
+
+
+def lens_circle(grey: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Centre and radius of the fisheye image circle: the smallest circle holding the pixels that
+    are bright (> 90) on average over all frames (outside it: lens barrel and black border)."""
+    mean = np.mean(grey, axis=0)
+    ys, xs = np.nonzero(mean > 90)
+    (cx, cy), radius = cv2.minEnclosingCircle(np.stack([xs, ys], axis=1).astype(np.float32))
+    return np.array([cx, cy]), float(radius)
+
+
+def corridor_labels(colour: np.ndarray, regions, lens: tuple[np.ndarray, float]) -> list[str]:
+    """What a region lies on: "rim" (>= 10 % of its disc outside the fisheye image circle), else
+    "door" (>= 30 % of its disc the green door paint, HSV hue 75-100, saturation >= 80), else
+    "other"."""
+    hsv = cv2.cvtColor(colour, cv2.COLOR_BGR2HSV)
+    door = (hsv[..., 0] >= 75) & (hsv[..., 0] <= 100) & (hsv[..., 1] >= 80) & (hsv[..., 2] >= 50)
+    yy, xx = np.mgrid[: colour.shape[0], : colour.shape[1]]
+    outside = np.hypot(xx - lens[0][0], yy - lens[0][1]) > lens[1]
+    out = []
+    for r in regions:
+        m = (xx - r.center[0]) ** 2 + (yy - r.center[1]) ** 2 <= r.scale**2
+        out.append("rim" if outside[m].mean() >= 0.1 else "door" if door[m].mean() >= 0.3 else "other")
+    return out
+
+
+def corridor(figure: Path | None) -> None:
+    root = DATA / "corridor-dev"
+    files = sorted((root / "ref").glob("*.jpg")) + sorted((root / "query").glob("*.jpg"))
+    if not files:
+        print(f"skipping corridor: no frames in {root}")
+        return
+    colour = [cv2.resize(cv2.imread(str(f)), (320, 240), interpolation=cv2.INTER_LINEAR) for f in files]
+    grey = [cv2.cvtColor(c, cv2.COLOR_BGR2GRAY) for c in colour]
+    R = [landmarks.detect_regions(g, "kadir-brady") for g in grey]
+    D = [landmarks.describe_regions(g, r, "gabor") for g, r in zip(grey, R, strict=True)]
+    alphas = gabor.fit_alphas(np.vstack(D[: len(D) // 2]))  # the reference traversal
+    lens = lens_circle(grey)
+    params = distinctiveness.DistinctivenessParams()
+    counts: dict[str, list[int]] = {}
+    nearest: dict[str, list[float]] = {}
+    within: dict[str, list[float]] = {"door-door": [], "kept-kept": []}
+    for c, r, d in zip(colour, R, D, strict=True):
+        labels = corridor_labels(c, r, lens)
+        twins = distinctiveness.twin_mask(d, alphas, params)
+        nn = distinctiveness.nearest_other_distance(d, alphas)
+        dd = gabor.gabor_distance(d, d, alphas)
+        for a, (lab, tw) in enumerate(zip(labels, twins, strict=True)):
+            counts.setdefault(lab, [0, 0])
+            counts[lab][0] += 1
+            counts[lab][1] += int(tw)
+            nearest.setdefault(lab, []).append(float(nn[a]))
+            for b in range(a + 1, len(r)):
+                if lab == "door" and labels[b] == "door":
+                    within["door-door"].append(dd[a, b])
+                if not tw and not twins[b]:
+                    within["kept-kept"].append(dd[a, b])
+    print(
+        f"\n## Corridor: distinctiveness filter (twin distance {params.twin_distance}) "
+        f"on {len(files)} frames\n"
+    )
+    rows = [[lab, n, t, t / n, med(nearest[lab])] for lab, (n, t) in sorted(counts.items())]
+    total_n, total_t = sum(v[0] for v in counts.values()), sum(v[1] for v in counts.values())
+    rows.append(["all", total_n, total_t, total_t / total_n, med([v for vs in nearest.values() for v in vs])])
+    print(
+        table(["regions on", "regions", "removed", "share removed", "median distance to nearest other"], rows)
+    )
+    print(
+        f"mean distance between two door regions of one frame {np.mean(within['door-door']):.1f} "
+        f"({len(within['door-door'])} pairs); between two kept regions {np.mean(within['kept-kept']):.1f}"
+    )
+    # Look-alikes across places: the nearest region in a reference frame of another place (more
+    # than 10 frames away), for the regions of the reference traversal.
+    half = len(files) // 2
+    far: dict[str, list[float]] = {}
+    for a in range(half):
+        others = [b for b in range(half) if abs(a - b) > 10]
+        dd = gabor.gabor_distance(D[a], np.vstack([D[b] for b in others]), alphas).min(axis=1)
+        for lab, v in zip(corridor_labels(colour[a], R[a], lens), dd, strict=True):
+            far.setdefault(lab, []).append(float(v))
+    rows = [
+        [lab, len(v), med(v), float(np.mean(np.asarray(v) < params.twin_distance))]
+        for lab, v in sorted(far.items())
+    ]
+    print("\nNearest region at another place (reference frames more than 10 apart):")
+    print(
+        table(["regions on", "regions", "median distance", f"share closer than {params.twin_distance}"], rows)
+    )
+    if figure is not None:
+        tiles = []
+        for fi in (0, 9, 18, 27, 36, 45):
+            img = colour[fi].copy()
+            for reg, tw, lab in zip(
+                R[fi],
+                distinctiveness.twin_mask(D[fi], alphas, params),
+                corridor_labels(colour[fi], R[fi], lens),
+                strict=True,
+            ):
+                centre = (round(reg.center[0]), round(reg.center[1]))
+                cv2.circle(
+                    img,
+                    centre,
+                    round(reg.scale),
+                    (0, 0, 255) if tw else (0, 220, 0),
+                    2 if tw else 1,
+                    cv2.LINE_AA,
+                )
+                cv2.putText(
+                    img,
+                    lab[0],
+                    (centre[0] - 3, centre[1] + 3),
+                    cv2.FONT_HERSHEY_PLAIN,
+                    0.8,
+                    (255, 255, 255),
+                    1,
+                )
+            cv2.putText(img, f"ref {fi}", (6, 14), cv2.FONT_HERSHEY_PLAIN, 1.0, (255, 255, 255), 1)
+            tiles.append(img)
+        grid = np.vstack([np.hstack(tiles[:3]), np.hstack(tiles[3:])])
+        legend = np.full((22, grid.shape[1], 3), 255, np.uint8)
+        cv2.putText(
+            legend,
+            "red: removed (near twin in the same frame)  green: kept   d door, r fisheye rim, o other",
+            (6, 15),
+            cv2.FONT_HERSHEY_PLAIN,
+            1.0,
+            (0, 0, 0),
+            1,
+        )
+        cv2.imwrite(str(figure), np.vstack([grid, legend]))
+        print(f"figure: {figure}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=3, help="calls per frame (best is kept), default 3")
+    ap.add_argument("--frames", type=int, default=30, help="frames per speed dataset (first N), default 30")
+    ap.add_argument(
+        "--accuracy", action="store_true", help="also measure repeatability, separation, corridor"
+    )
+    ap.add_argument("--figure", type=Path, default=None, help=f"write the corridor figure (e.g. {FIGURE})")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    print("# seed 000 landmarks (kadir-brady + gabor) vs OpenCV ORB, real frames\n")
+    print(environment())
+    print(f"OpenCV {cv2.__version__}; frames {args.frames}, repeats {args.repeats}")
+    speed(args)
+    if args.accuracy:
+        churchill()
+        euroc()
+        corridor(args.figure)
+    print(f"\nwall time of the benchmark: {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
