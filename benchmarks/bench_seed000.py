@@ -136,11 +136,17 @@ def speed(args: argparse.Namespace) -> None:
 # --------------------------------------------------------------------------- accuracy
 
 
-def churchill() -> None:
-    root = DATA / "hpatches-v-churchill"
-    if not root.is_dir():
-        print(f"skipping churchill: {root} absent")
-        return
+@dataclass
+class SeparationFigures:
+    """Distances of true correspondences (detected pairs and carried regions) and non-matches."""
+
+    detected: list[float] = field(default_factory=list)
+    carried: list[float] = field(default_factory=list)
+    non_matches: list[float] = field(default_factory=list)
+
+
+def load_churchill(root: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Images 1..6 resized to 480x640 (grey) and ``H_1_k`` (k = 2..6) rescaled to that size."""
     imgs = [
         cv2.resize(
             cv2.imread(str(root / f"{k}.png"), cv2.IMREAD_GRAYSCALE), (480, 640), interpolation=cv2.INTER_AREA
@@ -148,53 +154,61 @@ def churchill() -> None:
         for k in range(1, 7)
     ]
     S = np.diag([480 / 768, 640 / 1024, 1.0])
-    Hs = [S @ np.loadtxt(root / f"H_1_{k}") @ np.linalg.inv(S) for k in range(2, 7)]
+    return imgs, [S @ np.loadtxt(root / f"H_1_{k}") @ np.linalg.inv(S) for k in range(2, 7)]
+
+
+def inside(region, shape) -> bool:
+    h, w = shape
+    x, y = region.center
+    return x - region.scale >= 0 and y - region.scale >= 0 and x + region.scale < w and y + region.scale < h
+
+
+def churchill_figures(root: Path, tolerances=TOLERANCES) -> dict:
+    """Repeatability of image 1's regions in images 2..6 and the Gabor distance separation."""
+    imgs, Hs = load_churchill(root)
     R = [landmarks.detect_regions(im, "kadir-brady") for im in imgs]
     D = [landmarks.describe_regions(im, r, "gabor") for im, r in zip(imgs, R, strict=True)]
     alphas = gabor.fit_alphas(np.vstack(D))
-    print(
-        "\n## HPatches v_churchill at 480x640 (regions per image: "
-        + ", ".join(str(len(r)) for r in R)
-        + ")\n"
-    )
-    rows = []
-    for k in range(2, 7):
-        H = Hs[k - 2]
-        scale = float(np.median(rm.local_scale(H, np.array([r.center for r in R[0]]))))
-        row = [f"(1, {k})", scale]
-        for tol in TOLERANCES:
-            rep = rm.repeatability(R[0], R[k - 1], H, imgs[k - 1].shape, tol)
-            row.append(f"{rep.repeated} / {rep.visible} = {rep.share:.2f}")
-        rows.append(row)
-    print("Repeatability (mapped centre within N px, scale ratio < 1.3):")
-    print(table(["pair", "median scale of H", *[f"N = {t:.0f} px" for t in TOLERANCES]], rows))
-    pos, neg, mapped = [], [], []
+    rep = {
+        (k, tol): rm.repeatability(R[0], R[k - 1], Hs[k - 2], imgs[k - 1].shape, tol)
+        for k in range(2, 7)
+        for tol in tolerances
+    }
+    scales = [float(np.median(rm.local_scale(H, np.array([r.center for r in R[0]])))) for H in Hs]
+    sep = SeparationFigures()
     for k in range(2, 7):
         true, false = rm.homography_pairs(R[0], R[k - 1], Hs[k - 2], imgs[k - 1].shape, 6.0)
         d = gabor.gabor_distance(D[0], D[k - 1], alphas)
-        pos += [d[i, j] for i, j in true]
-        neg += [d[i, j] for i, j in false]
+        sep.detected += [float(d[i, j]) for i, j in true]
+        sep.non_matches += [float(d[i, j]) for i, j in false]
         carried = rm.mapped_regions(R[0], Hs[k - 2])
-        h, w = imgs[k - 1].shape
-        keep = [
-            i
-            for i, r in enumerate(carried)
-            if min(r.center - r.scale) >= 0 and r.center[0] + r.scale < w and r.center[1] + r.scale < h
-        ]
-        dm = gabor.gabor_distance(
-            D[0][keep], landmarks.describe_regions(imgs[k - 1], [carried[i] for i in keep], "gabor"), alphas
-        )
-        mapped += list(np.diag(dm))
-    separation_table("churchill, pairs (1, k), k = 2..6", pos, neg, mapped, "carried by H")
+        keep = [i for i, r in enumerate(carried) if inside(r, imgs[k - 1].shape)]
+        there = landmarks.describe_regions(imgs[k - 1], [carried[i] for i in keep], "gabor")
+        sep.carried += list(np.diag(gabor.gabor_distance(D[0][keep], there, alphas)))
+    return {"regions": [len(r) for r in R], "repeatability": rep, "scales": scales, "separation": sep}
 
 
-def separation_table(title: str, pos, neg, carried, carried_name: str) -> None:
+def print_churchill(fig: dict) -> None:
+    print(f"\n## HPatches v_churchill at 480x640 (regions per image: {fig['regions']})\n")
+    rows = []
+    for k in range(2, 7):
+        row = [f"(1, {k})", fig["scales"][k - 2]]
+        for tol in TOLERANCES:
+            r = fig["repeatability"][(k, tol)]
+            row.append(f"{r.repeated} / {r.visible} = {r.share:.2f}")
+        rows.append(row)
+    print("Repeatability (mapped centre within N px, scale ratio < 1.3):")
+    print(table(["pair", "median scale of H", *[f"N = {t:.0f} px" for t in TOLERANCES]], rows))
+    separation_table("churchill, pairs (1, k), k = 2..6", fig["separation"], "carried by H")
+
+
+def separation_table(title: str, sep: SeparationFigures, carried_name: str) -> None:
     rows = []
     for name, p in (
-        ("detected regions (N = 6 px, ratio < 1.3)", pos),
-        (f"region {carried_name}, described there", carried),
+        ("detected regions (N = 6 px, ratio < 1.3)", sep.detected),
+        (f"region {carried_name}, described there", sep.carried),
     ):
-        s = rm.separation(p, neg)
+        s = rm.separation(p, sep.non_matches)
         rows.append(
             [
                 name,
@@ -204,7 +218,7 @@ def separation_table(title: str, pos, neg, carried, carried_name: str) -> None:
                 s.non_matches,
                 s.non_match_mean,
                 s.non_match_min,
-                s.auc,
+                f"{s.auc:.3f}",
             ]
         )
     print(f"\nGabor distance, {title} (alphas: std over the data set's regions):")
@@ -212,6 +226,7 @@ def separation_table(title: str, pos, neg, carried, carried_name: str) -> None:
 
 
 def euroc_camera(root: Path):
+    """Intrinsics K, radial-tangential distortion and T_BS of cam0."""
     txt = (root / "mav0" / "cam0" / "sensor.yaml").read_text()
 
     def nums(key):
@@ -223,16 +238,14 @@ def euroc_camera(root: Path):
     return K, np.array(nums("distortion_coefficients")), np.array(nums("data")).reshape(4, 4)
 
 
-def euroc() -> None:
-    root = DATA / "euroc-v1-01-start"
+def euroc_figures(root: Path, step: int = EUROC_STEP) -> dict:
+    """Separation of regions followed between frames (i, i + step) and consistent with the
+    ground-truth motion, against non-overlapping pairs."""
     files = sorted((root / "mav0" / "cam0" / "data").glob("*.png"))
-    if not files:
-        print(f"skipping EuRoC: no frames in {root}")
-        return
     K, dist, T_BS = euroc_camera(root)
     gt = np.loadtxt(root / "groundtruth.txt")
 
-    def rotation(i):
+    def pose(i):
         j = int(np.argmin(np.abs(gt[:, 0] - int(files[i].stem) * 1e-9)))
         return Rotation.from_quat(gt[j, 4:8]).as_matrix() @ T_BS[:3, :3], gt[j, 1:4]
 
@@ -240,14 +253,14 @@ def euroc() -> None:
         return cv2.undistortPoints(np.asarray(p, np.float64).reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
 
     imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
-    pairs = [(i, i + EUROC_STEP) for i in range(0, len(imgs) - EUROC_STEP, EUROC_STEP)]
+    pairs = [(i, i + step) for i in range(0, len(imgs) - step, step)]
     frames = sorted({i for p in pairs for i in p})
     R = {i: landmarks.detect_regions(imgs[i], "kadir-brady") for i in frames}
     D = {i: landmarks.describe_regions(imgs[i], R[i], "gabor") for i in frames}
     alphas = gabor.fit_alphas(np.vstack(list(D.values())))
-    pos, neg, carried, followed, offered, moved = [], [], [], 0, 0, 0.0
+    sep, followed, offered, moved = SeparationFigures(), 0, 0, 0.0
     for i, j in pairs:
-        (Ri, ti), (Rj, tj) = rotation(i), rotation(j)
+        (Ri, ti), (Rj, tj) = pose(i), pose(j)
         moved = max(moved, float(np.linalg.norm(tj - ti)))
         Hrot = K @ Rj.T @ Ri @ np.linalg.inv(K)  # camera j <- camera i, rotation only
         tracked, ok = rm.track_regions(imgs[i], imgs[j], R[i])
@@ -266,23 +279,23 @@ def euroc() -> None:
             ratio = np.maximum(rj, tracked[a].scale) / np.minimum(rj, tracked[a].scale)
             m = np.flatnonzero((gap <= 6.0) & (ratio < 1.3))
             if len(m):
-                pos.append(d[a, m[np.argmin(gap[m])]])
-            neg += list(d[a, gap > tracked[a].scale + rj])
-        dm = gabor.gabor_distance(
-            D[i][ok],
-            landmarks.describe_regions(imgs[j], [tracked[a] for a in np.flatnonzero(ok)], "gabor"),
-            alphas,
-        )
-        carried += list(np.diag(dm))
+                sep.detected.append(float(d[a, m[np.argmin(gap[m])]]))
+            sep.non_matches += [float(v) for v in d[a, gap > tracked[a].scale + rj]]
+        there = landmarks.describe_regions(imgs[j], [tracked[a] for a in np.flatnonzero(ok)], "gabor")
+        sep.carried += list(np.diag(gabor.gabor_distance(D[i][ok], there, alphas)))
+    return {"pairs": len(pairs), "followed": followed, "offered": offered, "moved": moved, "separation": sep}
+
+
+def print_euroc(fig: dict) -> None:
     print(
-        f"\n## EuRoC V1_01 start, {len(pairs)} pairs (i, i+{EUROC_STEP}); largest ground-truth "
-        f"translation in a pair {moved * 1e3:.1f} mm"
+        f"\n## EuRoC V1_01 start, {fig['pairs']} pairs (i, i+{EUROC_STEP}); largest ground-truth "
+        f"translation in a pair {fig['moved'] * 1e3:.1f} mm"
     )
     print(
-        f"regions followed and consistent with the ground truth: {followed} of {offered}; "
-        f"of those, re-detected: {len(pos)}"
+        f"regions followed and consistent with the ground truth: {fig['followed']} of {fig['offered']}; "
+        f"of those, re-detected: {len(fig['separation'].detected)}"
     )
-    separation_table(f"EuRoC frames (i, i+{EUROC_STEP})", pos, neg, carried, "followed by Lucas-Kanade")
+    separation_table(f"EuRoC frames (i, i+{EUROC_STEP})", fig["separation"], "followed by Lucas-Kanade")
 
 
 def lens_circle(grey: list[np.ndarray]) -> tuple[np.ndarray, float]:
@@ -309,111 +322,114 @@ def corridor_labels(colour: np.ndarray, regions, lens: tuple[np.ndarray, float])
     return out
 
 
-def corridor(figure: Path | None) -> None:
-    root = DATA / "corridor-dev"
+def corridor_figures(root: Path, params: distinctiveness.DistinctivenessParams | None = None) -> dict:
+    """The distinctiveness filter on every corridor frame (upsampled to 320x240), by region label."""
+    params = params or distinctiveness.DistinctivenessParams()
     files = sorted((root / "ref").glob("*.jpg")) + sorted((root / "query").glob("*.jpg"))
-    if not files:
-        print(f"skipping corridor: no frames in {root}")
-        return
     colour = [cv2.resize(cv2.imread(str(f)), (320, 240), interpolation=cv2.INTER_LINEAR) for f in files]
     grey = [cv2.cvtColor(c, cv2.COLOR_BGR2GRAY) for c in colour]
     R = [landmarks.detect_regions(g, "kadir-brady") for g in grey]
     D = [landmarks.describe_regions(g, r, "gabor") for g, r in zip(grey, R, strict=True)]
-    alphas = gabor.fit_alphas(np.vstack(D[: len(D) // 2]))  # the reference traversal
+    half = len(files) // 2
+    alphas = gabor.fit_alphas(np.vstack(D[:half]))  # the reference traversal
     lens = lens_circle(grey)
-    params = distinctiveness.DistinctivenessParams()
+    labels = [corridor_labels(c, r, lens) for c, r in zip(colour, R, strict=True)]
+    twins = [distinctiveness.twin_mask(d, alphas, params) for d in D]
     counts: dict[str, list[int]] = {}
     nearest: dict[str, list[float]] = {}
-    within: dict[str, list[float]] = {"door-door": [], "kept-kept": []}
-    for c, r, d in zip(colour, R, D, strict=True):
-        labels = corridor_labels(c, r, lens)
-        twins = distinctiveness.twin_mask(d, alphas, params)
+    pairs: dict[str, list[float]] = {"door-door": [], "kept-kept": []}
+    for d, lab, tw in zip(D, labels, twins, strict=True):
         nn = distinctiveness.nearest_other_distance(d, alphas)
         dd = gabor.gabor_distance(d, d, alphas)
-        for a, (lab, tw) in enumerate(zip(labels, twins, strict=True)):
-            counts.setdefault(lab, [0, 0])
-            counts[lab][0] += 1
-            counts[lab][1] += int(tw)
-            nearest.setdefault(lab, []).append(float(nn[a]))
-            for b in range(a + 1, len(r)):
-                if lab == "door" and labels[b] == "door":
-                    within["door-door"].append(dd[a, b])
-                if not tw and not twins[b]:
-                    within["kept-kept"].append(dd[a, b])
-    print(
-        f"\n## Corridor: distinctiveness filter (twin distance {params.twin_distance}) "
-        f"on {len(files)} frames\n"
-    )
-    rows = [[lab, n, t, t / n, med(nearest[lab])] for lab, (n, t) in sorted(counts.items())]
-    total_n, total_t = sum(v[0] for v in counts.values()), sum(v[1] for v in counts.values())
-    rows.append(["all", total_n, total_t, total_t / total_n, med([v for vs in nearest.values() for v in vs])])
+        for a, name in enumerate(lab):
+            counts.setdefault(name, [0, 0])
+            counts[name][0] += 1
+            counts[name][1] += int(tw[a])
+            nearest.setdefault(name, []).append(float(nn[a]))
+            for b in range(a + 1, len(lab)):
+                if name == "door" and lab[b] == "door":
+                    pairs["door-door"].append(float(dd[a, b]))
+                if not tw[a] and not tw[b]:
+                    pairs["kept-kept"].append(float(dd[a, b]))
+    # Look-alikes across places: the nearest region in a reference frame of another place (more
+    # than 10 frames away), for the regions of the reference traversal.
+    far: dict[str, list[float]] = {}
+    for a in range(half):
+        others = np.vstack([D[b] for b in range(half) if abs(a - b) > 10])
+        for name, v in zip(labels[a], gabor.gabor_distance(D[a], others, alphas).min(axis=1), strict=True):
+            far.setdefault(name, []).append(float(v))
+    return {
+        "frames": len(files),
+        "params": params,
+        "counts": counts,
+        "nearest": nearest,
+        "pairs": pairs,
+        "far": far,
+        "colour": colour,
+        "regions": R,
+        "labels": labels,
+        "twins": twins,
+    }
+
+
+def print_corridor(fig: dict) -> None:
+    tau = fig["params"].twin_distance
+    print(f"\n## Corridor: distinctiveness filter (twin distance {tau}) on {fig['frames']} frames\n")
+    rows = [[lab, n, t, t / n, med(fig["nearest"][lab])] for lab, (n, t) in sorted(fig["counts"].items())]
+    n_all = sum(v[0] for v in fig["counts"].values())
+    t_all = sum(v[1] for v in fig["counts"].values())
+    rows.append(["all", n_all, t_all, t_all / n_all, med([v for vs in fig["nearest"].values() for v in vs])])
     print(
         table(["regions on", "regions", "removed", "share removed", "median distance to nearest other"], rows)
     )
+    p = fig["pairs"]
     print(
-        f"mean distance between two door regions of one frame {np.mean(within['door-door']):.1f} "
-        f"({len(within['door-door'])} pairs); between two kept regions {np.mean(within['kept-kept']):.1f}"
+        f"mean distance between two door regions of one frame {np.mean(p['door-door']):.1f} "
+        f"({len(p['door-door'])} pairs); between two kept regions {np.mean(p['kept-kept']):.1f}"
     )
-    # Look-alikes across places: the nearest region in a reference frame of another place (more
-    # than 10 frames away), for the regions of the reference traversal.
-    half = len(files) // 2
-    far: dict[str, list[float]] = {}
-    for a in range(half):
-        others = [b for b in range(half) if abs(a - b) > 10]
-        dd = gabor.gabor_distance(D[a], np.vstack([D[b] for b in others]), alphas).min(axis=1)
-        for lab, v in zip(corridor_labels(colour[a], R[a], lens), dd, strict=True):
-            far.setdefault(lab, []).append(float(v))
     rows = [
-        [lab, len(v), med(v), float(np.mean(np.asarray(v) < params.twin_distance))]
-        for lab, v in sorted(far.items())
+        [lab, len(v), med(v), float(np.mean(np.asarray(v) < tau))] for lab, v in sorted(fig["far"].items())
     ]
     print("\nNearest region at another place (reference frames more than 10 apart):")
-    print(
-        table(["regions on", "regions", "median distance", f"share closer than {params.twin_distance}"], rows)
-    )
-    if figure is not None:
-        tiles = []
-        for fi in (0, 9, 18, 27, 36, 45):
-            img = colour[fi].copy()
-            for reg, tw, lab in zip(
-                R[fi],
-                distinctiveness.twin_mask(D[fi], alphas, params),
-                corridor_labels(colour[fi], R[fi], lens),
-                strict=True,
-            ):
-                centre = (round(reg.center[0]), round(reg.center[1]))
-                cv2.circle(
-                    img,
-                    centre,
-                    round(reg.scale),
-                    (0, 0, 255) if tw else (0, 220, 0),
-                    2 if tw else 1,
-                    cv2.LINE_AA,
-                )
-                cv2.putText(
-                    img,
-                    lab[0],
-                    (centre[0] - 3, centre[1] + 3),
-                    cv2.FONT_HERSHEY_PLAIN,
-                    0.8,
-                    (255, 255, 255),
-                    1,
-                )
-            cv2.putText(img, f"ref {fi}", (6, 14), cv2.FONT_HERSHEY_PLAIN, 1.0, (255, 255, 255), 1)
-            tiles.append(img)
-        grid = np.vstack([np.hstack(tiles[:3]), np.hstack(tiles[3:])])
-        legend = np.full((22, grid.shape[1], 3), 255, np.uint8)
-        cv2.putText(
-            legend,
-            "red: removed (near twin in the same frame)  green: kept   d door, r fisheye rim, o other",
-            (6, 15),
-            cv2.FONT_HERSHEY_PLAIN,
-            1.0,
-            (0, 0, 0),
-            1,
-        )
-        cv2.imwrite(str(figure), np.vstack([grid, legend]))
-        print(f"figure: {figure}")
+    print(table(["regions on", "regions", "median distance", f"share closer than {tau}"], rows))
+
+
+def corridor_figure(fig: dict, path: Path) -> None:
+    """Six reference frames with their regions: removed (red, thick) and kept (green), labelled."""
+    tiles = []
+    for fi in (0, 9, 18, 27, 36, 45):
+        img = fig["colour"][fi].copy()
+        for reg, tw, lab in zip(fig["regions"][fi], fig["twins"][fi], fig["labels"][fi], strict=True):
+            centre = (round(reg.center[0]), round(reg.center[1]))
+            colour = (0, 0, 255) if tw else (0, 220, 0)
+            cv2.circle(img, centre, round(reg.scale), colour, 2 if tw else 1, cv2.LINE_AA)
+            cv2.putText(
+                img, lab[0], (centre[0] - 3, centre[1] + 3), cv2.FONT_HERSHEY_PLAIN, 0.8, (255, 255, 255), 1
+            )
+        cv2.putText(img, f"ref {fi}", (6, 14), cv2.FONT_HERSHEY_PLAIN, 1.0, (255, 255, 255), 1)
+        tiles.append(img)
+    grid = np.vstack([np.hstack(tiles[:3]), np.hstack(tiles[3:])])
+    legend = np.full((22, grid.shape[1], 3), 255, np.uint8)
+    text = "red: removed (near twin in the same frame)   green: kept   d: door, r: fisheye rim, o: other"
+    cv2.putText(legend, text, (6, 15), cv2.FONT_HERSHEY_PLAIN, 1.0, (0, 0, 0), 1)
+    cv2.imwrite(str(path), np.vstack([grid, legend]))
+    print(f"figure: {path}")
+
+
+def accuracy(figure: Path | None) -> None:
+    for name, run, show in (
+        ("hpatches-v-churchill", churchill_figures, print_churchill),
+        ("euroc-v1-01-start", euroc_figures, print_euroc),
+        ("corridor-dev", corridor_figures, print_corridor),
+    ):
+        root = DATA / name
+        if not root.is_dir():
+            print(f"\nskipping {name}: {root} absent")
+            continue
+        fig = run(root)
+        show(fig)
+        if name == "corridor-dev" and figure is not None:
+            corridor_figure(fig, figure)
 
 
 def main() -> None:
@@ -431,9 +447,7 @@ def main() -> None:
     print(f"OpenCV {cv2.__version__}; frames {args.frames}, repeats {args.repeats}")
     speed(args)
     if args.accuracy:
-        churchill()
-        euroc()
-        corridor(args.figure)
+        accuracy(args.figure)
     print(f"\nwall time of the benchmark: {time.perf_counter() - t0:.0f} s")
 
 

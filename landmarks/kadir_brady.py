@@ -333,12 +333,14 @@ def detect(image: np.ndarray, params: KadirBradyParams | None = None) -> list[Re
         # Support: peaks at this scale and its two neighbours within the window's radius (a box
         # of the disc's area), counted with their coordinate sums so that the region is the
         # mean of its supporting peaks (Kadir, Zisserman and Brady's clustering).
-        side = max(1, round(radii[k] * np.sqrt(np.pi)))
+        side = 2 * round(radii[k] * np.sqrt(np.pi) / 2) + 1  # odd: centred on the position
         near = peaks[k - 1] + peaks[k] + peaks[k + 1]
         rs = (radii[k - 1] * peaks[k - 1] + radii[k] * peaks[k] + radii[k + 1] * peaks[k + 1]).astype(
             np.float32
         )
-        box = lambda m, side=side: cv2.boxFilter(m, -1, (side, side), normalize=False)  # noqa: E731
+        box = lambda m, side=side: cv2.boxFilter(  # noqa: E731
+            m, -1, (side, side), normalize=False, borderType=cv2.BORDER_CONSTANT
+        )
         n = box(near)
         ok = (Y[k] >= params.min_saliency_fraction * y_max) & (n >= need)
         # one candidate per neighbourhood at this scale: the local saliency maximum

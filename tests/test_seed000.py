@@ -5,12 +5,17 @@ The figures quoted in the comments are those of docs/seed000.md (measured 2026-1
 floors sit below them with the margin explained next to each.
 """
 
+import sys
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
+from conftest import shared_dataset
 
 import landmarks
 from landmarks import classify, distinctiveness, gabor, kadir_brady, reliability
+from landmarks import region_metrics as rm
 
 # --------------------------------------------------------------------------- entropy, detector
 
@@ -201,3 +206,66 @@ def test_minimum_distance_classification_uses_each_landmarks_best_view():
     assert np.allclose(np.diag(classify.descriptor_distances(unit, unit, "patch")), 0.0)
     with pytest.raises(ValueError, match="alphas"):
         classify.descriptor_distances(rows, rows, "gabor")
+
+
+# --------------------------------------------------------------------------- real images
+# The protocols live in benchmarks/bench_seed000.py, which prints the full tables of
+# docs/seed000.md; the tests run the same functions on the same data and assert floors.
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import bench_seed000  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def churchill():
+    return bench_seed000.churchill_figures(shared_dataset("hpatches-v-churchill"), tolerances=(6.0,))
+
+
+def test_churchill_regions_repeat_under_the_true_homography(churchill):
+    rep = [churchill["repeatability"][(k, 6.0)] for k in range(2, 7)]
+    # Rule: a region of image 1 repeats in image k when some region of image k lies within 6 px
+    # (480x640; 3 px of the 320x240-pixel coarse image the detector sees) of its centre mapped by
+    # H_1_k and their radii differ by a ratio < 1.3.  Measured (k = 2..6): 4/19, 2/19, 1/20,
+    # 10/20, 2/20 = 0.21, 0.11, 0.05, 0.50, 0.10.  Chance is about 1 % (20 regions x the area of a
+    # 6 px disc / 480x640); the floor for k = 2 is the measured share less one binomial standard
+    # deviation (0.09 for 19 regions): at least 2 of the 19.
+    assert rep[0].visible >= 15 and rep[0].share >= 0.10
+    assert rep[3].share >= 0.3  # the mildest view change (median scale 0.86)
+    assert np.mean([r.share for r in rep]) >= 0.12
+
+
+def test_churchill_gabor_distances_separate_true_correspondences(churchill):
+    sep = churchill["separation"]
+    det = rm.separation(sep.detected, sep.non_matches)
+    carried = rm.separation(sep.carried, sep.non_matches)
+    # Measured: repeated regions 22.4 mean (max 49.4, n = 19) against non-matches 55.1 mean (min
+    # 19.0, n = 1823), AUC 0.97; image 1's regions carried by H into images 2-6 and described
+    # there (the descriptor alone, strong perspective included): 29.2 mean, AUC 0.88.
+    assert det.matches >= 12 and det.auc >= 0.9 and det.match_mean < 0.6 * det.non_match_mean
+    assert carried.matches >= 80 and carried.auc >= 0.8
+
+
+def test_euroc_followed_regions_keep_their_gabor_features():
+    fig = bench_seed000.euroc_figures(shared_dataset("euroc-v1-01-start"))
+    sep = fig["separation"]
+    det = rm.separation(sep.detected, sep.non_matches)
+    carried = rm.separation(sep.carried, sep.non_matches)
+    # The clip is the hover before take-off: the ground truth moves 1.2 mm at most between
+    # frames 0.2 s apart, so this measures sensor noise and re-detection, not viewpoint change.
+    # Measured: 460 of 460 regions followed consistently with the ground truth, 339 re-detected;
+    # detected pairs 5.1 mean (max 39.0), followed regions 0.9 mean, non-matches 56.5 mean (min
+    # 13.0); AUC 0.998 and 1.000.
+    assert fig["followed"] >= 0.9 * fig["offered"] and det.matches >= 0.6 * fig["followed"]
+    assert det.auc >= 0.98 and carried.auc >= 0.99 and det.match_mean < 10
+
+
+def test_corridor_distinctiveness_removes_look_alikes_more_often():
+    fig = bench_seed000.corridor_figures(shared_dataset("corridor-dev"))
+    share = {lab: t / n for lab, (n, t) in fig["counts"].items()}
+    total = sum(t for _, t in fig["counts"].values()) / sum(n for n, _ in fig["counts"].values())
+    # Measured on the 112 frames (320x240 from 160x120): 26 % of all regions removed; 35 % of
+    # those on the fisheye rim (a ring of identical dark texture), 28 % on the green doors,
+    # 23 % elsewhere.  Floors: the overall share stays within [0.15, 0.40] (the threshold's
+    # calibration), and the rim -- the strongest look-alike class -- loses clearly more.
+    assert 0.15 <= total <= 0.40
+    assert share["rim"] >= 1.25 * share["other"] and share["door"] >= share["other"]
