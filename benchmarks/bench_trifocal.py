@@ -26,7 +26,10 @@ Three parts (all by default; pick with the flags):
                 in mode "tracks".  Prints the counts and writes ``docs/trifocal_<dataset>.png``
                 (every removed candidate in its three views, some kept ones beside them).
 
-    python benchmarks/bench_trifocal.py [--timings] [--candidates] [--repeats 5] [--no-figures]
+``--hallway``   the check inside the seed-001 front end on the rendered hallway (``run_hallway``),
+                writes ``docs/trifocal_hallway.png``.
+
+    python benchmarks/bench_trifocal.py [--timings] [--candidates] [--hallway] [--repeats 5] [--no-figures]
 """
 
 from __future__ import annotations
@@ -373,6 +376,130 @@ def run_candidates(figures: bool) -> None:
     print(table(["data", "mode", "triples", "candidates", "removed", "median err px", "p95 err px"], rows))
 
 
+def run_hallway(figures: bool) -> None:
+    """The check inside the seed-001 front end (``slam.frontend.Frontend``) on the rendered hallway.
+
+    A subclass calls it at the start of ``_learn`` exactly as the front end should (see
+    docs/trifocal.md), on every consecutive keyframe triple of the candidate, in mode "poses"
+    with the odometry poses and with the ground-truth poses, and in mode "tracks" (Lucas-Kanade
+    tracks of the three keyframe images pooled with all candidates' points); it then lets the
+    front end triangulate as usual, to count the candidates the triangulation gate (reprojection
+    <= 2 px, parallax >= 3 deg) would have refused anyway.  Loop closing is off.
+    """
+    from slam import frontend as fe
+    from slam.config import RunConfig
+    from slam.io import open_sequence
+
+    seq = open_sequence("synthetic:hallway?seed=0&laps=2&size=small")
+    K = seq.camera.K
+    variants = ("poses/odometry", "poses/ground truth", "tracks")
+    counts = {v: {"checked": 0, "removed": 0, "removed_learnable": 0, "errors": []} for v in variants}
+    items: list = []
+
+    class Checked(fe.Frontend):
+        def process(self, frame):
+            # _learn runs inside process: store the image under the id the keyframe would get.
+            self.images = getattr(self, "images", {})
+            self.images[len(self.keyframes)] = frame.image
+            return super().process(frame)
+
+        def _learn(self, track):
+            views = sorted(track.views)
+            verdicts = {}
+            for v in variants:
+                worst = None
+                for s in range(len(views) - 2):
+                    ks = views[s : s + 3]
+                    pts = [track.views[k] for k in ks]
+                    if v == "tracks":
+                        own = [
+                            np.concatenate(
+                                [
+                                    t.views.get(k, np.full_like(t.corners, np.nan))
+                                    for t in [*self._tracks, track]
+                                ]
+                            )
+                            for k in ks
+                        ]
+                        klt = track_points([self.images[k] for k in ks])
+                        r = check_candidate(
+                            pts,
+                            TrifocalCheckParams(mode="tracks"),
+                            tracks=[np.concatenate([a, b]) for a, b in zip(klt, own, strict=True)],
+                        )
+                    else:
+                        attr = "odometry_pose" if v.endswith("odometry") else "gt_pose"
+                        r = check_candidate(pts, K=K, poses=[getattr(self.keyframes[k], attr) for k in ks])
+                    if worst is None or not r.accepted or r.median_error > worst[0].median_error:
+                        worst = (r, ks, pts)
+                    if not r.accepted:
+                        break
+                verdicts[v] = worst
+            n0 = len(self.database)
+            super()._learn(track)
+            learned = len(self.database) > n0
+            for v, (r, ks, pts) in verdicts.items():
+                c = counts[v]
+                c["checked"] += 1
+                c["errors"].append(r.median_error)
+                if not r.accepted:
+                    c["removed"] += 1
+                    c["removed_learnable"] += learned
+                if v == "poses/odometry":
+                    items.append(
+                        (
+                            [self.images[k] for k in ks],
+                            Candidate(track.region.center, track.region.scale, pts),
+                            r,
+                        )
+                    )
+
+    cfg = RunConfig()
+    cfg.loops.enabled = False
+    f = Checked(seq.camera, cfg)
+    t0 = time.perf_counter()
+    for frame in seq:
+        f.process(frame)
+    f.finish()
+    rows = []
+    for v in variants:
+        c = counts[v]
+        e = np.array(c["errors"], float)
+        rows.append(
+            [
+                v,
+                c["checked"],
+                c["removed"],
+                c["removed_learnable"],
+                float(np.nanmedian(e)),
+                float(np.nanpercentile(e, 95)),
+            ]
+        )
+    print(
+        f"hallway (seed 0, small, 2 laps, {len(f.keyframes)} keyframes) in {time.perf_counter() - t0:.0f} s"
+    )
+    print(
+        table(
+            [
+                "mode",
+                "candidates checked",
+                "removed",
+                "removed but triangulated (would be learned)",
+                "median err px",
+                "p95 err px",
+            ],
+            rows,
+        )
+    )
+    if figures:
+        figure(
+            DOCS / "trifocal_hallway.png",
+            "rendered hallway, mode poses (odometry): removed (red) and kept "
+            "(green) candidates; view 3: cyan x = transferred",
+            items,
+        )
+
+
 def _synthetic(collinear: bool, n: int = 300, noise: float = 0.5, outliers: float = 0.3, seed: int = 0):
     """Three cameras looking at points 4-10 m away; centres on a line (a robot driving straight)
     or spread out (a hand-held camera)."""
@@ -489,15 +616,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--timings", action="store_true")
     ap.add_argument("--candidates", action="store_true")
+    ap.add_argument("--hallway", action="store_true")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-figures", action="store_true")
     a = ap.parse_args(argv)
-    both = not (a.timings or a.candidates)
+    both = not (a.timings or a.candidates or a.hallway)
     print(environment())
     if a.timings or both:
         run_timings(a.repeats)
     if a.candidates or both:
         run_candidates(not a.no_figures)
+    if a.hallway or both:
+        run_hallway(not a.no_figures)
     return 0
 
 

@@ -25,8 +25,8 @@ reliability step and records the result (``accepted``, ``median_error`` and ``re
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -62,6 +62,10 @@ class TrifocalCheckParams:
         triplets fits noise).
     seed : int
         RANSAC seed (mode ``"tracks"``), so that runs are reproducible.
+    accept_unverifiable : bool
+        What to do with a candidate the check cannot judge (too few points seen in all three
+        views, no tensor from too few tracks): rejected by default, since only a verified
+        candidate is "accepted"; True lets such candidates through (the reason says why).
     """
 
     mode: str = "poses"
@@ -70,6 +74,7 @@ class TrifocalCheckParams:
     ransac_threshold_px: float = 1.5
     min_track_triplets: int = 20
     seed: int = 0
+    accept_unverifiable: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -93,8 +98,9 @@ class TrifocalCheckResult:
     accepted : bool
     errors : ndarray, shape (m + 1,)
         Per-point error in pixels: the larger of the transfer error in view 3 and the epipolar
-        (Sampson) distance of views 1-2; the last entry is the region centre; NaN for points
-        not seen in all three views or where the transfer is undefined.
+        (Sampson) distance of views 1-2; the last entry is the region centre (no extra entry
+        when m = 1: the one point is the centre); NaN for points not seen in all three views or
+        where the transfer is undefined.
     transfer_errors, epipolar_errors : ndarray, shape (m + 1,)
         The two parts of ``errors``.
     median_error : float
@@ -271,11 +277,18 @@ def check_candidate(
     """
     x = _three(views, "views")
     seen = np.isfinite(x).all(axis=(0, 2))
-    centre = x[:, seen].mean(axis=1) if seen.any() else np.full((3, 2), np.nan)
-    pts = np.concatenate([x, centre[:, None]], axis=1)  # (3, m + 1, 2)
-    ok = np.r_[seen, seen.any()]
+    if x.shape[1] > 1:
+        centre = x[:, seen].mean(axis=1) if seen.any() else np.full((3, 2), np.nan)
+        pts = np.concatenate([x, centre[:, None]], axis=1)  # (3, m + 1, 2)
+        ok = np.r_[seen, seen.any()]
+    else:  # a region known by its centre only: that is the one point
+        pts, ok = x, seen
     nan = np.full(pts.shape[1], np.nan)
     transfer, epipolar = nan.copy(), nan.copy()
+
+    def unverifiable(why: str, T: np.ndarray | None) -> TrifocalCheckResult:
+        verdict = "accepted unverified" if params.accept_unverifiable else "rejected"
+        return result(params.accept_unverifiable, f"{verdict}: {why}", T)
 
     def result(accepted: bool, reason: str, T: np.ndarray | None) -> TrifocalCheckResult:
         err = np.fmax(transfer, epipolar)
@@ -296,13 +309,11 @@ def check_candidate(
             raise ValueError('mode "tracks" needs the point tracks of the three keyframes')
         T, how = tensor_from_tracks(tracks, params)
         if T is None:
-            return result(False, f"rejected: {how}", None)
+            return unverifiable(how, None)
     else:
         T, how = np.asarray(tensor, dtype=float), "given tensor"
     if ok.sum() < params.min_points:
-        return result(
-            False, f"rejected: {int(ok.sum())} points seen in all three views (need {params.min_points})", T
-        )
+        return unverifiable(f"{int(ok.sum())} points seen in all three views (need {params.min_points})", T)
     if homographies is not None:
         # Three views from one centre: points must map by the rotation homographies.
         h1 = np.c_[pts[0, ok], np.ones(int(ok.sum()))]
@@ -317,11 +328,12 @@ def check_candidate(
         transfer[ok], epipolar[ok] = triplet_errors(T, pts[0, ok], pts[1, ok], pts[2, ok])
     res = result(False, "", T)
     if res.num_points < params.min_points:
-        res.reason = (
-            f"rejected: transfer undefined for all but {res.num_points} points (need {params.min_points}; "
-            f"points at the epipoles), {how}"
+        return unverifiable(
+            f"transfer undefined for all but {res.num_points} points (need {params.min_points}; "
+            f"points at the epipoles), {how}",
+            T,
         )
-    elif res.median_error > params.threshold_px:
+    if res.median_error > params.threshold_px:
         res.reason = (
             f"rejected: median trifocal error {res.median_error:.2f} px > {params.threshold_px} px ({how})"
         )
@@ -381,3 +393,82 @@ def check_views(
             worst = r
     assert worst is not None
     return worst
+
+
+@dataclass
+class TrifocalRecord:
+    """One checked candidate of :func:`centre_check`: where, its error and the verdict."""
+
+    first_view: int
+    regions: tuple[int, int, int]
+    error: float
+    accepted: bool
+    reason: str
+
+
+def centre_check(
+    centres: Sequence[np.ndarray],
+    params: TrifocalCheckParams = TrifocalCheckParams(),
+    *,
+    K: np.ndarray | None = None,
+    poses: Sequence[np.ndarray] | None = None,
+    tracks: Sequence[np.ndarray] | None = None,
+    records: list[TrifocalRecord] | None = None,
+) -> Callable[[int, np.ndarray], np.ndarray]:
+    """The check as a ``landmarks.reliability.TrifocalCheck`` callable, on region centres.
+
+    For region tracks known by their centres only (seed 000's Kadir-Brady regions), each
+    candidate is one point triplet: ``check(first_view, regions)`` gets the ``(n, 3)`` region
+    indices of the n candidates through views ``first_view .. first_view + 2`` and returns
+    whether each one's centre satisfies the tensor of those views within ``threshold_px``.
+
+    Parameters
+    ----------
+    centres : sequence of ndarray, shape (n_v, 2)
+        Region centres of every view of the sequence.
+    params : TrifocalCheckParams
+        ``min_points`` is ignored (one point per candidate).
+    K, poses : mode ``"poses"``
+        Intrinsics and one ``world_T_camera`` pose per view.
+    tracks : sequence of ndarray, shape (N, 2), optional
+        Mode ``"tracks"``: point tracks of every view (the same N tracks in each, NaN where
+        lost).  Without them the tensor of a triple is estimated from the centres of all the
+        candidates through it (RANSAC), when there are ``min_track_triplets`` of them.
+    records : list, optional
+        Every verdict is appended here as a :class:`TrifocalRecord` (rejections with their error).
+
+    Returns
+    -------
+    callable ``(first_view, regions) -> ndarray of bool``
+    """
+    one = replace(params, min_points=1)
+    if params.mode == "poses" and (K is None or poses is None):
+        raise ValueError('mode "poses" needs K and one pose per view')
+
+    def check(first_view: int, regions: np.ndarray) -> np.ndarray:
+        regions = np.asarray(regions, dtype=np.int64).reshape(-1, 3)
+        v = range(first_view, first_view + 3)
+        c = [np.asarray(centres[first_view + o], dtype=float)[regions[:, o]] for o in range(3)]
+        kw: dict = {}
+        if params.mode == "poses":
+            kw = {"K": K, "poses": [poses[i] for i in v]}
+        else:
+            kw = {"tracks": [tracks[i] for i in v] if tracks is not None else c}
+        out = np.zeros(len(regions), bool)
+        T = None
+        failed = None  # a tensor that could not be estimated: same verdict for all
+        for n in range(len(regions)):
+            r = failed or check_candidate([p[n : n + 1] for p in c], one, tensor=T, **kw)
+            if params.mode == "tracks" and r.tensor is None:
+                failed = r
+            T = r.tensor if T is None else T  # one tensor per view triple
+            out[n] = r.accepted
+            if records is not None:
+                records.append(
+                    TrifocalRecord(
+                        first_view, tuple(int(i) for i in regions[n]), r.median_error, r.accepted, r.reason
+                    )
+                )
+        return out
+
+    return check

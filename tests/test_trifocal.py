@@ -24,6 +24,8 @@ from geometry.trifocal import (
 )
 from landmarks.trifocal_check import (
     TrifocalCheckParams,
+    TrifocalRecord,
+    centre_check,
     check_candidate,
     check_views,
     tensor_from_poses,
@@ -199,6 +201,8 @@ def test_check_accepts_a_true_patch_and_rejects_a_jumped_one():
     lost[2][:2] = np.nan
     few = check_candidate(lost, K=K, poses=poses)
     assert not few.accepted and "points seen in all three views" in few.reason
+    lenient = check_candidate(lost, TrifocalCheckParams(accept_unverifiable=True), K=K, poses=poses)
+    assert lenient.accepted and lenient.reason.startswith("accepted unverified")
     # Longer tracks: every consecutive triple must pass.
     poses4 = [*poses, _pose([0.0, 0.02, 0.0], [0.8, 0.0, 0.3])]
     X = np.c_[np.random.default_rng(2).uniform(-1, 1, (12, 2)), np.full(12, 6.0)]
@@ -230,6 +234,22 @@ def test_check_in_tracks_mode_estimates_the_tensor_from_the_frames_tracks():
     assert not wrong.accepted and wrong.median_error > 6
     few = check_candidate(cand, params, tracks=[v[:10] for v in tracks])
     assert not few.accepted and "track triplets" in few.reason
+
+
+def test_centre_check_is_a_reliability_hook_and_records_its_verdicts():
+    poses, x, _ = _scene(n=40, noise=0.2, seed=4)
+    order = [np.arange(40), np.random.default_rng(0).permutation(40), np.arange(40)[::-1]]
+    centres = [x[v][np.argsort(order[v])] for v in range(3)]  # region r of view v is point order[v][r]
+    regions = np.stack([order[0], order[1], order[2]], axis=1)  # (40, 3): the true links
+    regions[:5, 2] = regions[5:10, 2]  # five candidates linked to another region in view 3
+    records: list[TrifocalRecord] = []
+    for params, kw in (
+        (TrifocalCheckParams(), {"K": K, "poses": poses}),
+        (TrifocalCheckParams(mode="tracks"), {}),
+    ):
+        ok = centre_check(centres, params, records=records, **kw)(0, regions)
+        assert ok.shape == (40,) and not ok[:5].any() and ok[5:].all()
+    assert len(records) == 80 and all(r.error > 3 for r in records if not r.accepted)
 
 
 # ------------------------------------------------------------------------------ real frames
