@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -115,7 +116,8 @@ class SaliencyMaps:
     factor: float
 
 
-def disc_rectangles(diameter: float, steps: int = 3) -> list[tuple[int, int]]:
+@lru_cache(maxsize=64)
+def disc_rectangles(diameter: float, steps: int = 3) -> tuple[tuple[int, int], ...]:
     """Half-extents ``(a, b)`` of centred rectangles ``[-a, a] x [-b, b]`` whose union is a disc.
 
     The corners lie on a circle at angles ``(2i - 1) * 90 / (2 * steps)`` degrees, whose radius is
@@ -140,10 +142,10 @@ def disc_rectangles(diameter: float, steps: int = 3) -> list[tuple[int, int]]:
         area = _staircase_area(rects)
         if abs(area - target) < best[0]:
             best = (abs(area - target), rects)
-    return best[1]
+    return tuple(best[1])
 
 
-def _staircase_area(rects: list[tuple[int, int]]) -> int:
+def _staircase_area(rects) -> int:
     area = (2 * rects[0][0] + 1) * (2 * rects[0][1] + 1)
     for (_, b0), (a1, b1) in itertools.pairwise(rects):
         area += (2 * a1 + 1) * (2 * b1 - 2 * b0)
