@@ -31,6 +31,7 @@ Accuracy (``--accuracy``, the figures of docs/seed000.md):
 from __future__ import annotations
 
 import argparse
+import csv
 import gc
 import re
 import time
@@ -44,7 +45,7 @@ from bench_seed001 import limit_threads, load_datasets, restore_threads, thread_
 from scipy.spatial.transform import Rotation
 
 import landmarks
-from landmarks import distinctiveness, gabor
+from landmarks import classify, distinctiveness, gabor, reliability
 from landmarks import region_metrics as rm
 
 DATA = Path("/work/shared/data")
@@ -416,6 +417,77 @@ def corridor_figure(fig: dict, path: Path) -> None:
     print(f"figure: {path}")
 
 
+def corridor_localisation(root: Path, twin_distances=(0.0, 20.0)) -> list[dict]:
+    """Seed 000's localisation (sec. 4.4) on the corridor: landmarks learned from the reference
+    traversal (distinctive regions re-found in 3 consecutive frames), each query frame's
+    distinctive regions classified by minimum distance, and the best match's frames compared
+    with the ground truth.  ``twin_distance = 0`` switches the distinctiveness filter off."""
+
+    def load(folder):
+        files = sorted((root / folder).glob("*.jpg"))
+        imgs = [cv2.resize(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), (320, 240)) for f in files]
+        return [
+            landmarks.describe_regions(g, landmarks.detect_regions(g, "kadir-brady"), "gabor") for g in imgs
+        ]
+
+    ref, query = load("ref"), load("query")
+    with open(root / "ground_truth.csv") as f:
+        truth = {int(r["query"]): {int(v) for v in r["matching_refs"].split()} for r in csv.DictReader(f)}
+    alphas = gabor.fit_alphas(np.vstack(ref))
+    out = []
+    for tau in twin_distances:
+        params = distinctiveness.DistinctivenessParams(tau)
+        kept = [d[distinctiveness.distinctive_indices(d, alphas, params)] for d in ref]
+        tracks = reliability.reliable_tracks(kept, alphas)
+        rows = np.vstack([kept[t.start + o][r] for t in tracks for o, r in enumerate(t.regions)])
+        owner = np.array([i for i, t in enumerate(tracks) for _ in t.regions])
+        correct = chance = 0.0
+        for q, d in enumerate(query):
+            hits = np.array([bool(truth[q] & set(t.views)) for t in tracks])
+            chance += hits.mean()
+            best = classify.best_match(
+                d[distinctiveness.distinctive_indices(d, alphas, params)], rows, owner, alphas
+            )
+            correct += best is not None and hits[best.landmark]
+        out.append(
+            {
+                "twin_distance": tau,
+                "landmarks": len(tracks),
+                "queries": len(query),
+                "correct": int(correct),
+                "chance": chance / len(query),
+            }
+        )
+    return out
+
+
+def print_localisation(rows: list[dict]) -> None:
+    print("\nLocalisation of the 56 query frames by the best minimum-distance match (seed 000, sec. 4.4):")
+    print(
+        table(
+            [
+                "twin distance",
+                "landmarks (3 views)",
+                "queries",
+                "best match at a true place",
+                "share",
+                "chance",
+            ],
+            [
+                [
+                    r["twin_distance"],
+                    r["landmarks"],
+                    r["queries"],
+                    r["correct"],
+                    r["correct"] / r["queries"],
+                    r["chance"],
+                ]
+                for r in rows
+            ],
+        )
+    )
+
+
 def accuracy(figure: Path | None) -> None:
     for name, run, show in (
         ("hpatches-v-churchill", churchill_figures, print_churchill),
@@ -428,8 +500,10 @@ def accuracy(figure: Path | None) -> None:
             continue
         fig = run(root)
         show(fig)
-        if name == "corridor-dev" and figure is not None:
-            corridor_figure(fig, figure)
+        if name == "corridor-dev":
+            print_localisation(corridor_localisation(root, (0.0, 10.0, 15.0, 20.0, 25.0, 30.0)))
+            if figure is not None:
+                corridor_figure(fig, figure)
 
 
 def main() -> None:

@@ -11,14 +11,11 @@ trifocal constraints".  :func:`reliable_tracks` takes it as a callable (:data:`T
 every triple of consecutive views of a track is checked, in one call per view triple for all
 tracks through it, and a track is reliable when ``min_views`` consecutive views of it pass.  The
 callable receives region indices, so that it can look up whatever it needs (region centres,
-verified interior points, the keyframes' poses); with ``landmarks/trifocal_check.py``::
+verified interior points, the keyframes' poses).  ``landmarks.trifocal_check.centre_check(centres,
+K=K, poses=poses)`` builds one on the region centres of every view::
 
-    def hook(first_view, regions):  # regions: (n, 3) region indices in views first_view + 0, 1, 2
-        return np.array([
-            check_candidate([points[first_view + o][r[o]] for o in range(3)], K=K,
-                            poses=poses[first_view : first_view + 3]).accepted
-            for r in regions
-        ])
+    hook = centre_check([np.array([r.center for r in rs]) for rs in regions_per_view], K=K, poses=poses)
+    learned = reliable_tracks(descriptors, alphas, trifocal_check=hook)
 """
 
 from __future__ import annotations

@@ -269,3 +269,12 @@ def test_corridor_distinctiveness_removes_look_alikes_more_often():
     # calibration), and the rim -- the strongest look-alike class -- loses clearly more.
     assert 0.15 <= total <= 0.40
     assert share["rim"] >= 1.25 * share["other"] and share["door"] >= share["other"]
+
+
+def test_corridor_localisation_needs_the_distinctiveness_filter():
+    off, on = bench_seed000.corridor_localisation(shared_dataset("corridor-dev"), (0.0, 20.0))
+    # Measured: 56 query frames; the best minimum-distance match lies at a true place for 8
+    # without the filter (chance 0.15 x 56 = 8.4) and 14 with it (twin distance 20).  Floors: at
+    # least 1.3x chance with the filter, and 3 more than without it.
+    assert on["correct"] >= 1.3 * on["chance"] * on["queries"]
+    assert on["correct"] >= off["correct"] + 3 and on["landmarks"] < off["landmarks"]
