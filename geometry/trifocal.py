@@ -8,31 +8,19 @@ covariant (view 1), the second and third contravariant (views 2 and 3).  For cam
 
     T_i = a_i b4^T - a4 b_i^T          (a_i, b_i: the i-th columns of P2, P3)
 
-so that a line ``l'`` in view 2 and ``l''`` in view 3 back-project to planes meeting in the
-3D line that projects to ``l_i = l'_j l''_k T_i^{jk}`` in view 1 (eq. 15.3), and a point ``x``
-in view 1 with any line ``l'`` through its match in view 2 transfers to
-``x''^k = x^i l'_j T_i^{jk}`` (Table 15.1, Sec. 15.3).  The tensor is defined up to scale; the
-functions here return it with unit Frobenius norm.  ``a4 = e'`` and ``b4 = e''`` are the
-epipoles of the centre of camera 1 in views 2 and 3.
+so that a point ``x`` in view 1 with any line ``l'`` through its match in view 2 transfers to
+``x''^k = x^i l'_j T_i^{jk}`` (incidence relations: H&Z Table 15.1).  ``a4 = e'``, ``b4 = e''``
+are the epipoles of camera 1's centre.  The tensor is defined up to scale; functions here
+return it with unit Frobenius norm.  Pixel coordinates are arrays of shape (n, 2).
 
-Pixel coordinates are arrays of shape (n, 2); homogeneous points are ``(x, y, 1)``.
-
-What is here
-------------
-* :func:`tensor_from_cameras` -- eq. 15.1 after moving camera 1 to ``[I | 0]``.
-* :func:`epipoles`, :func:`fundamental_matrices`, :func:`cameras_from_tensor` -- Alg. 15.1.
-* :func:`linear_trifocal` -- Alg. 16.1: normalisation, the 4 independent trilinearities of each
-  point triplet (eq. 16.2), their least-squares null vector, then geometric validity by the
-  algebraic minimisation of Alg. 16.2 (epipoles retrieved from the linear tensor, the tensor
-  re-solved linearly with those epipoles fixed, optionally the epipoles themselves refined by
-  Levenberg-Marquardt on the algebraic error), denormalisation.
-* :func:`estimate_trifocal` -- the above inside RANSAC (Alg. 16.4's outer loop, with 7-point
-  linear samples instead of the 6-point minimal solver) with the adaptive sample count of
-  Alg. 4.5 and a seeded generator.
-* :func:`transfer_point`, :func:`transfer_error`, :func:`triplet_errors` -- point transfer
-  through the line in view 2 perpendicular to the epipolar line (Sec. 15.3.1), and errors.
-
-The Gold Standard (maximum likelihood, Alg. 16.3) estimate is not implemented.
+Here: :func:`tensor_from_cameras` (eq. 15.1); :func:`epipoles`, :func:`fundamental_matrices`,
+:func:`cameras_from_tensor` (Alg. 15.1); :func:`linear_trifocal` (Alg. 16.1 -- normalisation,
+4 trilinearities per triplet, SVD -- made geometrically valid by Alg. 16.2's algebraic
+minimisation through the epipoles); :func:`estimate_trifocal` (it inside RANSAC, Alg. 16.4 /
+Alg. 4.5, with local optimisation); :func:`transfer_point`, :func:`transfer_error`,
+:func:`triplet_errors` (transfer through the line in view 2 perpendicular to the epipolar line,
+H&Z Sec. 15.3).  Not here: the Gold Standard (maximum-likelihood) estimate of Alg. 16.3 and
+the 6-point minimal solver.
 """
 
 from __future__ import annotations
@@ -42,30 +30,27 @@ import numpy as np
 from scipy.optimize import least_squares
 
 __all__ = [
-    "cameras_from_tensor",
-    "epipoles",
-    "estimate_trifocal",
-    "fundamental_matrices",
-    "linear_trifocal",
-    "tensor_from_cameras",
-    "transfer_error",
-    "transfer_point",
-    "triplet_errors",
+    *("cameras_from_tensor", "epipoles", "estimate_trifocal", "fundamental_matrices", "linear_trifocal"),
+    *("tensor_from_cameras", "transfer_error", "transfer_point", "triplet_errors"),
 ]
 
-MIN_TRIPLETS = 7  # 4 equations per triplet, 26 degrees of freedom of the linear tensor (Sec. 16.2)
+MIN_TRIPLETS = 7  # 4 equations per triplet, 26 unknowns of the tensor up to scale (H&Z Sec. 16.2)
 
 
 # ------------------------------------------------------------------------------ validation
 
 
+def _array(a: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{what} has non-finite entries")
+    return a
+
+
 def _camera(P: np.ndarray, name: str) -> np.ndarray:
-    P = np.asarray(P, dtype=float)
-    if P.shape != (3, 4):
-        raise ValueError(f"{name} must be a 3x4 camera matrix, got shape {P.shape}")
-    if not np.isfinite(P).all():
-        raise ValueError(f"{name} has non-finite entries")
-    return P
+    return _array(P, (3, 4), f"{name} (a 3x4 camera matrix)")
 
 
 def _points(x: np.ndarray, name: str) -> np.ndarray:
@@ -90,12 +75,7 @@ def _triplets(x1, x2, x3, minimum: int = 0) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def _tensor(T: np.ndarray) -> np.ndarray:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (3, 3, 3):
-        raise ValueError(f"the trifocal tensor must have shape (3, 3, 3), got {T.shape}")
-    if not np.isfinite(T).all():
-        raise ValueError("the trifocal tensor has non-finite entries")
-    return T
+    return _array(T, (3, 3, 3), "the trifocal tensor")
 
 
 def _unit(T: np.ndarray) -> np.ndarray:
@@ -124,8 +104,9 @@ def tensor_from_cameras(P1: np.ndarray, P2: np.ndarray, P3: np.ndarray) -> np.nd
     """Trifocal tensor of three cameras (H&Z eq. 15.1).
 
     Camera 1 is first moved to ``[I | 0]`` by the 4x4 projective transformation
-    ``H = [P1^+ | C1]`` (``C1`` its centre, ``P1 H = [I | 0]``); the tensor is invariant to such
-    a transformation of 3-space (H&Z Sec. 15.1.3), and eq. 15.1 applies to ``P2 H``, ``P3 H``.
+    ``H = [P1^+ | C1]`` (``C1`` its centre, ``P1 H = [I | 0]``); the tensor depends only on the
+    cameras up to such a transformation of 3-space (H&Z Sec. 15.1), and eq. 15.1 applies to
+    ``P2 H``, ``P3 H``.
 
     Parameters
     ----------
@@ -257,7 +238,7 @@ def _correct(F21: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray,
 
 
 def transfer_point(T: np.ndarray, x1: np.ndarray, x2: np.ndarray, correct: bool = True) -> np.ndarray:
-    """Transfer points from views 1 and 2 to view 3 (H&Z Sec. 15.3.1, Table 15.1).
+    """Transfer points from views 1 and 2 to view 3 (H&Z Sec. 15.3, Table 15.1).
 
     ``x''^k = x^i l'_j T_i^{jk}`` with ``l'`` the line through ``x2`` perpendicular to the
     epipolar line ``F21 x1`` of ``x1`` in view 2: that line never contains the epipolar line
@@ -348,7 +329,7 @@ def _skews(h: np.ndarray) -> np.ndarray:
 
 
 def _design(h1: np.ndarray, h2: np.ndarray, h3: np.ndarray) -> np.ndarray:
-    """The point-point-point trilinearities (H&Z eq. 16.2), 4 rows per triplet: (n, 4, 27).
+    """The point-point-point trilinearities (H&Z Table 15.1, Sec. 16.2), 4 rows per triplet: (n, 4, 27).
 
     ``[x']_x (sum_i x^i T_i) [x'']_x = 0``; its entries (s, t) with s, t in {1, 2} are the four
     independent equations when ``x'`` and ``x''`` have third coordinate 1.
@@ -413,7 +394,8 @@ def linear_trifocal(
     """Normalised linear estimate of the tensor from >= 7 triplets (H&Z Alg. 16.1 with Alg. 16.2).
 
     (i) each view's points are normalised (centroid 0, mean distance sqrt(2)); (ii) the 4
-    trilinearities of each triplet (eq. 16.2) are stacked into ``A t = 0`` and solved by SVD;
+    independent point-point-point trilinearities of each triplet are stacked into ``A t = 0``
+    and solved by SVD;
     (iii) the epipoles are retrieved from that tensor and the tensor re-solved linearly with them
     fixed, which makes it geometrically valid (it comes from three cameras), optionally with the
     epipoles refined by Levenberg-Marquardt on the algebraic error ``|A t|`` (Alg. 16.2);

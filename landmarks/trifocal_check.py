@@ -46,12 +46,13 @@ class TrifocalCheckParams:
         Where the tensor comes from: the keyframes' pose estimates with the intrinsics, or
         RANSAC over the frames' point tracks.
     threshold_px : float
-        Largest median per-point error (pixels) of an accepted candidate.  3 px: on real EuRoC
-        frames with ground-truth poses correct KLT tracks have a median transfer error of about
-        0.2-0.6 px (95th percentile about 1.5 px; docs/trifocal.md), while a track swapped to
-        another point misses by tens of pixels; 3 px leaves room for odometry poses that are
-        less exact than ground truth and for tracks from the NCC verification (sub-pixel, but on
-        a 60x60 resampled patch), and still rejects 97-99 % of swapped tracks.
+        Largest median per-point error (pixels) of an accepted candidate.  3 px, from
+        docs/trifocal.md: correct tracks err by a median 0.06 px on EuRoC with ground-truth poses
+        and 0.3-0.9 px for the hallway's candidates (odometry poses) and the corridor's (tensor
+        from tracks), while the removed candidates missed by 4-230 px and swapped tracks by
+        tens to hundreds; a 0.3 deg error of one pose costs about 3 px at f = 458 px, so 3 px
+        tolerates the relative rotation error of odometry over two keyframe steps (about 0.2 deg
+        on the hallway).
     min_points : int
         Points (centre included) seen in all three views needed to judge a candidate; with
         fewer the candidate is rejected (there is nothing to vouch for it).

@@ -293,16 +293,18 @@ def _mask(image):
     return cv2.erode((image > 0).astype(np.uint8), np.ones((15, 15), np.uint8))
 
 
-def euroc_figures(starts=range(0, 93, 8), seed=0):
-    """Tracked triplets of consecutive frames (i, i+1, i+2) with the ground-truth tensor."""
-    frames = sorted({f for i in starts for f in (i, i + 1, i + 2)})
+def euroc_figures(starts=range(0, 93, 8), seed=0, step=1):
+    """Tracked triplets of frames (i, i+step, i+2 step) with the ground-truth tensor."""
+    triple = lambda i: (i, i + step, i + 2 * step)  # noqa: E731
+    frames = sorted({f for i in starts for f in triple(i)})
     images, poses, Kc = _euroc(frames)
     rng = np.random.default_rng(seed)
-    good, swapped, far, tilted, n = [], [], [], [], 0
+    good, swapped, far, tilted, motion, n = [], [], [], [], [], 0
     for i in starts:
-        imgs = [images[f] for f in (i, i + 1, i + 2)]
+        imgs = [images[f] for f in triple(i)]
         x = track_points(imgs, max_points=800, mask=_mask(imgs[0]))
-        P = [poses[f] for f in (i, i + 1, i + 2)]
+        motion.append(np.fmax(np.linalg.norm(x[1] - x[0], axis=1), np.linalg.norm(x[2] - x[0], axis=1)))
+        P = [poses[f] for f in triple(i)]
         T = tensor_from_poses(Kc, P)
         good.append(np.fmax(*triplet_errors(T, *x)))
         perm = rng.permutation(len(x[0]))
@@ -322,8 +324,9 @@ def euroc_figures(starts=range(0, 93, 8), seed=0):
         "rejected_swaps": float(np.mean(cat(swapped) > TrifocalCheckParams().threshold_px)),
         "rejected_far_swaps": float(np.mean(cat(far) > TrifocalCheckParams().threshold_px)),
         "tilted_median": float(np.nanmedian(cat(tilted))),
+        "motion_median": float(np.median(cat(motion))),  # the error of "nothing moved"
         "baseline_mm": float(
-            1e3 * max(np.linalg.norm(poses[i + 2][:3, 3] - poses[i][:3, 3]) for i in starts)
+            1e3 * max(np.linalg.norm(poses[i + 2 * step][:3, 3] - poses[i][:3, 3]) for i in starts)
         ),
     }
 
@@ -332,13 +335,16 @@ def test_euroc_tracked_triplets_transfer_with_ground_truth_poses():
     f = euroc_figures()
     # Measured 2026-12-13 (12 triples, 4413 triplets): median 0.059 px, 95th percentile 0.14 px;
     # 99.7 % of the swapped view-3 points rejected at 3 px, 100 % of those more than 10 px from the
-    # right one; a 0.3 deg error in the third pose raises the median to 3.0 px.  The camera moves
+    # right one; a 0.3 deg error in the third pose raises the median to 3.0 px.  The points move by
+    # 0.24 px (median) in two frames, so "nothing moved" would err by that much.  The camera moves
     # less than 1 mm in 0.1 s here (the MAV is still on the ground): the tensor is near its
     # rotation-only limit.  Floors: 0.5 px (8x), 97 %, 99.9 %, 1.5 px.
     assert f["triplets"] >= 2000
     assert f["median"] < 0.5 and f["p95"] < 1.0
     assert f["rejected_swaps"] >= 0.97 and f["rejected_far_swaps"] >= 0.999
     assert f["tilted_median"] > 1.5  # the ground-truth poses matter: a wrong pose fails the check
+    # ... and they explain the little motion there is: "nothing moved" errs by 0.24 px (median).
+    assert f["median"] < 0.5 * f["motion_median"]
 
 
 def corridor_figures(starts=range(0, 54, 4), seed=0):
@@ -379,4 +385,6 @@ def test_corridor_tracks_fit_an_estimated_tensor_and_swaps_do_not():
 
 if __name__ == "__main__":
     print("euroc", euroc_figures())
+    for step in (5, 15, 30):
+        print(f"euroc, frames {step} apart", euroc_figures(range(0, 95 - 2 * step, max(step, 8)), step=step))
     print("corridor", corridor_figures())
