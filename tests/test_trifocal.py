@@ -289,6 +289,14 @@ def _euroc(frames):
     return images, poses, Kc
 
 
+def _derangement(rng, n):
+    """A random permutation without fixed points: every track gets another track's view 3."""
+    order = rng.permutation(n)
+    perm = np.empty(n, np.int64)
+    perm[order] = np.roll(order, 1)
+    return perm
+
+
 def _mask(image):
     return cv2.erode((image > 0).astype(np.uint8), np.ones((15, 15), np.uint8))
 
@@ -299,7 +307,7 @@ def euroc_figures(starts=range(0, 93, 8), seed=0, step=1):
     frames = sorted({f for i in starts for f in triple(i)})
     images, poses, Kc = _euroc(frames)
     rng = np.random.default_rng(seed)
-    good, swapped, far, tilted, motion, n = [], [], [], [], [], 0
+    good, swapped, far, near_ok, tilted, motion, n = [], [], [], [], [], [], 0
     for i in starts:
         imgs = [images[f] for f in triple(i)]
         x = track_points(imgs, max_points=800, mask=_mask(imgs[0]))
@@ -307,10 +315,12 @@ def euroc_figures(starts=range(0, 93, 8), seed=0, step=1):
         P = [poses[f] for f in triple(i)]
         T = tensor_from_poses(Kc, P)
         good.append(np.fmax(*triplet_errors(T, *x)))
-        perm = rng.permutation(len(x[0]))
+        perm = _derangement(rng, len(x[0]))
         s = np.fmax(*triplet_errors(T, x[0], x[1], x[2][perm]))  # view 3 from another track
         swapped.append(s)
-        far.append(s[np.linalg.norm(x[2][perm] - x[2], axis=1) > 10])
+        dist = np.linalg.norm(x[2][perm] - x[2], axis=1)
+        far.append(s[dist > 10])
+        near_ok.append(dist[~(s > TrifocalCheckParams().threshold_px)])  # swaps the check let through
         P3 = P[2].copy()
         P3[:3, :3] = P3[:3, :3] @ cv2.Rodrigues(np.array([0, np.radians(0.3), 0]))[0]
         tilted.append(np.fmax(*triplet_errors(tensor_from_poses(Kc, [P[0], P[1], P3]), *x)))
@@ -323,6 +333,8 @@ def euroc_figures(starts=range(0, 93, 8), seed=0, step=1):
         "p95": float(np.nanpercentile(cat(good), 95)),
         "rejected_swaps": float(np.mean(cat(swapped) > TrifocalCheckParams().threshold_px)),
         "rejected_far_swaps": float(np.mean(cat(far) > TrifocalCheckParams().threshold_px)),
+        "swap_median": float(np.nanmedian(cat(swapped))),
+        "swap_distance_of_accepted": float(np.max(cat(near_ok))) if len(cat(near_ok)) else 0.0,
         "tilted_median": float(np.nanmedian(cat(tilted))),
         "motion_median": float(np.median(cat(motion))),  # the error of "nothing moved"
         "baseline_mm": float(
@@ -334,14 +346,15 @@ def euroc_figures(starts=range(0, 93, 8), seed=0, step=1):
 def test_euroc_tracked_triplets_transfer_with_ground_truth_poses():
     f = euroc_figures()
     # Measured 2026-12-13 (12 triples, 4413 triplets): median 0.059 px, 95th percentile 0.14 px;
-    # 99.7 % of the swapped view-3 points rejected at 3 px, 100 % of those more than 10 px from the
-    # right one; a 0.3 deg error in the third pose raises the median to 3.0 px.  The points move by
+    # every triplet whose view-3 point was swapped to another track's (median 218 px off) rejected
+    # at 3 px; a 0.3 deg error in the third pose raises the median to 3.0 px.  The points move by
     # 0.24 px (median) in two frames, so "nothing moved" would err by that much.  The camera moves
     # less than 1 mm in 0.1 s here (the MAV is still on the ground): the tensor is near its
-    # rotation-only limit.  Floors: 0.5 px (8x), 97 %, 99.9 %, 1.5 px.
+    # rotation-only limit.  Floors: 0.5 px (8x), 1 px, 99 % (tracks are >= 7 px apart, but a swap
+    # to a neighbour within 3 px would rightly pass), 1.5 px, half of "nothing moved".
     assert f["triplets"] >= 2000
     assert f["median"] < 0.5 and f["p95"] < 1.0
-    assert f["rejected_swaps"] >= 0.97 and f["rejected_far_swaps"] >= 0.999
+    assert f["rejected_swaps"] >= 0.99 and f["rejected_far_swaps"] >= 0.999
     assert f["tilted_median"] > 1.5  # the ground-truth poses matter: a wrong pose fails the check
     # ... and they explain the little motion there is: "nothing moved" errs by 0.24 px (median).
     assert f["median"] < 0.5 * f["motion_median"]
@@ -360,7 +373,7 @@ def corridor_figures(starts=range(0, 54, 4), seed=0):
         T, mask = estimate_trifocal(*x, threshold=1.5, seed=0)
         inl.append(mask.mean())
         good.append(np.fmax(*triplet_errors(T, *x)))
-        perm = rng.permutation(len(x[0]))
+        perm = _derangement(rng, len(x[0]))
         s = np.fmax(*triplet_errors(T, x[0], x[1], x[2][perm]))
         far.append(s[np.linalg.norm(x[2][perm] - x[2], axis=1) > 10])
     cat = np.concatenate
