@@ -165,9 +165,12 @@ def fundamental_matrices(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     T = _tensor(T)
     e2, e3 = epipoles(T)
-    F21 = _skew(e2) @ np.einsum("ijk,k->ji", T, e3)
     F31 = _skew(e3) @ np.einsum("ijk,j->ki", T, e2)
-    return F21, F31
+    return _f21(T, e2, e3), F31
+
+
+def _f21(T: np.ndarray, e2: np.ndarray, e3: np.ndarray) -> np.ndarray:
+    return _skew(e2) @ np.einsum("ijk,k->ji", T, e3)
 
 
 def cameras_from_tensor(T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -197,7 +200,7 @@ def _sampson(F: np.ndarray, h1: np.ndarray, h2: np.ndarray) -> np.ndarray:
         return np.abs(num) / np.sqrt(den)
 
 
-def _transfer(T: np.ndarray, F21: np.ndarray, h1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+def _transfer(T: np.ndarray, F21: np.ndarray, e2: np.ndarray, h1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """Transfer without validation or correction; NaN where the construction degenerates."""
     le = h1 @ F21.T  # epipolar lines of x1 in view 2
     # The line through x2 perpendicular to the epipolar line (a, b, c) is (b, -a, -b x + a y).
@@ -206,10 +209,13 @@ def _transfer(T: np.ndarray, F21: np.ndarray, h1: np.ndarray, x2: np.ndarray) ->
     scale = np.linalg.norm(le[:, :2], axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         out = x3h[:, :2] / x3h[:, 2:3]
-    # Degenerate: x1 at the epipole of view 1 (no epipolar line), or x3h ~ 0 (x2 at e', or a
-    # point on the baseline), or a transferred point at infinity.
-    bad = (scale <= 1e-10 * np.linalg.norm(F21) * np.linalg.norm(h1, axis=1)) | ~np.isfinite(out).all(axis=1)
-    bad |= np.linalg.norm(x3h, axis=1) <= 1e-14 * np.linalg.norm(lp, axis=1) * np.linalg.norm(h1, axis=1)
+    # Degenerate: x1 at the epipole of view 1 (no epipolar line); l' through e' (x2 at e': the
+    # plane of l' contains camera 1's centre and every point of the ray goes to e''); x3h ~ 0;
+    # a transferred point at infinity.
+    nl, nh = np.linalg.norm(lp, axis=1), np.linalg.norm(h1, axis=1)
+    bad = (scale <= 1e-10 * np.linalg.norm(F21) * nh) | ~np.isfinite(out).all(axis=1)
+    bad |= np.abs(lp @ e2) <= 1e-12 * nl * np.linalg.norm(e2)
+    bad |= np.linalg.norm(x3h, axis=1) <= 1e-14 * nl * nh
     out[bad] = np.nan
     return out
 
@@ -273,10 +279,11 @@ def transfer_point(T: np.ndarray, x1: np.ndarray, x2: np.ndarray, correct: bool 
         raise ValueError(f"x1 and x2 must hold the same number of points, got {len(a)} and {len(b)}")
     if len(a) == 0:
         return np.zeros((0, 2))
-    F21, _ = fundamental_matrices(T)
+    e2, e3 = epipoles(T)
+    F21 = _f21(T, e2, e3)
     if correct:
         a, b = _correct(F21, a, b)
-    return _transfer(T, F21, _h(a), b)
+    return _transfer(T, F21, e2, _h(a), b)
 
 
 def transfer_error(
@@ -430,8 +437,9 @@ def linear_trifocal(
 
 def _ransac_errors(T: np.ndarray, h1: np.ndarray, x2: np.ndarray, x3: np.ndarray) -> np.ndarray:
     """Per-triplet error for RANSAC: the larger of the (uncorrected) transfer and epipolar errors."""
-    F21, _ = fundamental_matrices(T)
-    transfer = np.linalg.norm(_transfer(T, F21, h1, x2) - x3, axis=1)
+    e2, e3 = epipoles(T)
+    F21 = _f21(T, e2, e3)
+    transfer = np.linalg.norm(_transfer(T, F21, e2, h1, x2) - x3, axis=1)
     err = np.maximum(transfer, _sampson(F21, h1, _h(x2)))
     err[~np.isfinite(err)] = np.inf
     return err

@@ -117,6 +117,9 @@ def test_transfer_is_undefined_at_the_epipole():
     x2 = np.r_[x[1], [[100.0, 100.0]]]
     out = transfer_point(T, x1, x2, correct=False)
     assert np.isfinite(out[:-1]).all() and np.isnan(out[-1]).all()
+    e2, _ = epipoles(T)  # x2 at the epipole e': the transfer line passes through camera 1's centre
+    out = transfer_point(T, x[0], np.r_[x[1][:-1], [e2[:2] / e2[2]]], correct=False)
+    assert np.isfinite(out[:-1]).all() and np.isnan(out[-1]).all()
 
 
 # ------------------------------------------------------------------------------ estimation
