@@ -16,6 +16,7 @@ from conftest import shared_dataset
 import landmarks
 from landmarks import classify, distinctiveness, gabor, kadir_brady, reliability
 from landmarks import region_metrics as rm
+from landmarks.types import Region
 
 # --------------------------------------------------------------------------- entropy, detector
 
@@ -206,6 +207,38 @@ def test_minimum_distance_classification_uses_each_landmarks_best_view():
     assert np.allclose(np.diag(classify.descriptor_distances(unit, unit, "patch")), 0.0)
     with pytest.raises(ValueError, match="alphas"):
         classify.descriptor_distances(rows, rows, "gabor")
+
+
+def test_repeatability_rule_and_roc_auc_on_known_cases():
+    def reg(x, y, r):
+        return Region(np.array([x, y], float), np.eye(2) * r * r, r, 1.0, "test")
+
+    H = np.array([[2.0, 0, 10], [0, 2.0, 20], [0, 0, 1]])  # zoom 2 and a shift
+    a = [reg(50, 50, 10), reg(100, 80, 8), reg(150, 60, 6), reg(400, 10, 5)]  # the last leaves B
+    b = [reg(110, 120, 20), reg(211, 181, 16), reg(310, 140, 12 * 1.35)]
+    rep = rm.repeatability(a, b, H, (480, 640), max_distance=2.0)
+    # region 0 exact, region 1 at 1.4 px, region 2 at the right place but radius ratio 1.35
+    assert (rep.visible, rep.repeated, list(rep.matches)) == (3, 2, [0, 1, -1])
+    assert rm.repeatability(a, b, H, (480, 640), max_distance=1.0).repeated == 1
+    true, false = rm.homography_pairs(a, b, H, (480, 640), 2.0)
+    assert true == [(0, 0), (1, 1)] and (0, 1) in false and (0, 0) not in false
+    assert rm.roc_auc([1, 2], [3, 4]) == 1.0 and rm.roc_auc([3, 4], [1, 2]) == 0.0
+    assert rm.roc_auc([1, 2], [1, 2]) == 0.5
+    with pytest.raises(ValueError, match="positives and negatives"):
+        rm.roc_auc([], [1.0])
+
+
+def test_tracking_follows_a_shifted_texture():
+    rng = np.random.default_rng(8)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 2.0).astype(np.uint8)
+    moved = np.roll(img, (3, 5), axis=(0, 1))  # 5 px right, 3 px down
+    regions = [Region(np.array([160.0, 120.0]), np.eye(2) * 400, 20.0, 1.0, "test")]
+    out, ok = rm.track_regions(img, moved, regions)
+    assert (
+        ok[0]
+        and np.allclose(out[0].center, [165, 123], atol=0.2)
+        and out[0].scale == pytest.approx(20, rel=0.02)
+    )
 
 
 # --------------------------------------------------------------------------- real images
