@@ -97,7 +97,8 @@ class SaliencyMaps:
     entropy : ndarray, shape (S, h, w)
         Entropy (bits) per diameter at positions ``offset + stride * (i, j)`` of the coarse image.
     dissimilarity : ndarray, shape (S, h, w)
-        Inter-scale weight ``W`` (zero at the first diameter, which has no smaller neighbour).
+        Inter-scale weight ``W`` at the interior diameters (zero at the first and the last,
+        which cannot be peaks).
     saliency : ndarray, shape (S, h, w)
         ``H * W`` where ``H`` peaks over scale, zero elsewhere (first and last diameters are never
         peaks: a peak needs a neighbour on each side).
@@ -291,11 +292,13 @@ def scale_saliency(image: np.ndarray, params: KadirBradyParams | None = None) ->
     inv_area = (1.0 / areas).astype(np.float32)[:, None, None]
     entropy = np.log2(areas).astype(np.float32)[:, None, None] - (np.take(table, counts) @ ones) * inv_area
     radii = np.asarray(params.diameters, np.float64) / 2
-    p = counts.astype(np.float32) * inv_area[..., None]
-    s, ds = radii[1:], np.diff(radii)
+    # Only the interior scales can be peaks, so W is needed at scales 1 .. S-2 (each from its
+    # smaller neighbour); int16 counts times float32 reciprocals give float32 directly.
+    p = counts[:-1] * inv_area[:-1, ..., None]
+    s, ds = radii[1:-1], np.diff(radii)[:-1]
     weight = (s * s / (2 * s - 1) / ds).astype(np.float32)[:, None, None]
     dissimilarity = np.zeros_like(entropy)
-    dissimilarity[1:] = (np.abs(p[1:] - p[:-1]) @ ones) * weight
+    dissimilarity[1:-1] = (np.abs(p[1:] - p[:-1]) @ ones) * weight
     saliency = np.zeros_like(entropy)
     peak = (entropy[1:-1] > entropy[:-2]) & (entropy[1:-1] > entropy[2:])
     saliency[1:-1] = np.where(peak, entropy[1:-1] * dissimilarity[1:-1], 0.0)
