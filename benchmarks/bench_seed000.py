@@ -299,6 +299,40 @@ def print_euroc(fig: dict) -> None:
     separation_table(f"EuRoC frames (i, i+{EUROC_STEP})", fig["separation"], "followed by Lucas-Kanade")
 
 
+def euroc_verification(root: Path) -> list[int]:
+    """Seed 001's verification on seed 000's regions, with seed 001's EuRoC protocol (every 4th
+    of the first 40 frames at 376x240): per neighbouring pair, the regions of frame i whose
+    patch verifies (``landmarks.verify_match``) against one of their 2 nearest regions of frame
+    i+1 by Gabor distance (<= the twin distance, 20)."""
+    files = sorted((root / "mav0" / "cam0" / "data").glob("*.png"))[:40:4]
+    imgs = [
+        cv2.resize(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), (376, 240), interpolation=cv2.INTER_AREA)
+        for f in files
+    ]
+    feats = []
+    for im in imgs:
+        regions = landmarks.detect_regions(im, "kadir-brady")
+        feats.append(
+            (landmarks.extract_patches(im, regions), landmarks.describe_regions(im, regions, "gabor"))
+        )
+    alphas = gabor.fit_alphas(np.vstack([d for _, d in feats]))
+    counts = []
+    for i in range(len(imgs) - 1):
+        (pa, da), (pb, db) = feats[i], feats[i + 1]
+        d = gabor.gabor_distance(da, db, alphas)
+        n = 0
+        for a in range(len(pa)):
+            for b in np.argsort(d[a])[:2]:
+                if (
+                    d[a, b] <= 20.0
+                    and landmarks.verify_match(pa[a].pixels, imgs[i + 1], pb[b].image_T_patch).verified
+                ):
+                    n += 1
+                    break
+        counts.append(n)
+    return counts
+
+
 def lens_circle(grey: list[np.ndarray]) -> tuple[np.ndarray, float]:
     """Centre and radius of the fisheye image circle: the smallest circle holding the pixels that
     are bright (> 90) on average over all frames (outside it: lens barrel and black border)."""
@@ -500,6 +534,13 @@ def accuracy(figure: Path | None) -> None:
             continue
         fig = run(root)
         show(fig)
+        if name == "euroc-v1-01-start":
+            counts = euroc_verification(root)
+            print(
+                f"\nseed 001's verify_match on kadir-brady regions (Gabor tentatives <= 20, best 2), "
+                f"every 4th of the first 40 frames at 376x240: verified regions per pair {counts} (mean "
+                f"{np.mean(counts):.1f} of 20)"
+            )
         if name == "corridor-dev":
             print_localisation(corridor_localisation(root, (0.0, 10.0, 15.0, 20.0, 25.0, 30.0)))
             if figure is not None:

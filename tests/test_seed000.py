@@ -311,3 +311,11 @@ def test_corridor_localisation_needs_the_distinctiveness_filter():
     # least 1.3x chance with the filter, and 3 more than without it.
     assert on["correct"] >= 1.3 * on["chance"] * on["queries"]
     assert on["correct"] >= off["correct"] + 3 and on["landmarks"] < off["landmarks"]
+
+
+def test_euroc_kadir_brady_regions_pass_seed_001_verification():
+    counts = bench_seed000.euroc_verification(shared_dataset("euroc-v1-01-start"))
+    # Seed 001's protocol (test_seed001: mst-laf regions, 5-15 verified per pair): measured 14-18
+    # (mean 16.3) of the 20 kadir-brady regions verified per pair of frames 0.2 s apart -- the
+    # pipeline's NCC verification works on these regions (a hovering camera, see above).
+    assert min(counts) >= 8 and np.mean(counts) >= 12
