@@ -8,7 +8,9 @@ to a landmark in feature space will be used to obtain a coarse position of the r
 A landmark may hold several descriptor rows (one per view it was learned from, as
 :class:`landmarks.LocationDatabase` stores them); its distance to a query is the smallest over its
 rows.  :func:`descriptor_distances` is the descriptor-agnostic distance a pipeline needs to use
-either descriptor ("patch": ``1 - NCC``; "gabor": seed 000's normalised distance).
+either descriptor ("patch": ``1 - NCC``; "gabor": seed 000's normalised distance), and
+:func:`descriptor_similarities` the same as a similarity on the NCC scale (1 identical, about 0
+unrelated), for code written around dot products of unit-norm descriptors.
 """
 
 from __future__ import annotations
@@ -20,13 +22,21 @@ import numpy as np
 from landmarks.gabor import gabor_distance
 
 __all__ = [
+    "GABOR_UNRELATED_DISTANCE",
     "Classification",
     "ClassifyParams",
     "best_match",
     "classify",
     "descriptor_distances",
+    "descriptor_similarities",
     "landmark_distances",
 ]
+
+
+GABOR_UNRELATED_DISTANCE = 55.0
+"""Mean Gabor distance of unrelated regions with alphas fitted on the data's own regions:
+measured 55.1 (churchill), 56.5 (EuRoC); 48 x 2 / sqrt(pi) = 54.2 for independent Gaussian
+components (docs/seed000.md)."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +93,21 @@ def descriptor_distances(
             raise ValueError(f"descriptor widths differ: {a2.shape[1]} and {b2.shape[1]}")
         return 1.0 - a2 @ b2.T
     raise ValueError(f"unknown descriptor {method!r}; choose 'gabor' or 'patch'")
+
+
+def descriptor_similarities(
+    a: np.ndarray,
+    b: np.ndarray,
+    method: str = "gabor",
+    alphas: np.ndarray | None = None,
+    unrelated: float = GABOR_UNRELATED_DISTANCE,
+) -> np.ndarray:
+    """Similarity (n, m) on the NCC scale: ``"patch"``: ``a . b`` (the NCC itself); ``"gabor"``:
+    ``1 - d / unrelated``, 1 for identical features, about 0 for unrelated regions (negative
+    beyond).  Seed 000's match bound ``d <= 20`` is a similarity >= 0.636."""
+    if method == "gabor":
+        return 1.0 - descriptor_distances(a, b, method, alphas) / unrelated
+    return 1.0 - descriptor_distances(a, b, method, alphas)
 
 
 def landmark_distances(

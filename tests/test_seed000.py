@@ -205,8 +205,15 @@ def test_minimum_distance_classification_uses_each_landmarks_best_view():
     assert d.shape == (3, 3) and np.allclose(d, np.minimum.reduceat(per_row, [0, 2, 3], axis=1))
     unit = rows / np.linalg.norm(rows, axis=1, keepdims=True)
     assert np.allclose(np.diag(classify.descriptor_distances(unit, unit, "patch")), 0.0)
+    assert np.allclose(classify.descriptor_similarities(unit, unit, "patch"), unit @ unit.T)
+    sim = classify.descriptor_similarities(rows, rows, "gabor", alphas)
+    assert np.allclose(np.diag(sim), 1.0) and np.allclose(
+        sim, 1 - gabor.gabor_distance(rows, rows, alphas) / 55.0
+    )
     with pytest.raises(ValueError, match="alphas"):
         classify.descriptor_distances(rows, rows, "gabor")
+    with pytest.raises(ValueError, match="unknown descriptor"):
+        classify.descriptor_similarities(rows, rows, "sift")
 
 
 def test_repeatability_rule_and_roc_auc_on_known_cases():
