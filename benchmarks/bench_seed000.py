@@ -22,8 +22,11 @@ Accuracy (``--accuracy``, the figures of docs/seed000.md):
 - EuRoC: frames i and i+4 (0.2 s), regions followed by Lucas–Kanade (forward-backward 1 px) and
   kept when the followed centre agrees within 2 px with the ground-truth motion (the rotation
   homography ``K R K^-1`` on undistorted points: over this clip the camera moves < 5 mm);
+  and seed 001's ``verify_match`` on kadir-brady regions with seed 001's EuRoC protocol;
 - corridor: the distinctiveness filter on all 112 frames, counted by what the regions lie on
-  (look-alike green doors, the fisheye rim, the rest), and the figure docs/seed000_corridor.png.
+  (look-alike green doors, the fisheye rim, the rest), the figure docs/seed000_corridor.png, and
+  seed 000's localisation of the query frames by minimum-distance classification against
+  landmarks learned from the reference frames, for a sweep of the twin threshold.
 
     python benchmarks/bench_seed000.py [--repeats 3] [--frames 30] [--accuracy] [--figure PATH]
 """
