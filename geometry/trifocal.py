@@ -472,16 +472,18 @@ def estimate_trifocal(
     both its transfer error in view 3 and its Sampson distance to ``F21`` are within
     ``threshold`` pixels (:func:`triplet_errors`, uncorrected for speed).  The number of samples
     adapts to the best inlier ratio ``w`` so far, ``N = log(1 - confidence) / log(1 - w^7)``
-    (Alg. 4.5).  The best hypothesis is re-estimated from all its inliers with the epipoles
-    refined, and the inliers recomputed, until their set stops growing (at most 5 rounds).
+    (Alg. 4.5); each new best is re-fitted on its inliers (local optimisation).  The best
+    hypothesis is re-estimated from all its inliers with the epipoles refined, and the inliers
+    recomputed, until their set stops growing (at most 5 rounds).
 
     Parameters
     ----------
     x1, x2, x3 : ndarray, shape (n, 2)
         Corresponding pixels in the three views, n >= 7.
     threshold : float
-        Inlier distance in pixels.  1.5 px suits sub-pixel tracks (about 3 sigma of 0.5 px
-        tracking noise); raise it for distorted or coarse tracks.
+        Inlier distance in pixels.  1.5 px suits Lucas-Kanade tracks (on EuRoC true triplets
+        err by 0.06 px, on the fisheye corridor by 0.8 px, median); with 0.5 px noise in every
+        view true triplets err by about 1 px (median, docs/trifocal.md), so use 2.5 px there.
     confidence : float
         Probability that at least one sample is outlier-free.
     max_iterations : int

@@ -19,8 +19,10 @@ does not condemn a good patch while a patch whose points are mostly off is rejec
 centre (the mean of the points seen in all three views, which is the projection of their 3D
 centroid up to second-order perspective effects on a small patch) is one more point.
 
-Everything is a plain function over arrays; the front end calls :func:`check_candidate` from its
-reliability step and records the result (``accepted``, ``median_error`` and ``reason``).
+Everything is a plain function over arrays: :func:`check_candidate` for one keyframe triple,
+:func:`check_views` for a candidate followed through n >= 3 keyframes (what the front end's
+reliability step calls, recording ``accepted``, ``median_error`` and ``reason``), and
+:func:`centre_check`, the callable ``landmarks.reliability.reliable_tracks`` takes.
 """
 
 from __future__ import annotations
