@@ -355,6 +355,8 @@ def check_views(
     K: np.ndarray | None = None,
     poses: Sequence[np.ndarray] | None = None,
     tracks: Sequence[np.ndarray] | None = None,
+    keyframes: Sequence[int] | None = None,
+    cache: dict[tuple[int, ...], np.ndarray] | None = None,
 ) -> TrifocalCheckResult:
     """Check a candidate followed through n >= 3 consecutive keyframes, triple by triple.
 
@@ -372,22 +374,30 @@ def check_views(
     tracks : sequence of n ndarray, shape (N, 2), optional
         Mode ``"tracks"``: point tracks of the n keyframes (the same N tracks in each, NaN where
         lost).
+    keyframes, cache : optional
+        The n keyframe ids and a dict kept by the caller: the tensor of each keyframe triple is
+        then computed once and reused for every candidate through it (a RANSAC in mode
+        ``"tracks"`` costs tens of milliseconds).  Clear the cache if the poses change.
     """
     n = len(views)
     if n < 3:
         raise ValueError(f"need at least three views, got {n}")
-    for what, arr in (("poses", poses), ("tracks", tracks)):
+    for what, arr in (("poses", poses), ("tracks", tracks), ("keyframes", keyframes)):
         if arr is not None and len(arr) != n:
             raise ValueError(f"{what}: need one per view ({n}), got {len(arr)}")
     worst: TrifocalCheckResult | None = None
     for s in range(n - 2):
+        key = None if keyframes is None or cache is None else tuple(int(k) for k in keyframes[s : s + 3])
         r = check_candidate(
             views[s : s + 3],
             params,
             K=K,
             poses=None if poses is None else poses[s : s + 3],
             tracks=None if tracks is None else tracks[s : s + 3],
+            tensor=None if key is None else cache.get(key),
         )
+        if key is not None and r.tensor is not None:
+            cache[key] = r.tensor
         if n > 3:
             r.reason = f"views {s + 1}-{s + 3} of {n}, {r.reason}"
         if not r.accepted:

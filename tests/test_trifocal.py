@@ -237,6 +237,12 @@ def test_check_in_tracks_mode_estimates_the_tensor_from_the_frames_tracks():
     assert not wrong.accepted and wrong.median_error > 6
     few = check_candidate(cand, params, tracks=[v[:10] for v in tracks])
     assert not few.accepted and "track triplets" in few.reason
+    cache: dict = {}
+    first = check_views(cand, params, tracks=tracks, keyframes=[4, 5, 6], cache=cache)
+    assert first.accepted and list(cache) == [(4, 5, 6)]
+    # The cached tensor is reused (the tracks are not even looked at again).
+    again = check_views(cand, params, tracks=[v[:10] for v in tracks], keyframes=[4, 5, 6], cache=cache)
+    assert again.accepted and again.reason.endswith("(given tensor)")
 
 
 def test_centre_check_is_a_reliability_hook_and_records_its_verdicts():
