@@ -26,6 +26,16 @@ def invert(T: np.ndarray) -> np.ndarray:
     return make_pose(R.T, -R.T @ T[:3, 3])
 
 
+def invert_rigid(T: np.ndarray) -> np.ndarray:
+    """Inverses of a stack ``(..., n+1, n+1)`` of homogeneous rigid transforms (2D or 3D)."""
+    n = T.shape[-1] - 1
+    out = np.zeros_like(T)
+    out[..., :n, :n] = np.swapaxes(T[..., :n, :n], -1, -2)
+    out[..., :n, n] = -np.einsum("...ji,...j->...i", T[..., :n, :n], T[..., :n, n])
+    out[..., n, n] = 1.0
+    return out
+
+
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a_T_b`` from two poses in a common frame: ``inv(w_T_a) @ w_T_b``."""
     return invert(a) @ b

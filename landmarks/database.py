@@ -1,10 +1,12 @@
 """The location database: learned landmarks and a vector index over their descriptors.
 
-Descriptors are unit-norm, so similarity is a dot product (for the "patch" descriptor it is the
-normalised cross-correlation of the low-resolution patches, seed 001).  The index is an exact
-numpy matrix product over every descriptor row, reduced to the best row per landmark: at the
-sizes of one building's map it answers a keyframe's 30 query regions against 1000 landmarks in
-about a millisecond (docs/benchmarks.md).
+Similarity is on the NCC scale (1 identical, about 0 unrelated): for the unit-norm "patch"
+descriptor a dot product, the normalised cross-correlation of the low-resolution patches (seed
+001); for seed 000's 48-D "gabor" descriptor ``1 - d / 55`` of its normalised distance ``d``, with
+the database's per-component scales ``alphas`` (:func:`landmarks.classify.descriptor_similarities`).
+The index is an exact numpy matrix product over every descriptor row, reduced to the best row
+per landmark: at the sizes of one building's map it answers a keyframe's 30 query regions
+against 1000 landmarks in about a millisecond (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from landmarks.classify import descriptor_similarities
 from landmarks.types import Landmark
 
 
@@ -31,9 +34,20 @@ class LocationDatabase:
 
     Every descriptor row of every landmark is indexed; a landmark's similarity to a query is the
     best over its rows.
+
+    Parameters
+    ----------
+    descriptor : {"patch", "gabor"}
+        The descriptor of the stored rows.
+    alphas : ndarray, shape (48,), optional
+        "gabor": the per-component standard deviations of the distance (seed 000), fitted once
+        on a reference set (:func:`landmarks.gabor.fit_alphas`) and stored with the map so that
+        distances are the same after a reload.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, descriptor: str = "patch", alphas: np.ndarray | None = None) -> None:
+        self.descriptor = descriptor
+        self.alphas = alphas
         self.landmarks: list[Landmark] = []
         self._rows: list[np.ndarray] = []
         self._row_landmark: list[int] = []
@@ -71,7 +85,9 @@ class LocationDatabase:
         q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
         if not self._rows or q.shape[0] == 0:
             return np.zeros((q.shape[0], 0))
-        return q @ self.descriptors.T
+        if self.descriptor == "patch":
+            return q @ self.descriptors.T
+        return descriptor_similarities(q, self.descriptors, self.descriptor, self.alphas)
 
     def _starts(self) -> np.ndarray:
         """First row of each landmark (rows are stored landmark by landmark)."""

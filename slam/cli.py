@@ -46,13 +46,22 @@ def _writable_file(path: Path) -> Path:
     return path
 
 
-def _load_config(path: str | None) -> RunConfig:
-    if path is None:
-        return RunConfig()
+def _load_config(path: str | None, args: argparse.Namespace | None = None) -> RunConfig:
+    """The config file's settings (or the defaults), then the switches given on the command line."""
     try:
-        return RunConfig.load(path)
+        config = RunConfig() if path is None else RunConfig.load(path)
     except ValueError as exc:
         raise UsageError(str(exc)) from exc
+    if args is not None:
+        if args.trifocal is not None:
+            config.frontend.trifocal = "poses" if args.trifocal == "on" else "off"
+        if args.loop_closing is not None:
+            config.loops.enabled = args.loop_closing == "on"
+        if args.optimizer is not None:
+            config.graph.optimizer = args.optimizer
+        if args.init is not None:
+            config.graph.init = args.init
+    return config
 
 
 def _run(
@@ -91,7 +100,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         args.sequence,
         None,
         out,
-        _load_config(args.config),
+        _load_config(args.config, args),
         out_dir / "top_view.png",
         args.json,
         args.progress,
@@ -101,7 +110,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     out = _writable_file(Path(args.out))
     plot = _writable_file(Path(args.plot)) if args.plot else None
-    return _run(args.sequence, args.format, out, _load_config(args.config), plot, args.json, args.progress)
+    config = _load_config(args.config, args)
+    return _run(args.sequence, args.format, out, config, plot, args.json, args.progress)
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -206,6 +216,16 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="TOML file overriding stage defaults")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
     parser.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    parser.add_argument(
+        "--trifocal", choices=["on", "off"], help="trifocal check of landmark candidates (default on)"
+    )
+    parser.add_argument("--loop-closing", choices=["on", "off"], help="loop closure detection (default on)")
+    parser.add_argument(
+        "--optimizer", choices=["batch", "isam2"], help="batch LM (default) or incremental iSAM2"
+    )
+    parser.add_argument(
+        "--init", choices=["auto", "chordal", "odometry"], help="initial estimate of the batch optimiser"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

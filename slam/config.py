@@ -60,6 +60,17 @@ class FrontendConfig:
         Points triangulated from less parallax are too uncertain in depth and are dropped.
     min_landmark_points : int
         Landmarks need this many triangulated interior points.
+    trifocal : str
+        "poses": a candidate is learned only if its points in every three consecutive views
+        satisfy the trifocal tensor of those views' odometry poses
+        (:func:`landmarks.trifocal_check.check_views`); "off": no check.
+    trifocal_threshold_px : float
+        Largest median transfer error of an accepted candidate (docs/trifocal.md: correct ones
+        0.06-0.85 px, wrong ones 3.9-232 px; a 0.3 deg pose error costs about 3 px).
+
+    With ``detector = "kadir-brady"`` and ``descriptor = "gabor"`` (seed 000) similarities are
+    ``1 - d / 55`` of the Gabor distance ``d``: seed 000's match bound ``d <= 20`` is 0.636, the
+    value to give ``twin_similarity``, ``track_similarity`` and the loop thresholds.
     """
 
     detector: str = "mst-laf"
@@ -72,6 +83,8 @@ class FrontendConfig:
     max_reprojection_px: float = 2.0
     min_parallax_deg: float = 3.0
     min_landmark_points: int = 6
+    trifocal: str = "poses"
+    trifocal_threshold_px: float = 3.0
 
 
 @dataclass
@@ -165,6 +178,15 @@ class GraphConfig:
         99.9 %) is rejected and the graph re-optimised without it.
     max_iterations : int
         Levenberg-Marquardt iterations.
+    init : str
+        Initial estimate of the batch optimiser: "chordal" (``gtsam.InitializePose3`` over the
+        prior, odometry and loop closures: rotations first, so heading drift is spread over the
+        loops before LM starts), "odometry", or "auto": chordal, unless it fails or starts worse
+        (higher graph error) than odometry.  The summary says which was used.
+    optimizer : str
+        "batch" (Levenberg-Marquardt over the whole graph) or "isam2": keyframe by keyframe with
+        ``gtsam.ISAM2``, each loop closure gated by the same chi-square bound when it arrives, for
+        runs processed in order; it ends within a centimetre of the batch solution on the hallway.
     """
 
     odometry_sigma_forward: float = 0.02
@@ -178,6 +200,8 @@ class GraphConfig:
     loop_covariance_scale: float = 4.0
     outlier_chi2: float = 22.46
     max_iterations: int = 100
+    init: str = "auto"
+    optimizer: str = "batch"
 
 
 @dataclass

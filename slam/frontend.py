@@ -27,11 +27,15 @@ from landmarks import (
     MatchResult,
     Patch,
     Region,
+    describe_regions,
     detect_regions,
     extract_patches,
     verify_match,
 )
+from landmarks.classify import descriptor_similarities
+from landmarks.gabor import fit_alphas
 from landmarks.patch_descriptor import describe_patch, patch_contrast
+from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import RunConfig
 from slam.loops import LoopHypothesis, detect_loop
@@ -73,6 +77,8 @@ class FrontendResult:
     num_frames: int
     seconds: float
     stats: dict = field(default_factory=dict)
+    descriptor_alphas: np.ndarray | None = None
+    trifocal_rejections: list[dict] = field(default_factory=list)
 
 
 def select_keyframe(last: np.ndarray | None, pose: np.ndarray, cfg) -> bool:
@@ -83,12 +89,14 @@ def select_keyframe(last: np.ndarray | None, pose: np.ndarray, cfg) -> bool:
     return dist >= cfg.min_distance_m or angle >= cfg.min_rotation_deg
 
 
-def _twins(descriptors: np.ndarray, threshold: float) -> np.ndarray:
+def _twins(
+    descriptors: np.ndarray, threshold: float, method: str = "patch", alphas: np.ndarray | None = None
+) -> np.ndarray:
     """Rows that have a look-alike among the other rows (seed 000's distinctiveness test)."""
     if len(descriptors) < 2:
         return np.zeros(len(descriptors), bool)
-    sim = descriptors @ descriptors.T
-    np.fill_diagonal(sim, -1.0)
+    sim = descriptor_similarities(descriptors, descriptors, method, alphas)
+    np.fill_diagonal(sim, -np.inf)
     return sim.max(axis=1) >= threshold
 
 
@@ -104,9 +112,12 @@ class Frontend:
             raise ValueError(
                 f"unknown descriptor {config.frontend.descriptor!r}; choose one of {list(DESCRIPTORS)}"
             )
+        if config.frontend.trifocal not in ("poses", "off"):
+            raise ValueError(f"unknown trifocal check {config.frontend.trifocal!r}; choose 'poses' or 'off'")
         self.camera = camera
         self.cfg = config
-        self.database = LocationDatabase()
+        self.database = LocationDatabase(config.frontend.descriptor)
+        self.trifocal_rejections: list[dict] = []
         self.keyframes: list[Keyframe] = []
         self.hypotheses: list[LoopHypothesis] = []
         self._tracks: list[_Track] = []
@@ -123,6 +134,7 @@ class Frontend:
             "triangulation_failed": 0,
             "look_alikes": 0,
             "look_alike_places": 0,
+            "trifocal_rejected": 0,
         }
 
     def process(self, frame: Frame) -> Keyframe | None:
@@ -176,8 +188,19 @@ class Frontend:
         self.stats["flat_dropped"] += len(regions) - len(keep)
         regions = [regions[i] for i in keep]
         patches = [patches[i] for i in keep]
-        descriptors = np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
-        twins = _twins(descriptors, cfg.twin_similarity)
+        if cfg.descriptor == "gabor":
+            descriptors = describe_regions(image, regions, "gabor")
+            if self.database.alphas is None:
+                # Seed 000's distance needs per-component scales from a reference set: the first
+                # keyframe with enough regions; fixed from then on and stored with the map.
+                if len(descriptors) < 10:
+                    return [], [], np.zeros((0, descriptors.shape[1]))
+                self.database.alphas = fit_alphas(descriptors)
+        else:
+            descriptors = (
+                np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
+            )
+        twins = _twins(descriptors, cfg.twin_similarity, cfg.descriptor, self.database.alphas)
         self.stats["twins_dropped"] += int(twins.sum())
         self.stats["regions"] += int((~twins).sum())
         regions = [r for r, t in zip(regions, twins, strict=True) if not t]
@@ -242,7 +265,10 @@ class Frontend:
         """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
         cfg = self.cfg.frontend
         if len(descriptors):
-            sim = descriptors @ track.descriptor
+            sim = descriptor_similarities(
+                descriptors, track.descriptor[None], cfg.descriptor, self.database.alphas
+            )
+            sim = sim[:, 0]
             for j in np.argsort(-sim)[:2]:
                 if sim[j] < cfg.track_similarity or int(j) in taken:
                     continue
@@ -283,6 +309,23 @@ class Frontend:
         """Triangulate a candidate's points over its views; add it to the database if enough hold."""
         cfg = self.cfg.frontend
         views = sorted(track.views)
+        if cfg.trifocal != "off":
+            # Every three consecutive views must agree with the trifocal tensor of their poses
+            # (seed 000's future work): a track that slid along an edge or jumped to a look-alike
+            # fails by tens to hundreds of pixels.
+            check = check_views(
+                [track.views[k] for k in views],
+                TrifocalCheckParams(mode="poses", threshold_px=cfg.trifocal_threshold_px),
+                K=self.camera.K,
+                poses=[self.keyframes[k].odometry_pose for k in views],
+            )
+            if not check.accepted:
+                self.stats["trifocal_rejected"] += 1
+                self.trifocal_rejections.append(
+                    {"keyframe": track.anchor, "views": views, "median_px": check.median_error,
+                     "reason": check.reason}
+                )  # fmt: skip
+                return
         obs = np.stack([track.views[k] for k in views])  # (n_views, m, 2)
         seen = np.isfinite(obs[..., 0])  # (n_views, m)
         anchor_T_world = invert(self.keyframes[track.anchor].odometry_pose)
@@ -369,5 +412,6 @@ def run_frontend(
             progress(n, len(sequence))
     fe.finish()
     return FrontendResult(
-        fe.keyframes, fe.database.landmarks, fe.hypotheses, n, time.perf_counter() - start, fe.stats
-    )
+        fe.keyframes, fe.database.landmarks, fe.hypotheses, n, time.perf_counter() - start, fe.stats,
+        fe.database.alphas, fe.trifocal_rejections,
+    )  # fmt: skip

@@ -86,6 +86,8 @@ class MapData:
     loops_in_graph: list[bool] = field(default_factory=list)  # per hypothesis: kept by the gate
     summary: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    descriptor_alphas: np.ndarray | None = None  # seed 000's Gabor distance scales
+    trifocal_rejections: list[dict] = field(default_factory=list)
 
 
 class MapWriter:
@@ -137,8 +139,15 @@ class MapWriter:
         keyframes: list[Keyframe],
         landmarks: list[Landmark],
         hypotheses: list[LoopHypothesis],
+        descriptor_alphas: np.ndarray | None = None,
+        trifocal_rejections: list[dict] | None = None,
     ) -> None:
+        """Keyframes, landmarks and loop hypotheses; ``descriptor_alphas`` (seed 000's Gabor distance
+        scales, plain JSON numbers: exact round trip) and the trifocal check's rejections."""
         with self.conn:
+            if descriptor_alphas is not None:
+                self._meta("descriptor_alphas", [float(a) for a in descriptor_alphas])
+            self._meta("trifocal_rejections", trifocal_rejections or [])
             self.conn.executemany(
                 "INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, NULL, ?)",
                 [
@@ -245,7 +254,10 @@ def save_map(path: str | Path, data: MapData) -> None:
     """Write a whole :class:`MapData` (used for exports and tests; runs write stage by stage)."""
     with MapWriter(path) as w:
         w.write_run_info(data.source, data.camera, data.config, data.walls, data.metadata)
-        w.write_frontend(data.source, data.keyframes, data.landmarks, data.hypotheses)
+        w.write_frontend(
+            data.source, data.keyframes, data.landmarks, data.hypotheses, data.descriptor_alphas,
+            data.trifocal_rejections,
+        )  # fmt: skip
         if data.optimized_poses is not None:
             w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph)
         w.write_summary(data.summary)
@@ -288,7 +300,10 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         config=j("config", {}),
         summary=j("summary", {}),
         metadata=j("metadata", {}),
+        trifocal_rejections=j("trifocal_rejections", []),
     )
+    if "descriptor_alphas" in meta:
+        data.descriptor_alphas = np.asarray(j("descriptor_alphas", []), dtype=np.float64)
     rows = conn.execute(
         "SELECT id, frame_index, timestamp, path_length, num_regions, odometry_pose, optimized_pose, "
         "gt_pose FROM keyframes ORDER BY id"

@@ -41,6 +41,12 @@ def summarise(
         "loop_closures_rejected_by_gate": len(backend.rejected_loops),
         "graph_error_initial": backend.initial_error,
         "graph_error_final": backend.final_error,
+        "graph_init": backend.init,
+        "graph_optimizer": backend.optimizer,
+        "trifocal": config.frontend.trifocal,
+        "loop_closing": config.loops.enabled,
+        "detector": config.frontend.detector,
+        "descriptor": config.frontend.descriptor,
         "frontend_stats": frontend.stats,
     }
     if kfs and all(k.gt_pose is not None for k in kfs):
@@ -77,7 +83,10 @@ def run_sequence(
             sequence.source, sequence.camera, config.to_dict(), sequence.wall_model, sequence.metadata
         )
         fe = run_frontend(sequence, config, progress)
-        writer.write_frontend(sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses)
+        writer.write_frontend(
+            sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses, fe.descriptor_alphas,
+            fe.trifocal_rejections,
+        )  # fmt: skip
 
         accepted = [h for h in fe.hypotheses if h.accepted]
         loops = [(h.match, h.query, h.relative_pose, h.covariance) for h in accepted]

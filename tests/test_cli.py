@@ -111,8 +111,8 @@ def test_demo_meets_the_foundation_targets(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kernel", ["huber", "gnc"])
-def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, kernel):
+@pytest.mark.parametrize(("kernel", "optimizer"), [("huber", "batch"), ("gnc", "batch"), ("huber", "isam2")])
+def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, kernel, optimizer):
     """A closure that puts a lap-2 keyframe at a look-alike door 4+ m away must not bend the map."""
     from geometry.se3 import relative
     from slam.config import GraphConfig
@@ -121,7 +121,7 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
 
     out, _ = small_run
     data = load_map(out / "map.db")
-    cfg = GraphConfig(**{**data.config["graph"], "robust_kernel": kernel})
+    cfg = GraphConfig(**{**data.config["graph"], "robust_kernel": kernel, "optimizer": optimizer})
     gt = [k.gt_pose for k in data.keyframes]
     odo = [k.odometry_pose for k in data.keyframes]
 
@@ -140,6 +140,28 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
     result = optimise([*fresh(), wrong], odo, cfg)
     assert len(data.factors) in result.rejected_loops  # the injected one, at the end
     shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(result.poses, clean.poses, strict=True))
+    assert shift < 0.01
+
+
+@pytest.mark.slow
+def test_hallway_isam2_ends_within_a_centimetre_of_batch(small_run):
+    from slam.config import GraphConfig
+    from slam.graph import Factor, optimise
+    from slam.mapstore import load_map
+
+    out, _ = small_run
+    data = load_map(out / "map.db")
+    odo = [k.odometry_pose for k in data.keyframes]
+    results = {}
+    for optimizer in ("batch", "isam2"):
+        cfg = GraphConfig(**{**data.config["graph"], "optimizer": optimizer})
+        factors = [Factor(f.kind, f.keys, f.measurement, f.covariance, f.robust) for f in data.factors]
+        results[optimizer] = optimise(factors, odo, cfg)
+    batch, isam2 = results["batch"], results["isam2"]
+    assert batch.init == "chordal" and isam2.optimizer == "isam2"
+    # the same closures survive both gates
+    assert sorted(isam2.rejected_loops) == sorted(batch.rejected_loops)
+    shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(isam2.poses, batch.poses, strict=True))
     assert shift < 0.01
 
 

@@ -125,9 +125,35 @@ def test_a_wrong_closure_between_look_alike_doors_leaves_the_map_unchanged(kerne
 def test_isam2_ends_at_the_batch_solution():
     _, odo, good, _ = _hallway_like()
     cfg = GraphConfig()
-    factors = make_factors(odo, path_lengths(odo), good, cfg)
-    batch = optimise(factors, odo, cfg)
-    incremental = optimise_incremental(factors, odo, cfg)
-    assert (
-        max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(incremental, batch.poses, strict=True)) < 0.01
-    )
+    batch = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    incremental = optimise_incremental(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    assert incremental.optimizer == "isam2" and incremental.rejected_loops == []
+    assert position_rmse(incremental.poses, batch.poses) < 0.01
+
+
+def test_isam2_gates_a_wrong_closure_when_it_arrives():
+    true, odo, good, cov = _hallway_like()
+    cfg = GraphConfig(optimizer="isam2")
+    clean = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
+    wrong = (25, 62, relative(true[25], true[62]) @ door, cov)
+    result = optimise(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
+    loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
+    assert result.rejected_loops == [loops[-1]] and not result.factors[loops[-1]].active
+    assert position_rmse(result.poses, clean.poses) < 0.01
+
+
+def test_chordal_start_is_chosen_and_reaches_the_same_optimum():
+    _, odo, good, _ = _hallway_like()
+    auto = optimise(make_factors(odo, path_lengths(odo), good, GraphConfig()), odo, GraphConfig())
+    cfg = GraphConfig(init="odometry")
+    from_odometry = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    assert auto.init == "chordal" and from_odometry.init == "odometry"
+    # The chordal start already spreads the heading drift over the loop.  Measured: graph error 10.2
+    # at the chordal start against 73.7 at odometry, 2 LM iterations against 4, same optimum 7.30.
+    assert auto.initial_error < 0.2 * from_odometry.initial_error
+    assert auto.iterations < from_odometry.iterations
+    assert auto.final_error == pytest.approx(from_odometry.final_error, rel=1e-3)
+    assert position_rmse(auto.poses, from_odometry.poses) < 1e-3
+    with pytest.raises(ValueError, match="unknown init 'best'"):
+        optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, GraphConfig(init="best"))

@@ -142,22 +142,47 @@ def test_gnc_on_intel_with_30_percent_false_closures(intel_30):
     assert P.position_rmse(plain.values, clean.values, False) > 10 * damage
 
 
-def test_pcm_on_parking_garage_with_30_percent_false_closures(loaded):
-    pg = loaded("parking-garage")
+@pytest.mark.parametrize("name", ["sphere2500", "parking-garage"])
+def test_pcm_on_3d_graphs_with_30_percent_false_closures(loaded, name):
+    pg = loaded(name)
     clean = P.optimise(pg)
     extent = P.map_extent(clean.values, True)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0)
     pcm = P.optimise(dirty, robust="pcm")
-    # Plain LM, capped at 1 iteration: with 1384 false closures between random poses every linear
-    # solve is nearly dense (1.3 s instead of 0.03 s); one is enough to show the damage.
+    # Plain LM, capped at 1 iteration: with 735 / 1384 false closures between random poses every
+    # linear solve is nearly dense (1.3 s instead of 0.03 s); one is enough to show the damage.
     plain = P.optimise(dirty, robust="none", max_iterations=1)
-    # Measured: PCM precision 1.000, recall 0.999 (1 false closure kept, which alone bends the map
-    # by 4.3 m = 1.17 % of the 366 m extent: *not* within 1 %); plain LM 105 m (29 %).
+    # Measured (seeds 0-2): precision and recall 1.000, RMSE below 1e-6 of the extent; plain LM
+    # 29-30 % of it.
     precision, recall = precision_recall(pcm, injected)
-    assert precision >= 0.99 and recall >= 0.99
+    assert precision >= 0.999 and recall >= 0.999
     damage = P.position_rmse(pcm.values, clean.values, True)
-    assert damage <= 0.015 * extent
-    assert P.position_rmse(plain.values, clean.values, True) > 10 * damage
+    assert damage <= 0.001 * extent
+    assert P.position_rmse(plain.values, clean.values, True) > 0.1 * extent
+
+
+def test_pcm_grows_past_the_clique_and_prunes_what_the_clique_let_in(loaded):
+    sphere = loaded("sphere2500")
+    clique = sphere.loop_closures[P.max_clique(P.pcm_consistency(sphere))]
+    assert len(clique) < 0.5 * len(sphere.loop_closures)  # measured: 1008 of 2450
+    assert len(P.optimise(sphere, robust="pcm").outliers) == 0  # the growth brings back the rest
+    garage = loaded("parking-garage")
+    dirty, injected = P.inject_outliers(garage, 0.3, seed=2)
+    clique = dirty.loop_closures[P.max_clique(P.pcm_consistency(dirty))]
+    let_in = np.intersect1d(clique, injected)
+    assert len(let_in) == 1  # residual 12.9 at the true optimum, within the bound 16.8
+    pcm = P.optimise(dirty, robust="pcm")
+    assert let_in[0] in pcm.outliers and precision_recall(pcm, injected) == (1.0, 1.0)
+
+
+def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
+    pg = loaded("smallGrid3D")
+    clique = pg.loop_closures[P.max_clique(P.pcm_consistency(pg))]
+    clean, pcm = P.optimise(pg), P.optimise(pg, robust="pcm")
+    # Measured: the clique keeps 22 of 173 closures; by residual alone the set stays there (35.7 %
+    # of the extent off); with the innovation test 170 are kept, 0.58 % off.
+    assert len(clique) < 30 and len(pcm.outliers) <= 5
+    assert P.position_rmse(pcm.values, clean.values, True) < 0.01 * P.map_extent(clean.values, True)
 
 
 @pytest.mark.skipif(
@@ -171,7 +196,7 @@ def test_gnc_on_parking_garage_with_30_percent_false_closures(loaded):
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0)
     gnc = P.optimise(dirty, robust="gnc")
     # Measured (435 s): precision 1.00, recall 0.97; the ~40 false closures kept bend the map by
-    # 10.2 % of its extent, so GNC does *not* meet 1 % here (PCM: 1.17 %, see above).
+    # 10.2 % of its extent, so GNC does *not* meet 1 % here (PCM does, see above).
     precision, recall = precision_recall(gnc, injected)
     assert precision >= 0.99 and recall >= 0.95
     assert P.position_rmse(gnc.values, clean.values, True) <= 0.12 * P.map_extent(clean.values, True)
@@ -192,7 +217,6 @@ def test_inject_outliers_is_reproducible_and_sized(loaded):
 
 
 def test_pcm_keeps_every_closure_of_a_clean_graph(loaded):
-    # Not so on sphere2500, torus3D, smallGrid3D: see pcm_consistency's covariance approximation.
     for name in ("intel", "CSAIL", "parking-garage"):
         pg = loaded(name)
         assert P.pcm_consistency(pg).sum(axis=1).min() == len(pg.loop_closures) - 1  # all pairs consistent
