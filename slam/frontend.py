@@ -315,7 +315,10 @@ class Frontend:
             # fails by tens to hundreds of pixels.
             check = check_views(
                 [track.views[k] for k in views],
-                TrifocalCheckParams(mode="poses", threshold_px=cfg.trifocal_threshold_px),
+                # Too few points in some triple to judge: triangulation decides alone.
+                TrifocalCheckParams(
+                    mode="poses", threshold_px=cfg.trifocal_threshold_px, accept_unverifiable=True
+                ),
                 K=self.camera.K,
                 poses=[self.keyframes[k].odometry_pose for k in views],
             )

@@ -189,6 +189,7 @@ def optimise(
     gnc_lm_iterations: int = 5,
     pcm_suspects: int = 3,
     pcm_outlier_ratio: float = 5.0,
+    pcm_admit: bool = False,
 ) -> Result:
     """Optimise ``pg`` (gauge prior on its first vertex) with the robust method ``robust``.
 
@@ -211,8 +212,9 @@ def optimise(
         sphere2500 precision/recall 1.00/1.00 (3 min), on parking-garage 1.00/0.97 but 10 % of the
         extent RMSE (7 min); 1 is ~5x faster, rejects true closures on sphere2500 (precision 0.35)
         and keeps only 2 false ones on parking-garage.  Neither is uniformly better.
-    pcm_suspects, pcm_outlier_ratio : closures given the exact leave-one-out test per pruning round
-        of ``pcm``, and the relative rejection rule of that test (see :func:`_consensus`).
+    pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test per
+        pruning round of ``pcm``, the relative rejection rule of that test, and whether closures
+        may join by their innovation (see :func:`_consensus`).
     """
     if robust not in ROBUST:
         raise ValueError(f"unknown robust method {robust!r} ({', '.join(ROBUST)})")
@@ -243,7 +245,7 @@ def optimise(
         )
     elif robust == "pcm":
         kept, values, iterations = _consensus(
-            pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio
+            pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit
         )
     else:
         kernel = robust if robust in ("huber", "cauchy") else "none"
@@ -270,6 +272,7 @@ def _consensus(
     max_iterations: int,
     suspects: int,
     outlier_ratio: float,
+    admit: bool,
 ) -> tuple[np.ndarray, gtsam.Values, int]:
     """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``.
 
@@ -277,9 +280,13 @@ def _consensus(
     the seed's) whose squared Mahalanobis residual is within ``bound`` there; repeat until the set
     stops changing.  On sphere2500 the clique holds 1008 of 2450 true closures and is 10.5 % of the
     map's extent off; eleven rounds recover all 2450.  Where the kept closures leave the map loose,
-    residuals are large for true closures too; then the closures outside whose *innovation* (below)
-    is within the bound, and within ``outlier_ratio`` times the largest kept residual, join
-    (:func:`_admissible`) and the growth goes on.
+    residuals are large for true closures too; with ``admit``, the closures outside whose
+    *innovation* (below) is within the bound, and within ``outlier_ratio`` times the largest kept
+    residual, then join (:func:`_admissible`) and the growth goes on.  Off by default: it rescues
+    smallGrid3D (clique 22 of 173 closures; by residual 35.7 % of the extent off, with admission
+    0.58 %), but on intel and parking-garage with 30 % injected it lets in 1-4 false closures
+    whose innovation is small because those files' covariances are loose (intel: 0.97 % off
+    instead of 0.00 %).
 
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
@@ -311,7 +318,7 @@ def _consensus(
         # The relative bound of the pruning below: on files with loose covariances a random
         # closure's innovation is small too (parking-garage: 0.8, bound 16.8, true residuals < 0.02).
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if len(kept) >= 10 else bound
-        joining = _admissible(pg, graph, values, outside, r2, ceiling)
+        joining = _admissible(pg, graph, values, outside, r2, ceiling) if admit else outside[:0]
         if len(joining):
             admitted[joining] = True
             kept = np.union1d(kept, joining)

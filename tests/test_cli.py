@@ -219,3 +219,46 @@ def test_optimize_names_the_bad_line(tmp_path):
     bad.write_text("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 zero 1 0 0 1 0 1\n")
     res = slam("optimize", str(bad), "--out", str(tmp_path / "o.g2o"))
     assert res.returncode == 2 and f"{bad}:3" in res.stderr
+
+
+@pytest.mark.slow
+def test_seed000_landmarks_by_configuration(tmp_path):
+    """Kadir-Brady regions with Gabor descriptors through the same pipeline (data/seed000.toml)."""
+    from pathlib import Path
+
+    from landmarks.classify import descriptor_distances
+    from slam.mapstore import load_map
+
+    config = Path(__file__).resolve().parents[1] / "data" / "seed000.toml"
+    out = tmp_path / "map.db"
+    res = slam("run", SMALL, "--config", str(config), "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    assert (s["detector"], s["descriptor"]) == ("kadir-brady", "gabor")
+    assert s["landmarks"] > 20 and s["loop_closures_accepted"] >= 3 and s["loop_precision"] == 1.0
+    assert s["ate_optimized_m"] <= 0.3 * s["ate_odometry_m"]
+    data = load_map(out)
+    # the distance scales are stored with the map: distances are the same after a reload
+    assert data.descriptor_alphas is not None and data.descriptor_alphas.shape == (48,)
+    rows = np.concatenate([lm.descriptors for lm in data.landmarks[:5]])
+    d = descriptor_distances(rows, rows, "gabor", data.descriptor_alphas)
+    assert d.shape == (len(rows), len(rows)) and np.allclose(np.diag(d), 0.0) and np.allclose(d, d.T)
+
+
+@pytest.mark.slow
+def test_switches_turn_loop_closing_and_the_trifocal_check_off(small_run, tmp_path):
+    from slam.mapstore import load_map
+
+    out, with_all = small_run
+    assert with_all["trifocal"] == "poses" and with_all["loop_closing"] is True
+    data = load_map(out / "map.db")
+    assert len(data.trifocal_rejections) == with_all["frontend_stats"]["trifocal_rejected"]
+    # rejections carry their error: a median transfer error above the 3 px threshold
+    assert all(r["median_px"] > 3.0 and "rejected: median" in r["reason"] for r in data.trifocal_rejections)
+    off = ["--loop-closing", "off", "--trifocal", "off"]
+    res = slam("run", SMALL, "--out", str(tmp_path / "m.db"), "--json", *off)
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    assert s["trifocal"] == "off" and s["loop_closing"] is False
+    assert s["loop_hypotheses"] == 0 and s["frontend_stats"]["trifocal_rejected"] == 0
+    assert s["ate_optimized_m"] == pytest.approx(s["ate_odometry_m"], rel=0.05)  # nothing to correct it

@@ -178,11 +178,14 @@ def test_pcm_grows_past_the_clique_and_prunes_what_the_clique_let_in(loaded):
 def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
     pg = loaded("smallGrid3D")
     clique = pg.loop_closures[P.max_clique(P.pcm_consistency(pg))]
-    clean, pcm = P.optimise(pg), P.optimise(pg, robust="pcm")
-    # Measured: the clique keeps 22 of 173 closures; by residual alone the set stays there (35.7 %
-    # of the extent off); with the innovation test 170 are kept, 0.58 % off.
-    assert len(clique) < 30 and len(pcm.outliers) <= 5
-    assert P.position_rmse(pcm.values, clean.values, True) < 0.01 * P.map_extent(clean.values, True)
+    clean = P.optimise(pg)
+    by_residual, admitting = P.optimise(pg, robust="pcm"), P.optimise(pg, robust="pcm", pcm_admit=True)
+    extent = P.map_extent(clean.values, True)
+    # Measured: the clique keeps 22 of 173 closures; by residual alone the set stays small (149
+    # rejected, 35.7 % of the extent off); admitting by innovation keeps 170, 0.58 % off.
+    assert len(clique) < 30 and len(by_residual.outliers) > 100 and len(admitting.outliers) <= 5
+    assert P.position_rmse(admitting.values, clean.values, True) < 0.01 * extent
+    assert P.position_rmse(by_residual.values, clean.values, True) > 0.1 * extent
 
 
 @pytest.mark.skipif(
