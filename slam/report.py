@@ -17,6 +17,11 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     lines.append(f"  keyframes       {len(data.keyframes)}  (of {s.get('frames', '?')} frames)")
     distinctive = sum(lm.distinctive for lm in data.landmarks)
     lines.append(f"  landmarks       {len(data.landmarks)}  ({distinctive} distinctive)")
+    stats = s.get("frontend_stats", {})
+    if s.get("trifocal", "off") != "off":
+        rejected = stats.get("trifocal_rejected", 0)
+        px = data.config.get("frontend", {}).get("trifocal_threshold_px", 3.0)
+        lines.append(f"    trifocal      {rejected} candidates rejected (median transfer error > {px:g} px)")
     lines.append(f"  walls           {len(data.walls.walls) if data.walls else 0}")
     kinds = Counter(f.kind for f in data.factors if f.active)
     lines.append("  factors         " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
@@ -44,6 +49,8 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
         ratio = s["ate_optimized_m"] / s["ate_odometry_m"] if s["ate_odometry_m"] > 0 else float("nan")
         lines.append(f"  ATE odometry    {s['ate_odometry_m']:.3f} m")
         lines.append(f"  ATE optimised   {s['ate_optimized_m']:.3f} m  (ratio {ratio:.3f})")
+    if "graph_init" in s:
+        lines.append(f"  optimiser       {s.get('graph_optimizer', 'batch')}, start: {s['graph_init']}")
     if "seconds" in s:
         lines.append(f"  run time        {s['seconds']:.1f} s")
     return "\n".join(lines)
