@@ -66,6 +66,24 @@ def local_scale(H: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.sqrt(np.abs(det))
 
 
+def _mapped_inside(
+    regions: list[Region], H: np.ndarray, shape_b: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres and radii of ``regions`` mapped by ``H``, and the indices of those whose mapped
+    window lies wholly inside an image of shape ``shape_b``."""
+    c = np.array([r.center for r in regions], np.float64)
+    mapped = map_points(H, c)
+    mr = np.array([r.scale for r in regions], np.float64) * local_scale(H, c)
+    h, w = shape_b
+    inside = (
+        (mapped[:, 0] - mr >= 0)
+        & (mapped[:, 1] - mr >= 0)
+        & (mapped[:, 0] + mr <= w - 1)
+        & (mapped[:, 1] + mr <= h - 1)
+    )
+    return mapped, mr, np.flatnonzero(inside)
+
+
 def repeatability(
     regions_a: list[Region],
     regions_b: list[Region],
@@ -95,18 +113,7 @@ def repeatability(
     """
     if not regions_a:
         return Repeatability(float("nan"), 0, 0, np.zeros(0, int))
-    ca = np.array([r.center for r in regions_a], np.float64)
-    ra = np.array([r.scale for r in regions_a], np.float64)
-    mapped = map_points(H, ca)
-    mr = ra * local_scale(H, ca)
-    h, w = shape_b
-    inside = (
-        (mapped[:, 0] - mr >= 0)
-        & (mapped[:, 1] - mr >= 0)
-        & (mapped[:, 0] + mr <= w - 1)
-        & (mapped[:, 1] + mr <= h - 1)
-    )
-    idx = np.flatnonzero(inside)
+    mapped, mr, idx = _mapped_inside(regions_a, H, shape_b)
     matches = np.full(len(idx), -1)
     if regions_b and len(idx):
         cb = np.array([r.center for r in regions_b], np.float64)
@@ -197,19 +204,9 @@ def homography_pairs(
     rep = repeatability(regions_a, regions_b, H, shape_b, max_distance, max_scale_ratio)
     if not regions_a or not regions_b:
         return [], []
-    ca = np.array([r.center for r in regions_a], np.float64)
-    ra = np.array([r.scale for r in regions_a], np.float64)
-    mapped, mr = map_points(H, ca), ra * local_scale(H, ca)
+    mapped, mr, idx = _mapped_inside(regions_a, H, shape_b)
     cb = np.array([r.center for r in regions_b], np.float64)
     rb = np.array([r.scale for r in regions_b], np.float64)
-    h, w = shape_b
-    inside = (
-        (mapped[:, 0] - mr >= 0)
-        & (mapped[:, 1] - mr >= 0)
-        & (mapped[:, 0] + mr <= w - 1)
-        & (mapped[:, 1] + mr <= h - 1)
-    )
-    idx = np.flatnonzero(inside)
     true = [(int(i), int(j)) for i, j in zip(idx, rep.matches, strict=True) if j >= 0]
     false = []
     for i in idx:
