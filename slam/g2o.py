@@ -151,11 +151,13 @@ def load_g2o(path: str | Path) -> PoseGraph:
         line = vline[first[v]] if len(vid) else eline[np.argmax((ia == v) | (ib == v))]
         raise fail(line, f"vertex {keys[v]} is not connected to vertex {keys[0]} ({pieces} pieces)")
 
-    with tempfile.TemporaryDirectory() as tmp:  # gtsam.readG2o drops edges after a comment or FIX
-        source = Path(tmp) / "clean.g2o" if ignored else path
-        if ignored:
+    if ignored:  # gtsam.readG2o drops every edge after a comment or FIX: it reads a clean copy
+        with tempfile.TemporaryDirectory() as tmp:
+            source = Path(tmp) / "clean.g2o"
             source.write_text("".join(" ".join(r) + "\n" for r in rows["vertex"] + rows["edge"]))
-        graph, values = gtsam.readG2o(str(source), is3d)
+            graph, values = gtsam.readG2o(str(source), is3d)
+    else:
+        graph, values = gtsam.readG2o(str(path), is3d)
     if graph.size() != len(eid):
         raise PoseGraphError(f"{path}: gtsam read {graph.size()} edges, the file has {len(eid)}")
     odometry = np.abs(eid[:, 1] - eid[:, 0]) == 1

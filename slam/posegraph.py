@@ -146,8 +146,11 @@ def initialise(
     graph = build_graph(pg, edges[:0])
     try:
         if pg.is3d:
-            for k in edges.tolist():
-                graph.add(pg.graph.at(k))
+            if len(edges) == len(pg.edges):
+                graph.push_back(pg.graph)
+            else:
+                for k in edges.tolist():
+                    graph.add(pg.graph.at(k))
             values = gtsam.InitializePose3.initialize(graph)
         else:
             sigmas = np.sqrt(np.diagonal(np.linalg.inv(pg.information[edges]), axis1=1, axis2=2))
