@@ -31,6 +31,15 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     lines.append(
         f"    accepted      {kept}  (verified {verified}, dropped by the outlier gate {verified - kept})"
     )
+    # The gate's verdicts: accepted hypotheses and loop factors are in the same order.
+    loop_factors = [f for f in data.factors if f.kind == "loop"]
+    bound = data.config.get("graph", {}).get("outlier_chi2", float("nan"))
+    accepted = [h for h in data.hypotheses if h.accepted]
+    for h, f in zip(accepted, loop_factors, strict=False):
+        if not f.active:
+            lines.append(
+                f"    gated         keyframe {h.query} -> {h.match}: chi-square {f.chi2:.1f} > {bound:g}"
+            )
     # Group verdicts by their wording, numbers left out ("N verified landmark(s), need N").
     reasons = Counter(re.sub(r"\d+(\.\d+)?", "N", h.reason) for h in data.hypotheses if not h.accepted)
     for reason, n in reasons.most_common(5):

@@ -41,6 +41,9 @@ def test_inspect_prints_summary_and_writes_plot(small_run, tmp_path):
     res = slam("inspect", str(out / "map.db"), "--report", str(tmp_path))
     assert res.returncode == 0, res.stderr
     assert "loop hypotheses" in res.stdout and "ATE optimised" in res.stdout
+    # every closure the outlier gate dropped is listed with its chi-square
+    assert res.stdout.count("    gated ") == s["loop_closures_rejected_by_gate"]
+    assert "optimiser       batch, start: chordal" in res.stdout
     assert (tmp_path / "top_view.png").is_file()
     js = json.loads(slam("inspect", str(out / "map.db"), "--json").stdout)
     assert js["loop_closures_accepted"] == s["loop_closures_accepted"]
