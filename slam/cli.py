@@ -61,6 +61,8 @@ def _load_config(path: str | None, args: argparse.Namespace | None = None) -> Ru
             config.graph.optimizer = args.optimizer
         if args.init is not None:
             config.graph.init = args.init
+        if args.wall_lines is not None:
+            config.walls.enabled = args.wall_lines == "on"
     return config
 
 
@@ -76,6 +78,10 @@ def _run(
         sequence = open_sequence(spec, fmt)
     except SequenceError as exc:
         raise UsageError(str(exc)) from exc
+    if config.walls.enabled and sequence.wall_model is None:
+        raise UsageError(f"{spec}: --wall-lines needs a wall model (floorplan); this sequence has none")
+    if config.walls.enabled and config.graph.optimizer == "isam2":
+        raise UsageError("--wall-lines needs --optimizer batch (the wall-line factors are batch-only)")
     result = run_sequence(sequence, out, config, _progress(progress))
     data = load_map(out)
     if plot is not None:
@@ -220,6 +226,9 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
         "--trifocal", choices=["on", "off"], help="trifocal check of landmark candidates (default on)"
     )
     parser.add_argument("--loop-closing", choices=["on", "off"], help="loop closure detection (default on)")
+    parser.add_argument(
+        "--wall-lines", choices=["on", "off"], help="wall-line factors against the floorplan (default off)"
+    )
     parser.add_argument(
         "--optimizer", choices=["batch", "isam2"], help="batch LM (default) or incremental iSAM2"
     )

@@ -205,6 +205,35 @@ class GraphConfig:
 
 
 @dataclass
+class WallConfig:
+    """Wall-line factors against the sequence's wall model (its floorplan).
+
+    Attributes
+    ----------
+    enabled : bool
+        Detect line segments (LSD) in every keyframe, track the pose against the model's lines
+        and add one wall-line factor per association (``slam.wall_tracking``).
+    max_angle_deg, predict_distance_px, max_distance_px : float
+        Association gates: from the predicted pose, then from the refined one.
+    sigma_px, huber_px : float
+        Noise of an end-point distance to the observed line, and its Huber threshold.
+    min_matches : int
+        A keyframe with fewer associations gets no wall-line factors.
+    min_segment_px : float
+        Shortest LSD segment used.
+    """
+
+    enabled: bool = False
+    max_angle_deg: float = 3.0
+    predict_distance_px: float = 10.0
+    max_distance_px: float = 4.0
+    sigma_px: float = 1.5
+    huber_px: float = 3.0
+    min_matches: int = 4
+    min_segment_px: float = 15.0
+
+
+@dataclass
 class RunConfig:
     """Everything that configures one run; stored in the map file."""
 
@@ -212,6 +241,7 @@ class RunConfig:
     frontend: FrontendConfig = field(default_factory=FrontendConfig)
     loops: LoopConfig = field(default_factory=LoopConfig)
     graph: GraphConfig = field(default_factory=GraphConfig)
+    walls: WallConfig = field(default_factory=WallConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -19,6 +19,7 @@ import numpy as np
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
 from geometry.triangulation import projection_matrix, triangulate_points
+from geometry.wall_lines import detect_segments
 from landmarks import (
     DESCRIPTORS,
     DETECTORS,
@@ -53,6 +54,7 @@ class Keyframe:
     gt_pose: np.ndarray | None
     path_length: float
     num_regions: int = 0
+    segments: np.ndarray | None = None  # (m, 2, 2) LSD segments when wall lines are on
 
 
 @dataclass
@@ -155,6 +157,8 @@ class Frontend:
             path_length=self._path,
         )
         self.keyframes.append(kf)
+        if self.cfg.walls.enabled:
+            kf.segments = detect_segments(frame.image, self.cfg.walls.min_segment_px)
         regions, patches, descriptors = self._describe(frame.image)
         kf.num_regions = len(regions)
         poses = [k.odometry_pose for k in self.keyframes]

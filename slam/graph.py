@@ -198,9 +198,17 @@ def _gate(factors: list[Factor], values: gtsam.Values, candidates: list[int], cf
     return worst
 
 
-def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig) -> OptimisationResult:
+def optimise(
+    factors: list[Factor],
+    initial: list[np.ndarray],
+    cfg: GraphConfig,
+    extra: gtsam.NonlinearFactorGraph | None = None,
+    start: list[np.ndarray] | None = None,
+) -> OptimisationResult:
     """Optimise with the loop-closure outlier gate (and GNC first if asked); ``initial`` is odometry.
 
+    ``extra``: further factors on the same keys, trusted (the wall-line factors); ``start``: the
+    initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses).
     ``cfg.optimizer == "isam2"`` hands over to :func:`optimise_incremental`.
     """
     if cfg.robust_kernel not in ROBUST_KERNELS:
@@ -208,6 +216,8 @@ def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig)
     if cfg.optimizer not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {cfg.optimizer!r}; choose one of {OPTIMIZERS}")
     if cfg.optimizer == "isam2":
+        if extra is not None and extra.size():
+            raise ValueError("wall-line factors need the batch optimizer; use --optimizer batch")
         return optimise_incremental(factors, initial, cfg)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
@@ -217,12 +227,22 @@ def optimise(factors: list[Factor], initial: list[np.ndarray], cfg: GraphConfig)
         for k in _gnc_outliers(factors, _values(initial), cfg):
             factors[k].active = False
             rejected.append(k)
-    values, used = initial_estimate(factors, initial, cfg)
-    initial_error = build_graph(factors, cfg).error(values)
+    if start is not None:
+        values, used = _values(start), "tracked"
+    else:
+        values, used = initial_estimate(factors, initial, cfg)
+
+    def full_graph() -> gtsam.NonlinearFactorGraph:
+        graph = build_graph(factors, cfg)
+        if extra is not None:
+            graph.push_back(extra)
+        return graph
+
+    initial_error = full_graph().error(values)
     loops = [k for k, f in enumerate(factors) if f.kind == "loop"]
     iterations = 0
     while True:
-        graph = build_graph(factors, cfg)
+        graph = full_graph()
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         result = optimizer.optimize()
         iterations += optimizer.iterations()

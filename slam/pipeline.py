@@ -44,6 +44,7 @@ def summarise(
         "graph_init": backend.init,
         "graph_optimizer": backend.optimizer,
         "trifocal": config.frontend.trifocal,
+        "wall_lines": config.walls.enabled,
         "loop_closing": config.loops.enabled,
         "detector": config.frontend.detector,
         "descriptor": config.frontend.descriptor,
@@ -96,14 +97,44 @@ def run_sequence(
             loops,
             config.graph,
         )
-        be = optimise(factors, [k.odometry_pose for k in fe.keyframes], config.graph)
+        odometry = [k.odometry_pose for k in fe.keyframes]
+        extra, tracked, walls = None, None, {}
+        if config.walls.enabled:
+            extra, tracked, walls = _wall_lines(sequence, fe, factors, config)
+        be = optimise(factors, odometry, config.graph, extra, tracked)
         loop_factors = [f for f in be.factors if f.kind == "loop"]
         kept = iter([f.active for f in loop_factors])
         loops_in_graph = [next(kept) if h.accepted else False for h in fe.hypotheses]
         writer.write_backend(be.factors, be.poses, loops_in_graph)
 
         summary = summarise(fe, be, loops_in_graph, config)
+        summary.update(walls)
         summary["seconds"] = time.perf_counter() - start
         summary["frontend_seconds"] = fe.seconds
         writer.write_summary(summary)
     return RunResult(fe, be, summary)
+
+
+def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: RunConfig):
+    """Wall-line factors of the keyframes (tracked against the model), the tracked poses, figures."""
+    from gtsam.symbol_shorthand import X
+
+    from geometry.wall_lines import model_lines
+    from slam.wall_tracking import track_walls, wall_line_graph
+
+    if sequence.wall_model is None:
+        raise ValueError(
+            f"{sequence.source}: wall lines need a wall model (floorplan); the sequence has none"
+        )
+    lines = model_lines(sequence.wall_model, sequence.metadata.get("doors"))
+    steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
+    observations, tracked = track_walls(
+        [k.segments for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps,
+        sequence.camera, sequence.wall_model, lines, config.walls,
+    )  # fmt: skip
+    figures = {
+        "wall_line_factors": len(observations),
+        "wall_line_keyframes": len({o.keyframe for o in observations}),
+        "model_lines": len(lines),
+    }
+    return wall_line_graph(observations, sequence.camera, config.walls, X), tracked, figures

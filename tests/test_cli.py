@@ -265,3 +265,19 @@ def test_switches_turn_loop_closing_and_the_trifocal_check_off(small_run, tmp_pa
     assert s["trifocal"] == "off" and s["loop_closing"] is False
     assert s["loop_hypotheses"] == 0 and s["frontend_stats"]["trifocal_rejected"] == 0
     assert s["ate_optimized_m"] == pytest.approx(s["ate_odometry_m"], rel=0.05)  # nothing to correct it
+
+
+@pytest.mark.slow
+def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
+    """Issue 6's ablation criterion on the small hallway: wall-line factors alone, no loop closing."""
+    res = slam(
+        "run", SMALL, "--out", str(tmp_path / "m.db"), "--json", "--wall-lines", "on", "--loop-closing", "off"
+    )
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    assert s["wall_lines"] is True and s["loop_hypotheses"] == 0 and s["graph_init"] == "tracked"
+    # Measured (seed 0): ATE 0.263 m -> 0.0098 m with 1250 wall-line factors on 133 of 159 keyframes.
+    assert s["wall_line_keyframes"] >= 0.6 * s["keyframes"]
+    assert s["ate_optimized_m"] <= s["ate_odometry_m"] / 3
+    bad = slam("run", SMALL, "--out", str(tmp_path / "n.db"), "--wall-lines", "on", "--optimizer", "isam2")
+    assert bad.returncode == 2 and "--wall-lines needs --optimizer batch" in bad.stderr
