@@ -56,21 +56,35 @@ class Wall:
 
 @dataclass
 class WallModel:
-    """A floorplan of vertical walls."""
+    """A floorplan of vertical walls, optionally with the doors in them.
+
+    JSON (``save``/``load``)::
+
+        {"walls": [{"start": [x, y], "end": [x, y], "height": h, "name": "..."}, ...],
+         "doors": [{"wall_index": i, "along": s, "width": w, "height": h}, ...]}
+
+    metres, in the floor plane of the world frame (z up); a door is ``along`` metres from its
+    wall's start to its centre.  Doors are optional: their frames are the vertical lines that
+    wall-line factors use most (``geometry.wall_lines.model_lines``).
+    """
 
     walls: list[Wall] = field(default_factory=list)
+    doors: list[dict] = field(default_factory=list)
 
     def segments(self) -> np.ndarray:
         """Floor-plane segments (n, 4) as ``x0, y0, x1, y1``."""
         return np.array([[*w.start, *w.end] for w in self.walls], dtype=float).reshape(-1, 4)
 
     def to_dict(self) -> dict:
-        return {
+        out: dict = {
             "walls": [
                 {"start": list(w.start), "end": list(w.end), "height": w.height, "name": w.name}
                 for w in self.walls
             ]
         }
+        if self.doors:
+            out["doors"] = [{k: d[k] for k in ("wall_index", "along", "width", "height")} for d in self.doors]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> WallModel:
@@ -87,7 +101,20 @@ class WallModel:
                 )
             except (KeyError, IndexError, TypeError, ValueError) as exc:
                 raise ValueError(f"wall {i}: expected start [x, y], end [x, y] and height: {exc}") from exc
-        return cls(walls)
+        doors = []
+        for i, door in enumerate(d.get("doors", [])):
+            try:
+                doors.append({
+                    "wall_index": int(door["wall_index"]), "along": float(door["along"]),
+                    "width": float(door["width"]), "height": float(door["height"]),
+                })  # fmt: skip
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ValueError(f"door {i}: expected wall_index, along, width and height: {exc}") from exc
+            if not 0 <= doors[-1]["wall_index"] < len(walls):
+                raise ValueError(
+                    f"door {i}: wall_index {doors[-1]['wall_index']} is not one of the {len(walls)} walls"
+                )
+        return cls(walls, doors)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")

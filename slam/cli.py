@@ -67,7 +67,14 @@ def _load_config(path: str | None, args: argparse.Namespace | None = None) -> Ru
 
 
 def _run(
-    spec: str, fmt: str | None, out: Path, config: RunConfig, plot: Path | None, as_json: bool, progress: bool
+    spec: str,
+    fmt: str | None,
+    out: Path,
+    config: RunConfig,
+    plot: Path | None,
+    as_json: bool,
+    progress: bool,
+    floorplan: str | None = None,
 ) -> int:
     from slam.io import SequenceError, open_sequence
     from slam.mapstore import load_map
@@ -78,6 +85,13 @@ def _run(
         sequence = open_sequence(spec, fmt)
     except SequenceError as exc:
         raise UsageError(str(exc)) from exc
+    if floorplan is not None:
+        from geometry.walls import WallModel
+
+        try:
+            sequence.wall_model = WallModel.load(floorplan)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from exc
     if config.walls.enabled and sequence.wall_model is None:
         raise UsageError(f"{spec}: --wall-lines needs a wall model (floorplan); this sequence has none")
     if config.walls.enabled and config.graph.optimizer == "isam2":
@@ -117,7 +131,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = _writable_file(Path(args.out))
     plot = _writable_file(Path(args.plot)) if args.plot else None
     config = _load_config(args.config, args)
-    return _run(args.sequence, args.format, out, config, plot, args.json, args.progress)
+    return _run(args.sequence, args.format, out, config, plot, args.json, args.progress, args.floorplan)
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -252,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--format", help="force the sequence format")
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
     run.add_argument("--plot", help="also write a top-view PNG here")
+    run.add_argument(
+        "--floorplan", help="wall model JSON (walls and doors, see geometry.walls.WallModel) for --wall-lines"
+    )
     _add_run_options(run)
     run.set_defaults(func=cmd_run)
 

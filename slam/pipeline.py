@@ -126,7 +126,7 @@ def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: R
         raise ValueError(
             f"{sequence.source}: wall lines need a wall model (floorplan); the sequence has none"
         )
-    lines = model_lines(sequence.wall_model, sequence.metadata.get("doors"))
+    lines = model_lines(sequence.wall_model, sequence.metadata.get("doors") or sequence.wall_model.doors)
     steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
     observations, tracked = track_walls(
         [k.segments for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps,

@@ -58,6 +58,7 @@ def test_inspect_prints_summary_and_writes_plot(small_run, tmp_path):
         (["run", SMALL, "--format", "kitti9", "--out", "x.db"], "unknown format 'kitti9'"),
         (["run", SMALL, "--out", "/nonexistent-dir/map.db"], "/nonexistent-dir/map.db: cannot write"),
         (["inspect", "missing.db"], "missing.db: no such map file"),
+        (["run", SMALL, "--floorplan", "nofile.json", "--out", "x.db"], "nofile.json: cannot read floorplan"),
     ],
 )
 def test_bad_input_exits_2_and_names_it(args, message, tmp_path, monkeypatch):

@@ -249,3 +249,22 @@ def test_hallway_visibility_agrees_with_the_ray_caster(hallway) -> None:
     # boundaries (located to half a sample, 1.5 px, and the depth test looks 1 px around).
     assert hidden > 0.05 * total
     assert agree > 0.98 * total, (agree, total, hidden)
+
+
+def test_the_shipped_floorplan_gives_the_hallways_model_lines(tmp_path):
+    """data/hallway_small_floorplan.json: walls and doors of the small hallway, as a user writes one."""
+    from pathlib import Path
+
+    from geometry.walls import WallModel
+    from slam.synthetic import HallwayConfig, hallway_layout
+
+    shipped = WallModel.load(Path(__file__).resolve().parents[1] / "data" / "hallway_small_floorplan.json")
+    model, doors, _ = hallway_layout(HallwayConfig(size="small"))
+    a, b = model_lines(shipped, shipped.doors), model_lines(model, doors)
+    assert len(shipped.doors) == len(doors) == 10 and np.allclose(a.points, b.points)
+    shipped.save(tmp_path / "again.json")
+    assert WallModel.load(tmp_path / "again.json") == shipped
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"walls": [{"start": [0, 0], "end": [1, 0], "height": 2}], "doors": [{"wall_index": 3}]}')
+    with pytest.raises(ValueError, match=r"bad.json: door 0: expected wall_index, along, width and height"):
+        WallModel.load(bad)
