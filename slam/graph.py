@@ -323,15 +323,27 @@ def optimise_incremental(
     return OptimisationResult(poses, factors, initial_error, final_error, 0, rejected, "odometry", "isam2")
 
 
+def linearised_with_marginal(
+    factor: gtsam.NonlinearFactor, values: gtsam.Values, marginals: gtsam.Marginals
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A two-pose factor's whitened Jacobian ``A`` (d, 2d) and residual ``e`` (d,) at ``values``,
+    and the joint marginal covariance ``S`` (2d, 2d) of its poses, blocks in the factor's key order.
+
+    ``e^T (I + A S A^T)^-1 e`` is then the factor's innovation (its measurement against the
+    prediction of a graph without it), ``e^T (I - A S A^T)^-1 e`` its linearised deleted residual
+    (for a factor inside the graph).
+    """
+    A, e = factor.linearize(values).jacobian()
+    a, b = factor.keys()
+    joint = marginals.jointMarginalCovariance(gtsam.KeyVector([a, b]))
+    return A, e, np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
+
+
 def _innovation(f: Factor, values: gtsam.Values, marginals: gtsam.Marginals) -> float:
     """Squared Mahalanobis distance of between factor ``f``'s measurement from its prediction."""
-    a, b = X(f.keys[0]), X(f.keys[1])
-    factor = gtsam.BetweenFactorPose3(
-        a, b, gtsam.Pose3(f.measurement), gtsam.noiseModel.Gaussian.Covariance(f.covariance)
-    )
-    A, e = factor.linearize(values).jacobian()
-    joint = marginals.jointMarginalCovariance(gtsam.KeyVector([a, b]))
-    S = np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
+    noise = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
+    factor = gtsam.BetweenFactorPose3(X(f.keys[0]), X(f.keys[1]), gtsam.Pose3(f.measurement), noise)
+    A, e, S = linearised_with_marginal(factor, values, marginals)
     return float(e @ np.linalg.solve(np.eye(len(e)) + A @ S @ A.T, e))
 
 

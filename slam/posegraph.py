@@ -38,6 +38,7 @@ from slam.g2o import (
     se2_matrices,
     se3_matrices,
 )
+from slam.graph import linearised_with_marginal
 from slam.pcm import max_clique, pcm_consistency
 
 __all__ = [
@@ -327,7 +328,7 @@ def _consensus(
             kept = np.union1d(kept, joining)
             continue
         dropped = False
-        for c in _suspects(pg, graph, values, kept, suspects):
+        for c in _suspects(pg, graph, values, kept, r2, suspects):
             without = kept[kept != c]
             rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
             alone, n = _lm(rest, values, max_iterations)
@@ -381,11 +382,7 @@ def _linearised(
     e = np.empty((len(edges), d))
     S = np.empty((len(edges), 2 * d, 2 * d))
     for i, k in enumerate(edges.tolist()):
-        factor = pg.graph.at(k)
-        A[i], e[i] = factor.linearize(values).jacobian()
-        a, b = factor.keys()
-        joint = marginals.jointMarginalCovariance(gtsam.KeyVector([a, b]))
-        S[i] = np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
+        A[i], e[i], S[i] = linearised_with_marginal(pg.graph.at(k), values, marginals)
     return A, e, S
 
 
@@ -409,11 +406,12 @@ def _suspects(
     graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
     kept: np.ndarray,
+    r2: np.ndarray,
     count: int,
     screen: int = 100,
 ) -> np.ndarray:
-    """Of the ``screen`` closures of ``kept`` with the largest residual, the ``count`` with the
-    largest linearised deleted residual.
+    """Of the ``screen`` closures of ``kept`` with the largest residual (``r2``: every edge's
+    squared residual at ``values``), the ``count`` with the largest linearised deleted residual.
 
     For a closure with whitened residual ``e`` and whitened Jacobian ``A`` on its two poses, whose
     joint marginal covariance is ``S``, the residual it would have at the optimum without it is, to
@@ -423,8 +421,7 @@ def _suspects(
     """
     if count <= 0 or not len(kept):
         return kept[:0]
-    r2 = np.array([2.0 * pg.graph.at(k).error(values) for k in kept.tolist()])
-    kept = kept[np.argsort(-r2)[:screen]]
+    kept = kept[np.argsort(-r2[kept])[:screen]]
     return kept[np.argsort(-_innovations(pg, graph, values, kept, -1.0))[:count]]
 
 
