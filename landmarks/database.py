@@ -4,9 +4,18 @@ Similarity is on the NCC scale (1 identical, about 0 unrelated): for the unit-no
 descriptor a dot product, the normalised cross-correlation of the low-resolution patches (seed
 001); for seed 000's 48-D "gabor" descriptor ``1 - d / 55`` of its normalised distance ``d``, with
 the database's per-component scales ``alphas`` (:func:`landmarks.classify.descriptor_similarities`).
-The index is an exact numpy matrix product over every descriptor row, reduced to the best row
-per landmark: at the sizes of one building's map it answers a keyframe's 30 query regions
-against 1000 landmarks in about a millisecond (docs/benchmarks.md).
+
+Two ways to search the descriptor rows (:class:`landmarks.index.IndexParams`):
+
+- exact: one float64 matrix product over every row, reduced to the best row per landmark; at one
+  building's map (1000 landmarks, 3000 rows) a keyframe's 30 query regions take about a
+  millisecond, but the cost is linear in the rows (docs/database.md);
+- HNSW: a faiss graph proposes candidate rows, and the landmarks of all candidates are re-ranked
+  exactly, so similarities are exact and only a match the graph missed can differ from exact
+  search.  The cost grows slowly with the map.
+
+The default ``"auto"`` searches exactly below 20 000 rows and with the graph from there on, where
+the graph becomes the faster one (measured in docs/database.md).
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landmarks.classify import descriptor_similarities
+from landmarks.index import HnswRows, IndexParams
 from landmarks.types import Landmark
 
 
@@ -43,62 +53,144 @@ class LocationDatabase:
         "gabor": the per-component standard deviations of the distance (seed 000), fitted once
         on a reference set (:func:`landmarks.gabor.fit_alphas`) and stored with the map so that
         distances are the same after a reload.
+    index : {"auto", "exact", "hnsw"} or IndexParams
+        How :meth:`query` searches the rows (:class:`landmarks.index.IndexParams`).
     """
 
-    def __init__(self, descriptor: str = "patch", alphas: np.ndarray | None = None) -> None:
+    def __init__(
+        self, descriptor: str = "patch", alphas: np.ndarray | None = None, index: str | IndexParams = "auto"
+    ) -> None:
+        if descriptor not in ("patch", "gabor"):
+            raise ValueError(f"unknown descriptor {descriptor!r}; choose 'patch' or 'gabor'")
         self.descriptor = descriptor
-        self.alphas = alphas
+        self.index = index if isinstance(index, IndexParams) else IndexParams(kind=index)
         self.landmarks: list[Landmark] = []
-        self._rows: list[np.ndarray] = []
-        self._row_landmark: list[int] = []
-        self._row_view: list[int] = []
-        self._matrix: np.ndarray | None = None
+        # Rows live in growing buffers (capacity doubles) so that adding a landmark between two
+        # queries does not copy the whole matrix, as re-stacking a list of rows would.
+        self._buf = np.zeros((0, 0))
+        self._owner = np.zeros(0, np.int64)  # landmark of each row
+        self._view = np.zeros(0, np.int64)  # its view within the landmark
+        self._first = np.zeros(0, np.int64)  # first row of each landmark
+        self._rows = 0
+        self._graph: HnswRows | None = None
+        self._alphas = None if alphas is None else np.asarray(alphas, np.float64)
 
     def __len__(self) -> int:
         return len(self.landmarks)
 
+    @property
+    def alphas(self) -> np.ndarray | None:
+        return self._alphas
+
+    @alphas.setter
+    def alphas(self, value: np.ndarray | None) -> None:
+        new = None if value is None else np.asarray(value, np.float64)
+        if self.descriptor == "gabor" and self._graph is not None:
+            same = new is not None and self._alphas is not None and np.array_equal(new, self._alphas)
+            if not same:
+                self._graph = None  # the graph holds alpha-scaled rows: rebuilt on the next query
+        self._alphas = new
+
+    @property
+    def num_rows(self) -> int:
+        """Descriptor rows stored (a landmark has one per view it was learned from)."""
+        return self._rows
+
+    @property
+    def uses_graph(self) -> bool:
+        """Whether :meth:`query` searches with the HNSW graph at the current size."""
+        return self.index.uses_graph(self._rows)
+
     def add(self, landmark: Landmark) -> int:
         """Add a landmark; returns its index in the database."""
         d = np.atleast_2d(np.asarray(landmark.descriptors, dtype=np.float64))
-        if self._rows and d.shape[1:] != self._rows[0].shape:
+        if d.ndim != 2 or d.shape[0] == 0 or d.shape[1] == 0:
+            raise ValueError(f"landmark {landmark.id} has no descriptor rows (shape {d.shape})")
+        if self._rows and d.shape[1] != self._buf.shape[1]:
             raise ValueError(
                 f"descriptors of landmark {landmark.id} have {d.shape[1]} dimensions, expected "
-                f"{self._rows[0].shape[0]}"
+                f"{self._buf.shape[1]}"
             )
         index = len(self.landmarks)
+        end = self._rows + len(d)
+        if end > len(self._buf) or d.shape[1] != self._buf.shape[1]:
+            cap = max(256, 2 * len(self._buf), end)
+            buf = np.zeros((cap, d.shape[1]))
+            if self._rows:
+                buf[: self._rows] = self._buf[: self._rows]
+            self._buf = buf
+            self._owner = np.resize(self._owner, cap)
+            self._view = np.resize(self._view, cap)
+        if index >= len(self._first):
+            self._first = np.resize(self._first, max(256, 2 * len(self._first)))
+        self._buf[self._rows : end] = d
+        self._owner[self._rows : end] = index
+        self._view[self._rows : end] = np.arange(len(d))
+        self._first[index] = self._rows
+        self._rows = end
         self.landmarks.append(landmark)
-        for v, row in enumerate(d):
-            self._rows.append(row)
-            self._row_landmark.append(index)
-            self._row_view.append(v)
-        self._matrix = None
         return index
 
     @property
     def descriptors(self) -> np.ndarray:
-        """All descriptor rows as one (rows, d) matrix."""
-        if self._matrix is None:
-            self._matrix = np.stack(self._rows) if self._rows else np.zeros((0, 0))
-        return self._matrix
-
-    def _row_similarities(self, descriptors: np.ndarray) -> np.ndarray:
-        q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
-        if not self._rows or q.shape[0] == 0:
-            return np.zeros((q.shape[0], 0))
-        if self.descriptor == "patch":
-            return q @ self.descriptors.T
-        return descriptor_similarities(q, self.descriptors, self.descriptor, self.alphas)
+        """All descriptor rows as one (rows, d) matrix (read-only view)."""
+        if not self._rows:
+            return np.zeros((0, 0))
+        view = self._buf[: self._rows]
+        view.flags.writeable = False
+        return view
 
     def _starts(self) -> np.ndarray:
         """First row of each landmark (rows are stored landmark by landmark)."""
-        return np.flatnonzero(np.diff(np.r_[-1, self._row_landmark]))
+        return self._first[: len(self.landmarks)]
+
+    def _row_similarities(self, descriptors: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Exact similarity (q, r) of query rows to the stored rows ``rows`` (default all)."""
+        q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
+        if not self._rows or q.shape[0] == 0:
+            return np.zeros((q.shape[0], 0))
+        stored = self._buf[: self._rows] if rows is None else self._buf[rows]
+        if self.descriptor == "patch":
+            return q @ stored.T
+        return descriptor_similarities(q, stored, self.descriptor, self._alphas)
 
     def similarities(self, descriptors: np.ndarray) -> np.ndarray:
-        """Similarity (q, n) of query descriptors to every landmark (best over its rows)."""
+        """Similarity (q, n) of query descriptors to every landmark (best over its rows).
+
+        Always exact: the answer covers every landmark, which no index can shorten.
+        """
         rows = self._row_similarities(descriptors)
         if rows.shape[1] == 0:
             return np.zeros((rows.shape[0], len(self.landmarks)))
         return np.maximum.reduceat(rows, self._starts(), axis=1)
+
+    def _graph_rows(self, rows: np.ndarray) -> np.ndarray:
+        """Rows as the graph holds them: alpha-scaled for "gabor" (L2 on them ranks like L1 often)."""
+        if self.descriptor == "gabor":
+            if self._alphas is None:
+                raise ValueError("the gabor distance needs the alphas of a reference set (gabor.fit_alphas)")
+            return rows / self._alphas
+        return rows
+
+    def _candidates(self, q: np.ndarray, allowed: np.ndarray | None) -> np.ndarray:
+        """Sorted landmark indices proposed by the graph for any of the query rows."""
+        if self._graph is None:
+            metric = "ip" if self.descriptor == "patch" else "l2"
+            self._graph = HnswRows(self._buf.shape[1], metric, self.index)
+        if len(self._graph) < self._rows:  # rows added since the last query, in order
+            self._graph.add(self._graph_rows(self._buf[len(self._graph) : self._rows]))
+        allowed_rows = None
+        if allowed is not None:
+            allowed_rows = allowed[self._owner[: self._rows]]
+            if not allowed_rows.any():
+                return np.zeros(0, np.int64)
+        k = min(self.index.candidates, self._rows)
+        ids = self._graph.search(self._graph_rows(q), k, allowed_rows)
+        return np.unique(self._owner[ids[ids >= 0]])
+
+    def graph_bytes(self) -> bytes | None:
+        """The HNSW graph in faiss's serialisation once a query has built it (None before)."""
+        return None if self._graph is None else self._graph.to_bytes()
 
     def query(
         self,
@@ -110,6 +202,9 @@ class LocationDatabase:
     ) -> list[TentativeMatch]:
         """Tentative matches: for each query row, its ``top_k`` landmarks above ``min_similarity``.
 
+        Matches come best first (ties: by query row, then landmark index).  Among landmarks of
+        equal similarity the lower index is kept, so the answer does not depend on the index.
+
         Parameters
         ----------
         descriptors : ndarray, shape (q, d)
@@ -120,21 +215,57 @@ class LocationDatabase:
         allowed : ndarray of bool, shape (n,), optional
             Landmarks that may be returned (e.g. not learned in the last few metres).
         """
-        rows = self._row_similarities(descriptors)
-        if rows.size == 0:
+        if top_k < 1:
+            raise ValueError(f"top_k must be at least 1, got {top_k}")
+        q = np.atleast_2d(np.asarray(descriptors, dtype=np.float64))
+        if not self._rows or q.shape[0] == 0:
             return []
-        starts = self._starts()
-        sim = np.maximum.reduceat(rows, starts, axis=1)
-        ends = np.r_[starts[1:], rows.shape[1]]
         if allowed is not None:
-            sim = np.where(allowed[None, :], sim, -np.inf)
-        k = min(top_k, sim.shape[1])
-        best = np.argpartition(-sim, k - 1, axis=1)[:, :k]
+            allowed = np.asarray(allowed, dtype=bool)
+            if allowed.shape != (len(self.landmarks),):
+                raise ValueError(
+                    f"allowed needs one flag per landmark ({len(self.landmarks)}), got shape {allowed.shape}"
+                )
+        starts = self._starts()
+        counts = np.diff(np.r_[starts, self._rows])
+        if self.uses_graph:
+            lm = self._candidates(q, allowed)
+            if not len(lm):
+                return []
+            # the candidates' rows, landmark by landmark, and where each landmark starts among them
+            sub_counts = counts[lm]
+            sub_starts = np.r_[0, np.cumsum(sub_counts)[:-1]]
+            rows_idx = np.repeat(starts[lm] - sub_starts, sub_counts) + np.arange(sub_counts.sum())
+            rows = self._row_similarities(q, rows_idx)
+        else:
+            lm = np.arange(len(self.landmarks))
+            sub_counts, sub_starts = counts, starts
+            rows = self._row_similarities(q)
+        sim = np.maximum.reduceat(rows, sub_starts, axis=1)
+        if allowed is not None:
+            sim = np.where(allowed[lm][None, :], sim, -np.inf)
+        best = _top_k(sim, min(top_k, sim.shape[1]), min_similarity)
         out = []
-        for q in range(sim.shape[0]):
-            for j in best[q]:
-                if sim[q, j] >= min_similarity:
-                    view = int(np.argmax(rows[q, starts[j] : ends[j]]))
-                    out.append(TentativeMatch(q, int(j), float(sim[q, j]), view))
-        out.sort(key=lambda m: -m.similarity)
+        for qi in range(sim.shape[0]):
+            for j in best[qi]:
+                if sim[qi, j] >= min_similarity:
+                    s = sub_starts[j]
+                    view = int(np.argmax(rows[qi, s : s + sub_counts[j]]))
+                    out.append(TentativeMatch(qi, int(lm[j]), float(sim[qi, j]), view))
+        out.sort(key=lambda m: (-m.similarity, m.query_index, m.landmark_index))
         return out
+
+
+def _top_k(sim: np.ndarray, k: int, min_similarity: float) -> np.ndarray:
+    """Columns (q, k) of each row's ``k`` largest values, the lower column first among ties.
+
+    ``argpartition`` alone breaks ties arbitrarily (differently for a sub-matrix of candidates
+    than for the full matrix); ties decide a match only where the k-th value passes the bound.
+    """
+    part = np.argpartition(-sim, k - 1, axis=1)[:, :k]
+    kth = np.take_along_axis(sim, part, axis=1).min(axis=1)
+    tied = ((sim >= kth[:, None]).sum(axis=1) > k) & (kth >= min_similarity)
+    for qi in np.flatnonzero(tied):
+        cand = np.flatnonzero(sim[qi] >= kth[qi])
+        part[qi] = cand[np.lexsort((cand, -sim[qi, cand]))[:k]]
+    return part

@@ -4,6 +4,12 @@ Arrays are stored as ``.npy`` bytes (``numpy.save`` with ``allow_pickle=False``)
 pickling disabled, so a map file can never execute code.  The run is written in stages, each in
 its own transaction (run info, then front end, then back end, then the summary): an interrupted
 run leaves the stages committed so far readable.
+
+Schema versions: 2 adds the meta key ``location_index``, the parameters of the location
+database's vector index (:class:`landmarks.index.IndexParams`), so that
+:func:`load_location_database` rebuilds the database the run searched (the HNSW graph is a
+function of the rows and these parameters, so it is rebuilt, not stored).  Version-1 files load
+as before; their runs searched exactly, and so does their rebuilt database.
 """
 
 from __future__ import annotations
@@ -18,12 +24,14 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.walls import WallModel
-from landmarks import Landmark, Patch, Region
+from landmarks import Landmark, LocationDatabase, Patch, Region
+from landmarks.index import IndexParams
 from slam.frontend import Keyframe
 from slam.graph import Factor
 from slam.loops import LoopHypothesis
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+OLDEST_SCHEMA_VERSION = 1  # still read: no location_index (exact search)
 
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -88,6 +96,8 @@ class MapData:
     metadata: dict = field(default_factory=dict)
     descriptor_alphas: np.ndarray | None = None  # seed 000's Gabor distance scales
     trifocal_rejections: list[dict] = field(default_factory=list)
+    # the location database's index parameters (IndexParams.to_dict()); the front end's are the defaults
+    location_index: dict = field(default_factory=lambda: IndexParams().to_dict())
 
 
 class MapWriter:
@@ -141,10 +151,13 @@ class MapWriter:
         hypotheses: list[LoopHypothesis],
         descriptor_alphas: np.ndarray | None = None,
         trifocal_rejections: list[dict] | None = None,
+        location_index: dict | None = None,
     ) -> None:
         """Keyframes, landmarks and loop hypotheses; ``descriptor_alphas`` (seed 000's Gabor distance
-        scales, plain JSON numbers: exact round trip) and the trifocal check's rejections."""
+        scales, plain JSON numbers: exact round trip), the trifocal check's rejections and the
+        location database's index parameters (default: :class:`IndexParams`'s, the front end's)."""
         with self.conn:
+            self._meta("location_index", location_index or IndexParams().to_dict())
             if descriptor_alphas is not None:
                 self._meta("descriptor_alphas", [float(a) for a in descriptor_alphas])
             self._meta("trifocal_rejections", trifocal_rejections or [])
@@ -256,7 +269,7 @@ def save_map(path: str | Path, data: MapData) -> None:
         w.write_run_info(data.source, data.camera, data.config, data.walls, data.metadata)
         w.write_frontend(
             data.source, data.keyframes, data.landmarks, data.hypotheses, data.descriptor_alphas,
-            data.trifocal_rejections,
+            data.trifocal_rejections, data.location_index,
         )  # fmt: skip
         if data.optimized_poses is not None:
             w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph)
@@ -283,10 +296,14 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         meta = {k: v for k, v in conn.execute("SELECT key, value FROM meta")}
     except sqlite3.OperationalError as exc:
         raise MapFileError(f"{path}: not a map file (no meta table)") from exc
-    version = int(meta.get("schema_version", "0"))
-    if version != SCHEMA_VERSION:
+    try:
+        version = int(meta.get("schema_version", "0"))
+    except ValueError:
+        version = 0
+    if not OLDEST_SCHEMA_VERSION <= version <= SCHEMA_VERSION:
         raise MapFileError(
-            f"{path}: map schema version {version}, this toolkit reads version {SCHEMA_VERSION}"
+            f"{path}: map schema version {meta.get('schema_version')}, this toolkit reads versions "
+            f"{OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION}"
         )
     if "camera" not in meta:
         raise MapFileError(f"{path}: incomplete map file (the run stopped before writing its camera)")
@@ -301,6 +318,8 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         summary=j("summary", {}),
         metadata=j("metadata", {}),
         trifocal_rejections=j("trifocal_rejections", []),
+        # version 1 predates the index: its runs searched exactly
+        location_index=j("location_index", IndexParams(kind="exact").to_dict()),
     )
     if "descriptor_alphas" in meta:
         data.descriptor_alphas = np.asarray(j("descriptor_alphas", []), dtype=np.float64)
@@ -381,3 +400,26 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         )
         data.loops_in_graph.append(bool(r[14]))
     return data
+
+
+def location_database(data: MapData, path: str | Path = "map") -> LocationDatabase:
+    """The location database of a map: its landmarks in id order (the order the front end added
+    them), its descriptor, alphas and index parameters; queries answer as during the run.
+
+    ``path`` names the file in errors (:class:`MapFileError`).
+    """
+    descriptor = (data.config.get("frontend") or {}).get("descriptor", "patch")
+    try:
+        db = LocationDatabase(descriptor, data.descriptor_alphas, IndexParams.from_dict(data.location_index))
+        if descriptor == "gabor" and data.landmarks and data.descriptor_alphas is None:
+            raise ValueError("gabor landmarks but no descriptor_alphas to compare them")
+        for lm in data.landmarks:
+            db.add(lm)
+    except (TypeError, ValueError) as exc:
+        raise MapFileError(f"{path}: cannot rebuild the location database ({exc})") from exc
+    return db
+
+
+def load_location_database(path: str | Path) -> LocationDatabase:
+    """:func:`location_database` of the map file ``path`` (raises :class:`MapFileError`)."""
+    return location_database(load_map(path), path)

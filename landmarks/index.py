@@ -1,0 +1,139 @@
+"""Approximate nearest-neighbour index over descriptor rows, for :class:`landmarks.LocationDatabase`.
+
+A faiss HNSW graph (Malkov and Yashunin's hierarchical navigable small world) over the
+descriptor rows in float32.  It only proposes candidate rows: the database re-ranks the
+candidates' landmarks exactly (float64, all of their rows), so every similarity it returns is
+the exact value and only the candidate set is approximate.
+
+- ``"patch"`` rows are unit vectors compared by dot product: the graph uses faiss's inner
+  product metric, the same ranking.
+- ``"gabor"`` rows are compared by seed 000's alpha-normalised L1 distance, which HNSW cannot
+  index; the graph holds the alpha-scaled rows under L2, whose neighbours are a superset of the
+  L1 neighbours often enough (recall measured in docs/database.md), and the exact re-ranking
+  restores the L1 order.
+
+Rows are added one at a time, in order.  faiss inserts a batch level by level (highest level
+first), so a graph built in batches depends on where the batches were cut; one row per call makes
+the graph a function of the rows alone, and a database rebuilt from a saved map (all rows at
+once) holds the very graph the running front end had grown landmark by landmark.  The level of
+each row comes from faiss's seeded generator, the same for every build.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+INDEX_KINDS = ("auto", "exact", "hnsw")
+
+
+@dataclass(frozen=True)
+class IndexParams:
+    """How :class:`landmarks.LocationDatabase` searches its descriptor rows.
+
+    Attributes
+    ----------
+    kind : {"auto", "exact", "hnsw"}
+        ``"exact"``: one float64 matrix product over all rows; ``"hnsw"``: an HNSW graph proposes
+        candidates which are re-ranked exactly; ``"auto"``: exact below ``auto_min_rows`` rows,
+        HNSW from there on (below it exact search is the faster one, docs/database.md).
+    auto_min_rows : int
+        Rows from which ``"auto"`` uses the graph.
+    m : int
+        Graph neighbours per node (faiss's ``M``); 32 keeps recall on the 225-D patch rows.
+    ef_construction : int
+        Candidate list while inserting a row.
+    ef_search : int
+        Candidate list while searching (at least ``candidates``).
+    candidates : int
+        Rows fetched from the graph per query row; their landmarks (with those of the other query
+        rows of the same call) are re-ranked exactly.  Several rows of one landmark may be among
+        them, so this is a few times ``top_k``.
+    """
+
+    kind: str = "auto"
+    auto_min_rows: int = 20_000
+    m: int = 32
+    ef_construction: int = 80
+    ef_search: int = 64
+    candidates: int = 24
+
+    def __post_init__(self) -> None:
+        if self.kind not in INDEX_KINDS:
+            raise ValueError(f"unknown index {self.kind!r}; choose one of {list(INDEX_KINDS)}")
+        for name in ("auto_min_rows", "m", "ef_construction", "ef_search", "candidates"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"index parameter {name} must be a positive integer, got {value!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> IndexParams:
+        """Parameters back from :meth:`to_dict`; unknown keys are an error (a newer writer)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown index parameter(s) {unknown}")
+        return cls(**data)
+
+    def uses_graph(self, rows: int) -> bool:
+        """Whether a database of ``rows`` descriptor rows searches with the graph."""
+        return self.kind == "hnsw" or (self.kind == "auto" and rows >= self.auto_min_rows)
+
+
+class HnswRows:
+    """A faiss HNSW graph over descriptor rows (row ``i`` has faiss id ``i``).
+
+    Parameters
+    ----------
+    dim : int
+        Descriptor width.
+    metric : {"ip", "l2"}
+        Inner product ("patch") or Euclidean distance (alpha-scaled "gabor" rows).
+    params : IndexParams
+    """
+
+    def __init__(self, dim: int, metric: str, params: IndexParams) -> None:
+        import faiss  # imported here: small maps never need it, and it takes a while to load
+
+        self._faiss = faiss
+        kind = {"ip": faiss.METRIC_INNER_PRODUCT, "l2": faiss.METRIC_L2}[metric]
+        self.index = faiss.IndexHNSWFlat(dim, params.m, kind)
+        self.index.hnsw.efConstruction = params.ef_construction
+        self.params = params
+
+    def __len__(self) -> int:
+        return int(self.index.ntotal)
+
+    def add(self, rows: np.ndarray) -> None:
+        """Append rows (ids continue from ``len(self)``), one insertion per row (see module doc)."""
+        x = np.ascontiguousarray(rows, dtype=np.float32)
+        for i in range(len(x)):
+            self.index.add(x[i : i + 1])
+
+    def search(self, queries: np.ndarray, k: int, allowed_rows: np.ndarray | None = None) -> np.ndarray:
+        """Ids (q, k) of each query's approximate ``k`` nearest rows (-1 pads where fewer exist).
+
+        ``allowed_rows`` (bool, one per row) restricts the search to those rows inside faiss, so
+        that excluded rows (recent landmarks, the nearest ones to a query) do not take the
+        candidate places of allowed ones.
+        """
+        faiss = self._faiss
+        x = np.ascontiguousarray(queries, dtype=np.float32)
+        params = faiss.SearchParametersHNSW()
+        params.efSearch = max(self.params.ef_search, k)
+        if allowed_rows is not None:
+            # faiss keeps a raw pointer to the bitmap: ``bits`` and ``selector`` stay referenced
+            # (locals) until the search has returned.
+            bits = np.packbits(np.asarray(allowed_rows, dtype=bool), bitorder="little")
+            selector = faiss.IDSelectorBitmap(len(allowed_rows), faiss.swig_ptr(bits))
+            params.sel = selector
+        _, ids = self.index.search(x, k, params=params)
+        return ids
+
+    def to_bytes(self) -> bytes:
+        """The graph as faiss's own serialisation (no pickle)."""
+        return self._faiss.serialize_index(self.index).tobytes()
