@@ -18,6 +18,7 @@ For a query keyframe:
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -161,15 +162,41 @@ def detect_loop(
     old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
     if not old.any():
         return None
-    tentative = database.query(descriptors, min_similarity=cfg.min_similarity, top_k=cfg.top_k, allowed=old)
+    best: LoopHypothesis | None = None
+    for score, candidates in _ranked_places(database, descriptors, cfg, old):
+        hyp = _verify_place(ctx, patches, candidates, score)
+        if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
+            best = hyp
+        if best.accepted or best.look_alike:
+            break
+    return best
+
+
+def _ranked_places(
+    database: LocationDatabase,
+    descriptors: np.ndarray,
+    cfg: LoopConfig,
+    allowed: np.ndarray | None,
+    canonical: Callable[[int], int] | None = None,
+) -> list[tuple[float, list[TentativeMatch]]]:
+    """The best ``cfg.max_places`` places of the tentative matches: (score, their matches), best first.
+
+    Places are runs of the matched landmarks' anchor keyframes, or of ``canonical(anchor)`` (e.g.
+    the first keyframe at the same spot, so that one place seen on several laps is one place); a
+    place's score is the summed similarity of its unambiguous tentative matches.
+    """
+    tentative = database.query(
+        descriptors, min_similarity=cfg.min_similarity, top_k=cfg.top_k, allowed=allowed
+    )
     if not tentative:
-        return None
+        return []
+    key = canonical or (lambda k: k)
     place_of = _places(
-        [database.landmarks[m.landmark_index].keyframe for m in tentative], cfg.link_search_keyframes
+        [key(database.landmarks[m.landmark_index].keyframe) for m in tentative], cfg.link_search_keyframes
     )
 
     def place(m: TentativeMatch) -> int:
-        return place_of[database.landmarks[m.landmark_index].keyframe]
+        return place_of[key(database.landmarks[m.landmark_index].keyframe)]
 
     # A query region is evidence only if all its look-alikes are distinctive and at one place:
     # a region that resembles two places, or a landmark known to repeat (a door), proves nothing.
@@ -185,19 +212,28 @@ def detect_loop(
     for m in tentative:
         score[place(m)] += m.similarity
     ranked = sorted(score, key=score.get, reverse=True)[: cfg.max_places]
-    best: LoopHypothesis | None = None
-    for p in ranked:
-        hyp = _verify_place(ctx, patches, [m for m in tentative if place(m) == p], score[p])
-        if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
-            best = hyp
-        if best.accepted or best.look_alike:
-            break
-    return best
+    return [(score[p], [m for m in tentative if place(m) == p]) for p in ranked]
 
 
-def _verify_place(
+@dataclass
+class _Solved:
+    """The PnP solution of a verified place, in its reference keyframe ``ref``'s frame."""
+
+    query_T_ref: np.ndarray
+    points: np.ndarray  # (n, 3) verified points in the reference frame
+    inliers: np.ndarray  # (n,) bool
+    rmse_px: float
+
+
+def _verify_geometry(
     ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch], score: float
-) -> LoopHypothesis:
+) -> tuple[LoopHypothesis, _Solved | None]:
+    """Verify a place's tentative matches, look for its other landmarks, solve PnP in its frame.
+
+    Returns the hypothesis (``match`` = the reference keyframe, counts, and the reason when it
+    fails a threshold) and the solution when it passed ``min_landmarks``, ``min_inliers`` and
+    ``max_rmse_px``; nothing about odometry is used beyond moving landmarks near the reference.
+    """
     cfg, db = ctx.cfg, ctx.database
     ref = db.landmarks[candidates[0].landmark_index].keyframe
     hyp = LoopHypothesis(query=ctx.query_id, match=ref, num_tentative=len(candidates), score=float(score))
@@ -245,21 +281,33 @@ def _verify_place(
     hyp.num_verified_landmarks = len(used)
     if hyp.num_verified_landmarks < cfg.min_landmarks:
         hyp.reason = f"{hyp.num_verified_landmarks} verified landmark(s), need {cfg.min_landmarks}"
-        return hyp
+        return hyp, None
     points = np.concatenate(pts3d)
     hyp.num_points = len(points)
     solved = _solve_pnp(points, np.concatenate(pix), ctx.camera, cfg)
     if solved is None:
         hyp.reason = "PnP failed"
-        return hyp
+        return hyp, None
     query_T_ref, inliers, rmse = solved
     hyp.num_inliers, hyp.rmse_px = int(inliers.sum()), rmse
     if hyp.num_inliers < cfg.min_inliers:
         hyp.reason = f"{hyp.num_inliers} PnP inliers, need {cfg.min_inliers}"
-        return hyp
+        return hyp, None
     if rmse > cfg.max_rmse_px:
         hyp.reason = f"reprojection RMSE {rmse:.2f} px > {cfg.max_rmse_px}"
+        return hyp, None
+    return hyp, _Solved(query_T_ref, points, inliers, rmse)
+
+
+def _verify_place(
+    ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch], score: float
+) -> LoopHypothesis:
+    cfg = ctx.cfg
+    hyp, solved = _verify_geometry(ctx, patches, candidates, score)
+    if solved is None:
         return hyp
+    ref, query_T_ref, rmse = hyp.match, solved.query_T_ref, solved.rmse_px
+    points, inliers = solved.points, solved.inliers
 
     # Link the query to the nearest old keyframe around the reference.
     poses = ctx.keyframe_poses
