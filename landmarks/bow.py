@@ -45,7 +45,15 @@ class OrbBowConfig:
     scale_factor, n_levels : float, int
         ORB-SLAM's image pyramid: 1.2 and 8 levels.
     fast_threshold : int
-        FAST threshold, ORB-SLAM's ``iniThFAST`` 20.
+        FAST threshold: ORB-SLAM's fallback ``minThFAST`` 7, which it uses in low-contrast cells;
+        OpenCV's ORB has no per-cell fallback, and at ``iniThFAST`` 20 the blurred, upsampled
+        corridor frames give about 380 features and less than half the recognitions.
+    dark_level, dark_margin : int
+        Optional mask: no features where the image (box-blurred over 9x9 pixels) is darker than
+        ``dark_level`` nor within ``dark_margin`` pixels of such places, e.g. a fisheye's black
+        rim.  Off by default (``dark_level = 0``): on the corridor the rim's corners, the same in
+        every frame, did not produce false answers, while the mask cost features of the walls
+        next to the rim (top-1 0.61 without, 0.55 with ``40, 10``; docs/orb_bow.md).
     branching, levels : int
         Vocabulary tree ``k`` (DBoW2: 10) and ``L``.  ORB-SLAM's L = 6 assumes a vocabulary
         trained on ~10^7 descriptors; on the ~10^4-10^5 descriptors of a few hundred frames L = 4
@@ -58,27 +66,33 @@ class OrbBowConfig:
     n_candidates : int
         Stored images verified per query, the best by BoW score.
     max_hamming : int
-        Largest Hamming distance of a match (ORB-SLAM's ``TH_LOW`` = 50 of 256 bits).
+        Largest Hamming distance of a match.  ORB-SLAM's ``TH_LOW`` is 50 of 256 bits; between
+        the two corridor traversals (blur, 2x upsampling) true matches are further apart, and 64
+        doubles the inliers of true pairs while unrelated pairs stay below 14 (docs/orb_bow.md).
     ratio : float
-        Nearest/second-nearest distance ratio (ORB-SLAM's loop-closing matcher: 0.75).
+        Nearest/second-nearest distance ratio (ORB-SLAM's loop-closing matcher 0.75; 0.8 is
+        Lowe's value, chosen for the same reason as ``max_hamming``).
     check_orientation : bool
         Keep only matches in the three main bins of the 30-bin histogram of keypoint angle
-        differences (ORB-SLAM).
+        differences (ORB-SLAM).  Off by default: under strong fisheye distortion the rotation
+        between views is not one angle across the image, and the check halved the true matches
+        (corridor top-1 0.34 with it, 0.55 without, docs/orb_bow.md).
     ransac_threshold : float
         Epipolar distance (pixels) of a fundamental-matrix inlier (DLoopDetector: 2 px).
     ransac_confidence, ransac_iterations : float, int
         RANSAC's confidence and iteration cap.
     min_inliers : int
         Inliers for a candidate to be accepted.  ORB-SLAM asks 20 BoW matches and 20 Sim3
-        inliers of a loop candidate (DLoopDetector 12 fundamental-matrix points); 20 also sits
-        above the RANSAC inliers found between unrelated corridor frames (docs/orb_bow.md).
+        inliers of a loop candidate, DLoopDetector 12 fundamental-matrix points; between
+        unrelated corridor frames (more than 8 frames apart) RANSAC found at most 13 inliers, so
+        15 sits just above chance while keeping the weaker true pairs (docs/orb_bow.md).
     """
 
     n_features: int = 1000
     scale_factor: float = 1.2
     n_levels: int = 8
     fast_threshold: int = 7
-    dark_level: int = 40
+    dark_level: int = 0
     dark_margin: int = 10
     branching: int = 10
     levels: int = 4

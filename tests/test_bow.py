@@ -208,8 +208,8 @@ def test_churchill_geometric_inliers_agree_with_the_true_homography(churchill):
     rec = OrbBowRecognizer(cfg)
     rec.fit(imgs)
     f1 = rec.describe(imgs[0])
-    # Measured (1000 ORB features a view): inliers 193, 90, 28, 355 for views 2-5, of which 97, 92,
-    # 75, 99 % lie within 5 px of the true homography's transfer (a fundamental matrix also admits
+    # Measured (1000 ORB features a view): inliers 180, 79, 34, 372 for views 2-5, of which 98, 92,
+    # 79, 100 % lie within 5 px of the true homography's transfer (a fundamental matrix also admits
     # wrong matches along epipolar lines); floors about 0.6x the counts, agreement less 0.05-0.15.
     floors = {2: (120, 0.9), 3: (55, 0.8), 4: (16, 0.6), 5: (220, 0.95)}
     for k, H in enumerate(Hs, start=2):
@@ -224,7 +224,7 @@ def test_churchill_geometric_inliers_agree_with_the_true_homography(churchill):
             assert v.n_inliers >= max(floors[k][0], cfg.min_inliers), (k, v.n_inliers)
             assert agree >= floors[k][1], (k, agree)
         else:
-            # View 6 (the strongest perspective): 36 tentative matches, 13 "inliers" of which 4
+            # View 6 (the strongest perspective): 45 tentative matches, 12 "inliers" of which half
             # agree with the truth - below min_inliers, so the check refuses it.
             assert v.n_inliers < cfg.min_inliers or agree >= 0.5, (k, v.n_inliers, agree)
 
@@ -271,11 +271,11 @@ def corridor_measurement(config: OrbBowConfig | None = None) -> dict:
 
 def test_corridor_place_recognition_measurement():
     fig = corridor_measurement()
-    # Measured with the defaults (docs/orb_bow.md): 50 of 56 queries recognised, top-1 31/56 =
-    # 0.55 (BoW alone 29/56 = 0.52), 46 of the 50 answers within 3 frames of the true window;
-    # recall at 100 % precision 1/56: near misses (a frame 3-4 ahead) carry up to 41 inliers.
+    # Measured with the defaults (docs/orb_bow.md): 52 of 56 queries recognised, top-1 34/56 =
+    # 0.61 (BoW alone 34/56), all 52 answers within 3 frames of the true window; recall at 100 %
+    # precision 2/56: near misses (a frame 3-4 ahead) carry up to 42 inliers.
     assert fig["queries"] == 56
-    assert fig["recognised"] >= 40
-    assert fig["top1"] >= 0.45
-    assert fig["bow_top1"] >= 0.4
-    assert fig["near"] >= 0.8 * fig["recognised"]
+    assert fig["recognised"] >= 45
+    assert fig["top1"] >= 0.5
+    assert fig["bow_top1"] >= 0.5
+    assert fig["near"] >= 0.9 * fig["recognised"]
