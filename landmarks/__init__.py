@@ -18,12 +18,13 @@ from landmarks import gabor, kadir_brady, mst_laf
 from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
-from landmarks.patch_descriptor import describe_patch
+from landmarks.place import PlaceAnswer
+from landmarks.patch_descriptor import describe_patch, describe_patch_sift
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
 
 DETECTORS = {"mst-laf": mst_laf.detect, "kadir-brady": kadir_brady.detect}
-DESCRIPTORS = ("patch", "gabor")
+DESCRIPTORS = ("patch", "gabor", "sift")
 
 __all__ = [
     "DESCRIPTORS",
@@ -34,6 +35,7 @@ __all__ = [
     "LocationDecisionParams",
     "MatchResult",
     "Patch",
+    "PlaceAnswer",
     "Region",
     "TentativeMatch",
     "VerifyParams",
@@ -98,23 +100,28 @@ def describe_regions(
     image : ndarray, shape (H, W) or (H, W, 3)
         Grey or BGR image, the one the regions' coordinates refer to (full resolution).
     regions : list of Region
-    method : {"patch", "gabor"}
+    method : {"patch", "gabor", "sift"}
         ``"patch"``: seed 001's 15x15 level of the 60x60 normalised patch, zero-mean and unit
         norm (225 values; dot products are NCC similarities).  ``"gabor"``: seed 000's 48
         Manjunath–Ma features (:mod:`landmarks.gabor`); compare them with
         :func:`landmarks.gabor.gabor_distance` (smaller is more alike), never by dot products.
+        ``"sift"``: not from the seeds: a RootSIFT histogram of the normalised patch
+        (:func:`landmarks.patch_descriptor.describe_patch_sift`, 128 values, dot products are
+        similarities), robust to the lighting changes between two walks.
     params : GaborParams, optional
         Parameters of the ``"gabor"`` descriptor.
 
     Returns
     -------
-    ndarray, shape (len(regions), 225) or (len(regions), 48)
+    ndarray, shape (len(regions), 225), (len(regions), 48) or (len(regions), 128)
     """
     if method not in DESCRIPTORS:
         raise ValueError(f"unknown descriptor {method!r}; choose one of {list(DESCRIPTORS)}")
     if method == "gabor":
         return gabor.describe(_grey(image), regions, params)
     patches = extract_patches(image, regions)
+    if method == "sift":
+        return np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))
     if not patches:
         return np.zeros((0, 225))
     return np.stack([describe_patch(p.pixels) for p in patches])

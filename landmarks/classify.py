@@ -81,18 +81,19 @@ def descriptor_distances(
     """Distance (n, m) between descriptor rows of either method; smaller is more alike.
 
     ``"gabor"``: seed 000's normalised L1 distance (needs ``alphas``); ``"patch"``: ``1 - a . b``,
-    one minus the NCC of the unit-norm low-resolution patches (0 identical, 2 opposite).
+    one minus the NCC of the unit-norm low-resolution patches (0 identical, 2 opposite);
+    ``"sift"``: ``1 - a . b`` of RootSIFT vectors (0 identical, 1 disjoint histograms).
     """
     if method == "gabor":
         if alphas is None:
             raise ValueError("the gabor distance needs the alphas of a reference set (gabor.fit_alphas)")
         return gabor_distance(a, b, alphas)
-    if method == "patch":
+    if method in ("patch", "sift"):
         a2, b2 = np.atleast_2d(np.asarray(a, np.float64)), np.atleast_2d(np.asarray(b, np.float64))
         if a2.shape[1] != b2.shape[1]:
             raise ValueError(f"descriptor widths differ: {a2.shape[1]} and {b2.shape[1]}")
         return 1.0 - a2 @ b2.T
-    raise ValueError(f"unknown descriptor {method!r}; choose 'gabor' or 'patch'")
+    raise ValueError(f"unknown descriptor {method!r}; choose 'gabor', 'patch' or 'sift'")
 
 
 def descriptor_similarities(

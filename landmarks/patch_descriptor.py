@@ -40,3 +40,33 @@ def describe_patch(pixels: np.ndarray, params: PatchDescriptorParams = PatchDesc
 def patch_contrast(pixels: np.ndarray) -> float:
     """Standard deviation of the patch grey values (flat patches cannot be matched by NCC)."""
     return float(np.std(pixels))
+
+
+_SIFT = None
+
+
+def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
+    """Gradient-orientation histogram (SIFT, Lowe, IJCV 2004) of one normalised patch, unit norm.
+
+    One 128-D SIFT descriptor (OpenCV's) at the centre of the patch, covering it, in the patch's
+    own upright frame: the region's normalisation (its local affine frame, seed 001) has already
+    removed scale, shear and rotation, as for affine-covariant regions described by SIFT
+    (Mikolajczyk & Schmid, IJCV 2004).  The square root of the L1-normalised histogram
+    ("RootSIFT", Arandjelovic & Zisserman, CVPR 2012) is returned, so that the dot product of two
+    descriptors is the Hellinger kernel of their histograms, 1 for identical patches.  Gradients
+    tolerate the illumination and exposure changes between two walks far better than raw grey
+    values do (docs/loops.md measures it on the corridor).
+    """
+    global _SIFT
+    if _SIFT is None:
+        _SIFT = cv2.SIFT_create()
+    n = pixels.shape[0]
+    img = np.clip(pixels, 0, 255).astype(np.uint8)
+    # OpenCV's descriptor window spans about size * 1.5 * 4 / 2 pixels per side of the keypoint:
+    # size = n * 2/3 makes it cover the whole patch.
+    _, d = _SIFT.compute(img, [cv2.KeyPoint(n / 2.0, n / 2.0, n * 2.0 / 3.0, 0.0)])
+    if d is None:
+        return np.zeros(128)
+    v = d[0].astype(np.float64)
+    total = v.sum()
+    return np.sqrt(v / total) if total > 0 else v

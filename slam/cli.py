@@ -302,6 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     opt.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     opt.set_defaults(func=cmd_optimize)
+
+    from slam.loops_cli import add_loops_parser
+
+    add_loops_parser(sub)
     return p
 
 

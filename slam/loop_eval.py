@@ -1,0 +1,362 @@
+"""Loop-closing evaluation: place recognition scored as seed 001's Table 1, with precision-recall.
+
+Two layouts of data, both documented in README.md:
+
+**Two traversals** (``slam loops --ref DIR --query DIR --gt CSV``): ``ref/`` and ``query/`` hold
+the images of two walks through the same building, read in file-name order; ``ground_truth.csv``
+has the columns ``query,matching_refs``: a query frame's 0-based index and the space-separated
+indices of the reference frames showing the same place (empty: a place the reference walk never
+saw).  The protocol of seed 001 (Sec. 4, Table 1): places are blocks of ``B`` consecutive
+reference frames; a method is trained on ``T`` consecutive frames of each place (taken from the
+block's middle, so that landmarks can be found in consecutive views); every query frame is then
+localised.  A query is *correct* when the predicted place's block holds one of its ground-truth
+frames, *false* otherwise, *not recognised* when the method abstains.  As in the paper, the
+not-recognised rate is over all queries, the correct and false rates over the recognised ones.
+
+**One walk** (``slam loops --sequence DIR --gt CSV``): the images of DIR are one walk; every frame
+is a query against the frames before it, except the last ``exclude`` ones, and is then added to
+the map as its own place.  The CSV has the same columns, with frame indices of that walk.
+
+Precision-recall: the methods' answers sorted by their score; precision is correct over answered,
+recall correct over the queries that have a true match; reported are the recall at 100 %
+precision (the largest recall of a threshold that admits no false answer) and the area under the
+curve (average precision, the sum of precision at each correct answer over the positives).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from landmarks.place import PlaceAnswer
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
+MIN_WIDTH = 320  # smaller images are upsampled: the detectors' scales assume at least this
+
+
+class LoopDataError(ValueError):
+    """Bad evaluation input; the message names the file and the problem."""
+
+
+# -- data --------------------------------------------------------------------------------------
+def list_images(folder: str | Path) -> list[Path]:
+    """The images of a folder in file-name order."""
+    folder = Path(folder)
+    if not folder.exists():
+        raise LoopDataError(f"{folder}: no such folder")
+    if not folder.is_dir():
+        raise LoopDataError(f"{folder}: not a folder of images")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise LoopDataError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return files
+
+
+def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict[int, set[int]]:
+    """``query -> matching reference indices`` from a ``query,matching_refs`` CSV, validated.
+
+    Every query index must be in ``[0, num_queries)`` and every reference index in
+    ``[0, num_refs)``; queries the file does not list have no true match.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LoopDataError(f"{path}: no such ground-truth file")
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames is None or not {"query", "matching_refs"} <= set(reader.fieldnames):
+                raise LoopDataError(
+                    f"{path}: expected the columns 'query,matching_refs', found {reader.fieldnames or 'none'}"
+                )
+            truth: dict[int, set[int]] = {}
+            for line, row in enumerate(reader, start=2):
+                try:
+                    q = int(row["query"])
+                    refs = {int(v) for v in (row["matching_refs"] or "").split()}
+                except ValueError:
+                    raise LoopDataError(f"{path}, line {line}: indices must be integers") from None
+                if not 0 <= q < num_queries:
+                    raise LoopDataError(
+                        f"{path}, line {line}: query {q} is not a frame index (0..{num_queries - 1})"
+                    )
+                bad = sorted(r for r in refs if not 0 <= r < num_refs)
+                if bad:
+                    raise LoopDataError(
+                        f"{path}, line {line}: reference frame(s) {bad} unknown (0..{num_refs - 1})"
+                    )
+                if q in truth:
+                    raise LoopDataError(f"{path}, line {line}: query {q} listed twice")
+                truth[q] = refs
+    except UnicodeDecodeError:
+        raise LoopDataError(f"{path}: not a text CSV file") from None
+    for q in range(num_queries):
+        truth.setdefault(q, set())
+    return truth
+
+
+def load_image(path: Path) -> np.ndarray:
+    """A colour image, upsampled by an integer factor when narrower than ``MIN_WIDTH``."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise LoopDataError(f"{path}: cannot read the image")
+    factor = int(np.ceil(MIN_WIDTH / image.shape[1]))
+    if factor > 1:
+        image = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)
+    return image
+
+
+# -- scoring -----------------------------------------------------------------------------------
+@dataclass
+class MethodResult:
+    """One method's answers on one protocol, and their figures."""
+
+    method: str
+    answers: list[PlaceAnswer]
+    correct_flags: list[bool]  # per query: answered and right
+    positives: int  # queries with a true match
+    seconds: float  # per query, median
+    setup_seconds: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def recognised(self) -> list[bool]:
+        return [is_recognised(a) for a in self.answers]
+
+    def figures(self) -> dict:
+        n = len(self.answers)
+        rec = self.recognised
+        n_rec = sum(rec)
+        n_correct = sum(c and r for c, r in zip(self.correct_flags, rec, strict=True))
+        pr = precision_recall([a.score if a.place is not None else None for a in self.answers],
+                              self.correct_flags, self.positives)  # fmt: skip
+        return {
+            "correct": n_correct / n_rec if n_rec else 0.0,
+            "false": (n_rec - n_correct) / n_rec if n_rec else 0.0,
+            "not_recognized": (n - n_rec) / n if n else 0.0,
+            "recall_at_100_precision": pr["recall_at_100_precision"],
+            "auc_pr": pr["auc_pr"],
+            "seconds": self.seconds,
+            "queries": n,
+            "recognized": n_rec,
+            "correct_count": n_correct,
+            "positives": self.positives,
+            "setup_seconds": self.setup_seconds,
+            **self.extra,
+        }
+
+
+def is_recognised(answer: PlaceAnswer) -> bool:
+    """The method's own decision: a place, and not flagged below its decision threshold."""
+    return answer.place is not None and bool(answer.evidence.get("recognised", True))
+
+
+def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], positives: int) -> dict:
+    """Precision-recall over a threshold on ``scores`` (None: no answer at any threshold).
+
+    Ties are broken against the method (false answers first), so that a score that cannot tell
+    right from wrong earns no recall at 100 % precision.
+    """
+    order = sorted((i for i, s in enumerate(scores) if s is not None), key=lambda i: (-scores[i], correct[i]))
+    tp = fp = 0
+    precision, recall = [], []
+    r100 = 0.0
+    ap = 0.0
+    for k, i in enumerate(order):
+        if correct[i]:
+            tp += 1
+            if positives:
+                ap += tp / (tp + fp) / positives
+        else:
+            fp += 1
+        last_of_tie = k + 1 == len(order) or scores[order[k + 1]] != scores[i]
+        if last_of_tie:
+            precision.append(tp / (tp + fp))
+            recall.append(tp / positives if positives else 0.0)
+            if fp == 0:
+                r100 = recall[-1]
+    return {"precision": precision, "recall": recall, "recall_at_100_precision": r100, "auc_pr": ap}
+
+
+# -- protocols ---------------------------------------------------------------------------------
+Recogniser = (
+    object  # fit(images), add(image, place), query(image, allowed) -> PlaceAnswer; optional end_segment()
+)
+Factory = Callable[[], Recogniser]
+
+
+def place_blocks(num_refs: int, location_size: int) -> list[list[int]]:
+    """Places as blocks of ``location_size`` consecutive reference frames (the last may be short)."""
+    if location_size < 1:
+        raise LoopDataError(f"location size must be >= 1, got {location_size}")
+    return [list(range(s, min(s + location_size, num_refs))) for s in range(0, num_refs, location_size)]
+
+
+def training_frames(block: list[int], images_per_location: int) -> list[int]:
+    """``T`` consecutive frames from the middle of a place's block."""
+    t = min(images_per_location, len(block))
+    start = (len(block) - t) // 2
+    return block[start : start + t]
+
+
+def evaluate_two_traversals(
+    factory: Factory,
+    ref: Sequence[np.ndarray],
+    query: Sequence[np.ndarray],
+    truth: dict[int, set[int]],
+    location_size: int,
+    images_per_location: int,
+) -> MethodResult:
+    """Seed 001's Table-1 protocol for one method and one ``T``."""
+    if images_per_location < 1:
+        raise LoopDataError(f"images per location must be >= 1, got {images_per_location}")
+    blocks = place_blocks(len(ref), location_size)
+    t0 = time.perf_counter()
+    method = factory()
+    train = [(p, f) for p, block in enumerate(blocks) for f in training_frames(block, images_per_location)]
+    method.fit([ref[f] for _, f in train])
+    last = None
+    for p, f in train:
+        if last is not None and f != last + 1 and hasattr(method, "end_segment"):
+            method.end_segment()
+        method.add(ref[f], p)
+        last = f
+    setup = time.perf_counter() - t0
+    answers, flags, times = [], [], []
+    for q, image in enumerate(query):
+        t = time.perf_counter()
+        a = method.query(image)
+        times.append(time.perf_counter() - t)
+        answers.append(a)
+        flags.append(a.place is not None and bool(set(blocks[a.place]) & truth[q]))
+    positives = sum(1 for q in range(len(query)) if truth[q])
+    return MethodResult(method.name, answers, flags, positives, float(np.median(times)), setup,
+                        {"images_per_location": images_per_location, "location_size": location_size,
+                         "places": len(blocks)})  # fmt: skip
+
+
+def evaluate_sequence(
+    factory: Factory, images: Sequence[np.ndarray], truth: dict[int, set[int]], exclude: int
+) -> MethodResult:
+    """One walk: each frame queried against the frames before it (less the last ``exclude``)."""
+    t0 = time.perf_counter()
+    method = factory()
+    method.fit(list(images))
+    setup = time.perf_counter() - t0
+    answers, flags, times = [], [], []
+    for i, image in enumerate(images):
+        t = time.perf_counter()
+        a = (
+            method.query(image, allowed=lambda p, i=i: p < i - exclude)
+            if i > exclude
+            else PlaceAnswer(None, 0.0)
+        )
+        times.append(time.perf_counter() - t)
+        answers.append(a)
+        flags.append(a.place is not None and a.place in truth[i])
+        method.add(image, i)
+    # A frame whose true matches all lie in the excluded recent past cannot be answered right.
+    truth_reachable = {i: {r for r in truth[i] if r < i - exclude} for i in truth}
+    flags = [f and answers[i].place in truth_reachable[i] for i, f in enumerate(flags)]
+    positives = sum(1 for i in range(len(images)) if truth_reachable[i])
+    return MethodResult(method.name, answers, flags, positives, float(np.median(times)), setup,
+                        {"exclude": exclude})  # fmt: skip
+
+
+def plot_precision_recall(results: Sequence[MethodResult], path: str | Path, title: str) -> None:
+    """One precision-recall curve per result."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    for r in results:
+        pr = precision_recall([a.score if a.place is not None else None for a in r.answers],
+                              r.correct_flags, r.positives)  # fmt: skip
+        label = r.method + (
+            f" T={r.extra['images_per_location']}" if "images_per_location" in r.extra else ""
+        )
+        ax.plot([0.0, *pr["recall"]], [1.0, *pr["precision"]], drawstyle="steps-post",
+                label=f"{label} (R@100%P {pr['recall_at_100_precision']:.2f})")  # fmt: skip
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def label_of(place: Hashable | None) -> Hashable | None:
+    return None if place is None else (int(place) if isinstance(place, np.integer) else place)
+
+
+# -- methods -----------------------------------------------------------------------------------
+def _patch_method(**settings) -> Factory:
+    def make():
+        from landmarks.recognition import PatchRecognizer, PatchRecognizerConfig
+
+        return PatchRecognizer(PatchRecognizerConfig(**settings))
+
+    return make
+
+
+def _orb_bow() -> Recogniser:
+    from landmarks.bow import OrbBowRecognizer
+
+    return OrbBowRecognizer()
+
+
+METHODS: dict[str, Factory] = {
+    # seed 001: interest-point clusters, NCC of low-resolution patches (T_A = 0.7)
+    "mst-laf/patch": _patch_method(),
+    # seed 000: scale saliency, Gabor texture distance d <= 20 (similarity 0.636)
+    "kadir-brady/gabor": _patch_method(
+        detector="kadir-brady", descriptor="gabor", min_similarity=0.636, link_similarity=0.636
+    ),
+    # seed 000's regions, described by gradient histograms of the normalised patch
+    "kadir-brady/sift": _patch_method(
+        detector="kadir-brady", descriptor="sift", min_similarity=0.0, link_similarity=0.7
+    ),
+    # the baseline: ORB, DBoW2-style vocabulary, TF-IDF and a fundamental-matrix check
+    "orb-bow": _orb_bow,
+}
+
+
+def method_factory(name: str) -> Factory:
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise LoopDataError(f"unknown method {name!r}; choose from {', '.join(METHODS)}") from None
+
+
+# -- ground truth from poses -------------------------------------------------------------------
+def truth_from_poses(
+    poses: Sequence[np.ndarray], max_distance_m: float = 0.5, max_angle_deg: float = 30.0
+) -> dict[int, set[int]]:
+    """``frame -> earlier frames`` seen from within ``max_distance_m`` and ``max_angle_deg``."""
+    from geometry.se3 import pose_distance
+
+    P = np.stack([np.asarray(p, float) for p in poses])
+    truth: dict[int, set[int]] = {}
+    for i in range(len(P)):
+        near = np.flatnonzero(np.linalg.norm(P[:i, :3, 3] - P[i, :3, 3], axis=1) <= max_distance_m)
+        truth[i] = {int(j) for j in near if pose_distance(P[j], P[i])[1] <= max_angle_deg}
+    return truth
+
+
+def write_ground_truth(path: str | Path, truth: dict[int, set[int]]) -> None:
+    """The ``query,matching_refs`` CSV of ``truth`` (every frame a row)."""
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["query", "matching_refs"])
+        for q in sorted(truth):
+            w.writerow([q, " ".join(str(r) for r in sorted(truth[q]))])

@@ -1,0 +1,209 @@
+"""``slam loops``: the loop-closing evaluation on the command line (see :mod:`slam.loop_eval`).
+
+Three ways in:
+
+- ``slam loops --ref DIR --query DIR --gt CSV``: two traversals, seed 001's Table-1 protocol;
+- ``slam loops --sequence DIR [DIR ...] --gt CSV``: one walk (the folders' images in order, one
+  after the other), every frame a query against the earlier part;
+- ``slam loops SEQUENCE``: one walk from a sequence with ground-truth poses (the rendered hallway),
+  the CSV derived from the poses (an earlier frame within 0.5 m and 30 deg is a true match).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from slam.loop_eval import (
+    METHODS,
+    LoopDataError,
+    MethodResult,
+    evaluate_sequence,
+    evaluate_two_traversals,
+    list_images,
+    load_image,
+    method_factory,
+    place_blocks,
+    plot_precision_recall,
+    read_ground_truth,
+    truth_from_poses,
+)
+
+
+def add_loops_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "loops",
+        help="evaluate place recognition / loop closing against ground truth (seed 001's Table 1, PR)",
+        description="Place recognition against ground truth: seed 001's Table-1 rates and precision-recall.",
+    )
+    p.add_argument("sequence", nargs="?", help="a sequence with ground-truth poses, e.g. synthetic:hallway")
+    p.add_argument("--ref", help="folder of the reference traversal's images")
+    p.add_argument("--query", help="folder of the query traversal's images")
+    p.add_argument(
+        "--sequence", dest="walk", nargs="+", metavar="DIR", help="folder(s) of one walk, in order"
+    )
+    p.add_argument(
+        "--gt", help="ground truth CSV with the columns query,matching_refs (0-based frame indices)"
+    )
+    p.add_argument(
+        "--method",
+        action="append",
+        choices=list(METHODS),
+        help="method to evaluate (repeat for several; default: all)",
+    )
+    p.add_argument("--location-size", type=int, default=8, help="B: reference frames per place (default 8)")
+    p.add_argument(
+        "--images-per-location",
+        type=int,
+        nargs="+",
+        default=[2, 3, 5],
+        help="T: training frames per place, one evaluation each (default: 2 3 5, as seed 001)",
+    )
+    p.add_argument(
+        "--exclude",
+        type=int,
+        default=10,
+        help="one walk: the last N frames before a query are not candidates",
+    )
+    p.add_argument("--stride", type=int, default=5, help="SEQUENCE: every n-th frame is used (default 5)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    p.add_argument("--plot", help="write the precision-recall curves to this PNG")
+    p.set_defaults(func=cmd_loops)
+
+
+def _figures(result: MethodResult) -> dict:
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in result.figures().items()}
+
+
+def _print_table(rows: list[tuple[str, dict]], mode: str) -> None:
+    print(
+        f"{'method':<20} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>8} {'AP':>6} "
+        f"{'s/query':>8}"
+    )
+    for name, f in rows:
+        t = f.get("images_per_location", "-")
+        print(
+            f"{name:<20} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
+            f"{f['recall_at_100_precision']:>8.3f} {f['auc_pr']:>6.3f} {f['seconds']:>8.3f}"
+        )
+    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1)")
+
+
+def cmd_loops(args: argparse.Namespace) -> int:
+    from slam.cli import UsageError
+
+    names = args.method or list(METHODS)
+    try:
+        factories = {n: method_factory(n) for n in names}
+        if args.ref or args.query:
+            results, meta = _two_traversals(args, factories)
+        elif args.walk:
+            results, meta = _walk(args, factories)
+        elif args.sequence:
+            results, meta = _posed_sequence(args, factories)
+        else:
+            raise LoopDataError(
+                "give --ref and --query, --sequence DIR, or a SEQUENCE with ground-truth poses"
+            )
+    except LoopDataError as exc:
+        raise UsageError(str(exc)) from exc
+    if args.plot:
+        plot_precision_recall(results, args.plot, meta["mode"])
+    rows = [(r.method, _figures(r)) for r in results]
+    if args.json:
+        methods: dict[str, dict] = {}
+        for name, f in rows:
+            entry = methods.setdefault(name, {})
+            if "images_per_location" in f:
+                entry.setdefault("by_images_per_location", {})[str(f["images_per_location"])] = f
+                entry.update(f)  # the last T given (default 5) at the top level
+            else:
+                entry.update(f)
+        print(json.dumps({**meta, "methods": methods}, indent=2))
+    else:
+        _print_table(rows, meta["mode"])
+        if args.plot:
+            print(f"precision-recall plot: {args.plot}")
+    return 0
+
+
+def _need_gt(args: argparse.Namespace) -> Path:
+    if not args.gt:
+        raise LoopDataError("--gt CSV is required with --ref/--query and --sequence DIR")
+    return Path(args.gt)
+
+
+def _two_traversals(args, factories):
+    if not (args.ref and args.query):
+        raise LoopDataError("two traversals need both --ref DIR and --query DIR")
+    ref_files, query_files = list_images(args.ref), list_images(args.query)
+    truth = read_ground_truth(_need_gt(args), len(query_files), len(ref_files))
+    ref = [load_image(p) for p in ref_files]
+    query = [load_image(p) for p in query_files]
+    results = []
+    for name, make in factories.items():
+        for t in args.images_per_location:
+            _progress(f"{name}, T = {t}")
+            results.append(evaluate_two_traversals(make, ref, query, truth, args.location_size, t))
+    meta = {
+        "mode": "two traversals",
+        "ref": str(args.ref),
+        "query": str(args.query),
+        "gt": str(args.gt),
+        "location_size": args.location_size,
+        "places": len(place_blocks(len(ref), args.location_size)),
+    }
+    return results, meta
+
+
+def _walk(args, factories):
+    files = [f for d in args.walk for f in list_images(d)]
+    truth = read_ground_truth(_need_gt(args), len(files), len(files))
+    later = sorted((q, r) for q, refs in truth.items() for r in refs if r >= q)
+    if later:
+        q, r = later[0]
+        raise LoopDataError(f"{args.gt}: frame {q} is matched to frame {r}, which is not earlier in the walk")
+    images = [load_image(p) for p in files]
+    return _run_walk(factories, images, truth, args.exclude), {
+        "mode": "one walk", "folders": [str(d) for d in args.walk], "gt": str(args.gt), "frames": len(images),
+        "exclude": args.exclude}  # fmt: skip
+
+
+def _posed_sequence(args, factories):
+    from slam.io import SequenceError, open_sequence
+
+    if args.stride < 1:
+        raise LoopDataError(f"--stride must be >= 1, got {args.stride}")
+    try:
+        seq = open_sequence(args.sequence)
+    except SequenceError as exc:
+        raise LoopDataError(str(exc)) from exc
+    images, poses = [], []
+    for frame in seq:
+        if frame.index % args.stride:
+            continue
+        if frame.gt_pose is None:
+            raise LoopDataError(f"{args.sequence}: frame {frame.index} has no ground-truth pose; give --gt")
+        images.append(frame.image)
+        poses.append(frame.gt_pose)
+    truth = truth_from_poses(poses)
+    return _run_walk(factories, images, truth, args.exclude), {
+        "mode": "one walk, truth from poses (0.5 m, 30 deg)", "sequence": args.sequence,
+        "stride": args.stride, "frames": len(images), "exclude": args.exclude}  # fmt: skip
+
+
+def _run_walk(factories, images: list[np.ndarray], truth, exclude: int) -> list[MethodResult]:
+    results = []
+    for name, make in factories.items():
+        _progress(name)
+        results.append(evaluate_sequence(make, images, truth, exclude))
+    return results
+
+
+def _progress(text: str) -> None:
+    sys.stderr.write(f"slam loops: {text}\n")
+    sys.stderr.flush()

@@ -1,0 +1,212 @@
+"""The loop-closing evaluation (``slam loops``): scoring, data validation, and figures on real data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import shared_dataset
+
+from geometry.se3 import make_pose
+from landmarks.place import PlaceAnswer
+from slam.cli import main
+from slam.loop_eval import (
+    MethodResult,
+    evaluate_sequence,
+    list_images,
+    load_image,
+    place_blocks,
+    precision_recall,
+    read_ground_truth,
+    training_frames,
+    truth_from_poses,
+    write_ground_truth,
+)
+
+
+def test_precision_recall_on_a_hand_example():
+    # scores 0.9 (right), 0.8 (wrong), 0.7 (right), none; 4 queries have a true match
+    pr = precision_recall([0.9, 0.8, 0.7, None], [True, False, True, False], positives=4)
+    assert pr["precision"] == [1.0, 0.5, pytest.approx(2 / 3)]
+    assert pr["recall"] == [0.25, 0.25, 0.5]
+    assert pr["recall_at_100_precision"] == 0.25
+    assert pr["auc_pr"] == pytest.approx((1.0 + 2 / 3) / 4)
+
+
+def test_ties_count_against_the_method():
+    # a score that cannot tell a right answer from a wrong one earns no recall at 100 % precision
+    pr = precision_recall([1.0, 1.0], [True, False], positives=2)
+    assert pr["recall_at_100_precision"] == 0.0
+    assert pr["precision"] == [0.5]
+
+
+def test_table_rates_follow_seed_001():
+    answers = [PlaceAnswer(0, 3.0), PlaceAnswer(1, 2.0), PlaceAnswer(None, 0.0), PlaceAnswer(2, 1.0)]
+    r = MethodResult("m", answers, [True, False, False, True], positives=4, seconds=0.0, setup_seconds=0.0)
+    f = r.figures()
+    assert f["not_recognized"] == 0.25  # over all queries
+    assert f["correct"] == pytest.approx(2 / 3) and f["false"] == pytest.approx(1 / 3)  # over recognised
+    assert f["recall_at_100_precision"] == 0.25
+
+
+def test_places_are_blocks_and_training_frames_their_middle():
+    blocks = place_blocks(10, 4)
+    assert blocks == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]]
+    assert training_frames(blocks[0], 2) == [1, 2]
+    assert training_frames(blocks[2], 5) == [8, 9]
+
+
+def test_truth_from_poses_takes_earlier_nearby_views_only():
+    poses = [make_pose(np.eye(3), [x, 0, 0]) for x in (0.0, 0.3, 5.0, 0.1)]
+    turned = make_pose(np.array([[-1.0, 0, 0], [0, -1, 0], [0, 0, 1]]), [0.0, 0, 0])
+    truth = truth_from_poses([*poses, turned])
+    assert truth[0] == set() and truth[1] == {0} and truth[2] == set() and truth[3] == {0, 1}
+    assert truth[4] == set()  # same place, facing the other way
+
+
+class _Oracle:
+    """Answers the true place of the image (its pixel value encodes it): checks the walk protocol."""
+
+    name = "oracle"
+
+    def fit(self, images):
+        pass
+
+    def add(self, image, place):
+        self.seen = [*getattr(self, "seen", []), place]
+
+    def query(self, image, allowed=None):
+        target = int(image[0, 0, 0])
+        if allowed is not None and not allowed(target):
+            return PlaceAnswer(None, 0.0)
+        return PlaceAnswer(target, 1.0)
+
+
+def test_walk_excludes_the_recent_past():
+    # frame i shows the place of frame i // 2 * 2 - 6 when >= 0; exclude = 3
+    images = [np.full((2, 2, 3), max(0, i - 6), np.uint8) for i in range(12)]
+    truth = {i: ({i - 6} if i >= 6 else set()) for i in range(12)}
+    r = evaluate_sequence(_Oracle, images, truth, exclude=3)
+    assert r.positives == 6 and sum(r.correct_flags) == 6
+    r = evaluate_sequence(_Oracle, images, truth, exclude=7)  # the true frames are all too recent
+    assert r.positives == 0 and sum(r.correct_flags) == 0
+
+
+# -- bad input: clear errors, status 2 ------------------------------------------------------------
+@pytest.fixture()
+def tiny_traversals(tmp_path):
+    import cv2
+
+    for folder in ("ref", "query"):
+        (tmp_path / folder).mkdir()
+        for i in range(4):
+            cv2.imwrite(str(tmp_path / folder / f"{i:03d}.png"), np.full((120, 160, 3), 40 * i, np.uint8))
+    (tmp_path / "gt.csv").write_text("query,matching_refs\n0,0 1\n1,1\n2,\n3,3\n")
+    return tmp_path
+
+
+def _loops(capsys, *args):
+    code = main(["loops", *map(str, args)])
+    return code, capsys.readouterr()
+
+
+def test_missing_folder_is_a_clear_error(tiny_traversals, capsys):
+    code, out = _loops(capsys, "--ref", tiny_traversals / "nope", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv")  # fmt: skip
+    assert code == 2 and "nope: no such folder" in out.err
+
+
+def test_csv_with_unknown_frame_or_wrong_columns(tiny_traversals, capsys):
+    bad = tiny_traversals / "bad.csv"
+    bad.write_text("query,matching_refs\n0,0 9\n")
+    code, out = _loops(
+        capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query", "--gt", bad
+    )
+    assert code == 2 and "bad.csv, line 2: reference frame(s) [9] unknown (0..3)" in out.err
+    bad.write_text("frame,refs\n0,0\n")
+    code, out = _loops(
+        capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query", "--gt", bad
+    )
+    assert code == 2 and "expected the columns 'query,matching_refs'" in out.err
+    bad.write_text("query,matching_refs\n7,0\n")
+    with pytest.raises(ValueError, match="query 7 is not a frame index"):
+        read_ground_truth(bad, 4, 4)
+
+
+def test_walk_truth_must_point_backwards(tiny_traversals, capsys):
+    gt = tiny_traversals / "walk.csv"
+    gt.write_text("query,matching_refs\n1,5\n")
+    code, out = _loops(capsys, "--sequence", tiny_traversals / "ref", tiny_traversals / "query", "--gt", gt)
+    assert code == 2 and "frame 1 is matched to frame 5, which is not earlier" in out.err
+
+
+def test_unreadable_image_names_the_file(tiny_traversals):
+    (tiny_traversals / "ref" / "004.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match=r"004\.png: cannot read the image"):
+        [load_image(p) for p in list_images(tiny_traversals / "ref")]
+
+
+def test_no_input_mode_is_a_usage_error(capsys):
+    code, out = _loops(capsys)
+    assert code == 2 and "give --ref and --query" in out.err
+
+
+# -- real data ------------------------------------------------------------------------------------
+def test_recogniser_finds_a_training_image_again():
+    from landmarks.recognition import PatchRecognizer, PatchRecognizerConfig
+
+    root = shared_dataset("corridor-dev")
+    ref = [load_image(p) for p in list_images(root / "ref")[:12]]
+    rec = PatchRecognizer(
+        PatchRecognizerConfig(detector="kadir-brady", descriptor="sift", min_similarity=0.0)
+    )
+    for i, image in enumerate(ref):
+        rec.add(image, i // 4)
+    assert len(rec.database) > 10
+    for i in (1, 5, 9):
+        a = rec.query(ref[i])
+        assert a.place == i // 4 and a.evidence["recognised"], a.evidence
+
+
+def test_corridor_two_traversals_json(capsys):
+    root = shared_dataset("corridor-dev")
+    code, out = _loops(capsys, "--ref", root / "ref", "--query", root / "query",
+                       "--gt", root / "ground_truth.csv", "--method", "kadir-brady/sift",
+                       "--method", "orb-bow", "--images-per-location", "5", "--json")  # fmt: skip
+    assert code == 0, out.err
+    result = json.loads(out.out)
+    assert result["location_size"] == 8 and result["places"] == 7
+    for name in ("kadir-brady/sift", "orb-bow"):
+        m = result["methods"][name]
+        for key in (
+            "correct",
+            "false",
+            "not_recognized",
+            "recall_at_100_precision",
+            "auc_pr",
+            "seconds",
+            "queries",
+        ):
+            assert key in m
+        assert m["queries"] == 56
+        assert m["correct"] + m["false"] == pytest.approx(1.0)
+    # measured (docs/loops.md): ours 0.73 correct of 26 recognised, orb-bow 0.86 of 49
+    assert result["methods"]["kadir-brady/sift"]["correct"] >= 0.6
+    assert result["methods"]["orb-bow"]["correct"] >= 0.7
+
+
+def test_corridor_as_one_walk(tmp_path, capsys):
+    root = shared_dataset("corridor-dev")
+    n_ref = len(list_images(root / "ref"))
+    truth = read_ground_truth(root / "ground_truth.csv", len(list_images(root / "query")), n_ref)
+    walk_truth = {i: set() for i in range(n_ref)} | {n_ref + q: refs for q, refs in truth.items()}
+    write_ground_truth(tmp_path / "walk.csv", walk_truth)
+    code, out = _loops(capsys, "--sequence", root / "ref", root / "query", "--gt", tmp_path / "walk.csv",
+                       "--method", "kadir-brady/sift", "--json", "--plot", tmp_path / "pr.png")  # fmt: skip
+    assert code == 0, out.err
+    m = json.loads(out.out)["methods"]["kadir-brady/sift"]
+    assert m["queries"] == 2 * n_ref and m["positives"] == n_ref
+    # measured (docs/loops.md): AP 0.034 -- frame-level answers across the two walks are rare
+    assert 0.01 < m["auc_pr"] < 1.0
+    assert (tmp_path / "pr.png").stat().st_size > 1000
