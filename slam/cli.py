@@ -304,7 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
     opt.set_defaults(func=cmd_optimize)
 
     from slam.loops_cli import add_loops_parser
+    from slam.relocalize_cli import add_relocalize_parser
 
+    add_relocalize_parser(sub)
     add_loops_parser(sub)
     return p
 

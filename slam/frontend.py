@@ -35,7 +35,7 @@ from landmarks import (
 )
 from landmarks.classify import descriptor_similarities
 from landmarks.gabor import fit_alphas
-from landmarks.patch_descriptor import describe_patch, patch_contrast
+from landmarks.patch_descriptor import describe_patch, describe_patch_sift, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import RunConfig
@@ -200,6 +200,10 @@ class Frontend:
                 if len(descriptors) < 10:
                     return [], [], np.zeros((0, descriptors.shape[1]))
                 self.database.alphas = fit_alphas(descriptors)
+        elif cfg.descriptor == "sift":
+            descriptors = (
+                np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))
+            )
         else:
             descriptors = (
                 np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
