@@ -27,11 +27,14 @@ from scipy.spatial.transform import Rotation
 
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
+from geometry.wall_lines import ModelLines, detect_segments
+from geometry.walls import WallModel
 from landmarks import LocationDatabase
-from slam.config import RunConfig
+from slam.config import RunConfig, WallConfig
 from slam.frontend import Frontend
 from slam.loops import _Context, _pnp_covariance, _ranked_places, _verify_geometry
 from slam.mapstore import MapData
+from slam.wall_tracking import _observe, _refine
 
 
 @dataclass
@@ -344,3 +347,83 @@ def relocalize(
     """
     relocalizer = data if isinstance(data, Relocalizer) else Relocalizer(data, config)
     return relocalizer.relocalize(image)
+
+
+# ------------------------------------------------------------------------- by wall lines alone
+
+
+@dataclass
+class LinePose:
+    """A pose fitted to the wall model's lines: associations at the tight gate and their RMS."""
+
+    pose: np.ndarray
+    num_matches: int
+    rms_px: float
+
+
+# Loose prior of a line fit around its starting pose (gtsam order: rotation rad, translation m):
+# the lines, not the guess, decide the pose.
+LINE_PRIOR_COV = np.diag([0.1**2] * 3 + [1.0**2] * 3)
+
+
+def fit_lines(
+    segments: np.ndarray,
+    guess: np.ndarray,
+    camera: PinholeCamera,
+    walls: WallModel,
+    lines: ModelLines,
+    cfg: WallConfig | None = None,
+    gates_px: tuple[float, ...] = (20.0, 10.0, 4.0, 4.0),
+) -> LinePose | None:
+    """Refine ``guess`` (``world_T_camera``) against the model lines seen as ``segments``.
+
+    Associate at the first gate, refine (pose-only LM, :func:`slam.wall_tracking._refine`),
+    re-associate at the next, and so on; None when fewer than ``cfg.min_matches`` associations
+    remain at some gate.
+    """
+    cfg = cfg or WallConfig()
+    matches = _observe(0, guess, segments, camera, walls, lines, cfg, gates_px[0])
+    pose = guess
+    for gate in gates_px[1:]:
+        if len(matches) < cfg.min_matches:
+            return None
+        pose = _refine(pose, LINE_PRIOR_COV, matches, camera, cfg)
+        matches = _observe(0, pose, segments, camera, walls, lines, cfg, gate)
+    if len(matches) < cfg.min_matches:
+        return None
+    return LinePose(pose, len(matches), float(np.sqrt(np.mean([m.residual_px**2 for m in matches]))))
+
+
+def relocalize_lines(
+    image: np.ndarray,
+    guesses: list[np.ndarray],
+    camera: PinholeCamera,
+    walls: WallModel,
+    lines: ModelLines,
+    cfg: WallConfig | None = None,
+    distinct_m: float = 0.25,
+) -> list[LinePose]:
+    """Global relocalisation by wall lines alone: every guess refined, distinct answers best first.
+
+    Answers closer than ``distinct_m`` are one (the better is kept); best = most associations,
+    then lowest RMS.  Use :func:`equally_good` for the answers the lines cannot tell apart.
+    """
+    cfg = cfg or WallConfig()
+    segments = detect_segments(image, cfg.min_segment_px)
+    fits = [f for g in guesses if (f := fit_lines(segments, g, camera, walls, lines, cfg)) is not None]
+    distinct: list[LinePose] = []
+    for f in sorted(fits, key=lambda f: (-f.num_matches, f.rms_px)):
+        if all(np.linalg.norm(f.pose[:3, 3] - d.pose[:3, 3]) > distinct_m for d in distinct):
+            distinct.append(f)
+    return distinct
+
+
+def equally_good(
+    answers: list[LinePose], match_ratio: float = 0.8, rms_ratio: float = 1.5, rms_floor_px: float = 0.3
+) -> list[LinePose]:
+    """The answers as good as the best: >= ``match_ratio`` of its associations, RMS within ``rms_ratio``."""
+    if not answers:
+        return []
+    n = max(a.num_matches for a in answers)
+    rms = max(min(a.rms_px for a in answers if a.num_matches >= match_ratio * n), rms_floor_px)
+    return [a for a in answers if a.num_matches >= match_ratio * n and a.rms_px <= rms_ratio * rms]
