@@ -28,6 +28,8 @@ from gtsam.symbol_shorthand import X
 from geometry.se3 import relative
 from slam.config import GraphConfig
 
+LOOP_KINDS = ("loop", "relocalization")  # gated as loop closures
+
 
 @dataclass
 class Factor:
@@ -37,7 +39,7 @@ class Factor:
     6x6 in gtsam's Pose3 tangent order (rotation, translation).
     """
 
-    kind: str  # "prior" | "odometry" | "loop"
+    kind: str  # "prior" | "odometry" | "loop" | "relocalization" (a loop closure to another session)
     keys: tuple[int, ...]
     measurement: np.ndarray
     covariance: np.ndarray
@@ -145,13 +147,13 @@ def _gnc_outliers(factors: list[Factor], values: gtsam.Values, cfg: GraphConfig)
     graph = build_graph(factors, cfg)  # the graph's factor order is that of ``active``
     params = gtsam.GncLMParams()
     params.setLossType(gtsam.GncLossType.TLS)
-    params.setKnownInliers([n for n, k in enumerate(active) if factors[k].kind != "loop"])
+    params.setKnownInliers([n for n, k in enumerate(active) if factors[k].kind not in LOOP_KINDS])
     optimizer = gtsam.GncLMOptimizer(graph, values, params)
     # A closure is an inlier while its whitened error is within the chi-square bound.
     optimizer.setInlierCostThresholds(cfg.outlier_chi2 / 2.0)
     optimizer.optimize()
     weights = np.asarray(optimizer.getWeights())
-    return [k for n, k in enumerate(active) if factors[k].kind == "loop" and weights[n] < 0.5]
+    return [k for n, k in enumerate(active) if factors[k].kind in LOOP_KINDS and weights[n] < 0.5]
 
 
 def initial_estimate(
@@ -222,7 +224,7 @@ def optimise(
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     rejected: list[int] = []
-    if cfg.robust_kernel == "gnc" and any(f.kind == "loop" and f.active for f in factors):
+    if cfg.robust_kernel == "gnc" and any(f.kind in LOOP_KINDS and f.active for f in factors):
         # From odometry, GNC's known inliers: a chordal start through unvetted closures is bent.
         for k in _gnc_outliers(factors, _values(initial), cfg):
             factors[k].active = False
@@ -239,7 +241,7 @@ def optimise(
         return graph
 
     initial_error = full_graph().error(values)
-    loops = [k for k, f in enumerate(factors) if f.kind == "loop"]
+    loops = [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS]
     iterations = 0
     while True:
         graph = full_graph()
@@ -294,11 +296,11 @@ def optimise_incremental(
         else:
             guess = estimate.atPose3(X(i - 1)).matrix() @ relative(initial[i - 1], initial[i])
             values.insert(X(i), gtsam.Pose3(guess))
-        steps = [k for k in new if factors[k].kind != "loop"]
+        steps = [k for k in new if factors[k].kind not in LOOP_KINDS]
         update = isam.update(build_graph([factors[k] for k in steps], cfg), values)
         slot.update(zip(steps, update.getNewFactorsIndices(), strict=True))
         estimate = isam.calculateEstimate()
-        arriving = [k for k in new if factors[k].kind == "loop"]
+        arriving = [k for k in new if factors[k].kind in LOOP_KINDS]
         if not arriving:
             continue
         in_isam = [factors[k] for k in slot if factors[k].active]
@@ -312,7 +314,7 @@ def optimise_incremental(
         slot.update(zip(admitted, update.getNewFactorsIndices(), strict=True))
         estimate = _converge(isam, isam.calculateEstimate())
     estimate = _converge(isam, estimate)
-    loops = [k for k, f in enumerate(factors) if f.kind == "loop"]
+    loops = [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS]
     while (worst := _gate(factors, estimate, loops, cfg)) is not None:
         isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), [slot[worst]])
         factors[worst].active = False

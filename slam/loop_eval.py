@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import csv
 import time
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -269,34 +269,30 @@ def evaluate_sequence(
 
 
 def plot_precision_recall(results: Sequence[MethodResult], path: str | Path, title: str) -> None:
-    """One precision-recall curve per result."""
+    """Precision-recall curves, one panel per number of training images (one panel for a walk)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    for r in results:
-        pr = precision_recall([a.score if a.place is not None else None for a in r.answers],
-                              r.correct_flags, r.positives)  # fmt: skip
-        label = r.method + (
-            f" T={r.extra['images_per_location']}" if "images_per_location" in r.extra else ""
-        )
-        ax.plot([0.0, *pr["recall"]], [1.0, *pr["precision"]], drawstyle="steps-post",
-                label=f"{label} (R@100%P {pr['recall_at_100_precision']:.2f})")  # fmt: skip
-    ax.set_xlabel("recall")
-    ax.set_ylabel("precision")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.set_title(title)
-    ax.legend(fontsize=7, loc="lower left")
+    panels = sorted({r.extra.get("images_per_location") for r in results}, key=lambda t: (t is None, t))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.2), squeeze=False)
+    for ax, t in zip(axes[0], panels, strict=True):
+        for r in (r for r in results if r.extra.get("images_per_location") == t):
+            pr = precision_recall(
+                [a.score if a.place is not None else None for a in r.answers], r.correct_flags, r.positives
+            )
+            label = f"{r.method} (R@100%P {pr['recall_at_100_precision']:.2f}, AP {pr['auc_pr']:.2f})"
+            ax.plot([0.0, *pr["recall"]], [1.0, *pr["precision"]], drawstyle="steps-post", label=label)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.set_title(title if t is None else f"{title}, T = {t}")
+        ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def label_of(place: Hashable | None) -> Hashable | None:
-    return None if place is None else (int(place) if isinstance(place, np.integer) else place)
 
 
 # -- methods -----------------------------------------------------------------------------------

@@ -74,6 +74,10 @@ class HallwayConfig:
         Seeds everything random (layout jitter, posters, path offsets, odometry, lighting).
     laps : int
         Laps driven (>= 2, so that every place is revisited).
+    first_lap : int
+        Frames start on this lap (0-based): ``laps=3&first_lap=2`` is the third lap alone, the
+        same building and path as the first two, for a second session or relocalisation.  Its
+        odometry then starts at the identity, in a frame of its own.
     resolution : (int, int)
         Image width and height in pixels (320x240; 640x480 works too).
     size : str
@@ -106,6 +110,7 @@ class HallwayConfig:
 
     seed: int = 0
     laps: int = 2
+    first_lap: int = 0
     resolution: tuple[int, int] = (320, 240)
     size: str = "default"
     hfov_deg: float = 70.0
@@ -134,6 +139,10 @@ class HallwayConfig:
             (
                 isinstance(self.laps, int) and self.laps >= 2,
                 f"laps must be an integer >= 2 (every place is revisited), got {self.laps!r}",
+            ),
+            (
+                isinstance(self.first_lap, int) and 0 <= self.first_lap < self.laps,
+                f"first_lap must be an integer in [0, laps), got {self.first_lap!r}",
             ),
             (self.size in SIZES, f"size must be one of {', '.join(map(repr, SIZES))}, got {self.size!r}"),
             (
@@ -550,29 +559,34 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
     model, doors, posters = hallway_layout(config)
     camera = PinholeCamera.from_fov(*config.resolution, config.hfov_deg)
     cache: dict[str, HallwayScene] = {}
+    kept = np.flatnonzero(traj.lap >= config.first_lap)
+    # A run that starts on a later lap is a robot switched on somewhere it does not know: its
+    # odometry starts at the identity, not at the true first pose (another session's map must
+    # tell it where it is).
+    origin = np.eye(4) if config.first_lap == 0 else np.linalg.inv(traj.odometry_poses[kept[0]])
 
     def frames() -> Iterator[Frame]:
         if "scene" not in cache:
             cache["scene"] = build_hallway_scene(config)
         scene = cache["scene"].scene
-        for i in range(len(traj.timestamps)):
+        for n, i in enumerate(kept):
             image, depth = render(scene, camera, traj.gt_poses[i], traj.gain[i], tuple(traj.gradient[i]))
             yield Frame(
-                index=i,
+                index=n,
                 timestamp=float(traj.timestamps[i]),
                 image=image,
                 camera=camera,
                 depth=depth,
-                odometry_pose=traj.odometry_poses[i].copy(),
+                odometry_pose=origin @ traj.odometry_poses[i],
                 gt_pose=traj.gt_poses[i].copy(),
             )
 
     odo = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.name.startswith("odo_")}
     metadata = {
         "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()},
-        "lap": traj.lap.tolist(),
+        "lap": traj.lap[kept].tolist(),
         "lap_length": traj.lap_length,
-        "path_s": [round(float(v), 4) for v in traj.path_s],
+        "path_s": [round(float(v), 4) for v in traj.path_s[kept]],
         "doors": doors,
         "posters": posters,
         "odometry_model": odo,
@@ -583,7 +597,7 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
         name="hallway",
         source=config.source,
         camera=camera,
-        num_frames=len(traj.timestamps),
+        num_frames=len(kept),
         frames=frames,
         wall_model=model,
         metadata=metadata,

@@ -220,6 +220,7 @@ def test_parse_source(text: str, expected: HallwayConfig) -> None:
         ("synthetic:hallway?seed=abc", "bad value 'abc' for 'seed'"),
         ("synthetic:hallway?laps=1", "laps must be an integer >= 2"),
         ("synthetic:hallway?laps=2.5", "bad value '2.5' for 'laps'"),
+        ("synthetic:hallway?laps=2&first_lap=2", "first_lap must be an integer in"),
         ("synthetic:hallway?size=huge", "size must be one of"),
         ("synthetic:hallway?resolution=640", "bad value '640' for 'resolution'"),
         ("synthetic:hallway?resolution=0x480", "resolution must be"),
@@ -232,3 +233,22 @@ def test_parse_source(text: str, expected: HallwayConfig) -> None:
 def test_parse_source_errors(text: str, message: str) -> None:
     with pytest.raises(ValueError, match=message.replace("?", r"\?").replace(".", r"\.")):
         parse_synthetic_source(text)
+
+
+def test_a_later_lap_alone_is_the_same_building_in_a_frame_of_its_own() -> None:
+    whole = make_hallway(HallwayConfig(seed=1, laps=3, size="small", resolution=(160, 120)))
+    third = make_hallway(parse_synthetic_source(
+        "synthetic:hallway?seed=1&laps=3&first_lap=2&size=small&resolution=160x120"
+    ))  # fmt: skip
+    assert set(third.metadata["lap"]) == {2}
+    offset = whole.num_frames - third.num_frames
+    assert whole.metadata["lap"][offset - 1] == 1 and whole.metadata["lap"][offset] == 2
+    a = list(itertools.islice(whole.frames(), offset, offset + 3))
+    b = list(itertools.islice(third.frames(), 3))
+    for fa, fb in zip(a, b, strict=True):
+        assert np.array_equal(fa.image, fb.image) and np.allclose(fa.gt_pose, fb.gt_pose)
+    # odometry: the same steps, from the identity (the robot does not know where it starts)
+    assert np.allclose(b[0].odometry_pose, np.eye(4))
+    step_a = invert(a[0].odometry_pose) @ a[2].odometry_pose
+    step_b = invert(b[0].odometry_pose) @ b[2].odometry_pose
+    assert np.allclose(step_a, step_b, atol=1e-9) and b[0].index == 0
