@@ -95,6 +95,7 @@ def kidnapped(frame, relocalizer: Relocalizer, guesses, seq, lines) -> dict:
         "patch_right": patch.recognised and right(patch.pose, frame.gt_pose),
         "chosen_right": None,
         "refined_right": None,
+        "combined_right": None,
         "seconds_lines": t1 - t0,
         "seconds_patches": t2 - t1,
     }
@@ -108,6 +109,10 @@ def kidnapped(frame, relocalizer: Relocalizer, guesses, seq, lines) -> dict:
         final = refined.pose if refined is not None else patch.pose
         row["refined_right"] = right(final, frame.gt_pose)
         row["refined_error_m"] = pose_distance(final, frame.gt_pose)[0]
+        # Combined: the nearest equally good line pose when it is within a metre of the patch
+        # pose (the patches chose among the lines' answers), else the patch pose refined.
+        near = good and np.linalg.norm(chosen.pose[:3, 3] - patch.pose[:3, 3]) <= 1.0
+        row["combined_right"] = row["chosen_right"] if near else row["refined_right"]
     return row
 
 
@@ -163,6 +168,7 @@ def format_row(r: dict) -> str:
     return (
         f"frame {r['frame']}: {len(r['line_poses'])} equally good line poses [{poses}]; patches {patches}; "
         f"choice right {r['chosen_right']}; refined right {r['refined_right']}; "
+        f"combined right {r['combined_right']}; "
         f"{r['seconds_lines']:.1f} s + {r['seconds_patches']:.2f} s"
     )
 
@@ -180,7 +186,9 @@ def totals(rows: list[dict]) -> str:
         f"+ patches: recognised in {len(found)} "
         f"({sum(r['patch_right'] for r in found)} within 0.3 m / 10 deg); "
         f"nearest equally good line pose right in {sum(bool(r['chosen_right']) for r in found)}; "
-        f"patch pose refined by the lines right in {sum(bool(r['refined_right']) for r in found)}",
+        f"patch pose refined by the lines right in {sum(bool(r['refined_right']) for r in found)}; "
+        f"combined (nearest line pose within 1 m of the patch pose, else refined) right in "
+        f"{sum(bool(r['combined_right']) for r in found)}",
         f"  of the frames with >= 2 equally good line poses: patches recognised {len(found_several)}, "
         f"choice right {sum(bool(r['chosen_right']) for r in found_several)}, refined right "
         f"{sum(bool(r['refined_right']) for r in found_several)}",
