@@ -99,6 +99,7 @@ class _Sighting:
     """One view of a tracked region; ``anchor_to_image`` maps the track's first patch into it."""
 
     view: int
+    place: Hashable
     region: Region
     descriptor: np.ndarray
     patch: Patch
@@ -131,7 +132,9 @@ class PatchRecognizer:
         # TODO(lead): LocationDatabase(descriptor="sift") once the database knows it (dot products)
         kind = "patch" if self.config.descriptor == "sift" else self.config.descriptor
         self.database = LocationDatabase(descriptor=kind)
-        self.places: list[Hashable] = []  # per landmark
+        self.places: list[Hashable] = []  # per landmark: the place where it was learned
+        self.seen_at: list[list[Hashable]] = []  # per landmark: the places of its views
+        self.track_of: list[int] = []  # per landmark: the region track it was learned from
         self._previous: _View | None = None
         self._tracks: list[list[_Sighting]] = []  # regions followed through consecutive images
         self._views_added = 0
@@ -194,22 +197,27 @@ class PatchRecognizer:
                 if t < 0:
                     t = len(self._tracks)
                     p = prev.patches[i]
-                    first = _Sighting(
-                        self._views_added - 1, prev.regions[i], prev.descriptors[i], p, p.image_T_patch
-                    )
+                    first = _Sighting(self._views_added - 1, prev.place, prev.regions[i],
+                                      prev.descriptors[i], p, p.image_T_patch)  # fmt: skip
                     self._tracks.append([first])
                     prev.track[i] = t
                 # anchor patch -> previous image -> previous region's patch -> this image
                 last = self._tracks[t][-1]
                 a_here = link @ np.linalg.inv(last.patch.image_T_patch) @ last.anchor_to_image
-                self._tracks[t].append(_Sighting(self._views_added, regions[j], desc[j], patches[j], a_here))
+                self._tracks[t].append(
+                    _Sighting(self._views_added, place, regions[j], desc[j], patches[j], a_here)
+                )
                 view.track[j] = t
-                if len(self._tracks[t]) == self.config.min_views:
-                    self._learn(self._tracks[t], prev.place)
+                if len(self._tracks[t]) >= self.config.min_views:
+                    # every run of min_views consecutive views is a landmark: a query is placed
+                    # by the views it resembles most, not by where its region was first seen
+                    self._learn(self._tracks[t][-self.config.min_views :], t)
         if self.config.min_views <= 1:
             for j in range(len(regions)):
-                self._learn([_Sighting(self._views_added, regions[j], desc[j], patches[j],
-                                       patches[j].image_T_patch)], place)  # fmt: skip
+                sighting = _Sighting(self._views_added, place, regions[j], desc[j], patches[j],
+                                     patches[j].image_T_patch)  # fmt: skip
+                self._tracks.append([sighting])
+                self._learn([sighting], len(self._tracks) - 1)
         self._previous = view
         self._views_added += 1
 
@@ -238,11 +246,14 @@ class PatchRecognizer:
                 links.append((i, int(j), result.homography))
         return links
 
-    def _learn(self, track: list[_Sighting], place: Hashable) -> None:
+    def _learn(self, track: list[_Sighting], track_id: int) -> int:
         first = track[0]
         # Row r's map from the anchor patch into the patch frame of the region it describes: a
         # query region matching row r starts the patch matcher from its frame composed with it.
-        transforms = [np.linalg.inv(t.patch.image_T_patch) @ t.anchor_to_image for t in track]
+        first_to_anchor = np.linalg.inv(first.anchor_to_image) @ first.patch.image_T_patch
+        transforms = [
+            np.linalg.inv(t.patch.image_T_patch) @ t.anchor_to_image @ first_to_anchor for t in track
+        ]
         lm = Landmark(
             id=len(self.database),
             keyframe=first.view,
@@ -250,19 +261,23 @@ class PatchRecognizer:
             patch=first.patch,
             descriptors=np.stack([t.descriptor for t in track]),
             view_transforms=np.stack(transforms),
-            place=str(place),
+            place=str(first.place),
         )
-        self.database.add(lm)
-        self.places.append(place)
+        self.places.append(first.place)
+        self.seen_at.append(list(dict.fromkeys(t.place for t in track)))
+        self.track_of.append(track_id)
+        return self.database.add(lm)
 
     # -- recognition ---------------------------------------------------------------------------
     def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
         """Which learned place ``image`` shows, with its evidence; ``place=None`` if there is none.
 
-        A query region votes for the place of its most similar landmark when that landmark is
-        clearly closer than the most similar one at any other place (a ratio test between places:
-        a region that resembles two places -- a door -- proves nothing).  The best few places'
-        voting matches are then checked by the patch matcher; a verified match counts twice.
+        A query region votes for the places where its most similar landmark was seen, when that
+        landmark is clearly closer than the most similar one seen only elsewhere (a ratio test
+        between places: a region that resembles two places -- a door -- proves nothing).  The
+        best few places' votes are checked by the patch matcher; a verified vote counts twice.
+        The score is the winner's evidence beyond the best place whose votes come from other
+        landmarks (neighbouring views of the winner share its landmarks: no independent rival).
         """
         cfg = self.config
         grey = _grey(image)
@@ -270,12 +285,13 @@ class PatchRecognizer:
         evidence: dict = {"regions": len(regions), "landmarks": len(self.database)}
         if not len(self.database) or not len(desc):
             return PlaceAnswer(None, 0.0, [], evidence)
-        mask = None
+        seen = self.seen_at
         if allowed is not None:
-            ok = {p: bool(allowed(p)) for p in set(self.places)}
-            mask = np.array([ok[p] for p in self.places])
-            if not mask.any():
-                return PlaceAnswer(None, 0.0, [], evidence)
+            ok = {p: bool(allowed(p)) for p in {p for ps in seen for p in ps}}
+            seen = [[p for p in ps if ok[p]] for ps in seen]
+        mask = np.array([bool(ps) for ps in seen])
+        if not mask.any():
+            return PlaceAnswer(None, 0.0, [], evidence)
         matches = self.database.query(desc, min_similarity=-np.inf, top_k=cfg.top_k, allowed=mask)
         by_query: dict[int, list] = defaultdict(list)
         for m in matches:
@@ -284,30 +300,36 @@ class PatchRecognizer:
         for ms in by_query.values():
             ms.sort(key=lambda m: -m.similarity)
             best = ms[0]
-            place = self.places[best.landmark_index]
             if best.similarity < cfg.min_similarity:
                 continue
-            other = next((m.similarity for m in ms if self.places[m.landmark_index] != place), None)
+            here, track = set(seen[best.landmark_index]), self.track_of[best.landmark_index]
+            other = next((m.similarity for m in ms if self.track_of[m.landmark_index] != track
+                          and here.isdisjoint(seen[m.landmark_index])), None)  # fmt: skip
             if other is None or (1.0 - best.similarity) <= cfg.place_ratio * (1.0 - other):
-                votes[place].append(best)
-        score = {p: float(len(v)) for p, v in votes.items()}
+                for p in here:
+                    votes[p].append(best)
+
+        def strength(p: Hashable) -> tuple[float, float]:
+            return (len(votes[p]) + verified.get(p, 0), sum(m.similarity for m in votes[p]))
+
         verified: dict[Hashable, int] = {}
-        for p in sorted(score, key=lambda p: (-score[p], -sum(m.similarity for m in votes[p])))[
-            : cfg.max_places
-        ]:
+        for p in sorted(votes, key=strength, reverse=True)[: cfg.max_places]:
             verified[p] = len(self._verify(grey, patches, votes[p]))
-            score[p] += verified[p]
-        ranking = sorted(score.items(), key=lambda kv: (-kv[1], -sum(m.similarity for m in votes[kv[0]])))
+        ranked = sorted(votes, key=strength, reverse=True)
         evidence.update(
-            tentative=sum(len(v) for v in votes.values()),
+            tentative=len({(m.query_index, m.landmark_index) for v in votes.values() for m in v}),
             votes={str(p): len(v) for p, v in votes.items()},
             verified={str(p): n for p, n in verified.items()},
         )
-        if not ranking:
+        if not ranked:
             return PlaceAnswer(None, 0.0, [], evidence)
-        place, best_score = ranking[0]
-        margin = best_score - (ranking[1][1] if len(ranking) > 1 else 0.0)
+        place = ranked[0]
+        best_score = strength(place)[0]
+        used = {m.landmark_index for m in votes[place]}
+        rival = next((p for p in ranked[1:] if used.isdisjoint(m.landmark_index for m in votes[p])), None)
+        margin = best_score - (strength(rival)[0] if rival is not None else 0.0)
         evidence["recognised"] = best_score >= cfg.min_evidence and margin >= cfg.min_margin
+        ranking = [(p, strength(p)[0]) for p in ranked]
         return PlaceAnswer(place, float(margin), ranking, evidence)
 
     def _verify(self, image: np.ndarray, patches: list[Patch], matches: list) -> list[MatchResult]:
