@@ -75,6 +75,7 @@ def _run(
     as_json: bool,
     progress: bool,
     floorplan: str | None = None,
+    old_map: Path | None = None,
 ) -> int:
     from slam.io import SequenceError, open_sequence
     from slam.mapstore import load_map
@@ -96,17 +97,38 @@ def _run(
         raise UsageError(f"{spec}: --wall-lines needs a wall model (floorplan); this sequence has none")
     if config.walls.enabled and config.graph.optimizer == "isam2":
         raise UsageError("--wall-lines needs --optimizer batch (the wall-line factors are batch-only)")
-    result = run_sequence(sequence, out, config, _progress(progress))
+    if old_map is not None:
+        summary = _run_joined(sequence, old_map, out, config, progress)
+    else:
+        summary = run_sequence(sequence, out, config, _progress(progress)).summary
     data = load_map(out)
     if plot is not None:
         plot_top_view(data, plot)
     if as_json:
-        print(json.dumps({**result.summary, "map": str(out), "plot": str(plot) if plot else None}))
+        print(json.dumps({**summary, "map": str(out), "plot": str(plot) if plot else None}))
     else:
         print(text_summary(data, out))
         if plot is not None:
             print(f"  top view        {plot}")
     return 0
+
+
+def _run_joined(sequence, old_map: Path, out: Path, config: RunConfig, progress: bool) -> dict:
+    from slam.mapstore import MapFileError
+    from slam.multisession import run_joined
+
+    if old_map.resolve() == out.resolve():
+        raise UsageError(f"{out}: --out must differ from --map (the old map is read, never rewritten)")
+    if config.walls.enabled:
+        raise UsageError("--wall-lines is not supported with --map yet (batch joint graph without walls)")
+    try:
+        summary = run_joined(sequence, old_map, out, config, progress=_progress(progress))
+    except (MapFileError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
+    if not summary["joined"]:
+        print(f"slam run: warning: no keyframe was recognised in {old_map}; {out} holds the new run as "
+              "a separate session", file=sys.stderr)  # fmt: skip
+    return summary
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -131,7 +153,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = _writable_file(Path(args.out))
     plot = _writable_file(Path(args.plot)) if args.plot else None
     config = _load_config(args.config, args)
-    return _run(args.sequence, args.format, out, config, plot, args.json, args.progress, args.floorplan)
+    old_map = Path(args.map) if args.map else None
+    if old_map is not None and not old_map.is_file():
+        raise UsageError(f"{old_map}: no such map file")
+    return _run(
+        args.sequence, args.format, out, config, plot, args.json, args.progress, args.floorplan, old_map
+    )
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -266,6 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--format", help="force the sequence format")
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
     run.add_argument("--plot", help="also write a top-view PNG here")
+    run.add_argument(
+        "--map",
+        help="an earlier run's map file: relocalise this run in it and optimise both in one frame "
+        "(multi-session; --out gets both sessions)",
+    )
     run.add_argument(
         "--floorplan", help="wall model JSON (walls and doors, see geometry.walls.WallModel) for --wall-lines"
     )
