@@ -1,202 +1,279 @@
-"""Speed of ``landmarks.LocationDatabase.query`` (exact numpy index) against two baselines.
+"""Query latency, build time and recall of the location database's indexes: exact numpy, faiss HNSW.
 
-N landmarks with one (``--views``) random 225-D unit descriptor each; a query is ``--queries``
-rows (a keyframe's regions), half of them noisy copies of stored descriptors (a revisit), half
-random.  Baselines, measured in the same run on the same data:
+One query is a keyframe's regions (``--queries`` rows, 30) against the database, ``top_k`` = 3
+landmarks per row, matches above the similarity bound (0.8 for "patch", the loop closer's T_A;
+0.636 for "gabor", seed 000's ``d <= 20``), with an ``allowed`` mask that excludes the most
+recent 2 % of the landmarks, as ``slam.loops.detect_loop`` excludes the last metres.  Each size N
+is a fresh database of N landmarks with ``--views`` rows each; the exact index (the numpy matrix
+product the database always had) is measured in the same run on the same data, and every ratio is
+against it.
 
-- a pure-Python loop over the landmarks computing each dot product (lists of floats); at large N
-  it runs on the first ``--python-max`` landmarks only and its time is scaled by N / that
-  (marked "extrapolated"), since it is linear in N;
-- the same loop with ``numpy.dot`` per landmark (the per-landmark Python overhead alone);
-- one matrix product plus ``argpartition`` over the descriptor rows, without the database's
-  per-landmark bookkeeping (the floor an exact numpy index can reach);
-- ``scipy.spatial.cKDTree`` on the unit vectors (for unit vectors the Euclidean k-NN ranking is
-  the cosine ranking); its build time is reported separately.
+Synthetic fill, since no real map has 1e5 landmarks:
 
-Top-1 landmark of every query row must agree between all methods that ran on all of N.
+- "patch": smooth random 15x15 patches (white noise blurred by sigma = 2 px, zero mean, unit
+  norm; 90 % of their variance in 13-20 directions, as real patch descriptors have about 13), each
+  landmark's views its base patch plus a blurred perturbation (NCC about 0.95 with each other);
+  half the query rows are revisits (a stored landmark's base perturbed more, NCC about 0.9), half
+  new patches;
+- "gabor": real Gabor rows of the data below, each component scaled by log-normal noise
+  (sigma 0.3) per landmark and less (0.1) per view and per revisit.
 
-    python benchmarks/bench_database.py [--sizes 1000 10000 50000] [--queries 30] [--repeats 5]
+Recall is the fraction of the exact index's (query row, landmark) matches that the HNSW index
+returns too; its similarities are exact by construction (re-ranking), and "identical" counts the
+queries whose whole answer (landmarks, views, order; similarities within 1e-12, the re-ranking's
+row-by-row dot products against the exact index's matrix product) equals exact search's.
+
+Real data (``--real``, default ``../shared/data`` beside the project, skipped when absent):
+seed 001 "patch" descriptors of MST-LAF regions and seed 000 "gabor" descriptors of
+Kadir–Brady regions of corridor-dev (reference frames stored, query frames asked), EuRoC V1_01
+(even frames stored, odd asked; 320 px wide) and HPatches v_churchill (image 1 stored, 2-6
+asked; 320 px wide); one landmark per region.  The real landmarks are searched alone and again
+appended to the largest synthetic database (the real queries then have to find them among N
+distractors).
+
+    python benchmarks/bench_database.py [--sizes 1000 10000 100000] [--views 3] [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
-import heapq
-import operator
+import os
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
-from _common import environment, measure, median, table
-from scipy.spatial import cKDTree
+from _common import environment, median, table
 
-from landmarks import Landmark, LocationDatabase, Patch, Region
+from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
+from landmarks.gabor import fit_alphas
+from landmarks.index import IndexParams
 
-DIM = 225
+BOUND = {"patch": 0.8, "gabor": 1.0 - 20.0 / 55.0}
+REGION = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="bench")
+PATCH = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
 
 
 def unit(x: np.ndarray) -> np.ndarray:
+    x = x - x.mean(axis=-1, keepdims=True)
     return x / np.linalg.norm(x, axis=-1, keepdims=True)
 
 
-def make_database(descriptors: np.ndarray) -> LocationDatabase:
-    """A database of landmarks whose descriptors are ``descriptors[i]`` (shape (n, views, d))."""
-    db = LocationDatabase()
-    region = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="bench")
-    patch = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
-    views = descriptors.shape[1]
-    transforms = np.repeat(np.eye(3)[None], views, axis=0)
-    for i, d in enumerate(descriptors):
-        db.add(
-            Landmark(id=i, keyframe=i, region=region, patch=patch, descriptors=d, view_transforms=transforms)
-        )
-    return db
+def smooth_patches(rng: np.random.Generator, n: int, sigma: float = 2.0) -> np.ndarray:
+    """``n`` patch descriptors of blurred white noise (zero mean, unit norm, 225-D)."""
+    noise = rng.standard_normal((n, 15, 15)).astype(np.float32)
+    blur = [cv2.GaussianBlur(p, (0, 0), sigma, borderType=cv2.BORDER_REFLECT).ravel() for p in noise]
+    return unit(np.asarray(blur, np.float64))
 
 
-def top1_numpy(db: LocationDatabase, q: np.ndarray, top_k: int) -> np.ndarray:
-    matches = db.query(q, min_similarity=-2.0, top_k=top_k)  # every match passes: compare rankings
-    best = np.full(len(q), -1)
-    best_sim = np.full(len(q), -np.inf)
-    for m in matches:
-        if m.similarity > best_sim[m.query_index]:
-            best[m.query_index], best_sim[m.query_index] = m.landmark_index, m.similarity
-    return best
+@dataclass
+class Workload:
+    """Landmark rows (n, views, d), query batches, the similarity bound and the gabor alphas."""
+
+    descriptor: str
+    rows: np.ndarray
+    batches: list[np.ndarray]
+    alphas: np.ndarray | None = None
 
 
-def python_loop(rows: list[list[list[float]]], q: list[list[float]], top_k: int) -> list[list[int]]:
-    """Per query row, the top_k landmarks by best dot product over their rows: pure Python."""
+def synthetic_patch(rng: np.random.Generator, n: int, views: int, queries: int, batches: int) -> Workload:
+    base = smooth_patches(rng, n)
+    rows = np.stack([unit(base + 0.3 * smooth_patches(rng, n, 1.0)) for _ in range(views)], axis=1)
+    half = queries // 2
     out = []
-    for qr in q:
-        sims = [max(sum(map(operator.mul, qr, r)) for r in lm) for lm in rows]
-        out.append(heapq.nlargest(top_k, range(len(sims)), key=sims.__getitem__))
+    for _ in range(batches):
+        revisit = unit(base[rng.integers(0, n, half)] + 0.4 * smooth_patches(rng, half, 1.0))
+        out.append(np.concatenate([revisit, smooth_patches(rng, queries - half)]))
+    return Workload("patch", rows, out)
+
+
+def synthetic_gabor(
+    rng: np.random.Generator, real: np.ndarray, n: int, views: int, queries: int, batches: int
+) -> Workload:
+    base = real[rng.integers(0, len(real), n)] * rng.lognormal(0, 0.3, (n, real.shape[1]))
+    rows = np.stack([base * rng.lognormal(0, 0.1, base.shape) for _ in range(views)], axis=1)
+    half = queries // 2
+    out = []
+    for _ in range(batches):
+        pick = base[rng.integers(0, n, half)]
+        fresh = real[rng.integers(0, len(real), queries - half)] * rng.lognormal(0, 0.3, (queries - half, 48))
+        out.append(np.concatenate([pick * rng.lognormal(0, 0.1, pick.shape), fresh]))
+    return Workload("gabor", rows, out, fit_alphas(real))
+
+
+def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = None) -> tuple:
+    """The database of the workload's landmarks (and ``extra`` one-row landmarks after them);
+    seconds to add them all and run a first query (which grows the HNSW graph)."""
+    db = LocationDatabase(work.descriptor, work.alphas, params)
+    t0 = time.perf_counter()
+    all_rows = list(work.rows) + [r[None] for r in (extra if extra is not None else [])]
+    for i, r in enumerate(all_rows):
+        db.add(Landmark(id=i, keyframe=i, region=REGION, patch=PATCH, descriptors=r, view_transforms=None))
+    db.query(all_rows[0], min_similarity=BOUND[work.descriptor])
+    return db, time.perf_counter() - t0
+
+
+def run_queries(db: LocationDatabase, work: Workload, repeats: int) -> tuple[float, float, list]:
+    """Median and smallest seconds per query over batches x repeats, and each batch's answer.
+
+    The smallest is what the machine can do when no other job interferes (the test machine is
+    shared: its threaded matrix products in particular wait for busy cores)."""
+    allowed = np.ones(len(db), bool)
+    allowed[len(db) - len(db) // 50 :] = False
+    kw = {"min_similarity": BOUND[work.descriptor], "top_k": 3, "allowed": allowed}
+    times, answers = [], []
+    for q in work.batches:
+        answers.append(db.query(q, **kw))
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            db.query(q, **kw)
+            times.append(time.perf_counter() - t0)
+    if not times:
+        return float("nan"), float("nan"), answers
+    return median(times), min(times), answers
+
+
+def agreement(exact: list, ann: list) -> tuple[float, float, int]:
+    """Recall of exact's (query, landmark) matches, fraction of identical answers, exact matches."""
+    found = total = same = 0
+    for e, a in zip(exact, ann, strict=True):
+        pairs_e = {(m.query_index, m.landmark_index) for m in e}
+        pairs_a = {(m.query_index, m.landmark_index) for m in a}
+        found += len(pairs_e & pairs_a)
+        total += len(pairs_e)
+        same += [(m.query_index, m.landmark_index, m.view) for m in e] == [
+            (m.query_index, m.landmark_index, m.view) for m in a
+        ] and all(abs(x.similarity - y.similarity) <= 1e-12 for x, y in zip(e, a, strict=True))
+    return (found / total if total else float("nan")), same / len(exact), total
+
+
+def real_descriptors(root: Path) -> dict[str, list[tuple[str, list[np.ndarray], list[np.ndarray]]]]:
+    """Per descriptor: (dataset, stored images' descriptor rows, asked images' rows)."""
+    euroc = sorted((root / "euroc-v1-01-start/mav0/cam0/data").glob("*.png"))
+    churchill = root / "hpatches-v-churchill"
+    sets = {
+        "corridor-dev": tuple(sorted((root / "corridor-dev" / s).glob("*.jpg")) for s in ("ref", "query")),
+        "euroc-v1-01": (euroc[0::2], euroc[1::2]),
+        "hpatches-v-churchill": ([churchill / "1.png"], [churchill / f"{k}.png" for k in range(2, 7)]),
+    }
+    out: dict[str, list] = {"patch": [], "gabor": []}
+    for name, (stored, asked) in sets.items():
+        per: dict[str, list[list[np.ndarray]]] = {"patch": [[], []], "gabor": [[], []]}
+        for side, files in enumerate((stored, asked)):
+            for f in files:
+                image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+                if image.shape[1] > 320:
+                    image = cv2.resize(image, (320, round(image.shape[0] * 320 / image.shape[1])))
+                for descriptor, detector in (("patch", "mst-laf"), ("gabor", "kadir-brady")):
+                    regions = detect_regions(image, detector)
+                    if regions:
+                        per[descriptor][side].append(describe_regions(image, regions, descriptor))
+        for descriptor in out:
+            out[descriptor].append((name, *per[descriptor]))
     return out
 
 
-def numpy_dot_loop(desc: np.ndarray, q: np.ndarray, top_k: int) -> list[list[int]]:
-    """The same loop over landmarks, with numpy doing each landmark's dot products."""
-    out = []
-    for qr in q:
-        sims = [float(np.max(lm @ qr)) for lm in desc]
-        out.append(heapq.nlargest(top_k, range(len(sims)), key=sims.__getitem__))
+def batched(images: list[np.ndarray], size: int) -> list[np.ndarray]:
+    """Query batches of about ``size`` rows from consecutive images (small images have few regions)."""
+    out, cur = [], []
+    for rows in images:
+        cur.append(rows)
+        if sum(len(r) for r in cur) >= size:
+            out.append(np.concatenate(cur))
+            cur = []
+    if cur:
+        out.append(np.concatenate(cur))
     return out
-
-
-def matmul_topk(flat: np.ndarray, owner: np.ndarray, q: np.ndarray, top_k: int) -> np.ndarray:
-    """One matrix product and a partial sort over descriptor rows, best first (landmark indices).
-
-    A lower bound for an exact index: with several rows per landmark it may return a landmark
-    twice instead of taking the best row per landmark as the database does.
-    """
-    sim = q @ flat.T
-    k = min(top_k, sim.shape[1])
-    part = np.argpartition(-sim, k - 1, axis=1)[:, :k]
-    order = np.argsort(-np.take_along_axis(sim, part, axis=1), axis=1)
-    return owner[np.take_along_axis(part, order, axis=1)]
-
-
-def kdtree_query(tree: cKDTree, owner: np.ndarray, q: np.ndarray, top_k: int, views: int) -> np.ndarray:
-    """Top-1 landmark of each query row from the k nearest rows (enough rows to cover top_k landmarks)."""
-    _, idx = tree.query(q, k=top_k * views)
-    idx = np.atleast_2d(idx.reshape(len(q), -1))
-    return owner[idx[:, 0]]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 50000], help="numbers of landmarks")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000, 10000, 100000], help="landmarks")
+    ap.add_argument("--gabor-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap.add_argument("--views", type=int, default=3, help="descriptor rows per landmark (demo map: 3.2)")
     ap.add_argument("--queries", type=int, default=30, help="descriptor rows per query")
-    ap.add_argument("--views", type=int, default=1, help="descriptor rows per landmark")
-    ap.add_argument("--top-k", type=int, default=3, help="landmarks per query row (RunConfig default 3)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed queries per method (median reported)")
-    ap.add_argument("--python-max", type=int, default=1000, help="landmarks the pure-Python loop runs on")
+    ap.add_argument("--batches", type=int, default=10, help="different queries per size")
+    ap.add_argument("--repeats", type=int, default=5, help="timed repeats of each query (median reported)")
+    ap.add_argument("--real", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
+    hnsw = IndexParams(kind="hnsw")
+    exact = IndexParams(kind="exact")
     print(environment())
+    print(f"HNSW parameters: {hnsw}")
     print(
-        f"{DIM}-D unit descriptors, {args.views} per landmark; {args.queries} query rows; "
-        f"top_k={args.top_k}; "
-        f"median of {args.repeats} queries\n"
+        f"{args.views} rows per landmark; {args.queries} query rows x {args.batches} queries x "
+        f"{args.repeats} repeats; top_k=3; bound {BOUND}\n"
     )
-
     rng = np.random.default_rng(args.seed)
-    rows, checks = [], []
-    for n in args.sizes:
-        desc = unit(rng.standard_normal((n, args.views, DIM)))
-        half = args.queries // 2
-        revisit = desc[rng.integers(0, n, half), 0] + 0.05 * rng.standard_normal((half, DIM))
-        q = unit(np.concatenate([revisit, rng.standard_normal((args.queries - half, DIM))]))
-        t0 = time.perf_counter()
-        db = make_database(desc)
-        t_add = time.perf_counter() - t0
-        db.descriptors  # noqa: B018 - builds the index matrix once, as the first query would
-        t_db = median(
-            measure(lambda db=db, q=q: db.query(q, min_similarity=0.5, top_k=args.top_k), args.repeats, 0.3)
-        )
-        top_db = top1_numpy(db, q, args.top_k)
+    real = real_descriptors(args.real) if args.real.is_dir() else None
+    if real is None:
+        print(f"no real data at {args.real}: real-data recall skipped\n")
 
-        flat = desc.reshape(-1, DIM)
-        owner = np.repeat(np.arange(n), args.views)
-        t_mm = median(
-            measure(lambda f=flat, o=owner, q=q: matmul_topk(f, o, q, args.top_k), args.repeats, 0.3)
+    speed, recall, largest = [], [], {}
+    plan = [("patch", n) for n in args.sizes] + [("gabor", n) for n in (args.gabor_sizes if real else [])]
+    for descriptor, n in plan:
+        if descriptor == "patch":
+            work = synthetic_patch(rng, n, args.views, args.queries, args.batches)
+        else:
+            pool = np.concatenate([r for _, stored, _ in real["gabor"] for r in stored])
+            work = synthetic_gabor(rng, pool, n, args.views, args.queries, args.batches)
+        db_exact, build_exact = build(work, exact)
+        t_exact, best_exact, ans_exact = run_queries(db_exact, work, args.repeats)
+        db_hnsw, build_hnsw = build(work, hnsw)
+        t_hnsw, best_hnsw, ans_hnsw = run_queries(db_hnsw, work, args.repeats)
+        rec, same, total = agreement(ans_exact, ans_hnsw)
+        rows = db_exact.num_rows
+        speed.append([descriptor, n, rows, "exact", 1e3 * t_exact, 1e3 * best_exact, 1.0, build_exact])
+        speed.append(
+            [descriptor, n, rows, "hnsw", 1e3 * t_hnsw, 1e3 * best_hnsw, t_hnsw / t_exact, build_hnsw]
         )
-        top_mm = matmul_topk(flat, owner, q, args.top_k)[:, 0]
-        t0 = time.perf_counter()
-        tree = cKDTree(flat)
-        t_tree_build = time.perf_counter() - t0
-        t_tree = median(
-            measure(
-                lambda tree=tree, q=q: tree.query(q, k=args.top_k * args.views),
-                max(1, args.repeats // 2),
-                0.3,
-            )
-        )
-        top_tree = kdtree_query(tree, owner, q, args.top_k, args.views)
+        recall.append([f"synthetic {descriptor}", n, total, rec, same])
+        print(f"  {descriptor} N={n}: exact {1e3 * t_exact:.2f} ms, hnsw {1e3 * t_hnsw:.2f} ms", flush=True)
+        if n == max(args.sizes if descriptor == "patch" else args.gabor_sizes):
+            largest[descriptor] = work
+        del db_exact, db_hnsw
 
-        m = min(n, args.python_max)
-        scale = n / m
-        lists = desc[:m].tolist()
-        q_list = q.tolist()
-        t_py = median(measure(lambda a=lists, b=q_list: python_loop(a, b, args.top_k), 1)) * scale
-        t_npdot = median(measure(lambda a=desc[:m], b=q: numpy_dot_loop(a, b, args.top_k), 1)) * scale
-        note = "" if m == n else f" (extrapolated from {m})"
-        for name, t in (
-            ("pure-Python loop" + note, t_py),
-            ("Python loop + np.dot" + note, t_npdot),
-            (f"cKDTree (build {1e3 * t_tree_build:.0f} ms)", t_tree),
-            ("q @ D.T + argpartition (lower bound)", t_mm),
-            ("LocationDatabase.query", t_db),
-        ):
-            rows.append([n, name, 1e3 * t, 1e6 * t / args.queries, t / t_db])
+    if real is not None:
+        for descriptor, sets in real.items():
+            for name, stored, asked in sets:
+                rows = np.concatenate(stored)
+                alphas = fit_alphas(rows) if descriptor == "gabor" else None
+                work = Workload(descriptor, rows[:, None, :], batched(asked, args.queries), alphas)
+                answers = {}
+                for params in (exact, hnsw):
+                    db, _ = build(work, params)
+                    answers[params.kind] = run_queries(db, work, 0)[2]
+                rec, same, total = agreement(answers["exact"], answers["hnsw"])
+                recall.append([f"{name} {descriptor}", len(rows), total, rec, same])
+            if descriptor in largest:
+                # the real landmarks behind the largest synthetic database, real queries
+                big = largest[descriptor]
+                stored_rows = [r for _, stored, _ in sets for r in np.concatenate(stored)]
+                asked = [b for _, _, a in sets for b in batched(a, args.queries)]
+                work = Workload(descriptor, big.rows, asked, big.alphas)
+                answers = {}
+                for params in (exact, hnsw):
+                    db, _ = build(work, params, stored_rows)
+                    answers[params.kind] = run_queries(db, work, 0)[2]
+                    del db
+                rec, same, total = agreement(answers["exact"], answers["hnsw"])
+                n = len(big.rows) + len(stored_rows)
+                recall.append([f"all real {descriptor} + synthetic", n, total, rec, same])
 
-        agree_py = agree_np = None
-        if m == n:
-            agree_py = float(np.mean(np.array([r[0] for r in python_loop(lists, q_list, 1)]) == top_db))
-            agree_np = float(np.mean(np.array([r[0] for r in numpy_dot_loop(desc, q, 1)]) == top_db))
-        found = float(np.mean(db.similarities(q).max(axis=1)[:half] > 0.5))
-        checks.append(
-            [
-                n,
-                float(np.mean(top_tree == top_db)),
-                float(np.mean(top_mm == top_db)),
-                agree_py,
-                agree_np,
-                1e3 * t_add,
-                found,
-            ]
-        )
-
-    print("Time per query (one call with all rows); ratio = method time / LocationDatabase.query time:")
-    print(table(["N landmarks", "method", "ms/query", "us per query row", "time / query time"], rows))
-    print("\nTop-1 agreement with LocationDatabase.query (fraction of query rows; - = not run on all N):")
-    header = [
-        "N landmarks",
-        "cKDTree",
-        "q @ D.T",
-        "pure Python",
-        "np.dot loop",
-        "add() all, ms",
-        "revisit rows found",
-    ]
-    print(table(header, checks))
+    print("\nQuery latency (median, best; ratio = median / exact's median at the same N), build time:")
+    header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "ratio", "build s"]
+    print(table(header, speed))
+    for descriptor in ("patch", "gabor"):
+        t = {(r[1], r[3]): r[4] for r in speed if r[0] == descriptor}
+        sizes = sorted({n for n, _ in t})
+        if len(sizes) > 1:
+            grow = ", ".join(f"{k} {t[(sizes[-1], k)] / t[(sizes[0], k)]:.1f}x" for k in ("exact", "hnsw"))
+            print(f"{descriptor}: growth from N={sizes[0]} to N={sizes[-1]}: {grow}")
+    print("\nHNSW against exact search (recall of exact's matches; identical = whole answers equal):")
+    print(table(["data", "N landmarks", "exact matches", "recall", "identical"], recall))
+    print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 if __name__ == "__main__":

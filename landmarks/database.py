@@ -7,15 +7,17 @@ the database's per-component scales ``alphas`` (:func:`landmarks.classify.descri
 
 Two ways to search the descriptor rows (:class:`landmarks.index.IndexParams`):
 
-- exact: one float64 matrix product over every row, reduced to the best row per landmark; at one
-  building's map (1000 landmarks, 3000 rows) a keyframe's 30 query regions take about a
-  millisecond, but the cost is linear in the rows (docs/database.md);
-- HNSW: a faiss graph proposes candidate rows, and the landmarks of all candidates are re-ranked
-  exactly, so similarities are exact and only a match the graph missed can differ from exact
-  search.  The cost grows slowly with the map.
+- exact: one float64 matrix product over every row, reduced to the best row per landmark; about
+  2 ms for a keyframe's 30 query regions against one building's map (1000 landmarks, 3000 rows),
+  but linear in the rows: 0.4 s at 1e5 landmarks (docs/database.md);
+- HNSW: a faiss graph proposes candidate rows for each query row, and their landmarks are
+  re-ranked exactly over all of their rows, so every similarity is the exact value and only a
+  match the graph did not propose can be missing (recall 0.99-1.00 measured on real
+  descriptors).  A few milliseconds at 1e5 landmarks.
 
-The default ``"auto"`` searches exactly below 20 000 rows and with the graph from there on, where
-the graph becomes the faster one (measured in docs/database.md).
+The default ``"auto"`` searches exactly below 10 000 rows (about 3000 landmarks: the maps of
+one building) and with the graph from there on, where the graph is the faster one.
+:meth:`LocationDatabase.similarities` (the dense landmark-by-query matrix) is always exact.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from landmarks.classify import descriptor_similarities
+from landmarks.classify import GABOR_UNRELATED_DISTANCE, descriptor_similarities
 from landmarks.index import HnswRows, IndexParams
 from landmarks.types import Landmark
 
@@ -47,8 +49,9 @@ class LocationDatabase:
 
     Parameters
     ----------
-    descriptor : {"patch", "gabor"}
-        The descriptor of the stored rows.
+    descriptor : {"patch", "gabor"} or str
+        The descriptor of the stored rows; any but "gabor" is compared by dot products of unit
+        vectors (:func:`landmarks.classify.descriptor_similarities`).
     alphas : ndarray, shape (48,), optional
         "gabor": the per-component standard deviations of the distance (seed 000), fitted once
         on a reference set (:func:`landmarks.gabor.fit_alphas`) and stored with the map so that
@@ -60,8 +63,6 @@ class LocationDatabase:
     def __init__(
         self, descriptor: str = "patch", alphas: np.ndarray | None = None, index: str | IndexParams = "auto"
     ) -> None:
-        if descriptor not in ("patch", "gabor"):
-            raise ValueError(f"unknown descriptor {descriptor!r}; choose 'patch' or 'gabor'")
         self.descriptor = descriptor
         self.index = index if isinstance(index, IndexParams) else IndexParams(kind=index)
         self.landmarks: list[Landmark] = []
@@ -71,6 +72,7 @@ class LocationDatabase:
         self._owner = np.zeros(0, np.int64)  # landmark of each row
         self._view = np.zeros(0, np.int64)  # its view within the landmark
         self._first = np.zeros(0, np.int64)  # first row of each landmark
+        self._count = np.zeros(0, np.int64)  # and its number of rows
         self._rows = 0
         self._graph: HnswRows | None = None
         self._alphas = None if alphas is None else np.asarray(alphas, np.float64)
@@ -123,10 +125,12 @@ class LocationDatabase:
             self._view = np.resize(self._view, cap)
         if index >= len(self._first):
             self._first = np.resize(self._first, max(256, 2 * len(self._first)))
+            self._count = np.resize(self._count, len(self._first))
         self._buf[self._rows : end] = d
         self._owner[self._rows : end] = index
         self._view[self._rows : end] = np.arange(len(d))
         self._first[index] = self._rows
+        self._count[index] = len(d)
         self._rows = end
         self.landmarks.append(landmark)
         return index
@@ -172,21 +176,37 @@ class LocationDatabase:
             return rows / self._alphas
         return rows
 
-    def _candidates(self, q: np.ndarray, allowed: np.ndarray | None) -> np.ndarray:
-        """Sorted landmark indices proposed by the graph for any of the query rows."""
+    def _candidate_pairs(self, q: np.ndarray, allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(query row, landmark) pairs proposed by the graph, sorted, each once."""
         if self._graph is None:
-            metric = "ip" if self.descriptor == "patch" else "l2"
+            metric = "l2" if self.descriptor == "gabor" else "ip"
             self._graph = HnswRows(self._buf.shape[1], metric, self.index)
         if len(self._graph) < self._rows:  # rows added since the last query, in order
             self._graph.add(self._graph_rows(self._buf[len(self._graph) : self._rows]))
         allowed_rows = None
-        if allowed is not None:
-            allowed_rows = allowed[self._owner[: self._rows]]
+        if allowed is not None and not allowed.all():  # a selector slows faiss's search: only if needed
+            allowed_rows = np.repeat(allowed, self._count[: len(self.landmarks)])
             if not allowed_rows.any():
-                return np.zeros(0, np.int64)
-        k = min(self.index.candidates, self._rows)
+                return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        # L2 proposals for an L1 ranking ("gabor") need a wider net: twice as many (docs/database.md)
+        k = min(self.index.candidates * (2 if self.descriptor == "gabor" else 1), self._rows)
         ids = self._graph.search(self._graph_rows(q), k, allowed_rows)
-        return np.unique(self._owner[ids[ids >= 0]])
+        qi = np.repeat(np.arange(len(q)), k)[ids.ravel() >= 0]
+        lm = self._owner[ids.ravel()[ids.ravel() >= 0]]
+        pairs = np.unique(qi * len(self.landmarks) + lm)
+        return pairs // len(self.landmarks), pairs % len(self.landmarks)
+
+    def _pair_similarities(self, q: np.ndarray, rows_q: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Exact similarity of query row ``rows_q[i]`` to stored row ``rows[i]``, for each i.
+
+        Row by row in numpy's own loops (no BLAS): a few thousand dot products, which a threaded
+        matrix product on a busy machine would only slow down.
+        """
+        a, b = q[rows_q], self._buf[rows]
+        if self.descriptor == "gabor":
+            d = np.abs(a / self._alphas - b / self._alphas).sum(axis=1)
+            return 1.0 - d / GABOR_UNRELATED_DISTANCE
+        return np.einsum("ij,ij->i", a, b)  # unit-norm descriptors: the dot product
 
     def graph_bytes(self) -> bytes | None:
         """The HNSW graph in faiss's serialisation once a query has built it (None before)."""
@@ -204,6 +224,8 @@ class LocationDatabase:
 
         Matches come best first (ties: by query row, then landmark index).  Among landmarks of
         equal similarity the lower index is kept, so the answer does not depend on the index.
+        With the HNSW graph each query row's candidates are the landmarks of the rows the graph
+        proposes for it, re-ranked exactly over all their rows.
 
         Parameters
         ----------
@@ -226,32 +248,47 @@ class LocationDatabase:
                 raise ValueError(
                     f"allowed needs one flag per landmark ({len(self.landmarks)}), got shape {allowed.shape}"
                 )
-        starts = self._starts()
-        counts = np.diff(np.r_[starts, self._rows])
         if self.uses_graph:
-            lm = self._candidates(q, allowed)
-            if not len(lm):
-                return []
-            # the candidates' rows, landmark by landmark, and where each landmark starts among them
-            sub_counts = counts[lm]
-            sub_starts = np.r_[0, np.cumsum(sub_counts)[:-1]]
-            rows_idx = np.repeat(starts[lm] - sub_starts, sub_counts) + np.arange(sub_counts.sum())
-            rows = self._row_similarities(q, rows_idx)
-        else:
-            lm = np.arange(len(self.landmarks))
-            sub_counts, sub_starts = counts, starts
-            rows = self._row_similarities(q)
-        sim = np.maximum.reduceat(rows, sub_starts, axis=1)
+            return self._query_graph(q, min_similarity, top_k, allowed)
+        starts, counts = self._starts(), self._count[: len(self.landmarks)]
+        rows = self._row_similarities(q)
+        sim = np.maximum.reduceat(rows, starts, axis=1)
         if allowed is not None:
-            sim = np.where(allowed[lm][None, :], sim, -np.inf)
+            sim = np.where(allowed[None, :], sim, -np.inf)
         best = _top_k(sim, min(top_k, sim.shape[1]), min_similarity)
         out = []
         for qi in range(sim.shape[0]):
             for j in best[qi]:
                 if sim[qi, j] >= min_similarity:
-                    s = sub_starts[j]
-                    view = int(np.argmax(rows[qi, s : s + sub_counts[j]]))
-                    out.append(TentativeMatch(qi, int(lm[j]), float(sim[qi, j]), view))
+                    view = int(np.argmax(rows[qi, starts[j] : starts[j] + counts[j]]))
+                    out.append(TentativeMatch(qi, int(j), float(sim[qi, j]), view))
+        out.sort(key=lambda m: (-m.similarity, m.query_index, m.landmark_index))
+        return out
+
+    def _query_graph(
+        self, q: np.ndarray, min_similarity: float, top_k: int, allowed: np.ndarray | None
+    ) -> list[TentativeMatch]:
+        """:meth:`query` with the graph: candidate pairs, every row of each re-ranked exactly."""
+        pair_q, pair_lm = self._candidate_pairs(q, allowed)
+        if allowed is not None:  # the graph searched allowed rows only; kept for clarity
+            keep = allowed[pair_lm]
+            pair_q, pair_lm = pair_q[keep], pair_lm[keep]
+        if not len(pair_q):
+            return []
+        starts, counts = self._starts()[pair_lm], self._count[pair_lm]
+        first = np.r_[0, np.cumsum(counts)[:-1]]  # each pair's first entry in the flat lists
+        flat_pair = np.repeat(np.arange(len(pair_q)), counts)
+        flat_row = np.repeat(starts - first, counts) + np.arange(counts.sum())
+        flat_sim = self._pair_similarities(q, pair_q[flat_pair], flat_row)
+        sim = np.maximum.reduceat(flat_sim, first)
+        # per query row its best pairs, the lower landmark first among equal similarities
+        order = np.lexsort((pair_lm, -sim, pair_q))
+        group = np.searchsorted(pair_q[order], pair_q[order], side="left")
+        chosen = order[(np.arange(len(order)) - group < top_k) & (sim[order] >= min_similarity)]
+        out = []
+        for p in chosen:
+            view = int(np.argmax(flat_sim[first[p] : first[p] + counts[p]]))
+            out.append(TentativeMatch(int(pair_q[p]), int(pair_lm[p]), float(sim[p]), view))
         out.sort(key=lambda m: (-m.similarity, m.query_index, m.landmark_index))
         return out
 

@@ -1,0 +1,253 @@
+"""The location database's indexes: HNSW against exact search, reload from a map file, edge cases."""
+
+import sqlite3
+
+import cv2
+import numpy as np
+import pytest
+from conftest import shared_dataset
+
+from geometry.camera import PinholeCamera
+from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
+from landmarks.gabor import fit_alphas
+from landmarks.index import IndexParams
+from slam.mapstore import MapData, MapFileError, MapWriter, load_location_database, save_map
+
+REGION = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="test")
+PATCH = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
+HNSW = IndexParams(kind="hnsw")
+CAMERA = PinholeCamera.from_fov(320, 240, 70)
+
+
+def landmark(i: int, rows: np.ndarray) -> Landmark:
+    rows = np.atleast_2d(rows)
+    return Landmark(
+        id=i, keyframe=i, region=REGION, patch=PATCH, descriptors=rows,
+        view_transforms=np.repeat(np.eye(3)[None], len(rows), axis=0),
+    )  # fmt: skip
+
+
+def unit(x: np.ndarray) -> np.ndarray:
+    x = x - x.mean(axis=-1, keepdims=True)
+    return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+
+def smooth_patches(rng: np.random.Generator, n: int, sigma: float = 2.0) -> np.ndarray:
+    """Patch-like distractors: blurred white noise, zero mean, unit norm (as benchmarks/bench_database.py)."""
+    noise = rng.standard_normal((n, 15, 15)).astype(np.float32)
+    return unit(np.array([cv2.GaussianBlur(p, (0, 0), sigma).ravel() for p in noise], np.float64))
+
+
+def database(rows: list[np.ndarray], params: IndexParams, descriptor: str = "patch", alphas=None):
+    db = LocationDatabase(descriptor, alphas, params)
+    for i, r in enumerate(rows):
+        db.add(landmark(i, r))
+    return db
+
+
+def pairs(matches) -> set[tuple[int, int]]:
+    return {(m.query_index, m.landmark_index) for m in matches}
+
+
+def recall(exact_db, ann_db, batches, bound) -> tuple[float, int]:
+    """Fraction of exact search's (query row, landmark) matches that the graph search returns."""
+    found = total = 0
+    for q in batches:
+        e = exact_db.query(q, min_similarity=bound, top_k=3)
+        a = ann_db.query(q, min_similarity=bound, top_k=3)
+        # the re-ranking's similarities are exact: every returned pair has its exact value
+        sim = exact_db.similarities(q)
+        for m in a:
+            assert m.similarity == pytest.approx(sim[m.query_index, m.landmark_index], abs=1e-12)
+        found += len(pairs(e) & pairs(a))
+        total += len(e)
+    return found / total, total
+
+
+@pytest.fixture(scope="module")
+def corridor():
+    """Real descriptors of corridor-dev: reference frames (stored), query frames (asked, 30 rows a batch)."""
+    root = shared_dataset("corridor-dev")
+    out = {}
+    for descriptor, detector in (("patch", "mst-laf"), ("gabor", "kadir-brady")):
+        sides = []
+        for side in ("ref", "query"):
+            rows = []
+            for f in sorted((root / side).glob("*.jpg")):
+                image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+                regions = detect_regions(image, detector)
+                if regions:
+                    rows.append(describe_regions(image, regions, descriptor))
+            sides.append(np.concatenate(rows))
+        stored, asked = sides
+        out[descriptor] = (stored, [asked[i : i + 30] for i in range(0, len(asked), 30)])
+    return out
+
+
+def test_hnsw_finds_the_exact_matches_of_real_patch_descriptors(corridor):
+    # the corridor's reference regions hidden among 3000 patch-like distractors (3 views each)
+    rng = np.random.default_rng(0)
+    stored, batches = corridor["patch"]
+    fill = smooth_patches(rng, 3000)
+    rows = [unit(f + 0.3 * smooth_patches(rng, 3, 1.0)) for f in fill] + list(stored)
+    rec, total = recall(database(rows, IndexParams(kind="exact")), database(rows, HNSW), batches, 0.8)
+    assert total >= 100  # the query frames do revisit the reference frames' places
+    assert rec >= 0.98  # measured 1.000 (also over fill seeds 0-5; docs/database.md)
+
+
+def test_hnsw_on_alpha_scaled_l2_finds_the_exact_gabor_matches(corridor):
+    rng = np.random.default_rng(1)
+    stored, batches = corridor["gabor"]
+    alphas = fit_alphas(stored)
+    fill = stored[rng.integers(0, len(stored), 6000)] * rng.lognormal(0, 0.3, (6000, 48))
+    rows = list(fill) + list(stored)
+    exact = database(rows, IndexParams(kind="exact"), "gabor", alphas)
+    rec, total = recall(exact, database(rows, HNSW, "gabor", alphas), batches, 1 - 20 / 55)
+    assert total >= 100
+    assert rec >= 0.97  # measured 1.000 (0.988-1.000 over fill seeds 0-5): L2 proposals, L1 ranking
+
+
+def test_hnsw_respects_allowed_and_agrees_with_exact_search():
+    rng = np.random.default_rng(2)
+    base = smooth_patches(rng, 400)
+    rows = [unit(b + 0.3 * smooth_patches(rng, 3, 1.0)) for b in base]
+    exact, ann = database(rows, IndexParams(kind="exact")), database(rows, HNSW)
+    q = unit(base[:30] + 0.3 * smooth_patches(rng, 30, 1.0))
+    allowed = np.ones(400, bool)
+    allowed[::2] = False  # the best landmark of every even query row is excluded
+    a = ann.query(q, min_similarity=0.5, top_k=3, allowed=allowed)
+    assert a and all(allowed[m.landmark_index] for m in a)
+    e = exact.query(q, min_similarity=0.5, top_k=3, allowed=allowed)
+    assert [(m.query_index, m.landmark_index, m.view) for m in a] == [
+        (m.query_index, m.landmark_index, m.view) for m in e
+    ]
+    np.testing.assert_allclose([m.similarity for m in a], [m.similarity for m in e], rtol=0, atol=1e-12)
+    assert ann.query(q, min_similarity=0.5, allowed=np.zeros(400, bool)) == []
+
+
+def test_auto_switches_to_the_graph_at_its_row_count():
+    rng = np.random.default_rng(3)
+    db = LocationDatabase(index=IndexParams(kind="auto", auto_min_rows=60))
+    for i, b in enumerate(smooth_patches(rng, 30)):
+        db.add(landmark(i, unit(b + 0.2 * smooth_patches(rng, 3, 1.0))))
+        assert db.uses_graph == (db.num_rows >= 60)
+    assert db.query(db.landmarks[5].descriptors[0], min_similarity=0.9)[0].landmark_index == 5
+    assert db.graph_bytes() is not None
+
+
+def test_empty_database_and_empty_queries():
+    for kind in ("exact", "hnsw"):
+        db = LocationDatabase(index=kind)
+        q = np.ones((5, 225)) / 15
+        assert db.query(q, min_similarity=0.0) == []
+        assert db.similarities(q).shape == (5, 0)
+        db.add(landmark(0, q[0]))
+        assert db.query(np.zeros((0, 225)), min_similarity=0.0) == []
+        assert [m.landmark_index for m in db.query(q[:1], min_similarity=0.0)] == [0]
+    with pytest.raises(ValueError, match="no descriptor rows"):
+        LocationDatabase().add(landmark(0, np.zeros((0, 225))))
+
+
+def test_changing_gabor_alphas_rebuilds_the_graph():
+    rng = np.random.default_rng(4)
+    rows = list(rng.lognormal(0, 1, (300, 48)))
+    db = database(rows, HNSW, "gabor", np.ones(48))
+    db.query(rows[0], min_similarity=0.0)
+    assert db.graph_bytes() is not None
+    db.alphas = np.linspace(0.5, 2, 48)
+    assert db.graph_bytes() is None
+    exact = database(rows, IndexParams(kind="exact"), "gabor", db.alphas)
+    assert pairs(db.query(rows[7], min_similarity=0.5)) == pairs(exact.query(rows[7], min_similarity=0.5))
+
+
+def grow_like_the_frontend(rng, params: IndexParams) -> tuple[LocationDatabase, list[np.ndarray]]:
+    """Landmarks added one by one with queries in between, as slam.frontend grows the database."""
+    base = smooth_patches(rng, 250)
+    db = LocationDatabase("patch", None, params)
+    batches = []
+    for i, b in enumerate(base):
+        db.add(landmark(i, unit(b + 0.3 * smooth_patches(rng, 1 + i % 4, 1.0))))
+        if i % 10 == 9:  # a keyframe's query against what has been learned so far
+            q = unit(base[rng.integers(0, i + 1, 15)] + 0.4 * smooth_patches(rng, 15, 1.0))
+            batches.append(np.concatenate([q, smooth_patches(rng, 15)]))
+            db.query(batches[-1], min_similarity=0.8, allowed=np.arange(len(db)) < len(db) - 5)
+    return db, batches
+
+
+def write_map(path, db: LocationDatabase, location_index: dict | None) -> None:
+    """The map file as slam.pipeline writes it: run info, then the front end's stage."""
+    with MapWriter(path) as w:
+        w.write_run_info("test", CAMERA, {"frontend": {"descriptor": "patch"}}, None)
+        w.write_frontend("test", [], db.landmarks, [], None, None, location_index)
+
+
+@pytest.mark.parametrize("kind", ["exact", "hnsw"])
+def test_database_rebuilt_from_the_map_answers_bit_for_bit(tmp_path, kind):
+    db, batches = grow_like_the_frontend(np.random.default_rng(5), IndexParams(kind=kind))
+    write_map(tmp_path / "map.db", db, db.index.to_dict())
+    loaded = load_location_database(tmp_path / "map.db")
+    assert loaded.index == db.index and len(loaded) == len(db) and loaded.num_rows == db.num_rows
+    allowed = np.arange(len(db)) < len(db) - 5
+    for q in batches:
+        for kw in ({}, {"allowed": allowed}):
+            again = loaded.query(q, min_similarity=0.8, top_k=3, **kw)
+            assert again == db.query(q, min_similarity=0.8, top_k=3, **kw)  # floats compared exactly
+        np.testing.assert_array_equal(loaded.similarities(q), db.similarities(q))
+    # the graph grown landmark by landmark is the graph built from the whole map at once
+    assert loaded.graph_bytes() == db.graph_bytes()
+    assert (db.graph_bytes() is not None) == (kind == "hnsw")
+
+
+def test_the_front_ends_default_index_is_recorded(tmp_path):
+    db, batches = grow_like_the_frontend(np.random.default_rng(6), IndexParams())
+    write_map(tmp_path / "map.db", db, None)  # as the pipeline writes it: nothing passed
+    loaded = load_location_database(tmp_path / "map.db")
+    assert loaded.index == IndexParams()
+    assert loaded.query(batches[-1], min_similarity=0.8) == db.query(batches[-1], min_similarity=0.8)
+
+
+def test_gabor_map_rebuilds_with_its_alphas(tmp_path):
+    rng = np.random.default_rng(7)
+    rows = rng.lognormal(0, 1, (40, 2, 48))
+    alphas = fit_alphas(rows.reshape(-1, 48))
+    db = database(list(rows), HNSW, "gabor", alphas)
+    data = MapData(
+        source="test", camera=CAMERA, config={"frontend": {"descriptor": "gabor"}},
+        landmarks=db.landmarks, descriptor_alphas=alphas, location_index=HNSW.to_dict(),
+    )  # fmt: skip
+    save_map(tmp_path / "map.db", data)
+    loaded = load_location_database(tmp_path / "map.db")
+    assert loaded.descriptor == "gabor"
+    np.testing.assert_array_equal(loaded.alphas, alphas)
+    q = rows[:10, 0] * rng.lognormal(0, 0.1, (10, 48))
+    assert loaded.query(q, min_similarity=0.5) == db.query(q, min_similarity=0.5)
+
+
+def test_version_1_map_loads_with_exact_search(tmp_path):
+    rng = np.random.default_rng(8)
+    db = database(list(unit(rng.normal(size=(20, 2, 225)))), IndexParams(kind="exact"))
+    path = tmp_path / "v1.db"
+    write_map(path, db, None)
+    with sqlite3.connect(path) as conn:  # a file written before schema version 2
+        conn.execute("UPDATE meta SET value = '1' WHERE key = 'schema_version'")
+        conn.execute("DELETE FROM meta WHERE key = 'location_index'")
+    loaded = load_location_database(path)
+    assert loaded.index.kind == "exact"
+    q = db.landmarks[3].descriptors
+    assert loaded.query(q, min_similarity=0.5) == db.query(q, min_similarity=0.5)
+
+
+def test_bad_map_files_name_the_file_and_the_problem(tmp_path):
+    junk = tmp_path / "junk.db"
+    junk.write_bytes(b"not a map" * 20)
+    with pytest.raises(MapFileError, match=r"junk\.db: not a readable map file"):
+        load_location_database(junk)
+    db = database(list(unit(np.random.default_rng(9).normal(size=(5, 225)))), IndexParams(kind="exact"))
+    path = tmp_path / "odd.db"
+    write_map(path, db, {"kind": "annoy"})
+    with pytest.raises(MapFileError, match=r"odd\.db: cannot rebuild the location database \(unknown index"):
+        load_location_database(path)
+    with sqlite3.connect(path) as conn:
+        conn.execute("UPDATE meta SET value = '0' WHERE key = 'schema_version'")
+    with pytest.raises(MapFileError, match=r"odd\.db: map schema version 0, this toolkit reads versions 1"):
+        load_location_database(path)
