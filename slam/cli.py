@@ -76,6 +76,7 @@ def _run(
     progress: bool,
     floorplan: str | None = None,
     old_map: Path | None = None,
+    odometry: str | None = None,
 ) -> int:
     from slam.io import SequenceError, open_sequence
     from slam.mapstore import load_map
@@ -83,7 +84,7 @@ def _run(
     from slam.report import plot_top_view, text_summary
 
     try:
-        sequence = open_sequence(spec, fmt)
+        sequence = open_sequence(spec, fmt, odometry)
     except SequenceError as exc:
         raise UsageError(str(exc)) from exc
     if floorplan is not None:
@@ -126,8 +127,9 @@ def _run_joined(sequence, old_map: Path, out: Path, config: RunConfig, progress:
     except (MapFileError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
     if not summary["joined"]:
-        print(f"slam run: warning: no keyframe was recognised in {old_map}; {out} holds the new run as "
-              "a separate session", file=sys.stderr)  # fmt: skip
+        print(f"slam run: warning: not joined: {summary['relocalisations']} keyframe(s) relocalised in "
+              f"{old_map}, {summary['relocalisations_consistent']} consistent (2 needed); {out} holds "
+              "the new run as a separate session", file=sys.stderr)  # fmt: skip
     return summary
 
 
@@ -157,8 +159,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if old_map is not None and not old_map.is_file():
         raise UsageError(f"{old_map}: no such map file")
     return _run(
-        args.sequence, args.format, out, config, plot, args.json, args.progress, args.floorplan, old_map
-    )
+        args.sequence, args.format, out, config, plot, args.json, args.progress, args.floorplan, old_map,
+        args.odometry,
+    )  # fmt: skip
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -290,7 +293,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="offline SLAM on a sequence")
     run.add_argument("sequence", help="e.g. synthetic:hallway?seed=1&laps=3&size=small&resolution=640x480")
-    run.add_argument("--format", help="force the sequence format")
+    run.add_argument(
+        "--format",
+        help="force the sequence format (default: detected from the path): "
+        "synthetic, euroc, tum, kitti, folder, video, bag",
+    )
+    run.add_argument(
+        "--odometry",
+        metavar="SOURCE",
+        help="where odometry comes from: sequence (default), a TUM trajectory FILE, gt, or gt-noisy:SEED "
+        "(ground truth with a seeded drift, slam.odometry.DriftModel; for sequences without odometry)",
+    )
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
     run.add_argument("--plot", help="also write a top-view PNG here")
     run.add_argument(
@@ -335,8 +348,11 @@ def build_parser() -> argparse.ArgumentParser:
     opt.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     opt.set_defaults(func=cmd_optimize)
 
+    from slam.eval_cli import add_eval_parser
     from slam.loops_cli import add_loops_parser
     from slam.relocalize_cli import add_relocalize_parser
+
+    add_eval_parser(sub)
 
     add_relocalize_parser(sub)
     add_loops_parser(sub)
@@ -358,4 +374,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the imported module's main, not this __main__ copy: the sub-command modules raise
+    # slam.cli.UsageError, which must be the class main() catches (exit status 2).
+    from slam.cli import main as _main
+
+    sys.exit(_main())

@@ -10,6 +10,10 @@ database's vector index (:class:`landmarks.index.IndexParams`), so that
 :func:`load_location_database` rebuilds the database the run searched (the HNSW graph is a
 function of the rows and these parameters, so it is rebuilt, not stored).  Version-1 files load
 as before; their runs searched exactly, and so does their rebuilt database.
+
+A map made by ``slam run --map`` holds two or more sessions: the meta key ``sessions`` lists, in
+keyframe order, each session's source and keyframe range (``first_keyframe``, ``keyframes``);
+a file without it is one session.
 """
 
 from __future__ import annotations
@@ -98,6 +102,15 @@ class MapData:
     trifocal_rejections: list[dict] = field(default_factory=list)
     # the location database's index parameters (IndexParams.to_dict()); the front end's are the defaults
     location_index: dict = field(default_factory=lambda: IndexParams().to_dict())
+    # per session, in keyframe order: {"source", "first_keyframe", "keyframes", ...}; empty: one
+    sessions: list[dict] = field(default_factory=list)
+
+    def session_of(self, keyframe: int) -> int:
+        """The session (0-based) a keyframe belongs to."""
+        for i, s in enumerate(self.sessions):
+            if s["first_keyframe"] <= keyframe < s["first_keyframe"] + s["keyframes"]:
+                return i
+        return 0
 
 
 class MapWriter:
@@ -152,6 +165,7 @@ class MapWriter:
         descriptor_alphas: np.ndarray | None = None,
         trifocal_rejections: list[dict] | None = None,
         location_index: dict | None = None,
+        sessions: list[dict] | None = None,
     ) -> None:
         """Keyframes, landmarks and loop hypotheses; ``descriptor_alphas`` (seed 000's Gabor distance
         scales, plain JSON numbers: exact round trip), the trifocal check's rejections and the
@@ -161,6 +175,12 @@ class MapWriter:
             if descriptor_alphas is not None:
                 self._meta("descriptor_alphas", [float(a) for a in descriptor_alphas])
             self._meta("trifocal_rejections", trifocal_rejections or [])
+            if sessions:
+                self._meta("sessions", sessions)
+            sources = {k.id: source for k in keyframes}
+            for sess in sessions or []:
+                for i in range(sess["first_keyframe"], sess["first_keyframe"] + sess["keyframes"]):
+                    sources[i] = sess["source"]
             self.conn.executemany(
                 "INSERT INTO keyframes VALUES (?, ?, ?, ?, ?, ?, ?, NULL, ?)",
                 [
@@ -168,7 +188,7 @@ class MapWriter:
                         k.id,
                         k.frame_index,
                         k.timestamp,
-                        f"{source}#{k.frame_index}",
+                        f"{sources[k.id]}#{k.frame_index}",
                         k.path_length,
                         k.num_regions,
                         to_npy(k.odometry_pose),
@@ -269,7 +289,7 @@ def save_map(path: str | Path, data: MapData) -> None:
         w.write_run_info(data.source, data.camera, data.config, data.walls, data.metadata)
         w.write_frontend(
             data.source, data.keyframes, data.landmarks, data.hypotheses, data.descriptor_alphas,
-            data.trifocal_rejections, data.location_index,
+            data.trifocal_rejections, data.location_index, data.sessions,
         )  # fmt: skip
         if data.optimized_poses is not None:
             w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph)
@@ -320,6 +340,7 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         trifocal_rejections=j("trifocal_rejections", []),
         # version 1 predates the index: its runs searched exactly
         location_index=j("location_index", IndexParams(kind="exact").to_dict()),
+        sessions=j("sessions", []),
     )
     if "descriptor_alphas" in meta:
         data.descriptor_alphas = np.asarray(j("descriptor_alphas", []), dtype=np.float64)

@@ -21,8 +21,9 @@
    factors, the optimised poses of both, and a summary with the joined trajectory's ATE when the
    sequences have ground truth.
 
-A run that no keyframe of which is recognised in the old map cannot be joined: it is written as a
-second session with its own prior (nothing computed is lost) and the summary says so.
+A run with fewer than two relocalisations that agree on where its odometry frame lies in the map
+is not joined (one can be a look-alike place): it is written as a second session with its own
+prior (nothing computed is lost) and the summary says so.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geometry.se3 import invert
+from geometry.se3 import invert, pose_distance
 from slam.config import RunConfig
 from slam.evaluate import ate_rmse
 from slam.frontend import Frontend, FrontendResult
@@ -56,19 +57,30 @@ class JoinConfig:
         Every n-th keyframe of the new run is relocalised against the old map (each costs a
         location-database query, patch verification and PnP).
     min_links : int
-        Relocalisations the join needs; fewer and the new run stays a separate session.
+        Mutually consistent relocalisations the join needs; fewer and the new run stays a
+        separate session.  One is never enough: a look-alike place of another building (or of
+        this one) can pass every check of a single relocalisation.
+    agree_m, agree_deg : float
+        Two relocalisations agree when they put the new run's odometry frame in the map within
+        this distance (plus the odometry drift over the path between them, the loop closures'
+        ``odometry_drift_fraction``) and angle (plus ``drift_deg_per_m`` per metre travelled);
+        the largest agreeing set is kept.
     relocalize : RelocalizeConfig
         Thresholds of the relocalisation decision.
     """
 
     relocalize_every: int = 3
-    min_links: int = 1
+    min_links: int = 2
+    agree_m: float = 0.3
+    agree_deg: float = 5.0
+    drift_deg_per_m: float = 0.5
     relocalize: RelocalizeConfig = field(default_factory=RelocalizeConfig)
 
 
 @dataclass
 class Link:
-    """A relocalisation of new keyframe ``new`` (session-local id) at old keyframe ``old``."""
+    """A relocalisation of new keyframe ``new`` (session-local id) against old keyframe ``old``
+    (the one whose landmarks the PnP used): ``world_T_camera`` in the old map's frame."""
 
     old: int
     new: int
@@ -113,13 +125,19 @@ def run_joined(
     check_compatible(old, config, sequence.camera, old_path)
     relocalizer = Relocalizer(old, join.relocalize)
 
-    fe, links = _frontend_with_relocalisation(sequence, config, relocalizer, join, progress)
+    fe, candidates = _frontend_with_relocalisation(sequence, config, relocalizer, join, progress)
+    links = consistent_links(candidates, fe, config, join)
     n_old = len(old.keyframes)
     factors, initial = _joint_graph(old, fe, links, config, join)
     # the initial estimate is built here; the relocalisation factors join keys of two sessions,
     # which the keyframe-by-keyframe iSAM2 schedule does not handle: batch
     be = optimise(factors, initial, dataclasses.replace(config.graph, init="odometry", optimizer="batch"))
-    summary = _summary(old, fe, be, links, factors, config, join)
+    summary = _summary(old, fe, be, candidates, links, config, join)
+    if "ate_joined_m" in summary:
+        # the baseline: the new run placed by its best relocalisation alone, nothing optimised
+        gts = [k.gt_pose for k in old.keyframes] + [k.gt_pose for k in fe.keyframes]
+        ts = [k.timestamp for k in old.keyframes] + [k.timestamp for k in fe.keyframes]
+        summary["ate_joined_placed_by_one_relocalisation_m"] = ate_rmse(gts, initial, ts)
     summary["seconds"] = time.perf_counter() - start
     save_map(out, _merged_map(old, sequence, fe, be, factors, config, summary, n_old))
     return summary
@@ -139,7 +157,8 @@ def _frontend_with_relocalisation(sequence, config, relocalizer, join, progress)
         if kf is not None and kf.id % join.relocalize_every == 0:
             r = relocalizer.relocalize(frame.image)
             if r.recognised and r.pose is not None and r.covariance is not None:
-                links.append(Link(r.keyframe, kf.id, r.pose, r.covariance, r.num_inliers, r.rmse_px))
+                ref = r.reference_keyframe
+                links.append(Link(ref, kf.id, r.pose, r.covariance, r.num_inliers, r.rmse_px))
         if progress is not None:
             progress(n, len(sequence))
     frontend.finish()
@@ -148,6 +167,30 @@ def _frontend_with_relocalisation(sequence, config, relocalizer, join, progress)
         frontend.stats, frontend.database.alphas, frontend.trifocal_rejections,
     )  # fmt: skip
     return fe, links
+
+
+def consistent_links(
+    links: list[Link], fe: FrontendResult, config: RunConfig, join: JoinConfig
+) -> list[Link]:
+    """The largest set of relocalisations that agree on where the new run's odometry frame is.
+
+    Each relocalisation ``i`` implies ``map_T_odometry = world_T_camera_i @ inv(odometry_i)``; two
+    agree when these are close, allowing for the odometry's drift between the two keyframes.
+    """
+    if not links:
+        return []
+    kfs = fe.keyframes
+    frames = [lk.world_T_camera @ invert(kfs[lk.new].odometry_pose) for lk in links]
+
+    def agree(i: int, j: int) -> bool:
+        d, a = pose_distance(frames[i], frames[j])
+        travelled = abs(kfs[links[i].new].path_length - kfs[links[j].new].path_length)
+        drift = config.loops.odometry_drift_fraction * travelled
+        return d <= join.agree_m + drift and a <= join.agree_deg + join.drift_deg_per_m * travelled
+
+    support = [[j for j in range(len(links)) if agree(i, j)] for i in range(len(links))]
+    best = max(range(len(links)), key=lambda i: (len(support[i]), links[i].inliers))
+    return [links[j] for j in support[best]]
 
 
 def _joint_graph(old: MapData, fe: FrontendResult, links: list[Link], config: RunConfig, join: JoinConfig):
@@ -179,14 +222,15 @@ def _joint_graph(old: MapData, fe: FrontendResult, links: list[Link], config: Ru
     return factors, old_poses + odometry
 
 
-def _summary(old, fe, be, links, factors, config, join) -> dict:
+def _summary(old, fe, be, candidates, links, config, join) -> dict:
     n_old = len(old.keyframes)
     kept = [f for f in be.factors if f.kind == "relocalization"]
     new_loops = [f for f in be.factors if f.kind == "loop" and f.keys[0] >= n_old]
     flags = iter([f.active for f in new_loops])
     loops_in_graph = [next(flags) if h.accepted else False for h in fe.hypotheses]
+    rejected = [k for k in be.rejected_loops if be.factors[k].kind == "loop"]
     session = summarise(
-        dataclasses.replace(fe), dataclasses.replace(be, poses=be.poses[n_old:]), loops_in_graph, config
+        fe, dataclasses.replace(be, poses=be.poses[n_old:], rejected_loops=rejected), loops_in_graph, config
     )
     summary: dict = {
         "sessions": 2,
@@ -194,7 +238,8 @@ def _summary(old, fe, be, links, factors, config, join) -> dict:
         "keyframes_old": n_old,
         "keyframes_new": len(fe.keyframes),
         "relocalisations_tried": sum(1 for k in fe.keyframes if k.id % join.relocalize_every == 0),
-        "relocalisations": len(links),
+        "relocalisations": len(candidates),
+        "relocalisations_consistent": len(links),
         "relocalisation_factors_kept": sum(f.active for f in kept),
         "graph_error_initial": be.initial_error,
         "graph_error_final": be.final_error,
@@ -222,7 +267,7 @@ def _link_error(link: Link, gt_new: np.ndarray, old: MapData, n_old: int) -> flo
 
 
 def _merged_map(old, sequence, fe, be, factors, config, summary, n_old) -> MapData:
-    new_kfs = [dataclasses.replace(k, id=k.id + n_old, session=1) for k in fe.keyframes]
+    new_kfs = [dataclasses.replace(k, id=k.id + n_old) for k in fe.keyframes]
     first_lm = len(old.landmarks)
     new_lms = [
         dataclasses.replace(

@@ -106,10 +106,12 @@ class Candidate:
     num_matched: int = 0  # verified landmarks among the tentative matches (the rest found guided)
     pose: np.ndarray | None = None
     landmark_ids: list[int] = field(default_factory=list)
+    covariance: np.ndarray | None = None  # of ``pose`` (local, gtsam Pose3 order), from the PnP fit
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["pose"] = None if self.pose is None else self.pose.tolist()
+        d["covariance"] = None if self.covariance is None else self.covariance.tolist()
         d["rmse_px"] = None if not np.isfinite(self.rmse_px) else self.rmse_px
         return d
 
@@ -137,6 +139,11 @@ class Relocalization:
         "recognised", or why not.
     candidates : list of Candidate
         The verified places, best tentative evidence first.
+    reference_keyframe : int or None
+        The keyframe the pose was solved against (its landmarks' frame): a constraint between
+        it and the camera is what the PnP measured.
+    covariance : ndarray, shape (6, 6), or None
+        Covariance of ``pose`` in its local frame (gtsam Pose3 order: rotation, translation).
     """
 
     recognised: bool
@@ -149,6 +156,8 @@ class Relocalization:
     rmse_px: float = float("nan")
     reason: str = ""
     candidates: list[Candidate] = field(default_factory=list)
+    reference_keyframe: int | None = None
+    covariance: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready: pose as a 4x4 list plus position, yaw (deg) and quaternion (x, y, z, w)."""
@@ -161,6 +170,7 @@ class Relocalization:
             "num_inliers": self.num_inliers,
             "rmse_px": None if not np.isfinite(self.rmse_px) else self.rmse_px,
             "reason": self.reason,
+            "reference_keyframe": self.reference_keyframe,
             "pose": None,
             "position": None,
             "yaw_deg": None,
@@ -284,6 +294,7 @@ class Relocalizer:
             cand.reason = f"degenerate geometry: pose sigma {sigma_t:.2f} m / {sigma_r:.1f} deg"
             return cand
         cand.pose = self.poses[hyp.match] @ invert(solved.query_T_ref)
+        cand.covariance = cov
         cand.reason = "verified"
         return cand
 
@@ -318,6 +329,8 @@ class Relocalizer:
             rmse_px=best.rmse_px,
             reason="recognised",
             candidates=candidates,
+            reference_keyframe=best.keyframe,
+            covariance=best.covariance,
         )
 
     def nearest_keyframe(self, world_T_camera: np.ndarray) -> int:

@@ -11,3 +11,17 @@ def shared_dataset(name: str) -> Path:
     if not path.is_dir():
         pytest.skip(f"real dataset {name!r} not found at {path} (it ships with the team's shared/ folder)")
     return path
+
+
+@pytest.fixture(scope="session")
+def small_hallway_map(tmp_path_factory) -> Path:
+    """The small hallway's map (seed 0, two laps, default config), built once for the whole run.
+
+    Tests only read it (those that write make their own copy).
+    """
+    from slam.pipeline import run_sequence
+    from slam.synthetic import HallwayConfig, make_hallway
+
+    path = tmp_path_factory.mktemp("small_hallway") / "map.db"
+    run_sequence(make_hallway(HallwayConfig(seed=0, laps=2, size="small")), path)
+    return path

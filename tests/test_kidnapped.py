@@ -9,7 +9,6 @@ import pytest
 from geometry.se3 import pose_distance
 from geometry.wall_lines import detect_segments, model_lines
 from slam.mapstore import load_map
-from slam.pipeline import run_sequence
 from slam.relocalize import Relocalizer, equally_good, fit_lines, relocalize_lines
 from slam.synthetic import HallwayConfig, make_hallway
 
@@ -18,11 +17,9 @@ from bench_kidnapped import query_frames, right, yawed
 
 
 @pytest.fixture(scope="module")
-def kidnapped_frames(tmp_path_factory):
+def kidnapped_frames(small_hallway_map):
     """The small hallway's map (seed 0, two laps); third-lap frames facing a look-alike door."""
-    path = tmp_path_factory.mktemp("kidnapped") / "map.db"
-    run_sequence(make_hallway(HallwayConfig(seed=0, laps=2, size="small")), path)
-    data = load_map(path)
+    data = load_map(small_hallway_map)
     three = make_hallway(HallwayConfig(seed=0, laps=3, size="small"))
     return data, three, query_frames(three, 1)
 

@@ -12,17 +12,15 @@ import pytest
 from geometry.se3 import pose_distance
 from slam.cli import UsageError
 from slam.mapstore import load_map, save_map
-from slam.pipeline import run_sequence
 from slam.relocalize import RelocalizeConfig, Relocalizer, camera_yaw_deg, relocalize
 from slam.relocalize_cli import add_relocalize_parser
 from slam.synthetic import HallwayConfig, make_hallway
 
 
 @pytest.fixture(scope="module")
-def small_map(tmp_path_factory):
+def small_map(small_hallway_map):
     """The small hallway's map (seed 0, two laps) and every 10th frame of its third lap."""
-    path = tmp_path_factory.mktemp("reloc") / "map.db"
-    run_sequence(make_hallway(HallwayConfig(seed=0, laps=2, size="small")), path)
+    path = small_hallway_map
     three = make_hallway(HallwayConfig(seed=0, laps=3, size="small"))
     laps = three.metadata["lap"]
     frames = [f for f in three if laps[f.index] == 2 and f.index % 10 == 0]

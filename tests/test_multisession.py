@@ -1,0 +1,83 @@
+"""Multi-session mapping: ``slam run SEQUENCE --map old.db --out new.db`` on the small hallway.
+
+The old map is laps 0-1; the new run is lap 2 alone, whose odometry starts at the identity (the
+robot does not know where it was switched on).  Relocalisations against the old map place it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam.cli import main
+from slam.mapstore import load_map
+from slam.pipeline import run_sequence
+from slam.synthetic import HallwayConfig, make_hallway
+
+THIRD_LAP = "synthetic:hallway?size=small&laps=3&first_lap=2&seed=0"
+
+
+@pytest.fixture(scope="module")
+def joined(small_hallway_map, tmp_path_factory):
+    out = tmp_path_factory.mktemp("joined") / "both.db"
+    code = main(["run", THIRD_LAP, "--map", str(small_hallway_map), "--out", str(out), "--json"])
+    assert code == 0
+    return out
+
+
+@pytest.mark.slow
+def test_two_sessions_end_in_one_frame(joined, small_hallway_map, capsys):
+    data = load_map(joined)
+    old = load_map(small_hallway_map)
+    s = data.summary
+    assert s["joined"] and s["sessions"] == 2
+    assert [x["first_keyframe"] for x in data.sessions] == [0, len(old.keyframes)]
+    assert len(data.keyframes) == len(old.keyframes) + s["keyframes_new"]
+    # measured: 16 of 27 keyframes relocalised, 15 kept by the gate; joined ATE 0.030 m, the new
+    # run placed by its best relocalisation alone 0.10 m, its odometry alone (own alignment) 0.155 m
+    assert s["relocalisations"] >= 8 and s["relocalisation_factors_kept"] >= 6
+    assert s["ate_joined_m"] < 0.06
+    assert s["ate_joined_m"] < 0.7 * s["ate_joined_placed_by_one_relocalisation_m"]
+    assert s["ate_new_session_m"] < 0.5 * s["new_session"]["ate_odometry_m"]
+    kinds = {f.kind for f in data.factors}
+    assert "relocalization" in kinds
+    priors = [f for f in data.factors if f.kind == "prior"]
+    assert [f.keys for f in priors] == [(0,)]  # one gauge: the old map's
+    # the new keyframes' images are named by the new run's source
+    assert data.session_of(len(old.keyframes)) == 1 and data.session_of(0) == 0
+    # the old session's poses move little: the old map was already consistent
+    n_old = len(old.keyframes)
+    moved = np.linalg.norm(
+        np.stack(old.optimized_poses)[:, :3, 3] - np.stack(data.optimized_poses[:n_old])[:, :3, 3], axis=1
+    )
+    assert max(moved) < 0.1
+
+
+@pytest.mark.slow
+def test_a_run_from_another_building_stays_a_separate_session(small_hallway_map, tmp_path, capsys):
+    other = tmp_path / "other.db"
+    run_sequence(make_hallway(HallwayConfig(seed=5, laps=2, size="small")), other)
+    out = tmp_path / "both.db"
+    code = main(["run", THIRD_LAP, "--map", str(other), "--out", str(out), "--json"])
+    err = capsys.readouterr().err
+    assert code == 0 and "not joined" in err and "separate session" in err
+    data = load_map(out)
+    # measured: 2 of 27 keyframes "relocalised" in the other building (its doors and layout are
+    # this one's), 3.7 m apart in what they say: one relocalisation alone would have joined it
+    assert not data.summary["joined"] and data.summary["relocalisations_consistent"] < 2
+    n_old = data.sessions[1]["first_keyframe"]
+    assert sorted(f.keys for f in data.factors if f.kind == "prior") == [(0,), (n_old,)]
+
+
+def test_bad_multisession_input(small_hallway_map, tmp_path, capsys):
+    out = tmp_path / "new.db"
+    assert main(["run", THIRD_LAP, "--map", str(tmp_path / "none.db"), "--out", str(out)]) == 2
+    assert "none.db: no such map file" in capsys.readouterr().err
+    assert main(["run", THIRD_LAP, "--map", str(small_hallway_map), "--out", str(small_hallway_map)]) == 2
+    assert "--out must differ from --map" in capsys.readouterr().err
+    seed000 = str(Path(__file__).resolve().parents[1] / "data" / "seed000.toml")
+    code = main(["run", THIRD_LAP, "--map", str(small_hallway_map), "--out", str(out), "--config", seed000])
+    assert code == 2 and "the map's detector is 'mst-laf'" in capsys.readouterr().err
+    assert not out.exists()
