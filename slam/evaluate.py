@@ -1,28 +1,149 @@
-"""Evaluation against ground truth: ATE (via evo) and loop-closure correctness."""
+"""Evaluation against ground truth: ATE and RPE (through evo, never re-implemented) and
+loop-closure correctness."""
 
 from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from geometry.se3 import pose_distance
 
-
-def ate_rmse(gt_poses: list[np.ndarray], est_poses: list[np.ndarray], timestamps: list[float]) -> float:
-    """Absolute trajectory error: translation RMSE (metres) after SE(3) (Umeyama) alignment, by evo."""
-    from evo.core import metrics, sync  # noqa: F401  (evo is imported lazily: it pulls in matplotlib)
+if TYPE_CHECKING:
     from evo.core.trajectory import PoseTrajectory3D
 
-    t = np.asarray(timestamps, dtype=float)
-    ref = PoseTrajectory3D(poses_se3=[np.asarray(T) for T in gt_poses], timestamps=t)
-    est = PoseTrajectory3D(poses_se3=[np.asarray(T) for T in est_poses], timestamps=t)
-    est = copy.deepcopy(est)
-    est.align(ref, correct_scale=False)
+
+ALIGNMENTS = ("se3", "sim3", "none")
+
+
+def _trajectory(poses: list[np.ndarray], timestamps) -> PoseTrajectory3D:
+    from evo.core.trajectory import PoseTrajectory3D
+
+    return PoseTrajectory3D(
+        poses_se3=[np.asarray(T, float) for T in poses], timestamps=np.asarray(timestamps, float)
+    )
+
+
+def _align(est, ref, align: str) -> str:
+    """Align ``est`` to ``ref`` in place as evo does (Umeyama); returns the alignment applied.
+
+    Fewer than three poses, or all on one line, leave Umeyama without a unique answer (evo
+    raises): the trajectories are then aligned at their first poses (``evo_ape --align_origin``).
+    """
+    from evo.core.geometry import GeometryException
+
+    if align == "none":
+        return "none"
+    try:
+        est.align(ref, correct_scale=align == "sim3")
+        return align
+    except GeometryException:
+        est.align_origin(ref)
+        return "origin"
+
+
+def ate_rmse(gt_poses: list[np.ndarray], est_poses: list[np.ndarray], timestamps: list[float]) -> float:
+    """Absolute trajectory error: translation RMSE (metres) after SE(3) (Umeyama) alignment, by evo.
+
+    Degenerate trajectories (under three poses, or collinear) are aligned at their first pose.
+    """
+    from evo.core import metrics
+
+    ref = _trajectory(gt_poses, timestamps)
+    est = copy.deepcopy(_trajectory(est_poses, timestamps))
+    _align(est, ref, "se3")
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, est))
     return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+
+@dataclass
+class TrajectoryErrors:
+    """ATE and RPE of an estimate against a reference, as evo computes them.
+
+    Attributes
+    ----------
+    ate_m : dict
+        APE of the translation part (metres) after alignment: ``rmse``, ``mean``, ``median``,
+        ``max`` (also ``min``, ``std``).
+    rpe_trans_m, rpe_rot_deg : dict
+        RPE between consecutive matched poses (evo_rpe's default ``--delta 1 --delta_unit f``):
+        translation part (metres) and rotation angle (degrees), same statistics.
+    alignment : str
+        ``se3``, ``sim3``, ``none``, or ``origin`` when Umeyama was degenerate.
+    matched : int
+        Poses matched by timestamp (evo's nearest-time association within ``max_diff``).
+    scale : float
+        The Sim(3) scale applied (1 otherwise).
+    """
+
+    ate_m: dict
+    rpe_trans_m: dict
+    rpe_rot_deg: dict
+    alignment: str
+    matched: int
+    scale: float = 1.0
+
+    def to_json(self) -> dict:
+        """Flat JSON figures: ``ate_rmse_m``, ``rpe_trans_rmse_m``, ``rpe_rot_rmse_deg``, ..."""
+        out: dict = {"alignment": self.alignment, "matched_poses": self.matched, "scale": self.scale}
+        parts = (("ate", "m", self.ate_m), ("rpe_trans", "m", self.rpe_trans_m))
+        for prefix, unit, stats in (*parts, ("rpe_rot", "deg", self.rpe_rot_deg)):
+            for key, value in stats.items():
+                out[f"{prefix}_{key}_{unit}"] = value
+        return out
+
+
+def trajectory_errors(
+    ref: PoseTrajectory3D, est: PoseTrajectory3D, align: str = "se3", max_diff: float = 0.01
+) -> TrajectoryErrors:
+    """ATE and RPE through evo's own API (``evo.main_ape.ape``, ``evo.main_rpe.rpe``), with the
+    command-line tools' defaults: nearest-time association within ``max_diff`` seconds
+    (``--t_max_diff``), Umeyama alignment (``-a``; ``sim3``: ``-as``), RPE over one frame.
+
+    Raises
+    ------
+    ValueError
+        When fewer than two poses match by timestamp.
+    """
+    from evo.core import metrics
+    from evo.core.sync import SyncException
+    from evo.main_ape import ape
+    from evo.main_rpe import rpe
+
+    if align not in ALIGNMENTS:
+        raise ValueError(f"unknown alignment {align!r}; choose one of {', '.join(ALIGNMENTS)}")
+    try:
+        ref, est = copy.deepcopy(ref).sync_with(copy.deepcopy(est), max_diff=max_diff)
+    except SyncException as exc:
+        raise ValueError(f"no poses match by timestamp within {max_diff} s ({exc})") from exc
+    if ref.num_poses < 2:
+        raise ValueError(f"only {ref.num_poses} pose(s) match by timestamp within {max_diff} s; need 2")
+    # Align once (degenerate cases fall back to the origin), then let evo compute unaligned
+    # errors of the aligned copy: the same numbers as evo_ape -a where Umeyama is defined.
+    aligned = copy.deepcopy(est)
+    scale = 1.0
+    used = align
+    if align in ("se3", "sim3"):
+        from evo.core.geometry import GeometryException
+
+        try:
+            _, _, scale = aligned.align(ref, correct_scale=align == "sim3")
+        except GeometryException:
+            aligned.align_origin(ref)
+            used = "origin"
+    a = ape(ref, aligned, metrics.PoseRelation.translation_part)
+    kw = {"delta": 1, "delta_unit": metrics.Unit.frames}
+    # RPE is invariant to a rigid alignment but not to scale: evo aligns before it, so do we.
+    rt = rpe(ref, aligned, metrics.PoseRelation.translation_part, **kw)
+    rr = rpe(ref, aligned, metrics.PoseRelation.rotation_angle_deg, **kw)
+
+    def stats(result) -> dict:
+        return {k: float(v) for k, v in result.stats.items()}
+
+    return TrajectoryErrors(stats(a), stats(rt), stats(rr), used, ref.num_poses, float(scale))
 
 
 @dataclass(frozen=True)
