@@ -18,8 +18,8 @@ from landmarks import gabor, kadir_brady, mst_laf
 from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
-from landmarks.place import PlaceAnswer
 from landmarks.patch_descriptor import describe_patch, describe_patch_sift
+from landmarks.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
 
