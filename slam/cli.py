@@ -190,12 +190,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from slam.export import write_tum
+    from slam.export import write_kitti, write_ply, write_tum
     from slam.graph import write_g2o
     from slam.mapstore import MapFileError, load_map
 
-    if not (args.g2o or args.tum or args.tum_gt):
-        raise UsageError("nothing to export: give --g2o, --tum and/or --tum-gt")
+    if not (args.g2o or args.tum or args.tum_gt or args.kitti or args.ply):
+        raise UsageError("nothing to export: give --tum, --tum-gt, --kitti, --g2o and/or --ply")
     try:
         data = load_map(args.map)
     except MapFileError as exc:
@@ -214,9 +214,18 @@ def cmd_export(args: argparse.Namespace) -> int:
         written.append(
             write_tum(_writable_file(Path(args.tum_gt)), stamps, [k.gt_pose for k in data.keyframes])
         )
+    if args.kitti:
+        written.append(write_kitti(_writable_file(Path(args.kitti)), data.optimized_poses))
     if args.g2o:
         path = _writable_file(Path(args.g2o))
         write_g2o(data.factors, data.optimized_poses, str(path))
+        written.append(path)
+    if args.ply:
+        path = _writable_file(Path(args.ply))
+        try:
+            write_ply(path, data)
+        except OSError as exc:
+            raise UsageError(str(exc)) from exc
         written.append(path)
     for path in written:
         print(path)
@@ -328,6 +337,14 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--tum", help="optimised keyframe trajectory, TUM format (evo reads it)")
     exp.add_argument("--tum-gt", help="ground truth at the same keyframes, TUM format")
     exp.add_argument("--g2o", help="the active pose graph (odometry and kept loop closures) at the optimum")
+    exp.add_argument(
+        "--kitti", help="optimised keyframe trajectory, KITTI pose format (12 numbers a line, no timestamps)"
+    )
+    exp.add_argument(
+        "--ply",
+        help="the 3D map as a coloured point cloud (Open3D): landmark points (red; orange: look-alikes), "
+        "walls (grey), keyframe positions (blue)",
+    )
     exp.set_defaults(func=cmd_export)
 
     opt = sub.add_parser("optimize", help="optimise a g2o pose graph (2D or 3D), robustly if asked")

@@ -1,0 +1,96 @@
+"""``slam export``: KITTI and PLY files read back by evo and Open3D give the map's numbers."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from geometry.camera import PinholeCamera
+from geometry.se3 import planar_pose
+from geometry.walls import WallModel
+from landmarks import Landmark, Patch, Region
+from slam.export import LANDMARK_COLOUR, LOOK_ALIKE_COLOUR, WALL_COLOUR, map_points
+from slam.frontend import Keyframe
+from slam.mapstore import MapData, load_map, save_map
+
+
+def slam(*args):
+    return subprocess.run([sys.executable, "-m", "slam.cli", *args], capture_output=True, text=True)
+
+
+def _landmark(i: int, keyframe: int, points: np.ndarray, distinctive: bool) -> Landmark:
+    region = Region(
+        center=np.array([10.0, 20.0]), shape=np.eye(2) * 25, scale=5.0, saliency=1.0, detector="mst-laf"
+    )
+    patch = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
+    return Landmark(
+        id=i, keyframe=keyframe, region=region, patch=patch, descriptors=np.ones((1, 8), np.float32),
+        points_3d=points, points_patch=np.zeros((len(points), 2)), distinctive=distinctive,
+    )  # fmt: skip
+
+
+@pytest.fixture
+def small_map(tmp_path):
+    """A map of three keyframes, two landmarks (one a look-alike) and one 2 m x 1 m wall."""
+    poses = [planar_pose(x, 0.5 * x, 0.3 * x, 1.2) for x in (0.0, 1.0, 2.0)]
+    data = MapData(
+        source="test:export",
+        camera=PinholeCamera.from_fov(320, 240, 70),
+        config={},
+        keyframes=[
+            Keyframe(
+                id=i, frame_index=3 * i, timestamp=10.0 + i, odometry_pose=T, gt_pose=T, path_length=float(i)
+            )
+            for i, T in enumerate(poses)
+        ],
+        optimized_poses=poses,
+        landmarks=[
+            _landmark(0, 1, np.array([[0.0, 0.0, 2.0], [0.1, -0.2, 2.5]]), True),
+            _landmark(1, 2, np.array([[0.3, 0.1, 4.0]]), False),
+        ],
+        walls=WallModel.from_dict({"walls": [{"start": [0, 2], "end": [2, 2], "height": 1.0, "name": "w"}]}),
+        summary={"frames": 9},
+    )
+    path = tmp_path / "map.db"
+    save_map(path, data)
+    return path
+
+
+def test_kitti_export_reads_back_with_evo(small_map, tmp_path):
+    from evo.tools import file_interface
+
+    out = tmp_path / "est.kitti"
+    res = slam("export", str(small_map), "--kitti", str(out))
+    assert res.returncode == 0, res.stderr
+    path = file_interface.read_kitti_poses_file(str(out))
+    np.testing.assert_allclose(path.poses_se3, load_map(small_map).optimized_poses, atol=1e-12)
+
+
+def test_ply_export_reads_back_with_open3d(small_map, tmp_path):
+    import open3d as o3d
+
+    out = tmp_path / "map.ply"
+    res = slam("export", str(small_map), "--ply", str(out), "--tum", str(tmp_path / "t.tum"))
+    assert res.returncode == 0, res.stderr
+    cloud = o3d.io.read_point_cloud(str(out))
+    points, colours = np.asarray(cloud.points), np.asarray(cloud.colors)
+    data = load_map(small_map)
+    expected, _, counts = map_points(data)
+    assert counts == {"landmark_points": 3, "wall_points": len(points) - 3 - 3, "trajectory_points": 3}
+    np.testing.assert_allclose(points, expected, atol=1e-9)
+    # landmark points are in their anchor camera's frame: the world point is pose @ p
+    T = data.optimized_poses[1]
+    np.testing.assert_allclose(points[0], T[:3, :3] @ [0.0, 0.0, 2.0] + T[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(colours[0], LANDMARK_COLOUR, atol=1 / 255)
+    np.testing.assert_allclose(colours[2], LOOK_ALIKE_COLOUR, atol=1 / 255)
+    wall = points[np.all(np.abs(colours - WALL_COLOUR) < 1 / 255, axis=1)]
+    assert np.allclose(wall[:, 1], 2.0) and wall[:, 0].min() == 0 and wall[:, 0].max() == 2.0
+    assert wall[:, 2].min() == 0 and wall[:, 2].max() == pytest.approx(1.0)
+
+
+def test_export_needs_an_output_and_an_optimised_map(small_map, tmp_path):
+    res = slam("export", str(small_map))
+    assert res.returncode == 2 and "--kitti" in res.stderr and "--ply" in res.stderr
+    res = slam("export", str(small_map), "--ply", str(tmp_path / "no" / "dir.ply"))
+    assert res.returncode == 2 and "cannot write" in res.stderr
