@@ -401,3 +401,21 @@ def parse_options(spec: str, known: dict[str, str]) -> tuple[str, dict[str, str]
             raise SequenceError(f"{spec}: unknown option {key!r}; known: {', '.join(known) or 'none'}")
         options[key] = value
     return path, options
+
+
+CALIBRATION_NAMES = ("calibration.yaml", "calibration.yml", "calibration.txt", "camera.yaml", "sensor.yaml")
+
+
+def find_calibration(folder: Path, given: str | None) -> Calibration | None:
+    """The calibration named by an option, else the first conventional file in ``folder``."""
+    if given is not None:
+        return read_calibration(given)
+    for name in CALIBRATION_NAMES:
+        if (folder / name).is_file():
+            return read_calibration(folder / name)
+    return None
+
+
+def spec_source(fmt: str, path: Path, spec: str) -> str:
+    """The source string recorded in the map: ``FORMAT:ABSOLUTE_PATH[?options]``."""
+    return f"{fmt}:{path.resolve()}" + (f"?{spec.partition('?')[2]}" if "?" in spec else "")
