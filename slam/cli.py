@@ -101,7 +101,10 @@ def _run(
     if old_map is not None:
         summary = _run_joined(sequence, old_map, out, config, progress)
     else:
-        summary = run_sequence(sequence, out, config, _progress(progress)).summary
+        try:
+            summary = run_sequence(sequence, out, config, _progress(progress)).summary
+        except SequenceError as exc:  # found while reading frames; the stages written stay in the map
+            raise UsageError(f"{exc} ({out} keeps the stages committed before)") from exc
     data = load_map(out)
     if plot is not None:
         plot_top_view(data, plot)
@@ -270,11 +273,37 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_logging_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress and no warnings (skipped frames), errors only"
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logs on stderr")
+
+
+def _configure_logging(args: argparse.Namespace) -> None:
+    """Warnings (a skipped frame, a missing depth image) go to stderr, named after the command."""
+    import logging
+
+    level = logging.WARNING
+    if getattr(args, "verbose", False):
+        level = logging.DEBUG
+    elif getattr(args, "quiet", False):
+        level = logging.ERROR
+        args.progress = False
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"slam {args.command}: %(levelname)s: %(message)s"))
+    root = logging.getLogger("slam")
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+    root.propagate = False
+
+
 def _add_run_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by the commands that run the pipeline."""
     parser.add_argument("--config", help="TOML file overriding stage defaults")
     parser.add_argument("--json", action="store_true", help="print one JSON object with the run's figures")
     parser.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
+    _add_logging_options(parser)
     parser.add_argument(
         "--trifocal", choices=["on", "off"], help="trifocal check of landmark candidates (default on)"
     )
@@ -378,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _configure_logging(args)
     try:
         return args.func(args)
     except UsageError as exc:

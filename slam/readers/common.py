@@ -289,7 +289,13 @@ def read_image(path: Path) -> np.ndarray | None:
     if not path.is_file():
         log.warning("%s: image file missing; frame skipped", path)
         return None
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    # libpng's and libjpeg's own complaints about a broken file would only repeat ours
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
     if image is None or image.size == 0:
         log.warning("%s: image file unreadable (corrupt or not an image); frame skipped", path)
         return None
@@ -352,6 +358,7 @@ def image_sequence(
     size = (calibration.height, calibration.width)
 
     def frames() -> Iterator[Frame]:
+        yielded = 0
         for r in records:
             image = read_image(r.image) if isinstance(r.image, Path) else r.image()
             if image is None:
@@ -378,6 +385,10 @@ def image_sequence(
                 odometry_pose=r.odometry_pose,
                 gt_pose=r.gt_pose,
             )
+            yielded += 1
+        if not yielded:
+            # every frame was skipped: nothing to map, and the warnings above say why
+            raise SequenceError(f"{where}: empty sequence (none of its {len(records)} images could be read)")
 
     meta = {
         "has_ground_truth": any(r.gt_pose is not None for r in records),
