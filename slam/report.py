@@ -15,7 +15,8 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     s = data.summary
     lines = [f"map {path}" if path else "map", f"  source          {data.source}"]
     if not s:  # the summary is the last stage written: without it the run was interrupted
-        stage = "run info" if not data.keyframes else "front end" if data.optimized_poses is None else "back end"
+        stage = "front end" if data.optimized_poses is None else "back end"
+        stage = stage if data.keyframes else "run info"
         lines.append(f"  status          incomplete: the run stopped after writing its {stage}")
     lines.append(f"  keyframes       {len(data.keyframes)}  (of {s.get('frames', '?')} frames)")
     distinctive = sum(lm.distinctive for lm in data.landmarks)
