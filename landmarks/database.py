@@ -15,8 +15,9 @@ Two ways to search the descriptor rows (:class:`landmarks.index.IndexParams`):
   match the graph did not propose can be missing (recall 0.99-1.00 measured on real
   descriptors).  A few milliseconds at 1e5 landmarks.
 
-The default ``"auto"`` searches exactly below 10 000 rows (about 3000 landmarks: the maps of
-one building) and with the graph from there on, where the graph is the faster one.
+The default ``"auto"`` searches exactly below 5000 rows (about 1500 landmarks: the maps of one
+building, 600 rows on the demo hallway) and with the graph from there on, where the graph is the
+faster one (measured: exact 1.2 ms against 1.5 ms at 3000 rows, 3.7 ms against 1.8 ms at 9000).
 :meth:`LocationDatabase.similarities` (the dense landmark-by-query matrix) is always exact.
 """
 

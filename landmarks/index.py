@@ -56,7 +56,7 @@ class IndexParams:
     """
 
     kind: str = "auto"
-    auto_min_rows: int = 10_000
+    auto_min_rows: int = 5_000
     m: int = 16
     ef_construction: int = 40
     ef_search: int = 48

@@ -11,7 +11,15 @@ from geometry.camera import PinholeCamera
 from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
 from landmarks.gabor import fit_alphas
 from landmarks.index import IndexParams
-from slam.mapstore import MapData, MapFileError, MapWriter, load_location_database, save_map
+from slam.mapstore import (
+    MapData,
+    MapFileError,
+    MapWriter,
+    load_location_database,
+    load_map,
+    location_database,
+    save_map,
+)
 
 REGION = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="test")
 PATCH = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
@@ -196,6 +204,27 @@ def test_database_rebuilt_from_the_map_answers_bit_for_bit(tmp_path, kind):
     # the graph grown landmark by landmark is the graph built from the whole map at once
     assert loaded.graph_bytes() == db.graph_bytes()
     assert (db.graph_bytes() is not None) == (kind == "hnsw")
+
+
+def test_a_pipeline_maps_database_survives_save_and_reload(small_hallway_map, tmp_path):
+    data = load_map(small_hallway_map)
+    assert data.location_index == IndexParams().to_dict()  # what the front end searched with
+    rows = np.concatenate([np.atleast_2d(lm.descriptors) for lm in data.landmarks])
+    views = [len(np.atleast_2d(lm.descriptors)) for lm in data.landmarks]
+    owner = np.repeat(np.arange(len(data.landmarks)), views)
+    batches = [rows[i : i + 30] for i in range(0, len(rows), 30)]
+    for kind in ("exact", "hnsw"):
+        data.location_index = IndexParams(kind=kind).to_dict()
+        before = location_database(data, small_hallway_map)
+        assert before.descriptor == "patch" and len(before) == len(data.landmarks) > 20
+        answers = [before.query(q, min_similarity=0.8, top_k=3) for q in batches]
+        # every stored row finds its own landmark (similarity 1), with the graph too
+        found = {(30 * b + m.query_index, m.landmark_index) for b, a in enumerate(answers) for m in a}
+        assert all((r, owner[r]) in found for r in range(len(rows)))
+        save_map(tmp_path / f"{kind}.db", data)
+        after = load_location_database(tmp_path / f"{kind}.db")
+        assert [after.query(q, min_similarity=0.8, top_k=3) for q in batches] == answers
+        assert after.graph_bytes() == before.graph_bytes()
 
 
 def test_the_front_ends_default_index_is_recorded(tmp_path):
