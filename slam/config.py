@@ -63,7 +63,10 @@ class FrontendConfig:
     trifocal : str
         "poses": a candidate is learned only if its points in every three consecutive views
         satisfy the trifocal tensor of those views' odometry poses
-        (:func:`landmarks.trifocal_check.check_views`); "off": no check.
+        (:func:`landmarks.trifocal_check.check_views`); "tracks": the same check with the tensor
+        of each keyframe triple estimated by RANSAC from the keyframes' point tracks (Lucas-Kanade
+        tracks of Shi-Tomasi corners pooled with the verified corners of every candidate through
+        the triple), independent of the poses; "off": no check.
     trifocal_threshold_px : float
         Largest median transfer error of an accepted candidate (docs/trifocal.md: correct ones
         0.06-0.85 px, wrong ones 3.9-232 px; a 0.3 deg pose error costs about 3 px).
@@ -206,13 +209,19 @@ class GraphConfig:
 
 @dataclass
 class WallConfig:
-    """Wall-line factors against the sequence's wall model (its floorplan).
+    """Walls in the factor graph: lines of a given floorplan, or planes estimated from depth.
 
     Attributes
     ----------
     enabled : bool
-        Detect line segments (LSD) in every keyframe, track the pose against the model's lines
-        and add one wall-line factor per association (``slam.wall_tracking``).
+        Use walls at all.
+    source : str
+        "floorplan": detect line segments (LSD) in every keyframe, track the pose against the
+        sequence's wall model's lines and add one wall-line factor per association
+        (``slam.wall_tracking``).  "depth" (RGB-D sequences): segment vertical planes in every
+        keyframe's depth image (Open3D RANSAC, ``geometry.wall_planes``), associate them with
+        walls that are variables of the graph (``gtsam.OrientedPlane3``) and add one
+        ``gtsam.OrientedPlane3Factor`` per observation (``slam.wall_planes``).
     max_angle_deg, predict_distance_px, max_distance_px : float
         Association gates: from the predicted pose, then from the refined one.
     sigma_px, huber_px : float
@@ -221,9 +230,27 @@ class WallConfig:
         A keyframe with fewer associations gets no wall-line factors.
     min_segment_px : float
         Shortest LSD segment used.
+    plane_distance_m : float
+        Source "depth": Open3D's RANSAC inlier distance.
+    plane_min_inliers : int
+        Fewest back-projected points (every 4th pixel in both directions) of a plane.
+    plane_max_tilt_deg : float
+        A wall's normal is within this angle of the horizontal (the camera is level: up is -y).
+    plane_depth_sigma : float
+        Depth noise assumed, as a fraction of the range (weights of the plane refit).
+    plane_max_angle_deg, plane_max_offset_m : float
+        A keyframe's plane is the observation of a wall when their normals (in the world frame,
+        by the tracked pose) differ by at most this angle and their offsets by this much;
+        otherwise it starts a new wall.
+    plane_sigma_scale : float
+        Inflation of the fit's standard deviations (which assume independent points): measured on
+        the hallway with 1 % depth noise the errors are 2-5x the fit's sigmas.
+    plane_min_sigma_deg, plane_min_sigma_m : float
+        Floors of a plane observation's sigmas (normal, offset).
     """
 
     enabled: bool = False
+    source: str = "floorplan"
     max_angle_deg: float = 3.0
     predict_distance_px: float = 10.0
     max_distance_px: float = 4.0
@@ -231,6 +258,15 @@ class WallConfig:
     huber_px: float = 3.0
     min_matches: int = 4
     min_segment_px: float = 15.0
+    plane_distance_m: float = 0.05
+    plane_min_inliers: int = 150
+    plane_max_tilt_deg: float = 5.0
+    plane_depth_sigma: float = 0.01
+    plane_max_angle_deg: float = 10.0
+    plane_max_offset_m: float = 0.3
+    plane_sigma_scale: float = 3.0
+    plane_min_sigma_deg: float = 0.2
+    plane_min_sigma_m: float = 0.01
 
 
 @dataclass

@@ -20,6 +20,7 @@ from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
 from geometry.triangulation import projection_matrix, triangulate_points
 from geometry.wall_lines import detect_segments
+from geometry.wall_planes import Plane, PlaneParams, segment_planes
 from landmarks import (
     DESCRIPTORS,
     DETECTORS,
@@ -55,6 +56,7 @@ class Keyframe:
     path_length: float
     num_regions: int = 0
     segments: np.ndarray | None = None  # (m, 2, 2) LSD segments when wall lines are on
+    planes: list[Plane] | None = None  # vertical planes of the depth image when walls come from depth
 
 
 @dataclass
@@ -69,6 +71,66 @@ class _Track:
     views: dict[int, np.ndarray] = field(default_factory=dict)  # keyframe -> (m, 2) pixels, NaN if lost
     descriptors: list[np.ndarray] = field(default_factory=list)  # of views matched through a region
     view_transforms: list[np.ndarray] = field(default_factory=list)  # anchor patch -> that region's patch
+
+
+class _FrameTracks:
+    """Point tracks through every frame, for the trifocal check's mode "tracks".
+
+    At each keyframe, Shi-Tomasi corners start a new set; every set is followed frame by frame
+    with pyramidal Lucas-Kanade (a point survives while the backward flow returns within
+    ``fb_px``) until the second keyframe after its own, and is then the set of point triplets of
+    that keyframe triple.  Frame-to-frame steps are small, so far more corners survive than when
+    tracking from keyframe to keyframe directly (the hallway turns 12 degrees a keyframe).
+    """
+
+    def __init__(
+        self, max_points: int = 500, quality: float = 0.005, min_distance: int = 5, fb_px: float = 0.5
+    ):
+        self.max_points, self.quality, self.min_distance, self.fb_px = (
+            max_points,
+            quality,
+            min_distance,
+            fb_px,
+        )
+        self.triplets: dict[tuple[int, ...], list[np.ndarray]] = {}  # keyframe triple -> 3 x (n, 2)
+        self._sets: list[tuple[list[int], list[np.ndarray], np.ndarray]] = []  # keyframes, points, alive
+        self._prev: np.ndarray | None = None
+
+    def frame(self, image: np.ndarray) -> None:
+        """Follow every open set into the next frame."""
+        lk = {"winSize": (21, 21), "maxLevel": 3}
+        for _, points, alive in self._sets:
+            if self._prev is None or not alive.any():
+                continue
+            p = points[-1][alive].astype(np.float32).reshape(-1, 1, 2)
+            q, st, _ = cv2.calcOpticalFlowPyrLK(self._prev, image, p, None, **lk)
+            r, st2, _ = cv2.calcOpticalFlowPyrLK(image, self._prev, q, None, **lk)
+            ok = (st.ravel() == 1) & (st2.ravel() == 1)
+            ok &= np.linalg.norm(r.reshape(-1, 2) - p.reshape(-1, 2), axis=1) <= self.fb_px
+            idx = np.flatnonzero(alive)
+            points[-1][idx] = q.reshape(-1, 2)
+            alive[idx[~ok]] = False
+        self._prev = image
+
+    def keyframe(self, kf_id: int, image: np.ndarray) -> None:
+        """Record the open sets' points at keyframe ``kf_id`` (after :meth:`frame`); start a new set."""
+        open_sets = []
+        for kfs, points, alive in self._sets:
+            kfs.append(kf_id)
+            if len(kfs) == 3:
+                self.triplets[tuple(kfs)] = [p[alive] for p in points]
+            else:
+                points.append(points[-1].copy())  # the next keyframe's slot, moved frame by frame
+                open_sets.append((kfs, points, alive))
+        corners = cv2.goodFeaturesToTrack(image, self.max_points, self.quality, self.min_distance)
+        if corners is not None:
+            c = corners.reshape(-1, 2).astype(float)
+            open_sets.append(([kf_id], [c, c.copy()], np.ones(len(c), bool)))
+        self._sets = open_sets
+
+    def forget(self, before: int) -> None:
+        for key in [key for key in self.triplets if key[0] < before]:
+            del self.triplets[key]
 
 
 @dataclass
@@ -102,6 +164,10 @@ def _twins(
     return sim.max(axis=1) >= threshold
 
 
+TRIFOCAL_MODES = ("off", "poses", "tracks")
+WALL_SOURCES = ("floorplan", "depth")
+
+
 class Frontend:
     """Stateful front end; feed it frames in order with :meth:`process`."""
 
@@ -114,10 +180,19 @@ class Frontend:
             raise ValueError(
                 f"unknown descriptor {config.frontend.descriptor!r}; choose one of {list(DESCRIPTORS)}"
             )
-        if config.frontend.trifocal not in ("poses", "off"):
-            raise ValueError(f"unknown trifocal check {config.frontend.trifocal!r}; choose 'poses' or 'off'")
+        if config.frontend.trifocal not in TRIFOCAL_MODES:
+            raise ValueError(
+                f"unknown trifocal check {config.frontend.trifocal!r}; choose one of {TRIFOCAL_MODES}"
+            )
+        if config.walls.source not in WALL_SOURCES:
+            raise ValueError(f"unknown [walls] source {config.walls.source!r}; choose one of {WALL_SOURCES}")
         self.camera = camera
         self.cfg = config
+        w = config.walls
+        self._plane_params = PlaneParams(
+            distance_threshold_m=w.plane_distance_m, min_inliers=w.plane_min_inliers,
+            max_tilt_deg=w.plane_max_tilt_deg, depth_sigma_fraction=w.plane_depth_sigma,
+        )  # fmt: skip
         self.database = LocationDatabase(config.frontend.descriptor)
         self.trifocal_rejections: list[dict] = []
         self.keyframes: list[Keyframe] = []
@@ -127,6 +202,12 @@ class Frontend:
         self._path = 0.0
         self._prev_odometry: np.ndarray | None = None
         self._prev_image: np.ndarray | None = None
+        # Mode "tracks": point tracks through the frames, every candidate track that had a view in
+        # the last keyframes (also those already learned or lost), and the tensor of each
+        # keyframe triple, computed once.
+        self._flow = _FrameTracks() if config.frontend.trifocal == "tracks" else None
+        self._recent: list[_Track] = []
+        self._tensors: dict[tuple[int, ...], np.ndarray] = {}
         self.stats = {
             "regions": 0,
             "twins_dropped": 0,
@@ -145,6 +226,8 @@ class Frontend:
         if self._prev_odometry is not None:
             self._path += float(np.linalg.norm(frame.odometry_pose[:3, 3] - self._prev_odometry[:3, 3]))
         self._prev_odometry = frame.odometry_pose
+        if self._flow is not None:
+            self._flow.frame(frame.image)
         if not select_keyframe(self._last_pose, frame.odometry_pose, self.cfg.keyframes):
             return None
         self._last_pose = frame.odometry_pose
@@ -157,8 +240,18 @@ class Frontend:
             path_length=self._path,
         )
         self.keyframes.append(kf)
-        if self.cfg.walls.enabled:
-            kf.segments = detect_segments(frame.image, self.cfg.walls.min_segment_px)
+        if self._flow is not None:
+            self._flow.keyframe(kf.id, frame.image)
+        walls = self.cfg.walls
+        if walls.enabled and walls.source == "floorplan":
+            kf.segments = detect_segments(frame.image, walls.min_segment_px)
+        elif walls.enabled:
+            if frame.depth is None:
+                raise ValueError(
+                    f"frame {frame.index} has no depth image: [walls] source = 'depth' needs an RGB-D "
+                    "sequence (use source = 'floorplan' with a wall model otherwise)"
+                )
+            kf.planes = segment_planes(frame.depth, self.camera, self._plane_params)
         regions, patches, descriptors = self._describe(frame.image)
         kf.num_regions = len(regions)
         poses = [k.odometry_pose for k in self.keyframes]
@@ -226,11 +319,14 @@ class Frontend:
         cfg = self.cfg.frontend
         taken: set[int] = set()
         survivors: list[_Track] = []
+        # Learned after every track has its view in this keyframe, in the same order: mode
+        # "tracks" estimates the tensor of a keyframe triple from all candidates through it.
+        to_learn: list[_Track] = []
         for track in self._tracks:
             res, j = self._follow(track, image, patches, descriptors, taken)
             if res is None:
                 if len(track.views) >= cfg.min_views:
-                    self._learn(track)
+                    to_learn.append(track)
                 continue
             if j is not None:
                 taken.add(j)
@@ -242,7 +338,7 @@ class Frontend:
             pts[res.point_indices] = res.points_image
             track.views[kf.id] = pts
             if len(track.views) >= cfg.max_views:
-                self._learn(track)
+                to_learn.append(track)
             else:
                 survivors.append(track)
         for j, (region, patch) in enumerate(zip(regions, patches, strict=True)):
@@ -264,8 +360,47 @@ class Frontend:
                 )
             )
             self.stats["candidates"] += 1
+        if cfg.trifocal == "tracks":
+            self._remember(kf.id, survivors)
+        for track in to_learn:
+            self._learn(track)
         self._tracks = survivors
         self._prev_image = image
+
+    def _remember(self, kf_id: int, tracks: list[_Track]) -> None:
+        """Keep what mode "tracks" needs of the last ``max_views`` keyframes."""
+        oldest = kf_id - self.cfg.frontend.max_views
+        known = {id(t) for t in self._recent}
+        self._recent = [t for t in self._recent if max(t.views) >= oldest]
+        self._recent += [t for t in tracks if id(t) not in known]
+        assert self._flow is not None
+        self._flow.forget(oldest)
+        for key in [key for key in self._tensors if key[0] < oldest]:
+            del self._tensors[key]
+
+    def _track_triplets(self, views: list[int]) -> list[np.ndarray]:
+        """Mode "tracks": point tracks of the candidate's keyframes, the same rows in each.
+
+        For every consecutive triple, the frame-by-frame Lucas-Kanade tracks of Shi-Tomasi corners
+        of its first keyframe (:class:`_FrameTracks`; rows NaN outside the triple), and the
+        verified corners of every candidate with views in them (rows NaN where the candidate was
+        not seen): the tensor of a triple comes from the rows seen in all three of its views.
+        """
+        assert self._flow is not None
+        n = len(views)
+        rows: list[np.ndarray] = []  # each (n, r, 2)
+        for s in range(n - 2):
+            flow = self._flow.triplets.get(tuple(views[s : s + 3]))
+            if flow is not None:
+                klt = np.full((n, len(flow[0]), 2), np.nan)
+                klt[s : s + 3] = np.stack(flow)
+                rows.append(klt)
+        for t in self._recent:
+            if any(k in t.views for k in views):
+                nan = np.full_like(t.corners, np.nan)
+                rows.append(np.stack([t.views.get(k, nan) for k in views]))
+        x = np.concatenate(rows, axis=1)
+        return list(x)
 
     def _follow(
         self, track: _Track, image: np.ndarray, patches: list[Patch], descriptors: np.ndarray, taken: set[int]
@@ -318,23 +453,26 @@ class Frontend:
         cfg = self.cfg.frontend
         views = sorted(track.views)
         if cfg.trifocal != "off":
-            # Every three consecutive views must agree with the trifocal tensor of their poses
+            # Every three consecutive views must agree with the trifocal tensor of those views
             # (seed 000's future work): a track that slid along an edge or jumped to a look-alike
-            # fails by tens to hundreds of pixels.
-            check = check_views(
-                [track.views[k] for k in views],
-                # Too few points in some triple to judge: triangulation decides alone.
-                TrifocalCheckParams(
-                    mode="poses", threshold_px=cfg.trifocal_threshold_px, accept_unverifiable=True
-                ),
-                K=self.camera.K,
-                poses=[self.keyframes[k].odometry_pose for k in views],
+            # fails by tens to hundreds of pixels.  Mode "poses": the tensor of the odometry poses;
+            # mode "tracks": estimated (RANSAC) from the keyframes' point tracks, for when the
+            # poses are not to be trusted.
+            # Too few points in some triple to judge (or, in mode "tracks", too few triplets for a
+            # tensor): triangulation decides alone.
+            params = TrifocalCheckParams(
+                mode=cfg.trifocal, threshold_px=cfg.trifocal_threshold_px, accept_unverifiable=True
             )
+            if cfg.trifocal == "poses":
+                kw = {"K": self.camera.K, "poses": [self.keyframes[k].odometry_pose for k in views]}
+            else:
+                kw = {"tracks": self._track_triplets(views), "keyframes": views, "cache": self._tensors}
+            check = check_views([track.views[k] for k in views], params, **kw)
             if not check.accepted:
                 self.stats["trifocal_rejected"] += 1
                 self.trifocal_rejections.append(
                     {"keyframe": track.anchor, "views": views, "median_px": check.median_error,
-                     "reason": check.reason}
+                     "reason": check.reason, "mode": cfg.trifocal}
                 )  # fmt: skip
                 return
         obs = np.stack([track.views[k] for k in views])  # (n_views, m, 2)

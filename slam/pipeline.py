@@ -44,7 +44,8 @@ def summarise(
         "graph_init": backend.init,
         "graph_optimizer": backend.optimizer,
         "trifocal": config.frontend.trifocal,
-        "wall_lines": config.walls.enabled,
+        "wall_lines": config.walls.enabled and config.walls.source == "floorplan",
+        "walls_source": config.walls.source if config.walls.enabled else None,
         "loop_closing": config.loops.enabled,
         "detector": config.frontend.detector,
         "descriptor": config.frontend.descriptor,
@@ -99,9 +100,12 @@ def run_sequence(
         )
         odometry = [k.odometry_pose for k in fe.keyframes]
         extra, tracked, walls = None, None, {}
-        if config.walls.enabled:
-            extra, tracked, walls = _wall_lines(sequence, fe, factors, config)
-        be = optimise(factors, odometry, config.graph, extra, tracked)
+        if config.walls.enabled and config.walls.source == "depth":
+            be, walls = _wall_planes(fe, factors, config)
+        else:
+            if config.walls.enabled:
+                extra, tracked, walls = _wall_lines(sequence, fe, factors, config)
+            be = optimise(factors, odometry, config.graph, extra, tracked)
         loop_factors = [f for f in be.factors if f.kind == "loop"]
         kept = iter([f.active for f in loop_factors])
         loops_in_graph = [next(kept) if h.accepted else False for h in fe.hypotheses]
@@ -138,3 +142,27 @@ def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: R
         "model_lines": len(lines),
     }
     return wall_line_graph(observations, sequence.camera, config.walls, X), tracked, figures
+
+
+def _wall_planes(fe: FrontendResult, factors: list, config: RunConfig) -> tuple[OptimisationResult, dict]:
+    """Walls from the keyframes' depth planes as OrientedPlane3 variables; the optimised result."""
+    from slam.wall_planes import optimise_with_walls, track_planes, wall_plane_graph, wall_values
+
+    if any(k.planes is None for k in fe.keyframes):
+        raise ValueError(
+            "walls from depth need the keyframes' planes (run the front end with source 'depth')"
+        )
+    steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
+    observations, walls, tracked = track_planes(
+        [k.planes for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps, config.walls
+    )
+    be, planes = optimise_with_walls(
+        factors, config.graph, wall_plane_graph(observations), tracked, wall_values(walls)
+    )
+    figures = {
+        "wall_planes": len(walls),
+        "wall_plane_factors": len(observations),
+        "wall_plane_keyframes": len({o.keyframe for o in observations}),
+        "wall_planes_estimated": [[round(float(v), 5) for v in p] for p in planes],
+    }
+    return be, figures

@@ -1,0 +1,68 @@
+"""Walls from depth on the rendered hallway: odometry only vs + depth planes (vs + loop closures).
+
+    .venv/bin/python benchmarks/bench_wall_planes.py [--size small|default] [--seeds 0 1] [--noise 0.01]
+
+Prints one JSON line per run: ATE (evo-style SE(3) alignment, ``slam.evaluate.ate_rmse``), walls,
+plane factors, closures, run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from geometry.wall_planes import wall_planes
+from slam.config import RunConfig
+from slam.io import open_sequence
+from slam.pipeline import run_sequence
+from slam.wall_planes import true_wall_errors, with_depth_noise
+
+VARIANTS = {
+    "odometry": {"walls": False, "loops": False},
+    "planes": {"walls": True, "loops": False},
+    "loops": {"walls": False, "loops": True},
+    "planes+loops": {"walls": True, "loops": True},
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", default="small")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--noise", type=float, default=0.01)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    args = ap.parse_args()
+    for seed in args.seeds:
+        spec = f"synthetic:hallway?size={args.size}&laps=2&seed={seed}"
+        for name in args.variants:
+            v = VARIANTS[name]
+            cfg = RunConfig()
+            cfg.walls.enabled, cfg.walls.source, cfg.loops.enabled = v["walls"], "depth", v["loops"]
+            seq = with_depth_noise(open_sequence(spec), args.noise, seed)
+            with tempfile.TemporaryDirectory() as tmp:
+                s = run_sequence(seq, Path(tmp) / "m.db", cfg).summary
+            row = {
+                "seed": seed, "size": args.size, "variant": name, "noise": args.noise,
+                "ate_odometry_m": round(s["ate_odometry_m"], 4), "ate_m": round(s["ate_optimized_m"], 4),
+                "closures": s["loop_closures_accepted"], "seconds": round(s["seconds"], 1),
+            }  # fmt: skip
+            if v["walls"]:
+                err = true_wall_errors(
+                    [np.array(p) for p in s["wall_planes_estimated"]], wall_planes(seq.wall_model)
+                )
+                row |= {
+                    "walls": s["wall_planes"], "true_walls_found": len({e[0] for e in err}),
+                    "factors": s["wall_plane_factors"], "keyframes_with_planes": s["wall_plane_keyframes"],
+                    "keyframes": s["keyframes"],
+                    "wall_angle_deg_max": round(max(e[1] for e in err), 3),
+                    "wall_offset_m_max": round(max(e[2] for e in err), 4),
+                }  # fmt: skip
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,261 @@
+"""Walls estimated from depth: plane observations, walls as ``OrientedPlane3`` variables, the graph.
+
+Each keyframe carries the vertical planes segmented in its depth image (camera frame,
+``geometry.wall_planes.segment_planes``).  Keyframes are visited in order as for the wall lines
+(``slam.wall_tracking``): the pose is predicted from the previous keyframe's *tracked* pose and
+the odometry step, each plane is moved into the world frame by it and associated with the
+nearest wall of the same orientation (normal angle and offset gates), the pose is refined alone
+against the associated walls, and the planes associated again; a plane that matches no wall
+starts a new one, initialised from this first observation.  The batch graph is then, in the
+spirit of Kaess's *Simultaneous localization and mapping with infinite planes* (ICRA 2015)::
+
+    X(i) --- odometry --- X(i+1)          poses (the usual pose graph, with loop closures)
+      \\                    /
+       OrientedPlane3Factor              one per plane observation: the wall seen from X(i)
+              |
+             L(j)                          walls, gtsam.OrientedPlane3 variables
+
+A wall constrains the two rotation directions about its face and the distance to it; the
+odometry carries the motion along it.  Walls shared between laps tie the laps together without a
+loop closure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, X
+
+from geometry.se3 import relative
+from geometry.wall_planes import Plane, plane_difference, plane_to_world
+from slam.config import GraphConfig, WallConfig
+from slam.graph import LOOP_KINDS, Factor, OptimisationResult, _gate, build_graph
+
+
+@dataclass
+class PlaneObservation:
+    """A keyframe's plane associated with wall ``wall``: camera-frame ``(n, d)`` and its sigmas."""
+
+    keyframe: int
+    wall: int
+    plane: np.ndarray  # (4,)
+    sigmas: np.ndarray  # (3,) normal (2, radians) and offset (metres), as OrientedPlane3Factor's error
+
+
+def observation_sigmas(plane: Plane, cfg: WallConfig) -> np.ndarray:
+    """The fit's sigmas inflated by ``plane_sigma_scale`` and floored."""
+    floor = np.array([np.radians(cfg.plane_min_sigma_deg)] * 2 + [cfg.plane_min_sigma_m])
+    return np.maximum(cfg.plane_sigma_scale * plane.sigmas, floor)
+
+
+def plane_factor(pose_key: int, wall_key: int, obs: PlaneObservation) -> gtsam.NonlinearFactor:
+    """``gtsam.OrientedPlane3Factor`` of one observation.
+
+    Gaussian: the python wrapper's constructor takes no robust noise model; wrong associations
+    are kept out by the gates of :func:`track_planes` instead.
+    """
+    return gtsam.OrientedPlane3Factor(
+        obs.plane, gtsam.noiseModel.Diagonal.Sigmas(obs.sigmas), pose_key, wall_key
+    )
+
+
+def track_planes(
+    planes: list[list[Plane]],
+    odometry_poses: list[np.ndarray],
+    odometry_covariances: list[np.ndarray],
+    cfg: WallConfig,
+) -> tuple[list[PlaneObservation], list[np.ndarray], list[np.ndarray]]:
+    """Associate every keyframe's ``planes`` with walls, creating walls as they are first seen.
+
+    ``odometry_covariances[i]`` is that of the step ``i - 1 -> i`` (6x6, rotation first); the first
+    keyframe starts at its odometry pose.
+
+    Returns
+    -------
+    observations : list of PlaneObservation
+    walls : list of ndarray, shape (4,)
+        World ``(n, d)`` of each wall from its first observation (the initial estimate).
+    tracked : list of ndarray, shape (4, 4)
+        The tracked keyframe poses (the batch optimiser's start).
+    """
+    observations: list[PlaneObservation] = []
+    walls: list[np.ndarray] = []
+    tracked: list[np.ndarray] = []
+    for i, seen in enumerate(planes):
+        if i == 0:
+            pose, cov = odometry_poses[0], np.diag([1e-6] * 6)
+        else:
+            pose = tracked[-1] @ relative(odometry_poses[i - 1], odometry_poses[i])
+            cov = odometry_covariances[i]
+        predicted = pose
+        matches = _associate(seen, pose, walls, cfg)
+        if matches:
+            pose = _refine(predicted, cov, seen, matches, walls, cfg)
+            matches = _associate(seen, pose, walls, cfg)
+        for k, plane in enumerate(seen):
+            if k not in matches:
+                matches[k] = len(walls)
+                walls.append(plane_to_world(plane.coefficients, pose))
+            observations.append(
+                PlaneObservation(i, matches[k], plane.coefficients, observation_sigmas(plane, cfg))
+            )
+        tracked.append(pose)
+    return observations, walls, tracked
+
+
+def _associate(
+    seen: list[Plane], pose: np.ndarray, walls: list[np.ndarray], cfg: WallConfig
+) -> dict[int, int]:
+    """Plane index -> wall index, one-to-one, nearest offset first within both gates."""
+    pairs = []
+    for k, plane in enumerate(seen):
+        world = plane_to_world(plane.coefficients, pose)
+        for j, wall in enumerate(walls):
+            angle, offset = plane_difference(world, wall)
+            if angle <= cfg.plane_max_angle_deg and offset <= cfg.plane_max_offset_m:
+                pairs.append((offset, k, j))
+    matches: dict[int, int] = {}
+    for _, k, j in sorted(pairs):
+        if k not in matches and j not in matches.values():
+            matches[k] = j
+    return matches
+
+
+def _refine(predicted, cov, seen, matches, walls, cfg) -> np.ndarray:
+    """Pose-only Levenberg-Marquardt: the odometry prediction as a prior, the matched walls fixed.
+
+    The python wrapper has no prior factor on ``OrientedPlane3``; a wall is held fixed by an
+    ``OrientedPlane3Factor`` from a pose clamped at the identity, where the plane's coordinates
+    are the world's.
+    """
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    origin = X(1)
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(predicted), gtsam.noiseModel.Gaussian.Covariance(cov)))
+    graph.add(gtsam.PriorFactorPose3(origin, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-9)))
+    fixed = gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)
+    values.insert(X(0), gtsam.Pose3(predicted))
+    values.insert(origin, gtsam.Pose3())
+    for k, j in matches.items():
+        graph.add(gtsam.OrientedPlane3Factor(walls[j], fixed, origin, L(j)))
+        values.insert(L(j), gtsam.OrientedPlane3(walls[j]))
+        obs = PlaneObservation(0, j, seen[k].coefficients, observation_sigmas(seen[k], cfg))
+        graph.add(plane_factor(X(0), L(j), obs))
+    try:
+        result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
+    except (RuntimeError, ValueError):
+        return predicted
+    return result.atPose3(X(0)).matrix()
+
+
+def wall_plane_graph(observations: list[PlaneObservation]) -> gtsam.NonlinearFactorGraph:
+    """One ``OrientedPlane3Factor`` per observation, between ``X(keyframe)`` and ``L(wall)``."""
+    graph = gtsam.NonlinearFactorGraph()
+    for o in observations:
+        graph.add(plane_factor(X(o.keyframe), L(o.wall), o))
+    return graph
+
+
+def wall_values(walls: list[np.ndarray]) -> gtsam.Values:
+    """Initial ``OrientedPlane3`` values ``L(j)`` of the walls."""
+    values = gtsam.Values()
+    for j, w in enumerate(walls):
+        values.insert(L(j), gtsam.OrientedPlane3(w))
+    return values
+
+
+def optimise_with_walls(
+    factors: list[Factor],
+    cfg: GraphConfig,
+    extra: gtsam.NonlinearFactorGraph,
+    start: list[np.ndarray],
+    walls: gtsam.Values,
+) -> tuple[OptimisationResult, list[np.ndarray]]:
+    """Batch Levenberg-Marquardt over poses and walls, with the loop-closure outlier gate.
+
+    :func:`slam.graph.optimise` inserts pose values only; walls are variables too, so this is its
+    batch loop from the tracked poses with the walls' initial values added (the gate is
+    ``slam.graph``'s).  Returns the result and the optimised walls ``(n, d)``.
+    """
+    if cfg.optimizer != "batch":
+        raise ValueError("walls from depth need the batch optimizer; use --optimizer batch")
+    if cfg.robust_kernel == "gnc":
+        raise ValueError("walls from depth are not combined with robust_kernel 'gnc' yet")
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    values = gtsam.Values()
+    for i, T in enumerate(start):
+        values.insert(X(i), gtsam.Pose3(T))
+    values.insert(walls)
+
+    def full_graph() -> gtsam.NonlinearFactorGraph:
+        graph = build_graph(factors, cfg)
+        graph.push_back(extra)
+        return graph
+
+    initial_error = full_graph().error(values)
+    loops = [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS]
+    rejected: list[int] = []
+    iterations = 0
+    while True:
+        graph = full_graph()
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+        result = optimizer.optimize()
+        iterations += optimizer.iterations()
+        worst = _gate(factors, result, loops, cfg)
+        if worst is None:
+            break
+        factors[worst].active = False
+        rejected.append(worst)
+    poses = [result.atPose3(X(i)).matrix() for i in range(len(start))]
+    planes = [result.atOrientedPlane3(L(j)).planeCoefficients() for j in range(walls.size())]
+    res = OptimisationResult(
+        poses, factors, initial_error, graph.error(result), iterations, rejected, "tracked"
+    )
+    return res, planes
+
+
+def true_wall_errors(
+    walls: list[np.ndarray], true_walls: np.ndarray, world_T_first: np.ndarray | None = None
+):
+    """Each estimated wall's nearest true wall: (index, angle deg, offset m); for evaluation.
+
+    ``world_T_first`` maps the estimate's frame into the truth's (identity when the odometry
+    starts at the true first pose, as the hallway's does).
+    """
+    out = []
+    for w in walls:
+        if world_T_first is not None:
+            w = plane_to_world(w, world_T_first)
+        diffs = [plane_difference(w, t) for t in true_walls]
+        j = int(np.argmin([a + 10 * o for a, o in diffs]))
+        out.append((j, *diffs[j]))
+    return out
+
+
+def with_depth_noise(sequence, fraction: float = 0.01, seed: int = 0):
+    """The sequence with Gaussian depth noise of ``fraction`` of the range added to every frame.
+
+    For evaluation on rendered sequences, whose depth is exact; frame ``i``'s noise is drawn from
+    ``numpy.random.default_rng((seed, i))``, so a run is reproducible.
+    """
+    from dataclasses import replace
+
+    from slam.sequence import Sequence
+
+    def frames():
+        for f in sequence:
+            if f.depth is not None:
+                rng = np.random.default_rng((seed, f.index))
+                depth = f.depth.astype(np.float32)
+                f = replace(
+                    f, depth=depth + (fraction * depth * rng.standard_normal(depth.shape)).astype(np.float32)
+                )
+            yield f
+
+    return Sequence(
+        sequence.name, sequence.source, sequence.camera, sequence.num_frames, frames, sequence.wall_model,
+        {**sequence.metadata, "depth_noise_fraction": fraction},
+    )  # fmt: skip
