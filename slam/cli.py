@@ -169,7 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from slam.mapstore import MapFileError, load_map
-    from slam.report import plot_top_view, text_summary
+    from slam.report import text_summary
 
     try:
         data = load_map(args.map)
@@ -182,13 +182,18 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             report.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise UsageError(f"{report}: cannot create report directory: {exc.strerror}") from exc
-        plot = plot_top_view(data, _writable_file(report / "top_view.png"))
+        from slam.report_html import write_report
+
+        _writable_file(report / "index.html")
+        page = write_report(data, report, args.map)
+        plot = report / "top_view.png"
     if args.json:
         print(json.dumps({**data.summary, "map": args.map, "plot": str(plot) if plot else None}))
     else:
         print(text_summary(data, args.map))
         if plot:
             print(f"  top view        {plot}")
+            print(f"  report          {page}")
     return 0
 
 
@@ -357,7 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ins = sub.add_parser("inspect", help="summarise a map file, optionally write plots")
     ins.add_argument("map", help="map file (map.db)")
-    ins.add_argument("--report", help="directory for the top-view PNG")
+    ins.add_argument(
+        "--report", help="directory for an HTML report (index.html) with PNG figures, the top view among them"
+    )
     ins.add_argument("--json", action="store_true", help="print the stored summary as JSON")
     ins.set_defaults(func=cmd_inspect)
 
