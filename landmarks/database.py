@@ -71,7 +71,6 @@ class LocationDatabase:
         # queries does not copy the whole matrix, as re-stacking a list of rows would.
         self._buf = np.zeros((0, 0))
         self._owner = np.zeros(0, np.int64)  # landmark of each row
-        self._view = np.zeros(0, np.int64)  # its view within the landmark
         self._first = np.zeros(0, np.int64)  # first row of each landmark
         self._count = np.zeros(0, np.int64)  # and its number of rows
         self._rows = 0
@@ -83,6 +82,7 @@ class LocationDatabase:
 
     @property
     def alphas(self) -> np.ndarray | None:
+        """The "gabor" distance's per-component scales; setting new ones drops the graph."""
         return self._alphas
 
     @alphas.setter
@@ -123,13 +123,11 @@ class LocationDatabase:
                 buf[: self._rows] = self._buf[: self._rows]
             self._buf = buf
             self._owner = np.resize(self._owner, cap)
-            self._view = np.resize(self._view, cap)
         if index >= len(self._first):
             self._first = np.resize(self._first, max(256, 2 * len(self._first)))
             self._count = np.resize(self._count, len(self._first))
         self._buf[self._rows : end] = d
         self._owner[self._rows : end] = index
-        self._view[self._rows : end] = np.arange(len(d))
         self._first[index] = self._rows
         self._count[index] = len(d)
         self._rows = end
@@ -185,7 +183,7 @@ class LocationDatabase:
         if len(self._graph) < self._rows:  # rows added since the last query, in order
             self._graph.add(self._graph_rows(self._buf[len(self._graph) : self._rows]))
         allowed_rows = None
-        if allowed is not None and not allowed.all():  # a selector slows faiss's search: only if needed
+        if allowed is not None and not allowed.all():  # everything allowed: no bitmap to build
             allowed_rows = np.repeat(allowed, self._count[: len(self.landmarks)])
             if not allowed_rows.any():
                 return np.zeros(0, np.int64), np.zeros(0, np.int64)
