@@ -129,9 +129,7 @@ class PatchRecognizer:
     def __init__(self, config: PatchRecognizerConfig | None = None) -> None:
         self.config = config or PatchRecognizerConfig()
         self.name = self.config.name
-        # TODO(lead): LocationDatabase(descriptor="sift") once the database knows it (dot products)
-        kind = "patch" if self.config.descriptor == "sift" else self.config.descriptor
-        self.database = LocationDatabase(descriptor=kind)
+        self.database = LocationDatabase(descriptor=self.config.descriptor)
         self.places: list[Hashable] = []  # per landmark: the place where it was learned
         self.seen_at: list[list[Hashable]] = []  # per landmark: the places of its views
         self.track_of: list[int] = []  # per landmark: the region track it was learned from

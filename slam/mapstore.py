@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -301,14 +302,19 @@ def load_map(path: str | Path) -> MapData:
     path = Path(path)
     if not path.is_file():
         raise MapFileError(f"{path}: no such map file")
+    # A run killed inside a transaction leaves a hot rollback journal beside the file; only a
+    # connection that may write can roll it back to the last committed state.
+    journal = path.with_name(path.name + "-journal")
+    writable = journal.exists() and os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
     try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        conn = sqlite3.connect(path) if writable else sqlite3.connect(f"file:{path}?mode=ro", uri=True)
         try:
             return _read(conn, path)
         finally:
             conn.close()
     except sqlite3.DatabaseError as exc:
-        raise MapFileError(f"{path}: not a readable map file ({exc})") from exc
+        hint = " (an interrupted write left a journal this user cannot roll back)" if journal.exists() else ""
+        raise MapFileError(f"{path}: not a readable map file ({exc}){hint}") from exc
 
 
 def _read(conn: sqlite3.Connection, path: Path) -> MapData:

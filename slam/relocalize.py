@@ -29,11 +29,10 @@ from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
 from geometry.wall_lines import ModelLines, detect_segments
 from geometry.walls import WallModel
-from landmarks import LocationDatabase
 from slam.config import RunConfig, WallConfig
 from slam.frontend import Frontend
 from slam.loops import _Context, _pnp_covariance, _ranked_places, _verify_geometry
-from slam.mapstore import MapData
+from slam.mapstore import MapData, location_database
 from slam.wall_tracking import _observe, _refine
 
 
@@ -215,9 +214,8 @@ class Relocalizer:
         # computed exactly as they were for the landmarks.
         self.frontend = Frontend(data.camera, run)
         self.frontend.database.alphas = data.descriptor_alphas
-        self.database = LocationDatabase(descriptor=descriptor, alphas=data.descriptor_alphas)
-        for lm in data.landmarks:
-            self.database.add(lm)
+        # the database the run searched: its descriptor, alphas and index parameters
+        self.database = location_database(data, data.source or "map")
         # Optimised poses give the landmarks' world positions; a map whose run stopped before
         # optimisation has only odometry.
         self.poses = list(data.optimized_poses if data.optimized_poses is not None else

@@ -139,3 +139,38 @@ def test_newer_schema_is_refused(tmp_path):
         conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION + 1),))
     with pytest.raises(MapFileError, match=f"schema version {SCHEMA_VERSION + 1}"):
         load_map(path)
+
+
+def test_a_write_killed_mid_transaction_rolls_back_to_the_last_commit(small_hallway_map, tmp_path):
+    """SIGKILL inside a transaction leaves a hot journal; the map opens at its last committed
+    state (a read-only connection alone fails: "attempt to write a readonly database")."""
+    import shutil
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / "map.db"
+    shutil.copy(small_hallway_map, path)
+    before = load_map(path)
+    script = (
+        "import sqlite3, time\n"
+        f"conn = sqlite3.connect({str(path)!r}, isolation_level=None)\n"
+        "conn.execute('PRAGMA cache_size=1')\n"  # spill the uncommitted pages into the file
+        "conn.execute('BEGIN')\n"
+        "conn.execute('DELETE FROM landmarks')\n"
+        "conn.execute('UPDATE keyframes SET odometry_pose = zeroblob(200)')\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert (tmp_path / "map.db-journal").exists()
+    after = load_map(path)
+    assert len(after.landmarks) == len(before.landmarks) > 0
+    assert all(
+        np.array_equal(a.odometry_pose, b.odometry_pose)
+        for a, b in zip(after.keyframes, before.keyframes, strict=True)
+    )
+    assert not (tmp_path / "map.db-journal").exists()

@@ -138,7 +138,7 @@ def test_bad_reference_sets_and_alphas_are_refused():
     with pytest.raises(ValueError, match="square patches"):
         gabor.describe_patches(np.zeros((2, 32, 16)))
     with pytest.raises(ValueError, match="unknown descriptor"):
-        landmarks.describe_regions(np.zeros((50, 50), np.uint8), [], "sift")
+        landmarks.describe_regions(np.zeros((50, 50), np.uint8), [], "surf")
 
 
 # --------------------------------------------------------------------------- selection, classification
@@ -213,7 +213,7 @@ def test_minimum_distance_classification_uses_each_landmarks_best_view():
     with pytest.raises(ValueError, match="alphas"):
         classify.descriptor_distances(rows, rows, "gabor")
     with pytest.raises(ValueError, match="unknown descriptor"):
-        classify.descriptor_similarities(rows, rows, "sift")
+        classify.descriptor_similarities(rows, rows, "surf")
 
 
 def test_repeatability_rule_and_roc_auc_on_known_cases():
