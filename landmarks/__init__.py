@@ -17,6 +17,7 @@ import numpy as np
 from landmarks import gabor, kadir_brady, mst_laf
 from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
+from landmarks.image import grey
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
 from landmarks.patch_descriptor import describe_patch, describe_patch_sift
 from landmarks.place import PlaceAnswer
@@ -47,17 +48,6 @@ __all__ = [
 ]
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
-    image = np.asarray(image)
-    if image.ndim == 3:
-        import cv2
-
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if image.ndim != 2:
-        raise ValueError(f"expected a grey (H, W) or colour (H, W, 3) image, got shape {image.shape}")
-    return image
-
-
 def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | None = None) -> list[Region]:
     """Detect salient regions.
 
@@ -81,13 +71,13 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
         detector = DETECTORS[method]
     except KeyError:
         raise ValueError(f"unknown detector {method!r}; choose one of {sorted(DETECTORS)}") from None
-    return detector(_grey(image), params)
+    return detector(grey(image), params)
 
 
 def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 60) -> list[Patch]:
     """Normalise each region's local affine frame into an upright ``patch_size`` square."""
-    grey = _grey(image)
-    return [normalise(grey, r, patch_size) for r in regions]
+    g = grey(image)
+    return [normalise(g, r, patch_size) for r in regions]
 
 
 def describe_regions(
@@ -118,7 +108,7 @@ def describe_regions(
     if method not in DESCRIPTORS:
         raise ValueError(f"unknown descriptor {method!r}; choose one of {list(DESCRIPTORS)}")
     if method == "gabor":
-        return gabor.describe(_grey(image), regions, params)
+        return gabor.describe(grey(image), regions, params)
     patches = extract_patches(image, regions)
     if method == "sift":
         return np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))

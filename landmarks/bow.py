@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from landmarks.bow_vocabulary import BowDatabase, BowVector, Vocabulary
+from landmarks.image import grey as to_grey
 from landmarks.place import PlaceAnswer
 
 __all__ = ["OrbBowConfig", "OrbBowRecognizer", "OrbFeatures", "Verification", "extract_orb", "verify_pair"]
@@ -158,14 +159,7 @@ class Verification:
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
-    image = np.asarray(image)
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if image.ndim != 2:
-        raise ValueError(f"expected a grey (H, W) or colour (H, W, 3) image, got shape {image.shape}")
-    if image.dtype != np.uint8:
-        raise ValueError(f"expected an 8-bit image, got {image.dtype}")
-    return image
+    return to_grey(image, require_uint8=True)
 
 
 def valid_mask(grey: np.ndarray, dark_level: int, margin: int) -> np.ndarray | None:

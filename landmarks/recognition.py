@@ -29,6 +29,7 @@ import numpy as np
 
 from landmarks.classify import descriptor_similarities
 from landmarks.database import LocationDatabase
+from landmarks.image import grey as to_grey
 from landmarks.patch_descriptor import describe_patch, describe_patch_sift, patch_contrast
 from landmarks.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
@@ -142,7 +143,7 @@ class PatchRecognizer:
         """Regions, normalised patches and descriptors of an image (flat patches dropped)."""
         from landmarks import describe_regions, detect_regions, extract_patches
 
-        grey = _grey(image)
+        grey = to_grey(image)
         regions = detect_regions(grey, self.config.detector)
         patches = extract_patches(grey, regions)
         keep = [
@@ -185,7 +186,7 @@ class PatchRecognizer:
         """Add the next image of the walk, showing ``place``; learns the landmarks it completes."""
         if self.config.descriptor == "gabor" and self.database.alphas is None:
             self.fit([image])
-        grey = _grey(image)
+        grey = to_grey(image)
         regions, patches, desc = self.describe(grey)
         view = _View(grey, place, regions, patches, desc, [-1] * len(regions))
         prev = self._previous
@@ -278,7 +279,7 @@ class PatchRecognizer:
         landmarks (neighbouring views of the winner share its landmarks: no independent rival).
         """
         cfg = self.config
-        grey = _grey(image)
+        grey = to_grey(image)
         regions, patches, desc = self.describe(grey)
         evidence: dict = {"regions": len(regions), "landmarks": len(self.database)}
         if not len(self.database) or not len(desc):
@@ -345,10 +346,3 @@ class PatchRecognizer:
         return out
 
 
-def _grey(image: np.ndarray) -> np.ndarray:
-    image = np.asarray(image)
-    if image.ndim == 3:
-        import cv2
-
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    return image
