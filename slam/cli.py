@@ -54,7 +54,8 @@ def _load_config(path: str | None, args: argparse.Namespace | None = None) -> Ru
         raise UsageError(str(exc)) from exc
     if args is not None:
         if args.trifocal is not None:
-            config.frontend.trifocal = "poses" if args.trifocal == "on" else "off"
+            # "on" is "poses" (the tensor from the keyframes' odometry), kept for older scripts
+            config.frontend.trifocal = "poses" if args.trifocal == "on" else args.trifocal
         if args.loop_closing is not None:
             config.loops.enabled = args.loop_closing == "on"
         if args.optimizer is not None:
@@ -310,7 +311,10 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
     _add_logging_options(parser)
     parser.add_argument(
-        "--trifocal", choices=["on", "off"], help="trifocal check of landmark candidates (default on)"
+        "--trifocal",
+        choices=["off", "poses", "tracks", "on"],
+        help="trifocal check of landmark candidates: the tensor from the keyframes' poses (default; "
+        "'on' means the same) or estimated from the frames' point tracks (for unreliable odometry)",
     )
     parser.add_argument("--loop-closing", choices=["on", "off"], help="loop closure detection (default on)")
     parser.add_argument(

@@ -282,3 +282,13 @@ def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
     assert s["ate_optimized_m"] <= s["ate_odometry_m"] / 3
     bad = slam("run", SMALL, "--out", str(tmp_path / "n.db"), "--wall-lines", "on", "--optimizer", "isam2")
     assert bad.returncode == 2 and "--wall-lines needs --optimizer batch" in bad.stderr
+
+
+def test_trifocal_switch_chooses_the_mode():
+    from slam.cli import _load_config, build_parser
+
+    def mode(value):
+        args = build_parser().parse_args(["run", "x", "--out", "m.db", "--trifocal", value])
+        return _load_config(None, args).frontend.trifocal
+
+    assert [mode(v) for v in ("off", "poses", "tracks", "on")] == ["off", "poses", "tracks", "poses"]
