@@ -55,7 +55,7 @@ class LoopHypothesis:
     look_alike: bool = False  # verified, but at a different place: its landmarks repeat
 
 
-def _pnp_covariance(
+def pnp_covariance(
     points: np.ndarray, camera_T_ref: np.ndarray, camera: PinholeCamera, sigma_px: float
 ) -> np.ndarray:
     """Covariance of ``ref_T_camera`` from the reprojection Jacobian, in gtsam Pose3 tangent order."""
@@ -104,7 +104,7 @@ def _solve_pnp(points: np.ndarray, pixels: np.ndarray, camera: PinholeCamera, cf
 
 
 @dataclass
-class _Context:
+class LoopContext:
     """What one query shares across the places it verifies."""
 
     query_id: int
@@ -158,12 +158,12 @@ def detect_loop(
     """
     if not len(database) or not len(descriptors):
         return None
-    ctx = _Context(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg)
+    ctx = LoopContext(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg)
     old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
     if not old.any():
         return None
     best: LoopHypothesis | None = None
-    for score, candidates in _ranked_places(database, descriptors, cfg, old):
+    for score, candidates in ranked_places(database, descriptors, cfg, old):
         hyp = _verify_place(ctx, patches, candidates, score)
         if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
             best = hyp
@@ -172,7 +172,7 @@ def detect_loop(
     return best
 
 
-def _ranked_places(
+def ranked_places(
     database: LocationDatabase,
     descriptors: np.ndarray,
     cfg: LoopConfig,
@@ -225,8 +225,8 @@ class _Solved:
     rmse_px: float
 
 
-def _verify_geometry(
-    ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch], score: float
+def verify_geometry(
+    ctx: LoopContext, patches: list[Patch], candidates: list[TentativeMatch], score: float
 ) -> tuple[LoopHypothesis, _Solved | None]:
     """Verify a place's tentative matches, look for its other landmarks, solve PnP in its frame.
 
@@ -300,10 +300,10 @@ def _verify_geometry(
 
 
 def _verify_place(
-    ctx: _Context, patches: list[Patch], candidates: list[TentativeMatch], score: float
+    ctx: LoopContext, patches: list[Patch], candidates: list[TentativeMatch], score: float
 ) -> LoopHypothesis:
     cfg = ctx.cfg
-    hyp, solved = _verify_geometry(ctx, patches, candidates, score)
+    hyp, solved = verify_geometry(ctx, patches, candidates, score)
     if solved is None:
         return hyp
     ref, query_T_ref, rmse = hyp.match, solved.query_T_ref, solved.rmse_px
@@ -335,7 +335,7 @@ def _verify_place(
     points_link = points[inliers] @ link_T_ref[:3, :3].T + link_T_ref[:3, 3]
     query_T_link = query_T_ref @ invert(link_T_ref)
     hyp.relative_pose = invert(query_T_link)
-    hyp.covariance = _pnp_covariance(points_link, query_T_link, ctx.camera, max(rmse, 0.3))
+    hyp.covariance = pnp_covariance(points_link, query_T_link, ctx.camera, max(rmse, 0.3))
     # Degenerate geometry (points nearly collinear, or all far away) leaves the pose poorly
     # constrained in some direction even when the reprojection fits.
     sigma_t = float(np.sqrt(np.linalg.eigvalsh(hyp.covariance[3:, 3:])[-1]))

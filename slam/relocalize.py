@@ -7,11 +7,11 @@ one image:
    configuration, and for seed 000's "gabor" descriptor the map's stored alphas);
 2. the location database of the map's landmarks is queried; places (runs of anchor keyframes)
    are ranked by the summed similarity of their unambiguous tentative matches, as loop closing
-   ranks them (:func:`slam.loops._ranked_places`);
+   ranks them (:func:`slam.loops.ranked_places`);
 3. the best ``max_places`` places are verified region by region with the patch matcher, their
    other landmarks looked for where a first pose puts them, and PnP (RANSAC, then
    Levenberg-Marquardt) solved on the verified points, all by loop closing's own code
-   (:func:`slam.loops._verify_geometry`); the points are moved into the world frame by the
+   (:func:`slam.loops.verify_geometry`); the points are moved into the world frame by the
    map's *optimised* pose of the place's reference keyframe, so the answer is ``world_T_camera``;
 4. the best verified place (most PnP inliers) is the answer when it passes the thresholds and
    no other place, with a pose more than ``same_place_m`` away, fits nearly as well.
@@ -31,7 +31,7 @@ from geometry.wall_lines import ModelLines, detect_segments
 from geometry.walls import WallModel
 from slam.config import RunConfig, WallConfig
 from slam.frontend import Frontend
-from slam.loops import _Context, _pnp_covariance, _ranked_places, _verify_geometry
+from slam.loops import LoopContext, pnp_covariance, ranked_places, verify_geometry
 from slam.mapstore import MapData, location_database
 from slam.wall_tracking import _observe, _refine
 
@@ -245,11 +245,11 @@ class Relocalizer:
         # A query "keyframe" after the whole map and infinitely far along the path: every
         # landmark is old enough to be a candidate, and no odometry constrains the answer.
         query = len(self.poses)
-        ctx = _Context(
+        ctx = LoopContext(
             query, image, self.database, [*self.poses, np.eye(4)],
             [*(k.path_length for k in self.data.keyframes), float("inf")], cam, self.loop_config,
         )  # fmt: skip
-        ranked = _ranked_places(
+        ranked = ranked_places(
             self.database, descriptors, self.loop_config, None, self.canonical.__getitem__
         )
         if not ranked:
@@ -257,8 +257,8 @@ class Relocalizer:
         candidates = [self._verify(ctx, patches, score, matches) for score, matches in ranked]
         return self._decide(candidates)
 
-    def _verify(self, ctx: _Context, patches, score: float, matches) -> Candidate:
-        hyp, solved = _verify_geometry(ctx, patches, matches, score)
+    def _verify(self, ctx: LoopContext, patches, score: float, matches) -> Candidate:
+        hyp, solved = verify_geometry(ctx, patches, matches, score)
         cand = Candidate(
             keyframe=hyp.match,
             num_tentative=hyp.num_tentative,
@@ -283,7 +283,7 @@ class Relocalizer:
                 "(the rest may repeat)"
             )
             return cand
-        cov = _pnp_covariance(
+        cov = pnp_covariance(
             solved.points[solved.inliers], solved.query_T_ref, self.camera, max(solved.rmse_px, 0.3)
         )
         sigma_t = float(np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1]))

@@ -4,13 +4,13 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, make_pose
-from slam.loops import _pnp_covariance
+from slam.loops import pnp_covariance
 
 
 def worst_sigma(points: np.ndarray) -> float:
     cam = PinholeCamera.from_fov(320, 240, 70)
     query_T_ref = invert(make_pose(np.eye(3), [0.1, 0.0, -0.2]))
-    cov = _pnp_covariance(points, query_T_ref, cam, sigma_px=0.5)
+    cov = pnp_covariance(points, query_T_ref, cam, sigma_px=0.5)
     return float(np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1]))
 
 
