@@ -14,6 +14,9 @@ bounds loop closures by it.  ``--odometry`` chooses where it comes from:
 ``gt-noisy:SEED[?key=value&...]``
     the ground truth perturbed by :class:`DriftModel`, seeded: a drifting odometry with known
     truth, for loop-closing experiments on sequences that only have ground truth.
+``rgbd[?key=value&...]``
+    frame-to-frame RGB-D odometry through Open3D (:class:`RgbdOdometry`), for sequences with
+    depth images (TUM RGB-D, the rendered hallway).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from slam.sequence import Frame, Sequence
 
 log = logging.getLogger("slam.readers")
 
-CHOICES = ("sequence", "FILE (TUM trajectory)", "gt", "gt-noisy:SEED")
+CHOICES = ("sequence", "FILE (TUM trajectory)", "gt", "gt-noisy:SEED", "rgbd")
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,59 @@ class DriftModel:
         return out
 
 
+@dataclass(frozen=True)
+class RgbdOdometry:
+    """Frame-to-frame RGB-D odometry: Open3D's ``compute_rgbd_odometry`` with the hybrid
+    (photometric and geometric) Jacobian, each frame registered to the previous one.
+
+    The steps are chained from the first frame's ground-truth pose when the sequence has one (so
+    that the odometry is in the ground truth's frame, as ``gt-noisy`` is), else from the
+    identity.  Each registration starts from the previous step (constant velocity), which
+    halves the drift on the rendered hallway against starting from no motion.  A registration
+    Open3D reports as failed is replaced by the previous step, with a warning.
+
+    Attributes
+    ----------
+    depth_min, depth_max : float
+        Depth range used (metres); Open3D's default maximum (4 m) drops the far end of a hallway.
+    depth_diff_max : float
+        Largest depth difference (metres) of a correspondence.
+    iterations : tuple of int
+        Gauss-Newton iterations per pyramid level, coarse to fine (Open3D's default).
+    """
+
+    depth_min: float = 0.1
+    depth_max: float = 8.0
+    depth_diff_max: float = 0.07
+    iterations: tuple[int, ...] = (20, 10, 5)
+
+    def option(self):
+        """The ``open3d.pipelines.odometry.OdometryOption`` of these settings."""
+        import open3d as o3d
+
+        return o3d.pipelines.odometry.OdometryOption(
+            iteration_number_per_pyramid_level=o3d.utility.IntVector(list(self.iterations)),
+            depth_diff_max=self.depth_diff_max, depth_min=self.depth_min, depth_max=self.depth_max,
+        )  # fmt: skip
+
+
+def _parse_parameters(text: str, query: str, cls, what: str) -> dict:
+    """``key=value&...`` into keyword arguments of the dataclass ``cls`` (numbers only)."""
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for part in filter(None, query.split("&")):
+        key, _, value = part.partition("=")
+        if key not in fields:
+            raise SequenceError(
+                f"--odometry {text}: unknown {what} parameter {key!r}; known: {', '.join(sorted(fields))}"
+            )
+        try:
+            kwargs[key] = float(value)
+        except ValueError:
+            raise SequenceError(f"--odometry {text}: {key} must be a number, got {value!r}") from None
+    return kwargs
+
+
 def parse_gt_noisy(text: str) -> tuple[int, DriftModel]:
     """``gt-noisy:SEED[?key=value&...]`` (keys: :class:`DriftModel`'s fields)."""
     body = text[len("gt-noisy:") :]
@@ -98,19 +154,15 @@ def parse_gt_noisy(text: str) -> tuple[int, DriftModel]:
         seed = int(seed_text)
     except ValueError:
         raise SequenceError(f"--odometry {text}: expected gt-noisy:SEED with an integer seed") from None
-    fields = {f.name for f in dataclasses.fields(DriftModel)}
-    kwargs = {}
-    for part in filter(None, query.split("&")):
-        key, _, value = part.partition("=")
-        if key not in fields:
-            raise SequenceError(
-                f"--odometry {text}: unknown drift parameter {key!r}; known: {', '.join(sorted(fields))}"
-            )
-        try:
-            kwargs[key] = float(value)
-        except ValueError:
-            raise SequenceError(f"--odometry {text}: {key} must be a number, got {value!r}") from None
-    return seed, DriftModel(**kwargs)
+    return seed, DriftModel(**_parse_parameters(text, query, DriftModel, "drift"))
+
+
+def parse_rgbd(text: str) -> RgbdOdometry:
+    """``rgbd[?key=value&...]`` (keys: :class:`RgbdOdometry`'s depth settings)."""
+    kwargs = _parse_parameters(text, text.partition("?")[2], RgbdOdometry, "RGB-D odometry")
+    if "iterations" in kwargs:
+        raise SequenceError(f"--odometry {text}: iterations cannot be set from the command line")
+    return RgbdOdometry(**kwargs)
 
 
 def noisy_trajectory(
@@ -146,6 +198,14 @@ def with_odometry(sequence: Sequence, choice: str | None) -> Sequence:
             )
         seed, model = parse_gt_noisy(choice) if choice != "gt" else (0, None)
         return _derived(sequence, choice, lambda frames: _from_gt(frames, seed, model))
+    if choice == "rgbd" or choice.startswith("rgbd?"):
+        if meta.get("has_depth") is False:
+            raise SequenceError(
+                f"{sequence.source}: --odometry rgbd needs depth images; the sequence has none "
+                f"(choose one of: {', '.join(c for c in CHOICES if c != 'rgbd')})"
+            )
+        params = parse_rgbd(choice)
+        return _derived(sequence, choice, lambda frames: _from_rgbd(frames, params))
     path = Path(choice)
     if not path.is_file():
         raise SequenceError(f"--odometry {choice}: no such file; choose one of: {', '.join(CHOICES)}")
@@ -188,3 +248,44 @@ def _from_file(frames: Iterator[Frame], traj) -> Iterator[Frame]:
                         f.index, f.timestamp, traj.path)  # fmt: skip
             continue
         yield dataclasses.replace(f, odometry_pose=pose)
+
+
+def _rgbd_image(frame: Frame, params: RgbdOdometry):
+    import open3d as o3d
+
+    # grey 8-bit image and float depth in metres: Open3D scales the intensity to [0, 1] itself
+    return o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(frame.image)),
+        o3d.geometry.Image(np.ascontiguousarray(frame.depth, dtype=np.float32)),
+        depth_scale=1.0, depth_trunc=params.depth_max, convert_rgb_to_intensity=True,
+    )  # fmt: skip
+
+
+def _from_rgbd(frames: Iterator[Frame], params: RgbdOdometry) -> Iterator[Frame]:
+    import open3d as o3d
+
+    option, jacobian = params.option(), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm()
+    prev, pose, step, intrinsic = None, None, np.eye(4), None
+    for f in frames:
+        if f.depth is None:
+            log.warning("frame %d (t=%.6f): no depth image for RGB-D odometry; frame skipped",
+                        f.index, f.timestamp)  # fmt: skip
+            continue
+        cur = _rgbd_image(f, params)
+        if prev is None:
+            c = f.camera
+            intrinsic = o3d.camera.PinholeCameraIntrinsic(c.width, c.height, c.fx, c.fy, c.cx, c.cy)
+            pose = np.eye(4) if f.gt_pose is None else np.asarray(f.gt_pose, float).copy()
+        else:
+            # source = this frame, target = the previous one: the result is previous_T_current
+            ok, found, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
+                cur, prev, intrinsic, step, jacobian, option
+            )
+            if ok:
+                step = np.asarray(found)
+            else:
+                log.warning("frame %d (t=%.6f): RGB-D odometry failed; the previous motion is assumed",
+                            f.index, f.timestamp)  # fmt: skip
+            pose = pose @ step
+        prev = cur
+        yield dataclasses.replace(f, odometry_pose=pose.copy())

@@ -148,6 +148,7 @@ def open_bag(spec: str) -> Sequence:
         "image_topic": image_topic,
         "has_ground_truth": trajectories["gt"] is not None,
         "has_odometry": trajectories["odometry"] is not None,
+        "has_depth": False,
         "distortion": list(calibration.distortion),
         "calibration": calibration.source,
     }

@@ -268,10 +268,10 @@ class Undistorter:
             K = c.K
         self.camera = PinholeCamera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), *size)
 
-    def __call__(self, image: np.ndarray) -> np.ndarray:
+    def __call__(self, image: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
         if self._maps is None:
             return image
-        return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
+        return cv2.remap(image, self._maps[0], self._maps[1], interpolation)
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -375,13 +375,15 @@ def image_sequence(
                 if raw is None:
                     log.warning("%s: depth image missing or unreadable; frame has no depth", r.depth)
                 else:
-                    depth = raw.astype(np.float32) / r.depth_scale
+                    # registered to the distorted colour image (TUM): remapped with it, nearest
+                    # neighbour so that no depth is invented across an object's edge
+                    depth = undistort(raw.astype(np.float32) / r.depth_scale, cv2.INTER_NEAREST)
             yield Frame(
                 index=r.index,
                 timestamp=r.timestamp,
                 image=undistort(image),
                 camera=undistort.camera,
-                depth=depth,  # not undistorted: TUM's depth images are registered and undistorted
+                depth=depth,
                 odometry_pose=r.odometry_pose,
                 gt_pose=r.gt_pose,
             )
@@ -393,6 +395,7 @@ def image_sequence(
     meta = {
         "has_ground_truth": any(r.gt_pose is not None for r in records),
         "has_odometry": any(r.odometry_pose is not None for r in records),
+        "has_depth": any(r.depth is not None for r in records),
         "distortion": list(calibration.distortion),
         "calibration": calibration.source,
         **(metadata or {}),

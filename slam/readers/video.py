@@ -92,6 +92,7 @@ def open_video(spec: str) -> Sequence:
         "fps": fps,
         "has_ground_truth": gt is not None,
         "has_odometry": odo is not None,
+        "has_depth": False,
         "distortion": list(calibration.distortion),
         "calibration": calibration.source,
     }
