@@ -199,12 +199,13 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from slam.export import write_kitti, write_ply, write_tum
+    from slam.export import TsdfSettings, write_kitti, write_mesh, write_ply, write_tum
     from slam.graph import write_g2o
     from slam.mapstore import MapFileError, load_map
+    from slam.readers.common import SequenceError
 
-    if not (args.g2o or args.tum or args.tum_gt or args.kitti or args.ply):
-        raise UsageError("nothing to export: give --tum, --tum-gt, --kitti, --g2o and/or --ply")
+    if not (args.g2o or args.tum or args.tum_gt or args.kitti or args.ply or args.mesh):
+        raise UsageError("nothing to export: give --tum, --tum-gt, --kitti, --g2o, --ply and/or --mesh")
     try:
         data = load_map(args.map)
     except MapFileError as exc:
@@ -233,6 +234,16 @@ def cmd_export(args: argparse.Namespace) -> int:
         path = _writable_file(Path(args.ply))
         try:
             write_ply(path, data)
+        except OSError as exc:
+            raise UsageError(str(exc)) from exc
+        written.append(path)
+    if args.mesh:
+        path = _writable_file(Path(args.mesh))
+        settings = TsdfSettings(args.mesh_voxel, 4 * args.mesh_voxel, args.mesh_depth_max)
+        try:
+            write_mesh(path, data, settings)
+        except SequenceError as exc:
+            raise UsageError(f"--mesh: {exc}") from exc
         except OSError as exc:
             raise UsageError(str(exc)) from exc
         written.append(path)
@@ -385,6 +396,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="the 3D map as a coloured point cloud (Open3D): landmark points (red; orange: look-alikes), "
         "walls (grey), keyframe positions (blue)",
     )
+    exp.add_argument(
+        "--mesh",
+        help="RGB-D sequences: a TSDF mesh (Open3D, PLY) of the keyframes' depth along the optimised "
+        "trajectory; the sequence is re-read from the source recorded in the map",
+    )
+    exp.add_argument(
+        "--mesh-voxel", type=float, default=0.02, metavar="M", help="TSDF voxel edge (default 0.02 m)"
+    )
+    exp.add_argument(
+        "--mesh-depth-max", type=float, default=5.0, metavar="M", help="depth integrated up to (default 5 m)"
+    )
+    _add_logging_options(exp)
     exp.set_defaults(func=cmd_export)
 
     opt = sub.add_parser("optimize", help="optimise a g2o pose graph (2D or 3D), robustly if asked")

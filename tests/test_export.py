@@ -94,3 +94,62 @@ def test_export_needs_an_output_and_an_optimised_map(small_map, tmp_path):
     assert res.returncode == 2 and "--kitti" in res.stderr and "--ply" in res.stderr
     res = slam("export", str(small_map), "--ply", str(tmp_path / "no" / "dir.ply"))
     assert res.returncode == 2 and "cannot write" in res.stderr
+
+
+def _distance_to_walls(points: np.ndarray, walls) -> np.ndarray:
+    """Horizontal distance of each point to the nearest wall segment (walls are vertical planes)."""
+    out = []
+    for w in walls:
+        a, b = np.asarray(w.start, float), np.asarray(w.end, float)
+        s = np.clip((points[:, :2] - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        out.append(np.linalg.norm(points[:, :2] - (a + s[:, None] * (b - a)), axis=1))
+    return np.min(out, axis=0)
+
+
+@pytest.mark.slow
+def test_mesh_export_lies_on_the_hallway_surfaces(small_hallway_map, tmp_path):
+    """The TSDF mesh of the rendered hallway's depth along the optimised trajectory lies on its
+    walls, floor and ceiling, up to the optimised trajectory's error (at most 0.15 m here)."""
+    import open3d as o3d
+
+    out = tmp_path / "mesh.ply"
+    res = slam("export", str(small_hallway_map), "--mesh", str(out))
+    assert res.returncode == 0, res.stderr
+    mesh = o3d.io.read_triangle_mesh(str(out))
+    v = np.asarray(mesh.vertices)
+    assert len(v) > 10000 and len(mesh.triangles) > 10000
+    walls = load_map(small_hallway_map).walls.walls
+    to_walls = _distance_to_walls(v, walls)
+    height = walls[0].height
+    to_surface = np.minimum(to_walls, np.minimum(np.abs(v[:, 2]), np.abs(v[:, 2] - height)))
+    # measured: median 0.015 m, 95th percentile 0.085 m; 23 % of the vertices within 3 cm of a wall
+    assert np.median(to_surface) < 0.04
+    assert np.percentile(to_surface, 95) < 0.15
+    assert (to_walls < 0.03).mean() > 0.1  # the walls are there, not only the floor and ceiling
+    assert np.asarray(mesh.vertex_colors).std() > 0.02  # coloured from the images (posters)
+
+
+def test_mesh_export_needs_an_rgbd_sequence_it_can_reopen(small_map, tmp_path):
+    import cv2
+
+    res = slam("export", str(small_map), "--mesh", str(tmp_path / "m.ply"))
+    assert res.returncode == 2 and "--mesh" in res.stderr and "test:export" in res.stderr, res.stderr
+    assert "re-open" in res.stderr
+    # an image folder (no depth) as the map's source
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    data = load_map(small_map)
+    for i in range(7):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), np.full((240, 320), 40 * i, np.uint8))
+    c = data.camera
+    (folder / "calibration.txt").write_text(f"{c.fx} {c.fy} {c.cx} {c.cy}\n")
+    data.source = f"folder:{folder}?odometry=gt-noisy:0?sigma_d_frac=0.1"
+    save_map(tmp_path / "folder.db", data)
+    res = slam("export", str(tmp_path / "folder.db"), "--mesh", str(tmp_path / "m.ply"))
+    assert res.returncode == 2 and "no depth images" in res.stderr and str(folder) in res.stderr, res.stderr
+    assert not (tmp_path / "m.ply").exists()
+    # a sequence moved away since the run
+    data.source = f"tum:{tmp_path / 'gone'}"
+    save_map(tmp_path / "gone.db", data)
+    res = slam("export", str(tmp_path / "gone.db"), "--mesh", str(tmp_path / "m.ply"))
+    assert res.returncode == 2 and "no such file or directory" in res.stderr, res.stderr
