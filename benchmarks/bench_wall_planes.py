@@ -19,7 +19,7 @@ from geometry.wall_planes import wall_planes
 from slam.config import RunConfig
 from slam.io import open_sequence
 from slam.pipeline import run_sequence
-from slam.wall_planes import true_wall_errors, with_depth_noise
+from slam.wall_planes import rigid_alignment, true_wall_errors, with_depth_noise
 
 VARIANTS = {
     "odometry": {"walls": False, "loops": False},
@@ -44,7 +44,8 @@ def main() -> None:
             cfg.walls.enabled, cfg.walls.source, cfg.loops.enabled = v["walls"], "depth", v["loops"]
             seq = with_depth_noise(open_sequence(spec), args.noise, seed)
             with tempfile.TemporaryDirectory() as tmp:
-                s = run_sequence(seq, Path(tmp) / "m.db", cfg).summary
+                run = run_sequence(seq, Path(tmp) / "m.db", cfg)
+            s = run.summary
             row = {
                 "seed": seed, "size": args.size, "variant": name, "noise": args.noise,
                 "ate_odometry_m": round(s["ate_odometry_m"], 4), "ate_m": round(s["ate_optimized_m"], 4),
@@ -52,14 +53,19 @@ def main() -> None:
             }  # fmt: skip
             if v["walls"]:
                 err = true_wall_errors(
-                    [np.array(p) for p in s["wall_planes_estimated"]], wall_planes(seq.wall_model)
+                    [np.array(p) for p in s["wall_planes_estimated"]],
+                    wall_planes(seq.wall_model),
+                    rigid_alignment(run.backend.poses, [k.gt_pose for k in run.frontend.keyframes]),
                 )
+                seen = [e for e, n in zip(err, s["wall_plane_observations"], strict=True) if n >= 5]
                 row |= {
                     "walls": s["wall_planes"], "true_walls_found": len({e[0] for e in err}),
                     "factors": s["wall_plane_factors"], "keyframes_with_planes": s["wall_plane_keyframes"],
                     "keyframes": s["keyframes"],
-                    "wall_angle_deg_max": round(max(e[1] for e in err), 3),
-                    "wall_offset_m_max": round(max(e[2] for e in err), 4),
+                    "observations": s["wall_plane_observations"],
+                    # walls seen from >= 5 keyframes against the true ones
+                    "wall_angle_deg": [round(e[1], 2) for e in seen],
+                    "wall_offset_m": [round(e[2], 3) for e in seen],
                 }  # fmt: skip
             print(json.dumps(row), flush=True)
 

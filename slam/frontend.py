@@ -86,12 +86,9 @@ class _FrameTracks:
     def __init__(
         self, max_points: int = 500, quality: float = 0.005, min_distance: int = 5, fb_px: float = 0.5
     ):
-        self.max_points, self.quality, self.min_distance, self.fb_px = (
-            max_points,
-            quality,
-            min_distance,
-            fb_px,
-        )
+        # More, weaker corners than cv2's usual 0.01: the rendered walls are low in texture.
+        self.max_points, self.quality, self.min_distance = max_points, quality, min_distance
+        self.fb_px = fb_px
         self.triplets: dict[tuple[int, ...], list[np.ndarray]] = {}  # keyframe triple -> 3 x (n, 2)
         self._sets: list[tuple[list[int], list[np.ndarray], np.ndarray]] = []  # keyframes, points, alive
         self._prev: np.ndarray | None = None

@@ -163,6 +163,7 @@ def _wall_planes(fe: FrontendResult, factors: list, config: RunConfig) -> tuple[
         "wall_planes": len(walls),
         "wall_plane_factors": len(observations),
         "wall_plane_keyframes": len({o.keyframe for o in observations}),
+        "wall_plane_observations": [sum(o.wall == j for o in observations) for j in range(len(walls))],
         "wall_planes_estimated": [[round(float(v), 5) for v in p] for p in planes],
     }
     return be, figures

@@ -217,18 +217,31 @@ def optimise_with_walls(
     return res, planes
 
 
+def rigid_alignment(estimated: list[np.ndarray], truth: list[np.ndarray]) -> np.ndarray:
+    """``truth_T_estimate``: the rotation and translation that best map the estimated positions
+    onto the true ones (Kabsch / Umeyama without scale, as the ATE's SE(3) alignment)."""
+    a = np.array([T[:3, 3] for T in estimated])
+    b = np.array([T[:3, 3] for T in truth])
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    U, _, Vt = np.linalg.svd((b - cb).T @ (a - ca))
+    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    out = np.eye(4)
+    out[:3, :3] = U @ S @ Vt
+    out[:3, 3] = cb - out[:3, :3] @ ca
+    return out
+
+
 def true_wall_errors(
-    walls: list[np.ndarray], true_walls: np.ndarray, world_T_first: np.ndarray | None = None
-):
+    walls: list[np.ndarray], true_walls: np.ndarray, truth_T_estimate: np.ndarray | None = None
+) -> list[tuple[int, float, float]]:
     """Each estimated wall's nearest true wall: (index, angle deg, offset m); for evaluation.
 
-    ``world_T_first`` maps the estimate's frame into the truth's (identity when the odometry
-    starts at the true first pose, as the hallway's does).
+    ``truth_T_estimate`` maps the estimate's frame into the truth's (:func:`rigid_alignment`).
     """
     out = []
     for w in walls:
-        if world_T_first is not None:
-            w = plane_to_world(w, world_T_first)
+        if truth_T_estimate is not None:
+            w = plane_to_world(w, truth_T_estimate)
         diffs = [plane_difference(w, t) for t in true_walls]
         j = int(np.argmin([a + 10 * o for a, o in diffs]))
         out.append((j, *diffs[j]))
