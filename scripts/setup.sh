@@ -4,10 +4,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Debian packages: Open3D needs libusb to import and Vulkan/Mesa for headless rendering;
-# Debian's python3 needs python3-venv for virtual environments.
+# Debian packages: Open3D needs libusb, libGL and libEGL to import, and Vulkan with Mesa's
+# software driver (llvmpipe) for its headless renderer (slam inspect --report's 3D view); the
+# report test opens the page in headless Chromium; Debian's python3 needs python3-venv.
 need=()
-for pkg in libusb-1.0-0 libvulkan1 mesa-vulkan-drivers libgomp1; do
+for pkg in libusb-1.0-0 libgl1 libegl1 libvulkan1 mesa-vulkan-drivers libgomp1 chromium; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
 done
 python3 -c "import ensurepip, venv" 2>/dev/null || need+=(python3-venv)

@@ -79,10 +79,9 @@ def plot_top_view(data: MapData, out: str | Path) -> Path:
     out = Path(out)
     fig, ax = plt.subplots(figsize=(10, 6), dpi=110)
     if data.walls:
-        for w in data.walls.walls:
-            ax.plot(
-                [w.start[0], w.end[0]], [w.start[1], w.end[1]], color="0.35", lw=2.0, solid_capstyle="butt"
-            )
+        for n, w in enumerate(data.walls.walls):
+            xs, ys = [w.start[0], w.end[0]], [w.start[1], w.end[1]]
+            ax.plot(xs, ys, color="0.35", lw=2.0, solid_capstyle="butt", label="walls" if n == 0 else None)
     odo = np.array([k.odometry_pose[:3, 3] for k in data.keyframes])
     if all(k.gt_pose is not None for k in data.keyframes) and data.keyframes:
         gt = np.array([k.gt_pose[:3, 3] for k in data.keyframes])
