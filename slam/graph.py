@@ -58,6 +58,7 @@ class OptimisationResult:
     rejected_loops: list[int] = field(default_factory=list)  # indices into factors
     init: str = "odometry"  # the initial estimate used: "chordal" or "odometry"
     optimizer: str = "batch"
+    values: gtsam.Values | None = field(default=None, repr=False)  # the optimum, every variable
 
 
 def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig) -> np.ndarray:
@@ -206,11 +207,14 @@ def optimise(
     cfg: GraphConfig,
     extra: gtsam.NonlinearFactorGraph | None = None,
     start: list[np.ndarray] | None = None,
+    extra_values: gtsam.Values | None = None,
 ) -> OptimisationResult:
     """Optimise with the loop-closure outlier gate (and GNC first if asked); ``initial`` is odometry.
 
-    ``extra``: further factors on the same keys, trusted (the wall-line factors); ``start``: the
-    initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses).
+    ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
+    ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);
+    ``extra_values``: initial values of variables other than the poses that ``extra`` uses (the
+    walls' ``OrientedPlane3``).  ``OptimisationResult.values`` holds the optimum of all of them.
     ``cfg.optimizer == "isam2"`` hands over to :func:`optimise_incremental`.
     """
     if cfg.robust_kernel not in ROBUST_KERNELS:
@@ -233,6 +237,8 @@ def optimise(
         values, used = _values(start), "tracked"
     else:
         values, used = initial_estimate(factors, initial, cfg)
+    if extra_values is not None:
+        values.insert(extra_values)
 
     def full_graph() -> gtsam.NonlinearFactorGraph:
         graph = build_graph(factors, cfg)
@@ -255,8 +261,12 @@ def optimise(
         rejected.append(worst)
         if used == "chordal":  # the rejected closure bent the chordal start too
             values, used = initial_estimate(factors, initial, cfg)
+            if extra_values is not None:
+                values.insert(extra_values)
     poses = [result.atPose3(X(i)).matrix() for i in range(len(initial))]
-    return OptimisationResult(poses, factors, initial_error, graph.error(result), iterations, rejected, used)
+    return OptimisationResult(
+        poses, factors, initial_error, graph.error(result), iterations, rejected, used, values=result
+    )
 
 
 def optimise_incremental(
