@@ -366,9 +366,16 @@ def render_map_3d(data: MapData, out: str | Path, size: tuple[int, int] = RENDER
 
     walls = wall_quads(data)
     if walls is not None:
+        # translucent fill and dark outlines, so that the walls hide nothing behind them
+        # (Open3D 0.20 has no unlit transparent shader: "defaultUnlitTransparency" crashes it)
         m = rendering.MaterialRecord()
-        m.shader, m.base_color = "defaultLitTransparency", [0.8, 0.8, 0.85, 0.3]
+        m.shader, m.base_color = "defaultLitTransparency", [0.75, 0.75, 0.8, 0.25]
         scene.add_geometry("walls", walls, m)
+        # each wall's rectangle (the mesh's edges would add the diagonals)
+        edges = [[b + i, b + (i + 1) % 4] for b in range(0, len(walls.vertices), 4) for i in range(4)]
+        outline = o3d.geometry.LineSet(walls.vertices, o3d.utility.Vector2iVector(edges))
+        outline.paint_uniform_color((0.35, 0.35, 0.35))
+        scene.add_geometry("wall_edges", outline, line_material(1.0))
         extent_points.append(np.asarray(walls.vertices))
     if data.keyframes and all(k.gt_pose is not None for k in data.keyframes):
         gt = np.array([k.gt_pose[:3, 3] for k in data.keyframes])
@@ -395,7 +402,7 @@ def render_map_3d(data: MapData, out: str | Path, size: tuple[int, int] = RENDER
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre, span = (lo + hi) / 2, float(max(np.max(hi - lo), 1.0))
     # an oblique view from above one corner: walls, floor plan and patches all visible
-    eye = centre + span * np.array([-0.4, -0.95, 1.1])
+    eye = centre + span * np.array([-0.3, -0.7, 0.8])
     renderer.setup_camera(45.0, centre, eye, [0.0, 0.0, 1.0])
     image = np.asarray(renderer.render_to_image())
     import cv2
