@@ -21,13 +21,13 @@ class UsageError(Exception):
     """Bad input from the user: reported on stderr with exit status 2."""
 
 
-def _progress(enabled: bool):
+def _progress(enabled: bool, label: str = "frames", every: int = 25):
     if not enabled:
         return None
 
     def show(n: int, total: int) -> None:
-        if n == total or n % 25 == 0:
-            sys.stderr.write(f"\rframes {n}/{total}")
+        if n == total or n % every == 0:
+            sys.stderr.write(f"\r{label} {n}/{total}")
             if n == total:
                 sys.stderr.write("\n")
             sys.stderr.flush()
@@ -241,7 +241,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         path = _writable_file(Path(args.mesh))
         settings = TsdfSettings(args.mesh_voxel, 4 * args.mesh_voxel, args.mesh_depth_max)
         try:
-            write_mesh(path, data, settings)
+            # a progress line on a terminal only: redirected stderr and --quiet stay clean
+            progress = _progress(sys.stderr.isatty() and not args.quiet, "mesh: keyframes", every=5)
+            write_mesh(path, data, settings, progress)
         except SequenceError as exc:
             raise UsageError(f"--mesh: {exc}") from exc
         except OSError as exc:

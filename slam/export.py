@@ -176,7 +176,7 @@ def keyframe_frames(data):
                 break
 
 
-def tsdf_mesh(data, settings: TsdfSettings = TsdfSettings(), keyframes=None):
+def tsdf_mesh(data, settings: TsdfSettings = TsdfSettings(), keyframes=None, progress=None):
     """The TSDF mesh of an RGB-D map: the keyframes' depth and images integrated at their
     optimised poses into an Open3D ``VoxelBlockGrid`` (Open3D's hashed TSDF volume, the
     successor of ``ScalableTSDFVolume``), then marching cubes.
@@ -192,6 +192,8 @@ def tsdf_mesh(data, settings: TsdfSettings = TsdfSettings(), keyframes=None):
         Volume settings.
     keyframes : collection of int, optional
         Integrate only these keyframes (default: all).
+    progress : callable, optional
+        Called as ``progress(done, total)`` after each keyframe read.
 
     Returns
     -------
@@ -214,10 +216,14 @@ def tsdf_mesh(data, settings: TsdfSettings = TsdfSettings(), keyframes=None):
     )  # fmt: skip
     # VoxelBlockGrid's truncation is in voxels (trunc_voxel_multiplier), ours in metres
     trunc = settings.truncation_m / settings.voxel_m
-    integrated = missing = 0
+    integrated = missing = done = 0
+    total = len(data.keyframes) if keyframes is None else len(keyframes)
     for k, frame in keyframe_frames(data):
         if keyframes is not None and k not in keyframes:
             continue
+        done += 1
+        if progress is not None:
+            progress(done, total)
         if frame.depth is None:
             missing += 1
             log.warning("keyframe %d (frame %d): no depth image; not integrated", k, frame.index)
@@ -241,7 +247,7 @@ def tsdf_mesh(data, settings: TsdfSettings = TsdfSettings(), keyframes=None):
     return mesh
 
 
-def write_mesh(path: Path, data, settings: TsdfSettings = TsdfSettings()) -> dict[str, int]:
+def write_mesh(path: Path, data, settings: TsdfSettings = TsdfSettings(), progress=None) -> dict[str, int]:
     """Write the TSDF mesh (:func:`tsdf_mesh`) as a binary PLY; returns vertex and triangle counts.
 
     Raises
@@ -253,7 +259,7 @@ def write_mesh(path: Path, data, settings: TsdfSettings = TsdfSettings()) -> dic
     """
     import open3d as o3d
 
-    mesh = tsdf_mesh(data, settings)
+    mesh = tsdf_mesh(data, settings, progress=progress)
     if not o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=False):
         raise OSError(f"{path}: Open3D could not write the PLY file")
     return {"vertices": len(mesh.vertices), "triangles": len(mesh.triangles)}

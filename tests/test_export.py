@@ -114,7 +114,7 @@ def test_mesh_export_lies_on_the_hallway_surfaces(small_hallway_map, tmp_path):
 
     out = tmp_path / "mesh.ply"
     res = slam("export", str(small_hallway_map), "--mesh", str(out))
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 0 and res.stderr == "", res.stderr  # no progress line when not a terminal
     mesh = o3d.io.read_triangle_mesh(str(out))
     v = np.asarray(mesh.vertices)
     assert len(v) > 10000 and len(mesh.triangles) > 10000
