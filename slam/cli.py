@@ -361,8 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--odometry",
         metavar="SOURCE",
-        help="where odometry comes from: sequence (default), a TUM trajectory FILE, gt, or gt-noisy:SEED "
-        "(ground truth with a seeded drift, slam.odometry.DriftModel; for sequences without odometry)",
+        help="where odometry comes from: sequence (default), a TUM trajectory FILE, gt, gt-noisy:SEED "
+        "(ground truth with a seeded drift, slam.odometry.DriftModel; for sequences without odometry), "
+        "or rgbd (Open3D RGB-D odometry, needs depth)",
     )
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
     run.add_argument("--plot", help="also write a top-view PNG here")

@@ -120,7 +120,7 @@ def reopen_sequence(source: str):
     SequenceError
         When the sequence cannot be opened (moved, deleted, not a sequence source).
     """
-    from slam.io import FORMATS, _reader, open_sequence
+    from slam.io import FORMATS, open_reader, open_sequence
 
     spec = _ODOMETRY_SUFFIX.sub("", source)
     fmt, colon, path_spec = spec.partition(":")
@@ -130,7 +130,7 @@ def reopen_sequence(source: str):
         return open_sequence(spec)
     if not Path(path_spec.partition("?")[0]).exists():
         raise SequenceError(f"{path_spec.partition('?')[0]}: no such file or directory (the map's sequence)")
-    return _reader(fmt)(path_spec)
+    return open_reader(fmt, path_spec)
 
 
 @dataclass(frozen=True)

@@ -12,11 +12,17 @@ from pathlib import Path
 from slam.readers.common import SequenceError
 from slam.sequence import Sequence
 
-__all__ = ["FORMATS", "SequenceError", "detect_format", "open_sequence"]
+__all__ = ["FORMATS", "SequenceError", "detect_format", "open_reader", "open_sequence"]
 
 FORMATS = ("synthetic", "euroc", "tum", "kitti", "folder", "video", "bag")
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg")
+
+
+def open_reader(fmt: str, path_spec: str) -> Sequence:
+    """The sequence at ``path_spec`` (``PATH[?options]``) read as ``fmt``, as its reader gives it:
+    no odometry source applied (:func:`open_sequence` adds that)."""
+    return _reader(fmt)(path_spec)
 
 
 def _reader(fmt: str) -> Callable[[str], Sequence]:
