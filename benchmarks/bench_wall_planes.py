@@ -35,6 +35,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--noise", type=float, default=0.01)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--depth-sigma", type=float, help="[walls] plane_depth_sigma (default: the config's)")
+    ap.add_argument("--ransac-m", type=float, help="[walls] plane_distance_m (default: the config's)")
     args = ap.parse_args()
     for seed in args.seeds:
         spec = f"synthetic:hallway?size={args.size}&laps=2&seed={seed}"
@@ -42,6 +44,10 @@ def main() -> None:
             v = VARIANTS[name]
             cfg = RunConfig()
             cfg.walls.enabled, cfg.walls.source, cfg.loops.enabled = v["walls"], "depth", v["loops"]
+            if args.depth_sigma is not None:
+                cfg.walls.plane_depth_sigma = args.depth_sigma
+            if args.ransac_m is not None:
+                cfg.walls.plane_distance_m = args.ransac_m
             seq = with_depth_noise(open_sequence(spec), args.noise, seed)
             with tempfile.TemporaryDirectory() as tmp:
                 run = run_sequence(seq, Path(tmp) / "m.db", cfg)

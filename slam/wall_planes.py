@@ -66,42 +66,65 @@ def track_planes(
     odometry_poses: list[np.ndarray],
     odometry_covariances: list[np.ndarray],
     cfg: WallConfig,
+    smoothing: bool = True,
 ) -> tuple[list[PlaneObservation], list[np.ndarray], list[np.ndarray]]:
     """Associate every keyframe's ``planes`` with walls, creating walls as they are first seen.
 
     ``odometry_covariances[i]`` is that of the step ``i - 1 -> i`` (6x6, rotation first); the first
-    keyframe starts at its odometry pose.
+    keyframe starts at its odometry pose.  With ``smoothing`` (default) the poses and walls seen
+    so far are kept in ``gtsam.ISAM2`` (odometry and plane factors), so each keyframe is
+    predicted from, and associated with, the current smoothed estimate, and every wall improves
+    as it is seen again; without it, each wall stays at its first observation and each pose at
+    its pose-only refinement (a chain that drifts with the plane errors: with 2 % depth noise on
+    the small hallway it duplicates walls, docs/wall_planes.md).
 
     Returns
     -------
     observations : list of PlaneObservation
     walls : list of ndarray, shape (4,)
-        World ``(n, d)`` of each wall from its first observation (the initial estimate).
+        World ``(n, d)`` of each wall at the end of the tracking (the initial estimate).
     tracked : list of ndarray, shape (4, 4)
         The tracked keyframe poses (the batch optimiser's start).
     """
     observations: list[PlaneObservation] = []
     walls: list[np.ndarray] = []
     tracked: list[np.ndarray] = []
+    isam = gtsam.ISAM2() if smoothing else None
     for i, seen in enumerate(planes):
+        new, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         if i == 0:
             pose, cov = odometry_poses[0], np.diag([1e-6] * 6)
+            new.add(
+                gtsam.PriorFactorPose3(X(0), gtsam.Pose3(pose), gtsam.noiseModel.Gaussian.Covariance(cov))
+            )
         else:
-            pose = tracked[-1] @ relative(odometry_poses[i - 1], odometry_poses[i])
-            cov = odometry_covariances[i]
+            step = relative(odometry_poses[i - 1], odometry_poses[i])
+            pose, cov = tracked[-1] @ step, odometry_covariances[i]
+            new.add(
+                gtsam.BetweenFactorPose3(
+                    X(i - 1), X(i), gtsam.Pose3(step), gtsam.noiseModel.Gaussian.Covariance(cov)
+                )
+            )
         predicted = pose
         matches = _associate(seen, pose, walls, cfg)
         if matches:
             pose = _refine(predicted, cov, seen, matches, walls, cfg)
             matches = _associate(seen, pose, walls, cfg)
+        values.insert(X(i), gtsam.Pose3(pose))
         for k, plane in enumerate(seen):
             if k not in matches:
                 matches[k] = len(walls)
                 walls.append(plane_to_world(plane.coefficients, pose))
-            observations.append(
-                PlaneObservation(i, matches[k], plane.coefficients, observation_sigmas(plane, cfg))
-            )
+                values.insert(L(matches[k]), gtsam.OrientedPlane3(walls[-1]))
+            obs = PlaneObservation(i, matches[k], plane.coefficients, observation_sigmas(plane, cfg))
+            observations.append(obs)
+            new.add(plane_factor(X(i), L(obs.wall), obs))
         tracked.append(pose)
+        if isam is not None:
+            isam.update(new, values)
+            estimate = isam.calculateEstimate()
+            tracked = [estimate.atPose3(X(j)).matrix() for j in range(i + 1)]
+            walls = [estimate.atOrientedPlane3(L(j)).planeCoefficients() for j in range(len(walls))]
     return observations, walls, tracked
 
 

@@ -191,7 +191,7 @@ def test_depth_planes_alone_cut_the_trajectory_error(planes_run):
     s = planes_run.summary
     assert s["walls_source"] == "depth" and s["wall_lines"] is False and s["graph_init"] == "tracked"
     assert s["loop_hypotheses"] == 0
-    # Measured (seed 0, 1 % depth noise): ATE 0.263 m -> 0.0087 m (30x) with 348 plane factors on
+    # Measured (seed 0, 1 % depth noise): ATE 0.263 m -> 0.0086 m (31x) with 348 plane factors on
     # all 159 keyframes, 10 walls (the 8 true ones and 2 single observations of bad fits).
     assert s["wall_plane_keyframes"] >= 0.9 * s["keyframes"]
     assert 8 <= s["wall_planes"] <= 14
@@ -208,3 +208,76 @@ def test_walls_seen_from_several_keyframes_are_the_true_walls(planes_run):
     # Measured: the 8 true walls, each once; angle <= 0.19 deg, offset <= 1.9 cm (aligned as for the ATE).
     assert sorted(e[0] for e in seen) == list(range(len(truth)))
     assert max(e[1] for e in seen) < 0.5 and max(e[2] for e in seen) < 0.04
+
+
+def _visible_walls(walls, T: np.ndarray, max_range: float = 8.0) -> list[int]:
+    """Walls hit by rays across the camera's horizontal field of view (2D ray casting)."""
+    c = T[:2, 3]
+    hit = set()
+    for u in np.linspace(0, CAMERA.width - 1, 33):
+        ray = T[:3, :3] @ np.r_[(u - CAMERA.cx) / CAMERA.fx, 0.0, 1.0]
+        r = ray[:2] / np.linalg.norm(ray[:2])
+        best, which = max_range, None
+        for j, w in enumerate(walls.walls):
+            a, b = np.asarray(w.start), np.asarray(w.end)
+            M = np.c_[r, a - b]
+            if abs(np.linalg.det(M)) < 1e-12:
+                continue
+            s, t = np.linalg.solve(M, a - c)
+            if 0 < s < best and 0 <= t <= 1:
+                best, which = s, j
+        if which is not None:
+            hit.add(which)
+    return sorted(hit)
+
+
+@pytest.mark.parametrize("smoothing", [True, False])
+def test_tracked_walls_from_exact_planes_fix_the_drift(smoothing):
+    """The factor-graph part alone: planes of the visible true walls (plus 1 cm / 0.3 deg noise) at
+    the small hallway's keyframes, its drifting odometry; no rendering, no Open3D."""
+    from geometry.wall_planes import Plane
+    from slam.config import KeyframeConfig
+    from slam.evaluate import ate_rmse
+    from slam.frontend import select_keyframe
+    from slam.graph import make_factors
+    from slam.synthetic import HallwayConfig, corridor_walls, hallway_trajectory
+    from slam.wall_planes import optimise_with_walls, track_planes, wall_plane_graph, wall_values
+
+    hc = HallwayConfig(size="small")
+    traj, model = hallway_trajectory(hc), corridor_walls(hc)
+    truth = wall_planes(model)
+    keep, last = [], None
+    for i, T in enumerate(traj.odometry_poses):
+        if select_keyframe(last, T, KeyframeConfig()):
+            keep.append(i)
+            last = T
+    gt, odo = traj.gt_poses[keep], list(traj.odometry_poses[keep])
+    rng = np.random.default_rng(0)
+    planes = []
+    for T in gt:
+        seen = []
+        for j in _visible_walls(model, T):
+            p = plane_to_camera(truth[j], T)
+            n = p[:3] + np.radians(0.3) * rng.standard_normal(3) * [1, 0, 1]  # stays vertical
+            seen.append(Plane(n / np.linalg.norm(n), p[3] + 0.01 * rng.standard_normal(), 500, 0.01,
+                              np.array([np.radians(0.1)] * 2 + [0.003]), np.zeros(3)))  # fmt: skip
+        planes.append(seen)
+    cfg = RunConfig()
+    path = np.r_[0, np.cumsum(np.linalg.norm(np.diff(traj.odometry_poses[:, :3, 3], axis=0), axis=1))]
+    factors = make_factors(odo, list(path[keep]), [], cfg.graph)
+    steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
+    obs, walls, tracked = track_planes(planes, odo, steps, cfg.walls, smoothing=smoothing)
+    be, estimated = optimise_with_walls(
+        factors, cfg.graph, wall_plane_graph(obs), tracked, wall_values(walls)
+    )
+    ts = list(range(len(gt)))
+    # Measured: 8 walls either way; ATE 0.263 m (odometry) -> 0.0085 m after the batch either way;
+    # the tracked poses (the batch's start) 0.0085 m with smoothing, 0.023 m without; walls within
+    # 0.12 deg and 2.8 cm of the truth.
+    assert len(walls) == len(truth)
+    assert ate_rmse(list(gt), be.poses, ts) < ate_rmse(list(gt), odo, ts) / 10
+    if smoothing:
+        assert ate_rmse(list(gt), tracked, ts) < 0.015
+    errors = true_wall_errors(estimated, truth)
+    assert sorted(e[0] for e in errors) == list(range(len(truth)))
+    assert max(e[1] for e in errors) < 0.5 and max(e[2] for e in errors) < 0.05
