@@ -81,3 +81,30 @@ def test_frame_tracks_follow_a_translated_image():
     inside = (a[:, 0] > 10) & (a[:, 0] < 300)
     assert np.abs(b[inside] - a[inside] - [3, 0]).max() < 0.1
     assert np.abs(c[inside] - a[inside] - [6, 0]).max() < 0.1
+
+
+@pytest.mark.slow
+def test_tracks_mode_does_not_depend_on_the_odometry():
+    """Odometry whose heading errs by 0.5 deg a frame: mode "poses" then rejects good candidates,
+    mode "tracks" (tensors from the images alone) does not."""
+    from dataclasses import replace
+
+    frames = []
+    for f in open_sequence(SMALL):
+        frames.append(f)
+        if f.index >= 199:
+            break
+    rejected = {}
+    for mode in ("poses", "tracks"):
+        cfg = RunConfig()
+        cfg.frontend.trifocal, cfg.loops.enabled = mode, False
+        fe = Frontend(frames[0].camera, cfg)
+        for f in frames:
+            a = np.radians(0.5) * f.index  # yaw about the camera's y axis, growing
+            R = np.eye(4)
+            R[[0, 0, 2, 2], [0, 2, 0, 2]] = np.cos(a), np.sin(a), -np.sin(a), np.cos(a)
+            fe.process(replace(f, odometry_pose=f.odometry_pose @ R))
+        fe.finish()
+        rejected[mode] = fe.stats["trifocal_rejected"]
+    # Measured (frames 0-199): poses 46, tracks 2 (with the true odometry: 5 and 4).
+    assert rejected["poses"] >= 20 and rejected["tracks"] <= 8
