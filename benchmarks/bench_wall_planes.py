@@ -19,7 +19,8 @@ from geometry.wall_planes import wall_planes
 from slam.config import RunConfig
 from slam.io import open_sequence
 from slam.pipeline import run_sequence
-from slam.wall_planes import rigid_alignment, true_wall_errors, with_depth_noise
+from slam.sequence import with_depth_noise
+from slam.wall_planes import rigid_alignment, true_wall_errors
 
 VARIANTS = {
     "odometry": {"walls": False, "loops": False},

@@ -64,6 +64,8 @@ def _load_config(path: str | None, args: argparse.Namespace | None = None) -> Ru
             config.graph.init = args.init
         if args.wall_lines is not None:
             config.walls.enabled = args.wall_lines == "on"
+        if args.wall_source is not None:
+            config.walls.source = args.wall_source
     return config
 
 
@@ -95,8 +97,11 @@ def _run(
             sequence.wall_model = WallModel.load(floorplan)
         except ValueError as exc:
             raise UsageError(str(exc)) from exc
-    if config.walls.enabled and sequence.wall_model is None:
-        raise UsageError(f"{spec}: --wall-lines needs a wall model (floorplan); this sequence has none")
+    if config.walls.enabled and config.walls.source == "floorplan" and sequence.wall_model is None:
+        raise UsageError(
+            f"{spec}: --wall-lines needs a wall model (--floorplan FILE), or --wall-source depth for "
+            "walls estimated from an RGB-D sequence's depth; this sequence has neither"
+        )
     if config.walls.enabled and config.graph.optimizer == "isam2":
         raise UsageError("--wall-lines needs --optimizer batch (the wall-line factors are batch-only)")
     if old_map is not None:
@@ -330,8 +335,12 @@ def _add_run_options(parser: argparse.ArgumentParser) -> None:
         "'on' means the same) or estimated from the frames' point tracks (for unreliable odometry)",
     )
     parser.add_argument("--loop-closing", choices=["on", "off"], help="loop closure detection (default on)")
+    parser.add_argument("--wall-lines", choices=["on", "off"], help="wall factors in the graph (default off)")
     parser.add_argument(
-        "--wall-lines", choices=["on", "off"], help="wall-line factors against the floorplan (default off)"
+        "--wall-source",
+        choices=["floorplan", "depth"],
+        help="with --wall-lines on: lines of the given floorplan (default), or vertical planes "
+        "segmented from the keyframes' depth as OrientedPlane3 variables (RGB-D sequences)",
     )
     parser.add_argument(
         "--optimizer", choices=["batch", "isam2"], help="batch LM (default) or incremental iSAM2"

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,3 +47,26 @@ class Sequence:
 
     def __len__(self) -> int:
         return self.num_frames
+
+
+def with_depth_noise(sequence: Sequence, fraction: float = 0.01, seed: int = 0) -> Sequence:
+    """The sequence with Gaussian depth noise of ``fraction`` of the range added to every frame.
+
+    For evaluation on rendered sequences, whose depth is exact; frame ``i``'s noise is drawn from
+    ``numpy.random.default_rng((seed, i))``, so a run is reproducible.
+    """
+
+    def frames():
+        for f in sequence:
+            if f.depth is not None:
+                rng = np.random.default_rng((seed, f.index))
+                depth = f.depth.astype(np.float32)
+                f = replace(
+                    f, depth=depth + (fraction * depth * rng.standard_normal(depth.shape)).astype(np.float32)
+                )
+            yield f
+
+    return Sequence(
+        sequence.name, sequence.source, sequence.camera, sequence.num_frames, frames, sequence.wall_model,
+        {**sequence.metadata, "depth_noise_fraction": fraction},
+    )  # fmt: skip

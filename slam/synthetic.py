@@ -55,7 +55,7 @@ from geometry.raycast import Scene, TexturedWall, render
 from geometry.se3 import body_T_camera, planar_pose
 from geometry.walls import Wall, WallModel
 from slam.hallway_textures import DOOR_HEIGHT, DOOR_WIDTH, door_texture, plain_texture, poster_texture
-from slam.sequence import Frame, Sequence
+from slam.sequence import Frame, Sequence, with_depth_noise
 
 SIZES: dict[str, dict[str, float]] = {
     "default": {"length": 18.0, "width": 8.0, "posters": 10},
@@ -78,6 +78,10 @@ class HallwayConfig:
         Frames start on this lap (0-based): ``laps=3&first_lap=2`` is the third lap alone, the
         same building and path as the first two, for a second session or relocalisation.  Its
         odometry then starts at the identity, in a frame of its own.
+    depth_noise : float
+        Gaussian noise on the rendered depth, as a fraction of the range (an RGB-D sensor's 1 %:
+        0.01); the rendered depth is exact otherwise.  Frame ``i``'s noise is seeded by
+        ``(seed, i)`` (:func:`slam.sequence.with_depth_noise`).
     resolution : (int, int)
         Image width and height in pixels (320x240; 640x480 works too).
     size : str
@@ -111,6 +115,7 @@ class HallwayConfig:
     seed: int = 0
     laps: int = 2
     first_lap: int = 0
+    depth_noise: float = 0.0
     resolution: tuple[int, int] = (320, 240)
     size: str = "default"
     hfov_deg: float = 70.0
@@ -144,6 +149,7 @@ class HallwayConfig:
                 isinstance(self.first_lap, int) and 0 <= self.first_lap < self.laps,
                 f"first_lap must be an integer in [0, laps), got {self.first_lap!r}",
             ),
+            (0.0 <= self.depth_noise < 0.5, f"depth_noise must be in [0, 0.5), got {self.depth_noise!r}"),
             (self.size in SIZES, f"size must be one of {', '.join(map(repr, SIZES))}, got {self.size!r}"),
             (
                 len(res) == 2 and all(isinstance(v, int) and 16 <= v <= 4096 for v in res),
@@ -593,7 +599,7 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
         "odometry_drift": traj.drift_per_lap(),
         "frame_rate": FRAME_RATE,
     }
-    return Sequence(
+    sequence = Sequence(
         name="hallway",
         source=config.source,
         camera=camera,
@@ -602,3 +608,4 @@ def make_hallway(config: HallwayConfig | None = None) -> Sequence:
         wall_model=model,
         metadata=metadata,
     )
+    return with_depth_noise(sequence, config.depth_noise, config.seed) if config.depth_noise else sequence

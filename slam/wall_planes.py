@@ -31,7 +31,7 @@ from gtsam.symbol_shorthand import L, X
 from geometry.se3 import relative
 from geometry.wall_planes import Plane, plane_difference, plane_to_world
 from slam.config import GraphConfig, WallConfig
-from slam.graph import LOOP_KINDS, Factor, OptimisationResult, _gate, build_graph
+from slam.graph import Factor, OptimisationResult, optimise
 
 
 @dataclass
@@ -198,45 +198,16 @@ def optimise_with_walls(
 ) -> tuple[OptimisationResult, list[np.ndarray]]:
     """Batch Levenberg-Marquardt over poses and walls, with the loop-closure outlier gate.
 
-    :func:`slam.graph.optimise` inserts pose values only; walls are variables too, so this is its
-    batch loop from the tracked poses with the walls' initial values added (the gate is
-    ``slam.graph``'s).  Returns the result and the optimised walls ``(n, d)``.
+    :func:`slam.graph.optimise` from the tracked poses, with the walls' initial values as extra
+    variables (its loop-closure outlier gate included).  Returns the result and the optimised
+    walls ``(n, d)``.
     """
     if cfg.optimizer != "batch":
         raise ValueError("walls from depth need the batch optimizer; use --optimizer batch")
     if cfg.robust_kernel == "gnc":
         raise ValueError("walls from depth are not combined with robust_kernel 'gnc' yet")
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(cfg.max_iterations)
-    values = gtsam.Values()
-    for i, T in enumerate(start):
-        values.insert(X(i), gtsam.Pose3(T))
-    values.insert(walls)
-
-    def full_graph() -> gtsam.NonlinearFactorGraph:
-        graph = build_graph(factors, cfg)
-        graph.push_back(extra)
-        return graph
-
-    initial_error = full_graph().error(values)
-    loops = [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS]
-    rejected: list[int] = []
-    iterations = 0
-    while True:
-        graph = full_graph()
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result = optimizer.optimize()
-        iterations += optimizer.iterations()
-        worst = _gate(factors, result, loops, cfg)
-        if worst is None:
-            break
-        factors[worst].active = False
-        rejected.append(worst)
-    poses = [result.atPose3(X(i)).matrix() for i in range(len(start))]
-    planes = [result.atOrientedPlane3(L(j)).planeCoefficients() for j in range(walls.size())]
-    res = OptimisationResult(
-        poses, factors, initial_error, graph.error(result), iterations, rejected, "tracked"
-    )
+    res = optimise(factors, start, cfg, extra, start, extra_values=walls)
+    planes = [res.values.atOrientedPlane3(L(j)).planeCoefficients() for j in range(walls.size())]
     return res, planes
 
 
@@ -269,29 +240,3 @@ def true_wall_errors(
         j = int(np.argmin([a + 10 * o for a, o in diffs]))
         out.append((j, *diffs[j]))
     return out
-
-
-def with_depth_noise(sequence, fraction: float = 0.01, seed: int = 0):
-    """The sequence with Gaussian depth noise of ``fraction`` of the range added to every frame.
-
-    For evaluation on rendered sequences, whose depth is exact; frame ``i``'s noise is drawn from
-    ``numpy.random.default_rng((seed, i))``, so a run is reproducible.
-    """
-    from dataclasses import replace
-
-    from slam.sequence import Sequence
-
-    def frames():
-        for f in sequence:
-            if f.depth is not None:
-                rng = np.random.default_rng((seed, f.index))
-                depth = f.depth.astype(np.float32)
-                f = replace(
-                    f, depth=depth + (fraction * depth * rng.standard_normal(depth.shape)).astype(np.float32)
-                )
-            yield f
-
-    return Sequence(
-        sequence.name, sequence.source, sequence.camera, sequence.num_frames, frames, sequence.wall_model,
-        {**sequence.metadata, "depth_noise_fraction": fraction},
-    )  # fmt: skip

@@ -292,3 +292,13 @@ def test_trifocal_switch_chooses_the_mode():
         return _load_config(None, args).frontend.trifocal
 
     assert [mode(v) for v in ("off", "poses", "tracks", "on")] == ["off", "poses", "tracks", "poses"]
+
+
+def test_wall_source_switch_sets_the_walls_source():
+    from slam.cli import _load_config, build_parser
+
+    args = build_parser().parse_args(
+        ["run", "x", "--out", "m.db", "--wall-lines", "on", "--wall-source", "depth"]
+    )
+    config = _load_config(None, args)
+    assert config.walls.enabled and config.walls.source == "depth"

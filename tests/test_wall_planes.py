@@ -21,14 +21,13 @@ from slam.config import RunConfig, WallConfig
 from slam.frontend import Frontend
 from slam.io import open_sequence
 from slam.pipeline import run_sequence
-from slam.sequence import Frame
+from slam.sequence import Frame, with_depth_noise
 from slam.wall_planes import (
     PlaneObservation,
     _refine,
     plane_factor,
     rigid_alignment,
     true_wall_errors,
-    with_depth_noise,
 )
 
 SMALL = "synthetic:hallway?size=small&laps=2&seed=0"
