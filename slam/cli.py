@@ -305,7 +305,8 @@ def _add_logging_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure_logging(args: argparse.Namespace) -> None:
-    """Warnings (a skipped frame, a missing depth image) go to stderr, named after the command."""
+    """Warnings (a skipped frame, a missing depth image) go to stderr, named after the command;
+    with progress on (a terminal, ``--progress``) also the stages of a run."""
     import logging
 
     level = logging.WARNING
@@ -314,8 +315,16 @@ def _configure_logging(args: argparse.Namespace) -> None:
     elif getattr(args, "quiet", False):
         level = logging.ERROR
         args.progress = False
+    elif getattr(args, "progress", False):
+        level = logging.INFO  # the stages of a run (optimising, ...) on a terminal
+
+    class Format(logging.Formatter):
+        def format(self, record: logging.LogRecord) -> str:
+            kind = "" if record.levelno == logging.INFO else f"{record.levelname.lower()}: "
+            return f"slam {args.command}: {kind}{record.getMessage()}"
+
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter(f"slam {args.command}: %(levelname)s: %(message)s"))
+    handler.setFormatter(Format())
     root = logging.getLogger("slam")
     root.handlers[:] = [handler]
     root.setLevel(level)

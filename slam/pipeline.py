@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -15,6 +16,8 @@ from slam.frontend import FrontendResult, run_frontend
 from slam.graph import OptimisationResult, make_factors, optimise
 from slam.mapstore import MapWriter
 from slam.sequence import Sequence
+
+log = logging.getLogger("slam.pipeline")
 
 
 @dataclass
@@ -100,12 +103,21 @@ def run_sequence(
         )
         odometry = [k.odometry_pose for k in fe.keyframes]
         extra, tracked, walls = None, None, {}
+        t0 = time.perf_counter()
+        log.info(
+            "optimising: %d keyframes, %d loop closures%s", len(fe.keyframes), len(loops),
+            f", walls from the {config.walls.source}" if config.walls.enabled else "",
+        )  # fmt: skip
         if config.walls.enabled and config.walls.source == "depth":
             be, walls = _wall_planes(fe, factors, config)
         else:
             if config.walls.enabled:
                 extra, tracked, walls = _wall_lines(sequence, fe, factors, config)
             be = optimise(factors, odometry, config.graph, extra, tracked)
+        log.info(
+            "optimised in %.1f s (%d iterations, %d closures gated)", time.perf_counter() - t0,
+            be.iterations, len(be.rejected_loops),
+        )  # fmt: skip
         loop_factors = [f for f in be.factors if f.kind == "loop"]
         kept = iter([f.active for f in loop_factors])
         loops_in_graph = [next(kept) if h.accepted else False for h in fe.hypotheses]
