@@ -31,6 +31,9 @@ from landmarks.classify import GABOR_UNRELATED_DISTANCE, descriptor_similarities
 from landmarks.index import HnswRows, IndexParams
 from landmarks.types import Landmark
 
+# "gabor" rows are compared by seed 000's normalised distance, the others by dot products
+DESCRIPTOR_KINDS = ("patch", "gabor", "sift")
+
 
 @dataclass(frozen=True)
 class TentativeMatch:
@@ -64,6 +67,10 @@ class LocationDatabase:
     def __init__(
         self, descriptor: str = "patch", alphas: np.ndarray | None = None, index: str | IndexParams = "auto"
     ) -> None:
+        if descriptor not in DESCRIPTOR_KINDS:
+            raise ValueError(
+                f"unknown descriptor {descriptor!r}; choose one of {', '.join(DESCRIPTOR_KINDS)}"
+            )
         self.descriptor = descriptor
         self.index = index if isinstance(index, IndexParams) else IndexParams(kind=index)
         self.landmarks: list[Landmark] = []

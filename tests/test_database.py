@@ -280,3 +280,8 @@ def test_bad_map_files_name_the_file_and_the_problem(tmp_path):
         conn.execute("UPDATE meta SET value = '0' WHERE key = 'schema_version'")
     with pytest.raises(MapFileError, match=r"odd\.db: map schema version 0, this toolkit reads versions 1"):
         load_location_database(path)
+
+
+def test_unknown_descriptor_kind_is_refused():
+    with pytest.raises(ValueError, match="unknown descriptor 'gabr'; choose one of patch, gabor, sift"):
+        LocationDatabase("gabr")
