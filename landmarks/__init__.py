@@ -19,7 +19,7 @@ from landmarks.affine_frame import normalise
 from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.image import grey
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
-from landmarks.patch_descriptor import describe_patch, describe_patch_sift
+from landmarks.patch_descriptor import describe_patches
 from landmarks.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
@@ -109,9 +109,4 @@ def describe_regions(
         raise ValueError(f"unknown descriptor {method!r}; choose one of {list(DESCRIPTORS)}")
     if method == "gabor":
         return gabor.describe(grey(image), regions, params)
-    patches = extract_patches(image, regions)
-    if method == "sift":
-        return np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))
-    if not patches:
-        return np.zeros((0, 225))
-    return np.stack([describe_patch(p.pixels) for p in patches])
+    return describe_patches([p.pixels for p in extract_patches(image, regions)], method)

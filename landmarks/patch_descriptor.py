@@ -7,6 +7,7 @@ two patches into the dot product of their descriptors, so a vector index can sea
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -70,3 +71,18 @@ def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
     v = d[0].astype(np.float64)
     total = v.sum()
     return np.sqrt(v / total) if total > 0 else v
+
+
+_PATCH_DESCRIPTORS = {"patch": (describe_patch, 225), "sift": (describe_patch_sift, 128)}
+
+
+def describe_patches(pixels: Sequence[np.ndarray], method: str = "patch") -> np.ndarray:
+    """One row per normalised patch: ``"patch"`` (:func:`describe_patch`) or ``"sift"``
+    (:func:`describe_patch_sift`); an empty (0, d) array for no patches."""
+    try:
+        describe, width = _PATCH_DESCRIPTORS[method]
+    except KeyError:
+        raise ValueError(f"{method!r} is not a patch descriptor; choose 'patch' or 'sift'") from None
+    if not len(pixels):
+        return np.zeros((0, width))
+    return np.stack([describe(p) for p in pixels])

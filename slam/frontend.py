@@ -36,7 +36,7 @@ from landmarks import (
 )
 from landmarks.classify import descriptor_similarities
 from landmarks.gabor import fit_alphas
-from landmarks.patch_descriptor import describe_patch, describe_patch_sift, patch_contrast
+from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import RunConfig
@@ -249,7 +249,7 @@ class Frontend:
                     "sequence (use source = 'floorplan' with a wall model otherwise)"
                 )
             kf.planes = segment_planes(frame.depth, self.camera, self._plane_params)
-        regions, patches, descriptors = self._describe(frame.image)
+        regions, patches, descriptors = self.describe(frame.image)
         kf.num_regions = len(regions)
         poses = [k.odometry_pose for k in self.keyframes]
         path = [k.path_length for k in self.keyframes]
@@ -274,7 +274,9 @@ class Frontend:
         self._track(kf, frame.image, regions, patches, descriptors)
         return kf
 
-    def _describe(self, image: np.ndarray) -> tuple[list[Region], list[Patch], np.ndarray]:
+    def describe(self, image: np.ndarray) -> tuple[list[Region], list[Patch], np.ndarray]:
+        """Regions, normalised patches and descriptors of an image as this front end learns them:
+        flat patches and in-image twins dropped (relocalisation describes its queries with it)."""
         cfg = self.cfg.frontend
         regions = detect_regions(image, cfg.detector)
         patches = extract_patches(image, regions)
@@ -290,14 +292,8 @@ class Frontend:
                 if len(descriptors) < 10:
                     return [], [], np.zeros((0, descriptors.shape[1]))
                 self.database.alphas = fit_alphas(descriptors)
-        elif cfg.descriptor == "sift":
-            descriptors = (
-                np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))
-            )
         else:
-            descriptors = (
-                np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
-            )
+            descriptors = describe_patches([p.pixels for p in patches], cfg.descriptor)
         twins = _twins(descriptors, cfg.twin_similarity, cfg.descriptor, self.database.alphas)
         self.stats["twins_dropped"] += int(twins.sum())
         self.stats["regions"] += int((~twins).sum())

@@ -42,7 +42,7 @@ from slam.evaluate import ate_rmse
 from slam.frontend import Frontend, FrontendResult
 from slam.graph import Factor, make_factors, optimise
 from slam.mapstore import MapData, load_map, save_map
-from slam.pipeline import summarise
+from slam.pipeline import loops_in_graph, summarise
 from slam.relocalize import RelocalizeConfig, Relocalizer
 from slam.sequence import Sequence
 
@@ -132,14 +132,9 @@ def run_joined(
     # the initial estimate is built here; the relocalisation factors join keys of two sessions,
     # which the keyframe-by-keyframe iSAM2 schedule does not handle: batch
     be = optimise(factors, initial, dataclasses.replace(config.graph, init="odometry", optimizer="batch"))
-    summary = _summary(old, fe, be, candidates, links, config, join)
-    if "ate_joined_m" in summary:
-        # the baseline: the new run placed by its best relocalisation alone, nothing optimised
-        gts = [k.gt_pose for k in old.keyframes] + [k.gt_pose for k in fe.keyframes]
-        ts = [k.timestamp for k in old.keyframes] + [k.timestamp for k in fe.keyframes]
-        summary["ate_joined_placed_by_one_relocalisation_m"] = ate_rmse(gts, initial, ts)
+    summary = _summary(old, fe, be, candidates, links, initial, config, join)
     summary["seconds"] = time.perf_counter() - start
-    save_map(out, _merged_map(old, sequence, fe, be, factors, config, summary, n_old))
+    save_map(out, _merged_map(old, sequence, fe, be, config, summary, n_old))
     return summary
 
 
@@ -222,16 +217,14 @@ def _joint_graph(old: MapData, fe: FrontendResult, links: list[Link], config: Ru
     return factors, old_poses + odometry
 
 
-def _summary(old, fe, be, candidates, links, config, join) -> dict:
+def _summary(old, fe, be, candidates, links, initial, config, join) -> dict:
     n_old = len(old.keyframes)
     kept = [f for f in be.factors if f.kind == "relocalization"]
-    new_loops = [f for f in be.factors if f.kind == "loop" and f.keys[0] >= n_old]
-    flags = iter([f.active for f in new_loops])
-    loops_in_graph = [next(flags) if h.accepted else False for h in fe.hypotheses]
     rejected = [k for k in be.rejected_loops if be.factors[k].kind == "loop"]
     session = summarise(
-        fe, dataclasses.replace(be, poses=be.poses[n_old:], rejected_loops=rejected), loops_in_graph, config
-    )
+        fe, dataclasses.replace(be, poses=be.poses[n_old:], rejected_loops=rejected),
+        loops_in_graph(fe.hypotheses, be.factors, n_old), config,
+    )  # fmt: skip
     summary: dict = {
         "sessions": 2,
         "joined": bool(kept),
@@ -248,9 +241,11 @@ def _summary(old, fe, be, candidates, links, config, join) -> dict:
     gts = [k.gt_pose for k in old.keyframes] + [k.gt_pose for k in fe.keyframes]
     if all(g is not None for g in gts) and kept:
         ts = [k.timestamp for k in old.keyframes] + [k.timestamp for k in fe.keyframes]
-        right = [_link_error(lk, fe.keyframes[lk.new].gt_pose, old, n_old) for lk in links]
+        right = [_link_error(lk, fe.keyframes[lk.new].gt_pose, old) for lk in links]
         summary.update(
             ate_joined_m=ate_rmse(gts, be.poses, ts),
+            # the baseline: the new run placed by its best relocalisation alone, nothing optimised
+            ate_joined_placed_by_one_relocalisation_m=ate_rmse(gts, initial, ts),
             ate_old_session_m=ate_rmse(gts[:n_old], be.poses[:n_old], ts[:n_old]),
             ate_new_session_m=ate_rmse(gts[n_old:], be.poses[n_old:], ts[n_old:]),
             relocalisation_errors_m=[round(e, 3) for e in right],
@@ -258,7 +253,7 @@ def _summary(old, fe, be, candidates, links, config, join) -> dict:
     return summary
 
 
-def _link_error(link: Link, gt_new: np.ndarray, old: MapData, n_old: int) -> float:
+def _link_error(link: Link, gt_new: np.ndarray, old: MapData) -> float:
     """Position error of a relocalisation against the truth, in the old map's frame: the old
     keyframe's optimised pose carries the map's own error, so the truth is moved by it."""
     k = old.keyframes[link.old]
@@ -266,7 +261,7 @@ def _link_error(link: Link, gt_new: np.ndarray, old: MapData, n_old: int) -> flo
     return float(np.linalg.norm((map_T_true @ gt_new)[:3, 3] - link.world_T_camera[:3, 3]))
 
 
-def _merged_map(old, sequence, fe, be, factors, config, summary, n_old) -> MapData:
+def _merged_map(old, sequence, fe, be, config, summary, n_old) -> MapData:
     new_kfs = [dataclasses.replace(k, id=k.id + n_old) for k in fe.keyframes]
     first_lm = len(old.landmarks)
     new_lms = [
@@ -279,9 +274,7 @@ def _merged_map(old, sequence, fe, be, factors, config, summary, n_old) -> MapDa
     new_hyps = [dataclasses.replace(h, query=h.query + n_old, match=h.match + n_old,
                                     landmark_ids=[i + first_lm for i in h.landmark_ids])
                 for h in fe.hypotheses]  # fmt: skip
-    new_loops = [f for f in be.factors if f.kind == "loop" and f.keys[0] >= n_old]
-    flags = iter([f.active for f in new_loops])
-    in_graph = list(old.loops_in_graph) + [next(flags) if h.accepted else False for h in fe.hypotheses]
+    in_graph = list(old.loops_in_graph) + loops_in_graph(fe.hypotheses, be.factors, n_old)
     sessions = [
         *(old.sessions or [{"source": old.source, "first_keyframe": 0, "keyframes": n_old}]),
         {"source": sequence.source, "first_keyframe": n_old, "keyframes": len(fe.keyframes),

@@ -27,6 +27,16 @@ class RunResult:
     summary: dict
 
 
+def loops_in_graph(hypotheses: list, factors: list, first_key: int = 0) -> list[bool]:
+    """Per hypothesis, whether its loop factor is in the optimised graph (kept by the gate).
+
+    The accepted hypotheses' loop factors are the ``"loop"`` factors on keys ``>= first_key``, in
+    the same order (:func:`slam.graph.make_factors`).
+    """
+    kept = iter([f.active for f in factors if f.kind == "loop" and f.keys[0] >= first_key])
+    return [next(kept) if h.accepted else False for h in hypotheses]
+
+
 def summarise(
     frontend: FrontendResult, backend: OptimisationResult, loops_in_graph: list[bool], config: RunConfig
 ) -> dict:
@@ -118,12 +128,10 @@ def run_sequence(
             "optimised in %.1f s (%d iterations, %d closures gated)", time.perf_counter() - t0,
             be.iterations, len(be.rejected_loops),
         )  # fmt: skip
-        loop_factors = [f for f in be.factors if f.kind == "loop"]
-        kept = iter([f.active for f in loop_factors])
-        loops_in_graph = [next(kept) if h.accepted else False for h in fe.hypotheses]
-        writer.write_backend(be.factors, be.poses, loops_in_graph)
+        in_graph = loops_in_graph(fe.hypotheses, be.factors)
+        writer.write_backend(be.factors, be.poses, in_graph)
 
-        summary = summarise(fe, be, loops_in_graph, config)
+        summary = summarise(fe, be, in_graph, config)
         summary.update(walls)
         summary["seconds"] = time.perf_counter() - start
         summary["frontend_seconds"] = fe.seconds

@@ -239,7 +239,7 @@ class Relocalizer:
                 f"image is {image.shape[1] if image.ndim > 1 else '?'}x{image.shape[0]}"
                 f"{'' if image.ndim == 2 else ' (not grey)'}, the map's camera is {cam.width}x{cam.height}"
             )
-        _, patches, descriptors = self.frontend._describe(image)
+        _, patches, descriptors = self.frontend.describe(image)
         if not len(descriptors):
             return Relocalization(False, reason="no salient regions in the image")
         # A query "keyframe" after the whole map and infinitely far along the path: every

@@ -213,15 +213,15 @@ def optimise_with_walls(
 
 def rigid_alignment(estimated: list[np.ndarray], truth: list[np.ndarray]) -> np.ndarray:
     """``truth_T_estimate``: the rotation and translation that best map the estimated positions
-    onto the true ones (Kabsch / Umeyama without scale, as the ATE's SE(3) alignment)."""
-    a = np.array([T[:3, 3] for T in estimated])
-    b = np.array([T[:3, 3] for T in truth])
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    U, _, Vt = np.linalg.svd((b - cb).T @ (a - ca))
-    S = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    onto the true ones: evo's Umeyama alignment without scale, the ATE's SE(3) alignment."""
+    from evo.core.geometry import umeyama_alignment
+
+    a = np.array([T[:3, 3] for T in estimated]).T
+    b = np.array([T[:3, 3] for T in truth]).T
+    r, t, _ = umeyama_alignment(a, b, with_scale=False)
     out = np.eye(4)
-    out[:3, :3] = U @ S @ Vt
-    out[:3, 3] = cb - out[:3, :3] @ ca
+    out[:3, :3] = r
+    out[:3, 3] = t
     return out
 
 
