@@ -27,10 +27,17 @@ class PlaceAnswer:
     ranking : list of (place, score)
         Candidate places with their scores on the same scale as ``score``, best first.
     evidence : dict
-        Method-specific details, e.g. ``{"inliers": 23, "bow_score": 0.12, "frame": 17}``.
+        Method-specific details, e.g. ``{"inliers": 23, "bow_score": 0.12, "frame": 17}``; a
+        method that names a place below its own decision threshold (so that precision-recall can
+        go on past it) says so with ``evidence["recognised"] = False``.
     """
 
     place: Hashable | None
     score: float
     ranking: list[tuple[Hashable, float]] = field(default_factory=list)
     evidence: dict = field(default_factory=dict)
+
+    @property
+    def recognised(self) -> bool:
+        """The method's own decision: a place, not flagged below its decision threshold."""
+        return self.place is not None and bool(self.evidence.get("recognised", True))

@@ -30,7 +30,7 @@ import numpy as np
 from landmarks.classify import descriptor_similarities
 from landmarks.database import LocationDatabase
 from landmarks.image import grey as to_grey
-from landmarks.patch_descriptor import describe_patch, describe_patch_sift, patch_contrast
+from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
@@ -50,10 +50,6 @@ class PatchRecognizerConfig:
         Consecutive images a region must be found in before it is learned (seed 001: 2).
     link_similarity : float
         Similarity of a region's descriptor to its counterpart in the next image (mutual best).
-    link_verify : bool
-        Confirm each link by the patch matcher (iterative homography refinement).
-    link_radius_px : float or None
-        A region's counterpart in the next image must lie within this distance of it.
     min_similarity : float
         T_A of seed 001: similarity a query region needs to a landmark for a tentative match.
     place_ratio : float
@@ -79,8 +75,6 @@ class PatchRecognizerConfig:
     descriptor: str = "patch"
     min_views: int = 2
     link_similarity: float = 0.8
-    link_verify: bool = True
-    link_radius_px: float | None = None
     min_similarity: float = 0.7
     place_ratio: float = 0.8
     top_k: int = 10
@@ -131,7 +125,6 @@ class PatchRecognizer:
         self.config = config or PatchRecognizerConfig()
         self.name = self.config.name
         self.database = LocationDatabase(descriptor=self.config.descriptor)
-        self.places: list[Hashable] = []  # per landmark: the place where it was learned
         self.seen_at: list[list[Hashable]] = []  # per landmark: the places of its views
         self.track_of: list[int] = []  # per landmark: the region track it was learned from
         self._previous: _View | None = None
@@ -151,13 +144,9 @@ class PatchRecognizer:
         ]
         regions = [regions[i] for i in keep]
         patches = [patches[i] for i in keep]
-        if self.config.descriptor == "patch":
-            d = np.stack([describe_patch(p.pixels) for p in patches]) if patches else np.zeros((0, 225))
-        elif self.config.descriptor == "sift":
-            d = np.stack([describe_patch_sift(p.pixels) for p in patches]) if patches else np.zeros((0, 128))
-        else:
-            d = describe_regions(grey, regions, self.config.descriptor)
-        return regions, patches, d
+        if self.config.descriptor == "gabor":
+            return regions, patches, describe_regions(grey, regions, "gabor")
+        return regions, patches, describe_patches([p.pixels for p in patches], self.config.descriptor)
 
     def fit(self, images: Sequence[np.ndarray]) -> None:
         """Unsupervised set-up from the map's images: seed 000's Gabor distance scales.
@@ -224,19 +213,10 @@ class PatchRecognizer:
         """Mutual best matches between consecutive images, confirmed by the patch matcher, with
         the verified map from region ``i``'s patch into image ``b``."""
         sim = self._similarities(a.descriptors, b.descriptors)
-        if self.config.link_radius_px is not None:
-            # Consecutive images of a walk move little: a region's counterpart is near it.
-            ca = np.array([r.center for r in a.regions])
-            cb = np.array([r.center for r in b.regions])
-            far = np.linalg.norm(ca[:, None] - cb[None], axis=2) > self.config.link_radius_px
-            sim = np.where(far, -np.inf, sim)
         best_b, best_a = sim.argmax(axis=1), sim.argmax(axis=0)
         links = []
         for i, j in enumerate(best_b):
             if best_a[j] != i or sim[i, j] < self.config.link_similarity:
-                continue
-            if not self.config.link_verify:
-                links.append((i, int(j), b.patches[j].image_T_patch))
                 continue
             result = verify_match(
                 a.patches[i].pixels, b.image, b.patches[j].image_T_patch, self.config.verify
@@ -262,7 +242,6 @@ class PatchRecognizer:
             view_transforms=np.stack(transforms),
             place=str(first.place),
         )
-        self.places.append(first.place)
         self.seen_at.append(list(dict.fromkeys(t.place for t in track)))
         self.track_of.append(track_id)
         return self.database.add(lm)
@@ -344,5 +323,3 @@ class PatchRecognizer:
                 used.add(m.query_index)
                 out.append(result)
         return out
-
-

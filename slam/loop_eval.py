@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import csv
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -124,17 +125,17 @@ class MethodResult:
     setup_seconds: float
     extra: dict = field(default_factory=dict)
 
-    @property
-    def recognised(self) -> list[bool]:
-        return [is_recognised(a) for a in self.answers]
+    def precision_recall(self) -> dict:
+        """:func:`precision_recall` of the answers' scores (unanswered queries never count)."""
+        scores = [a.score if a.place is not None else None for a in self.answers]
+        return precision_recall(scores, self.correct_flags, self.positives)
 
     def figures(self) -> dict:
         n = len(self.answers)
-        rec = self.recognised
+        rec = [a.recognised for a in self.answers]
         n_rec = sum(rec)
         n_correct = sum(c and r for c, r in zip(self.correct_flags, rec, strict=True))
-        pr = precision_recall([a.score if a.place is not None else None for a in self.answers],
-                              self.correct_flags, self.positives)  # fmt: skip
+        pr = self.precision_recall()
         return {
             "correct": n_correct / n_rec if n_rec else 0.0,
             "false": (n_rec - n_correct) / n_rec if n_rec else 0.0,
@@ -149,11 +150,6 @@ class MethodResult:
             "setup_seconds": self.setup_seconds,
             **self.extra,
         }
-
-
-def is_recognised(answer: PlaceAnswer) -> bool:
-    """The method's own decision: a place, and not flagged below its decision threshold."""
-    return answer.place is not None and bool(answer.evidence.get("recognised", True))
 
 
 def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], positives: int) -> dict:
@@ -184,9 +180,19 @@ def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], po
 
 
 # -- protocols ---------------------------------------------------------------------------------
-Recogniser = (
-    object  # fit(images), add(image, place), query(image, allowed) -> PlaceAnswer; optional end_segment()
-)
+class Recogniser(Protocol):
+    """What the protocols call (``PatchRecognizer``, ``OrbBowRecognizer``); a recogniser may also
+    have ``end_segment()``, called before an image that does not follow the previous one."""
+
+    name: str
+
+    def fit(self, images: Sequence[np.ndarray]) -> None: ...
+
+    def add(self, image: np.ndarray, place: Hashable) -> None: ...
+
+    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer: ...
+
+
 Factory = Callable[[], Recogniser]
 
 
@@ -248,6 +254,8 @@ def evaluate_sequence(
     method = factory()
     method.fit(list(images))
     setup = time.perf_counter() - t0
+    # A frame whose true matches all lie in the excluded recent past cannot be answered right.
+    reachable = {i: {r for r in truth[i] if r < i - exclude} for i in truth}
     answers, flags, times = [], [], []
     for i, image in enumerate(images):
         t = time.perf_counter()
@@ -258,12 +266,9 @@ def evaluate_sequence(
         )
         times.append(time.perf_counter() - t)
         answers.append(a)
-        flags.append(a.place is not None and a.place in truth[i])
+        flags.append(a.place is not None and a.place in reachable[i])
         method.add(image, i)
-    # A frame whose true matches all lie in the excluded recent past cannot be answered right.
-    truth_reachable = {i: {r for r in truth[i] if r < i - exclude} for i in truth}
-    flags = [f and answers[i].place in truth_reachable[i] for i, f in enumerate(flags)]
-    positives = sum(1 for i in range(len(images)) if truth_reachable[i])
+    positives = sum(1 for i in range(len(images)) if reachable[i])
     return MethodResult(method.name, answers, flags, positives, float(np.median(times)), setup,
                         {"exclude": exclude})  # fmt: skip
 
@@ -279,9 +284,7 @@ def plot_precision_recall(results: Sequence[MethodResult], path: str | Path, tit
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.2), squeeze=False)
     for ax, t in zip(axes[0], panels, strict=True):
         for r in (r for r in results if r.extra.get("images_per_location") == t):
-            pr = precision_recall(
-                [a.score if a.place is not None else None for a in r.answers], r.correct_flags, r.positives
-            )
+            pr = r.precision_recall()
             label = f"{r.method} (R@100%P {pr['recall_at_100_precision']:.2f}, AP {pr['auc_pr']:.2f})"
             ax.plot([0.0, *pr["recall"]], [1.0, *pr["precision"]], drawstyle="steps-post", label=label)
         ax.set_xlabel("recall")
