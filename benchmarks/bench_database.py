@@ -18,6 +18,10 @@ Synthetic fill, since no real map has 1e5 landmarks:
 - "gabor": real Gabor rows of the data below, each component scaled by log-normal noise
   (sigma 0.3) per landmark and less (0.1) per view and per revisit.
 
+"search ms" is the faiss graph search alone (the same queries, timed right after; the rest of a
+query is the candidate bookkeeping, the exact re-ranking and Python).  Growth is printed for each
+index and for ``"auto"``, the default (exact below ``auto_min_rows`` rows, the graph from there).
+
 Recall is the fraction of the exact index's (query row, landmark) matches that the HNSW index
 returns too; its similarities are exact by construction (re-ranking), and "identical" counts the
 queries whose whole answer (landmarks, views, order; similarities within 1e-12, the re-ranking's
@@ -114,24 +118,32 @@ def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = 
     return db, time.perf_counter() - t0
 
 
-def run_queries(db: LocationDatabase, work: Workload, repeats: int) -> tuple[float, float, list]:
-    """Median and smallest seconds per query over batches x repeats, and each batch's answer.
+def run_queries(db: LocationDatabase, work: Workload, repeats: int) -> tuple[float, float, list, float]:
+    """Median and smallest seconds per query over batches x repeats, each batch's answer, and the
+    median seconds of the graph search alone (nan without a graph).
 
     The smallest is what the machine can do when no other job interferes (the test machine is
     shared: its threaded matrix products in particular wait for busy cores)."""
     allowed = np.ones(len(db), bool)
     allowed[len(db) - len(db) // 50 :] = False
     kw = {"min_similarity": BOUND[work.descriptor], "top_k": 3, "allowed": allowed}
-    times, answers = [], []
+    times, answers, search = [], [], []
     for q in work.batches:
         answers.append(db.query(q, **kw))
         for _ in range(repeats):
             t0 = time.perf_counter()
             db.query(q, **kw)
             times.append(time.perf_counter() - t0)
+        if db.uses_graph and repeats:  # the faiss search of the same query, alone
+            k = min(db.index.candidates * (2 if work.descriptor == "gabor" else 1), db.num_rows)
+            graph_q, rows = db._graph_rows(q), db._allowed_rows(allowed)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                db._graph.search(graph_q, k, rows)
+                search.append(time.perf_counter() - t0)
     if not times:
-        return float("nan"), float("nan"), answers
-    return median(times), min(times), answers
+        return float("nan"), float("nan"), answers, float("nan")
+    return median(times), min(times), answers, (median(search) if search else float("nan"))
 
 
 def agreement(exact: list, ann: list) -> tuple[float, float, int]:
@@ -220,16 +232,19 @@ def main() -> None:
             pool = np.concatenate([r for _, stored, _ in real["gabor"] for r in stored])
             work = synthetic_gabor(rng, pool, n, args.views, args.queries, args.batches)
         db_exact, build_exact = build(work, exact)
-        t_exact, best_exact, ans_exact = run_queries(db_exact, work, args.repeats)
+        t_exact, best_exact, ans_exact, _ = run_queries(db_exact, work, args.repeats)
         db_hnsw, build_hnsw = build(work, hnsw)
-        t_hnsw, best_hnsw, ans_hnsw = run_queries(db_hnsw, work, args.repeats)
+        t_hnsw, best_hnsw, ans_hnsw, t_search = run_queries(db_hnsw, work, args.repeats)
         rec, same, total = agreement(ans_exact, ans_hnsw)
         rows = db_exact.num_rows
-        speed.append([descriptor, n, rows, "exact", 1e3 * t_exact, 1e3 * best_exact, 1.0, build_exact])
+        speed.append([descriptor, n, rows, "exact", 1e3 * t_exact, 1e3 * best_exact, "-", 1.0, build_exact])
         speed.append(
-            [descriptor, n, rows, "hnsw", 1e3 * t_hnsw, 1e3 * best_hnsw, t_hnsw / t_exact, build_hnsw]
-        )
-        recall.append([f"synthetic {descriptor}", n, total, rec, same])
+            [
+                descriptor, n, rows, "hnsw", 1e3 * t_hnsw, 1e3 * best_hnsw, 1e3 * t_search,
+                t_hnsw / t_exact, build_hnsw,
+            ]
+        )  # fmt: skip
+        recall.append([f"synthetic {descriptor}", n, total, f"{rec:.4f}", same])
         print(f"  {descriptor} N={n}: exact {1e3 * t_exact:.2f} ms, hnsw {1e3 * t_hnsw:.2f} ms", flush=True)
         if n == max(args.sizes if descriptor == "patch" else args.gabor_sizes):
             largest[descriptor] = work
@@ -246,7 +261,7 @@ def main() -> None:
                     db, _ = build(work, params)
                     answers[params.kind] = run_queries(db, work, 0)[2]
                 rec, same, total = agreement(answers["exact"], answers["hnsw"])
-                recall.append([f"{name} {descriptor}", len(rows), total, rec, same])
+                recall.append([f"{name} {descriptor}", len(rows), total, f"{rec:.4f}", same])
             if descriptor in largest:
                 # the real landmarks behind the largest synthetic database, real queries
                 big = largest[descriptor]
@@ -260,17 +275,23 @@ def main() -> None:
                     del db
                 rec, same, total = agreement(answers["exact"], answers["hnsw"])
                 n = len(big.rows) + len(stored_rows)
-                recall.append([f"all real {descriptor} + synthetic", n, total, rec, same])
+                recall.append([f"all real {descriptor} + synthetic", n, total, f"{rec:.4f}", same])
 
     print("\nQuery latency (median, best; ratio = median / exact's median at the same N), build time:")
-    header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "ratio", "build s"]
+    header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "search ms", "ratio"]
+    header.append("build s")
     print(table(header, speed))
     for descriptor in ("patch", "gabor"):
         t = {(r[1], r[3]): r[4] for r in speed if r[0] == descriptor}
         sizes = sorted({n for n, _ in t})
         if len(sizes) > 1:
-            grow = ", ".join(f"{k} {t[(sizes[-1], k)] / t[(sizes[0], k)]:.1f}x" for k in ("exact", "hnsw"))
-            print(f"{descriptor}: growth from N={sizes[0]} to N={sizes[-1]}: {grow}")
+            grow = ", ".join(f"{k} {t[(sizes[-1], k)] / t[(sizes[0], k)]:.2f}x" for k in ("exact", "hnsw"))
+            rows = {r[1]: r[2] for r in speed if r[0] == descriptor}
+            auto = {n: t[(n, "hnsw" if IndexParams().uses_graph(rows[n]) else "exact")] for n in sizes}
+            print(
+                f"{descriptor}: growth from N={sizes[0]} to N={sizes[-1]}: {grow}, "
+                f"auto (the default) {auto[sizes[-1]] / auto[sizes[0]]:.2f}x"
+            )
     print("\nHNSW against exact search (recall of exact's matches; identical = whole answers equal):")
     print(table(["data", "N landmarks", "exact matches", "recall", "identical"], recall))
     print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")

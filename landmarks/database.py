@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landmarks.classify import GABOR_UNRELATED_DISTANCE, descriptor_similarities
-from landmarks.index import HnswRows, IndexParams
+from landmarks.index import HnswRows, IndexParams, dct_basis
 from landmarks.types import Landmark
 
 # "gabor" rows are compared by seed 000's normalised distance, the others by dot products
@@ -182,23 +182,36 @@ class LocationDatabase:
             return rows / self._alphas
         return rows
 
+    def _allowed_rows(self, allowed: np.ndarray | None) -> np.ndarray | int | None:
+        """The graph's row filter for a landmark mask: None (all rows), rows ``0 .. r-1`` (an int,
+        when the mask allows a prefix of the landmarks: "all but the most recent ones", the front
+        end's mask) or a bool per row."""
+        if allowed is None or allowed.all():
+            return None
+        j = int(np.argmin(allowed))  # the first landmark not allowed
+        if not allowed[j:].any():
+            return int(self._first[j])
+        return np.repeat(allowed, self._count[: len(self.landmarks)])
+
     def _candidate_pairs(self, q: np.ndarray, allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """(query row, landmark) pairs proposed by the graph, sorted, each once."""
         if self._graph is None:
             metric = "l2" if self.descriptor == "gabor" else "ip"
-            self._graph = HnswRows(self._buf.shape[1], metric, self.index)
+            # "patch" rows are smooth 15x15 patches: their low DCT frequencies carry the graph
+            dim = self._buf.shape[1]
+            projection = dct_basis(dim, self.index.graph_dims) if self.descriptor == "patch" else None
+            self._graph = HnswRows(dim, metric, self.index, projection)
         if len(self._graph) < self._rows:  # rows added since the last query, in order
             self._graph.add(self._graph_rows(self._buf[len(self._graph) : self._rows]))
-        allowed_rows = None
-        if allowed is not None and not allowed.all():  # everything allowed: no bitmap to build
-            allowed_rows = np.repeat(allowed, self._count[: len(self.landmarks)])
-            if not allowed_rows.any():
-                return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        allowed_rows = self._allowed_rows(allowed)
+        if isinstance(allowed_rows, int) and allowed_rows == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
         # L2 proposals for an L1 ranking ("gabor") need a wider net: twice as many (docs/database.md)
         k = min(self.index.candidates * (2 if self.descriptor == "gabor" else 1), self._rows)
-        ids = self._graph.search(self._graph_rows(q), k, allowed_rows)
-        qi = np.repeat(np.arange(len(q)), k)[ids.ravel() >= 0]
-        lm = self._owner[ids.ravel()[ids.ravel() >= 0]]
+        ids = self._graph.search(self._graph_rows(q), k, allowed_rows).ravel()
+        found = ids >= 0
+        qi = np.repeat(np.arange(len(q)), k)[found]
+        lm = self._owner[ids[found]]
         pairs = np.unique(qi * len(self.landmarks) + lm)
         return pairs // len(self.landmarks), pairs % len(self.landmarks)
 
@@ -276,10 +289,7 @@ class LocationDatabase:
     ) -> list[TentativeMatch]:
         """:meth:`query` with the graph: candidate pairs, every row of each re-ranked exactly."""
         pair_q, pair_lm = self._candidate_pairs(q, allowed)
-        if allowed is not None:  # the graph searched allowed rows only; kept for clarity
-            keep = allowed[pair_lm]
-            pair_q, pair_lm = pair_q[keep], pair_lm[keep]
-        if not len(pair_q):
+        if not len(pair_q):  # (the graph searched the allowed rows only)
             return []
         starts, counts = self._starts()[pair_lm], self._count[pair_lm]
         first = np.r_[0, np.cumsum(counts)[:-1]]  # each pair's first entry in the flat lists
@@ -291,12 +301,27 @@ class LocationDatabase:
         order = np.lexsort((pair_lm, -sim, pair_q))
         group = np.searchsorted(pair_q[order], pair_q[order], side="left")
         chosen = order[(np.arange(len(order)) - group < top_k) & (sim[order] >= min_similarity)]
-        out = []
-        for p in chosen:
-            view = int(np.argmax(flat_sim[first[p] : first[p] + counts[p]]))
-            out.append(TentativeMatch(int(pair_q[p]), int(pair_lm[p]), float(sim[p]), view))
-        out.sort(key=lambda m: (-m.similarity, m.query_index, m.landmark_index))
-        return out
+        if not len(chosen):
+            return []
+        # the best view of each chosen pair (the first among equal rows, as np.argmax), vectorised
+        width = int(counts[chosen].max())
+        offsets = np.arange(width)
+        inside = offsets[None, :] < counts[chosen, None]
+        at = np.where(inside, first[chosen, None] + offsets[None, :], 0)
+        views = np.argmax(np.where(inside, flat_sim[at], -np.inf), axis=1)
+        # best first; ties by query row, then landmark
+        chosen_sim = sim[chosen]
+        rank = np.lexsort((pair_lm[chosen], pair_q[chosen], -chosen_sim))
+        return [
+            TentativeMatch(qi, lm, s, v)
+            for qi, lm, s, v in zip(
+                pair_q[chosen][rank].tolist(),
+                pair_lm[chosen][rank].tolist(),
+                chosen_sim[rank].tolist(),
+                views[rank].tolist(),
+                strict=True,
+            )
+        ]
 
 
 def _top_k(sim: np.ndarray, k: int, min_similarity: float) -> np.ndarray:

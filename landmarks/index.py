@@ -7,6 +7,12 @@ the exact value and only the candidate set is approximate.
 
 - ``"patch"`` rows are unit vectors compared by dot product: the graph uses faiss's inner
   product metric, the same ranking.
+- ``"patch"`` rows (15x15 low-resolution patches, 225 values) enter the graph projected onto their
+  ``graph_dims`` = 64 lowest 2D DCT-II frequencies (:func:`dct_basis`, a fixed orthonormal basis):
+  smooth patches keep >= 99 % of their energy there, and the graph then reads 128 bytes a row
+  instead of 450, which is what a search over 300 000 rows spends its time on (docs/database.md).
+  The basis depends on nothing but the patch size, so it needs no training and a rebuilt graph is
+  the same graph.
 - ``"gabor"`` rows are compared by seed 000's alpha-normalised L1 distance, which HNSW cannot
   index; the graph holds the alpha-scaled rows under L2, whose neighbours are a superset of the
   L1 neighbours often enough (recall measured in docs/database.md), and the exact re-ranking
@@ -16,7 +22,9 @@ Rows are added one at a time, in order.  faiss inserts a batch level by level (h
 first), so a graph built in batches depends on where the batches were cut; one row per call makes
 the graph a function of the rows alone, and a database rebuilt from a saved map (all rows at
 once) holds the very graph the running front end had grown landmark by landmark.  The level of
-each row comes from faiss's seeded generator, the same for every build.
+each row comes from faiss's seeded generator, the same for every build.  The DCT projection is
+computed by ``numpy.einsum`` (numpy's own loops, no BLAS): the same bits for a row whether it is
+projected alone or in a batch (tested).
 """
 
 from __future__ import annotations
@@ -24,10 +32,13 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
+from functools import lru_cache
 
 import numpy as np
 
 INDEX_KINDS = ("auto", "exact", "hnsw")
+# parameters added after maps were first written, with the value that reproduces those maps' graphs
+LEGACY_PARAMS = {"graph_dims": 0}
 
 
 @dataclass(frozen=True)
@@ -47,20 +58,27 @@ class IndexParams:
     ef_construction : int
         Candidate list while inserting a row.
     ef_search : int
-        Candidate list while searching (at least ``candidates``).
+        Candidate list while searching (at least ``candidates``).  56 (was 48 before 2026-12-13,
+        recorded in those maps): the smallest tried with recall >= 0.99 for real patch landmarks
+        hidden among 1e5 synthetic ones (docs/database.md).
     candidates : int
         Rows fetched from the graph per query row; their landmarks are re-ranked exactly for that
         row, over all of their rows.  Several rows of one landmark may be among them, so this is
         a few times ``top_k``.  "gabor" fetches twice as many: the graph ranks by
         L2, the database by L1.
+    graph_dims : int
+        "patch" rows enter the graph projected onto this many lowest 2D DCT frequencies
+        (:func:`dct_basis`); 0: the full rows.  Maps written before this parameter existed have no
+        such key and their graph held the full rows: :meth:`from_dict` reads them as 0.
     """
 
     kind: str = "auto"
     auto_min_rows: int = 5_000
     m: int = 16
     ef_construction: int = 40
-    ef_search: int = 48
+    ef_search: int = 56
     candidates: int = 24
+    graph_dims: int = 64
 
     def __post_init__(self) -> None:
         if self.kind not in INDEX_KINDS:
@@ -69,6 +87,9 @@ class IndexParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"index parameter {name} must be a positive integer, got {value!r}")
+        value = self.graph_dims
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"index parameter graph_dims must be a non-negative integer, got {value!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -80,7 +101,7 @@ class IndexParams:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown index parameter(s) {unknown}")
-        return cls(**data)
+        return cls(**{**LEGACY_PARAMS, **data})
 
     def uses_graph(self, rows: int) -> bool:
         """Whether a database of ``rows`` descriptor rows searches with the graph."""
@@ -97,46 +118,70 @@ class HnswRows:
     metric : {"ip", "l2"}
         Inner product ("patch") or Euclidean distance (alpha-scaled "gabor" rows).
     params : IndexParams
+    projection : ndarray, shape (dim, k), optional
+        Rows and queries enter the graph as ``x @ projection`` (k-D); default the full rows.
     """
 
-    def __init__(self, dim: int, metric: str, params: IndexParams) -> None:
+    def __init__(
+        self, dim: int, metric: str, params: IndexParams, projection: np.ndarray | None = None
+    ) -> None:
         import faiss  # imported here: small maps never need it, and it takes a while to load
 
         self._faiss = faiss
         kind = {"ip": faiss.METRIC_INNER_PRODUCT, "l2": faiss.METRIC_L2}[metric]
+        if projection is not None and projection.shape[0] != dim:
+            raise ValueError(f"projection of shape {projection.shape} for {dim}-D rows")
+        self.projection = projection
+        width = dim if projection is None else projection.shape[1]
         # rows in float16: half the memory of float32, and at 1e5 landmarks the search is bound by
-        # memory traffic (measured 3.1 ms instead of 4.7 ms for 30 queries, same recall); the
-        # re-ranking is exact anyway.  fp16 has no trained parameters, so rows can come one by one.
-        self.index = faiss.IndexHNSWSQ(dim, faiss.ScalarQuantizer.QT_fp16, params.m, kind)
+        # memory traffic (docs/database.md); the re-ranking is exact anyway.  fp16 has no trained
+        # parameters, so rows can come one by one.
+        self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.m, kind)
         self.index.hnsw.efConstruction = params.ef_construction
         self.params = params
 
     def __len__(self) -> int:
         return int(self.index.ntotal)
 
+    def _graph_space(self, rows: np.ndarray) -> np.ndarray:
+        """Rows as float32 in the graph's space (projected when there is a projection).
+
+        ``einsum`` without ``optimize`` runs numpy's own loops, not BLAS: a row's projection has the
+        same bits alone or in any batch, at any alignment (tested), and no BLAS threads wait for
+        busy cores.
+        """
+        x = np.asarray(rows, dtype=np.float64)
+        if self.projection is not None:
+            x = np.einsum("ij,jk->ik", x, self.projection)
+        return np.ascontiguousarray(x, dtype=np.float32)
+
     def add(self, rows: np.ndarray) -> None:
         """Append rows (ids continue from ``len(self)``), one insertion per row (see module doc)."""
-        x = np.ascontiguousarray(rows, dtype=np.float32)
+        x = self._graph_space(rows)
         with _one_thread(self._faiss):
             for i in range(len(x)):
                 self.index.add(x[i : i + 1])
 
-    def search(self, queries: np.ndarray, k: int, allowed_rows: np.ndarray | None = None) -> np.ndarray:
+    def search(self, queries: np.ndarray, k: int, allowed_rows: np.ndarray | int | None = None) -> np.ndarray:
         """Ids (q, k) of each query's approximate ``k`` nearest rows (-1 pads where fewer exist).
 
-        ``allowed_rows`` (bool, one per row) restricts the search to those rows inside faiss, so
-        that excluded rows (recent landmarks, the nearest ones to a query) do not take the
-        candidate places of allowed ones.
+        ``allowed_rows`` restricts the search to those rows inside faiss, so that excluded rows
+        (recent landmarks, the nearest ones to a query) do not take the candidate places of
+        allowed ones: a bool per row, or an int ``r`` for rows ``0 .. r-1`` (the front end's
+        usual mask, "all but the most recent landmarks", without building a bitmap of every row).
         """
         faiss = self._faiss
-        x = np.ascontiguousarray(queries, dtype=np.float32)
+        x = self._graph_space(queries)
         params = faiss.SearchParametersHNSW()
         params.efSearch = max(self.params.ef_search, k)
         if allowed_rows is not None:
             # faiss keeps a raw pointer to the bitmap: ``bits`` and ``selector`` stay referenced
             # (locals) until the search has returned.
-            bits = np.packbits(np.asarray(allowed_rows, dtype=bool), bitorder="little")
-            selector = faiss.IDSelectorBitmap(len(allowed_rows), faiss.swig_ptr(bits))
+            if isinstance(allowed_rows, (int, np.integer)):
+                selector = faiss.IDSelectorRange(0, int(allowed_rows))
+            else:
+                bits = np.packbits(np.asarray(allowed_rows, dtype=bool), bitorder="little")
+                selector = faiss.IDSelectorBitmap(len(allowed_rows), faiss.swig_ptr(bits))
             params.sel = selector
         with _one_thread(faiss):
             _, ids = self.index.search(x, k, params=params)
@@ -145,6 +190,32 @@ class HnswRows:
     def to_bytes(self) -> bytes:
         """The graph as faiss's own serialisation (no pickle)."""
         return self._faiss.serialize_index(self.index).tobytes()
+
+
+def dct_basis(dim: int, k: int) -> np.ndarray | None:
+    """The ``k`` lowest-frequency 2D DCT-II basis vectors of a square patch of ``dim`` pixels.
+
+    Columns of a (dim, k) matrix, orthonormal, ordered by the radial frequency u^2 + v^2 (then u,
+    v); the constant (u = v = 0) is left out, since patch descriptors are zero-mean.  A row
+    ``x`` (the patch raveled row by row) projects to ``x @ basis``; for unit rows the dot product
+    of two projections is their NCC less the part in the higher frequencies.  None when ``dim``
+    is not a square, or ``k`` is 0 or leaves nothing out (the full rows are then the graph's).
+    """
+    side = round(float(np.sqrt(dim)))
+    if side * side != dim or k <= 0 or k >= dim - 1:
+        return None
+    return _dct_basis(side, k)
+
+
+@lru_cache(maxsize=8)
+def _dct_basis(side: int, k: int) -> np.ndarray:
+    x = np.arange(side)
+    c = np.sqrt(2.0 / side) * np.cos(np.pi * (2 * x[None, :] + 1) * x[:, None] / (2 * side))
+    c[0] /= np.sqrt(2.0)  # (side, side): row u is the u-th 1D basis vector
+    freqs = sorted((u * u + v * v, u, v) for u in range(side) for v in range(side))[1 : k + 1]
+    basis = np.stack([np.outer(c[u], c[v]).ravel() for _, u, v in freqs], axis=1)
+    basis.flags.writeable = False
+    return basis
 
 
 @contextmanager

@@ -10,7 +10,7 @@ from conftest import shared_dataset
 from geometry.camera import PinholeCamera
 from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
 from landmarks.gabor import fit_alphas
-from landmarks.index import IndexParams
+from landmarks.index import HnswRows, IndexParams, dct_basis
 from slam.mapstore import (
     MapData,
     MapFileError,
@@ -285,3 +285,85 @@ def test_bad_map_files_name_the_file_and_the_problem(tmp_path):
 def test_unknown_descriptor_kind_is_refused():
     with pytest.raises(ValueError, match="unknown descriptor 'gabr'; choose one of patch, gabor, sift"):
         LocationDatabase("gabr")
+
+
+def test_dct_basis_is_an_orthonormal_low_frequency_basis_that_keeps_real_patches(corridor):
+    basis = dct_basis(225, 64)
+    assert basis.shape == (225, 64)
+    np.testing.assert_allclose(basis.T @ basis, np.eye(64), atol=1e-12)
+    np.testing.assert_allclose(basis.sum(axis=0), 0, atol=1e-12)  # no constant: descriptors are zero-mean
+    patch = np.outer(np.cos(np.pi * (2 * np.arange(15) + 1) / 30), np.ones(15)).ravel()  # u = 1, v = 0
+    # the lowest frequencies come first: (u, v) = (0, 1), then (1, 0)
+    np.testing.assert_allclose(np.abs(unit(patch) @ basis)[:3], [0, 1, 0], atol=1e-12)
+    stored, _ = corridor["patch"]
+    kept = ((stored @ basis) ** 2).sum(axis=1)  # unit rows: the fraction of their energy in the graph
+    assert np.median(kept) >= 0.95
+    assert dct_basis(128, 64) is None and dct_basis(225, 0) is None and dct_basis(64, 64) is None
+
+
+def test_graph_projection_has_the_same_bits_alone_or_in_a_batch():
+    # the persistence contract: rows projected one keyframe's batch at a time (front end) or all
+    # at once (a map rebuilt) enter the graph with the same bits
+    rows = smooth_patches(np.random.default_rng(10), 301)
+    graph = HnswRows(225, "ip", HNSW, dct_basis(225, 64))
+    whole = graph._graph_space(rows)
+    assert whole.shape == (301, 64) and whole.dtype == np.float32
+    assert np.array_equal(whole, np.concatenate([graph._graph_space(rows[i : i + 1]) for i in range(301)]))
+    assert np.array_equal(
+        whole, np.concatenate([graph._graph_space(rows[i : i + 7]) for i in range(0, 301, 7)])
+    )
+    shifted = np.empty(rows.size + 1)[1:].reshape(rows.shape)  # 8 bytes off the allocation's alignment
+    shifted[:] = rows
+    assert np.array_equal(whole, graph._graph_space(shifted))
+
+
+def test_patch_graph_is_low_dimensional_and_gabor_graph_is_not():
+    rng = np.random.default_rng(11)
+    patch = database([unit(b + 0.2 * smooth_patches(rng, 3, 1.0)) for b in smooth_patches(rng, 50)], HNSW)
+    patch.query(patch.landmarks[0].descriptors, min_similarity=0.5)
+    assert patch._graph.index.d == 64
+    full = database([lm.descriptors for lm in patch.landmarks], IndexParams(kind="hnsw", graph_dims=0))
+    full.query(patch.landmarks[0].descriptors, min_similarity=0.5)
+    assert full._graph.index.d == 225
+    gabor = database(list(rng.lognormal(0, 1, (50, 48))), HNSW, "gabor", np.ones(48))
+    gabor.query(gabor.landmarks[0].descriptors, min_similarity=0.0)
+    assert gabor._graph.index.d == 48
+    with pytest.raises(ValueError, match="graph_dims must be a non-negative integer"):
+        IndexParams(graph_dims=-1)
+
+
+def test_maps_written_before_graph_dims_rebuild_their_full_row_graph(tmp_path):
+    db, batches = grow_like_the_frontend(np.random.default_rng(12), IndexParams(kind="hnsw", graph_dims=0))
+    legacy = {k: v for k, v in db.index.to_dict().items() if k != "graph_dims"}  # as the old writer
+    assert IndexParams.from_dict(legacy).graph_dims == 0
+    write_map(tmp_path / "map.db", db, legacy)
+    loaded = load_location_database(tmp_path / "map.db")
+    assert loaded.index == db.index
+    assert [loaded.query(q, min_similarity=0.8) for q in batches] == [
+        db.query(q, min_similarity=0.8) for q in batches
+    ]
+    assert loaded.graph_bytes() == db.graph_bytes()
+
+
+def test_a_prefix_mask_searches_a_row_range_with_the_bitmaps_answer():
+    rng = np.random.default_rng(13)
+    base = smooth_patches(rng, 400)
+    rows = [unit(b + 0.3 * smooth_patches(rng, 1 + i % 3, 1.0)) for i, b in enumerate(base)]
+    exact, ann = database(rows, IndexParams(kind="exact")), database(rows, HNSW)
+    q = unit(base[rng.integers(0, 400, 30)] + 0.3 * smooth_patches(rng, 30, 1.0))
+    allowed = np.arange(400) < 380  # all but the most recent landmarks, as the loop closer asks
+    first_excluded_row = sum(len(r) for r in rows[:380])
+    assert ann._allowed_rows(allowed) == first_excluded_row
+    a = ann.query(q, min_similarity=0.5, top_k=3, allowed=allowed)
+    assert a and all(m.landmark_index < 380 for m in a)
+    e = exact.query(q, min_similarity=0.5, top_k=3, allowed=allowed)
+    assert [(m.query_index, m.landmark_index, m.view) for m in a] == [
+        (m.query_index, m.landmark_index, m.view) for m in e
+    ]
+    np.testing.assert_allclose([m.similarity for m in a], [m.similarity for m in e], rtol=0, atol=1e-12)
+    # the range filter and a bitmap of the same rows propose the same candidates
+    bitmap = np.arange(ann.num_rows) < first_excluded_row
+    np.testing.assert_array_equal(
+        ann._graph.search(q, 24, first_excluded_row), ann._graph.search(q, 24, bitmap)
+    )
+    assert ann.query(q, min_similarity=0.5, allowed=np.zeros(400, bool)) == []
