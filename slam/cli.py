@@ -461,10 +461,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from threadpoolctl import threadpool_limits
+
     args = build_parser().parse_args(argv)
     _configure_logging(args)
     try:
-        return args.func(args)
+        # The work is many small matrix products (descriptor matching, patch verification):
+        # threaded BLAS gains nothing on them and, when the cores are busy, its spinning
+        # threads made them up to 100x slower (docs/benchmarks.md, section 9).
+        with threadpool_limits(limits=1, user_api="blas"):
+            return args.func(args)
     except UsageError as exc:
         print(f"slam {args.command}: error: {exc}", file=sys.stderr)
         return 2

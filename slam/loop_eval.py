@@ -308,6 +308,15 @@ def _patch_method(**settings) -> Factory:
     return make
 
 
+def _keyframe_method(**settings) -> Factory:
+    def make():
+        from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
+
+        return KeyframeRecognizer(KeyframeRecognizerConfig(**settings))
+
+    return make
+
+
 def _orb_bow() -> Recogniser:
     from landmarks.bow import OrbBowRecognizer
 
@@ -325,6 +334,8 @@ METHODS: dict[str, Factory] = {
     "kadir-brady/sift": _patch_method(
         detector="kadir-brady", descriptor="sift", min_similarity=0.0, link_similarity=0.7
     ),
+    # seed 000's and seed 001's regions together, keyframes verified by affine spatial consistency
+    "kadir-brady+mst-laf/sift-affine": _keyframe_method(),
     # the baseline: ORB, DBoW2-style vocabulary, TF-IDF and a fundamental-matrix check
     "orb-bow": _orb_bow,
 }

@@ -13,6 +13,15 @@ def shared_dataset(name: str) -> Path:
     return path
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _single_threaded_blas():
+    """As the ``slam`` command runs (slam/cli.py): one BLAS thread for the small products."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
 @pytest.fixture(scope="session")
 def small_hallway_map(tmp_path_factory) -> Path:
     """The small hallway's map (seed 0, two laps, default config), built once for the whole run.

@@ -171,13 +171,14 @@ def test_recogniser_finds_a_training_image_again():
 
 def test_corridor_two_traversals_json(capsys):
     root = shared_dataset("corridor-dev")
+    ours = "kadir-brady+mst-laf/sift-affine"
     code, out = _loops(capsys, "--ref", root / "ref", "--query", root / "query",
-                       "--gt", root / "ground_truth.csv", "--method", "kadir-brady/sift",
+                       "--gt", root / "ground_truth.csv", "--method", ours,
                        "--method", "orb-bow", "--images-per-location", "5", "--json")  # fmt: skip
     assert code == 0, out.err
     result = json.loads(out.out)
     assert result["location_size"] == 8 and result["places"] == 7
-    for name in ("kadir-brady/sift", "orb-bow"):
+    for name in (ours, "orb-bow"):
         m = result["methods"][name]
         for key in (
             "correct",
@@ -191,9 +192,12 @@ def test_corridor_two_traversals_json(capsys):
             assert key in m
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
-    # measured (docs/loops.md): ours 0.73 correct of 26 recognised, orb-bow 0.86 of 49
-    assert result["methods"]["kadir-brady/sift"]["correct"] >= 0.6
-    assert result["methods"]["orb-bow"]["correct"] >= 0.7
+    # measured (docs/loops.md), T = 5: ours 0.85 correct, 3.6 % not recognised, R@100%P 0.54,
+    # AP 0.80; orb-bow 0.96, 12.5 %, 0.14, 0.80
+    mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
+    assert mine["correct"] >= 0.8 and mine["not_recognized"] <= 0.1
+    assert mine["auc_pr"] >= 0.75 and orb["correct"] >= 0.9
+    assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.2
 
 
 def test_corridor_as_one_walk(tmp_path, capsys):

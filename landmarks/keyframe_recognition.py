@@ -1,0 +1,292 @@
+"""Place recognition by keyframe retrieval and spatial verification of salient regions.
+
+The second salient-patch recogniser (beside :class:`landmarks.recognition.PatchRecognizer`,
+which votes landmark by landmark and verifies each vote with seed 001's patch matcher).  Where
+each region alone proves little -- look-alike doors, low resolution, two walks under different
+light -- the evidence for a place is how many of its regions match *in the same arrangement*:
+
+1. Regions: seed 000's scale-saliency regions and seed 001's interest-point clusters, the latter
+   also on the image upsampled one octave (at 160x120 a single scale finds 20 clusters); each
+   normalised through its local affine frame and described by RootSIFT of the normalised patch.
+2. Learning: the regions of every added image go into the
+   :class:`~landmarks.database.LocationDatabase` with their keyframe and place, once found in
+   ``min_views`` consecutive images (1: every region).
+3. Retrieval: each query region's nearest landmarks vote for their keyframes; the
+   ``candidates`` keyframes with most votes are verified.
+4. Verification: mutual nearest neighbours with Lowe's ratio test between the query and the
+   keyframe, then the largest set consistent with one correspondence's affine map
+   (:func:`landmarks.spatial.affine_consistent`, Philbin et al., CVPR 2007).
+5. Decision: a place's evidence is the verified matches of its keyframes summed; the answer is
+   the best place, its score the margin over the best *independent* rival -- a place none of
+   whose keyframes is among the winner's neighbours in the walk (adjacent views share what they
+   see, so they are no evidence against each other).
+
+Measured against ORB with a bag of words on the real corridor in docs/loops.md.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from landmarks.database import LocationDatabase
+from landmarks.image import grey as to_grey
+from landmarks.kadir_brady import KadirBradyParams
+from landmarks.patch_descriptor import describe_patches, patch_contrast
+from landmarks.place import PlaceAnswer
+from landmarks.spatial import affine_consistent, mutual_ratio_matches
+from landmarks.types import Landmark, Patch, Region
+
+
+def _many_salient_regions() -> KadirBradyParams:
+    # seed 000 keeps the 20 most salient regions; a spatial check needs more correspondences
+    return KadirBradyParams(max_regions=100, min_saliency_fraction=0.02)
+
+
+@dataclass(frozen=True)
+class KeyframeRecognizerConfig:
+    """Settings of :class:`KeyframeRecognizer`.
+
+    Attributes
+    ----------
+    detectors : tuple of (str, int)
+        Region detectors (:func:`landmarks.detect_regions`) with the integer factor the image is
+        upsampled by before detection; regions of all of them are pooled.
+    kadir_brady : KadirBradyParams
+        Scale-saliency settings: up to 100 regions down to 2 % of the best saliency.
+    descriptor : {"sift", "patch"}
+        Unit-norm patch descriptor (:func:`landmarks.patch_descriptor.describe_patches`).
+    min_patch_contrast : float
+        Regions whose normalised patch is flatter than this (grey-level std) are dropped.
+    min_views : int
+        Consecutive images a region must be found in before it is learned (1: every region).
+    top_k : int
+        Landmarks each query region votes for in the retrieval step.
+    candidates : int
+        Keyframes verified per query, most votes first.
+    ratio : float
+        Lowe's ratio test of the query-to-keyframe matches (and of the links between
+        consecutive images when ``min_views > 1``).
+    tolerance : float
+        Affine-consistency tolerance as a fraction of the image diagonal (20 px at 320x240).
+    distinct_radius : float
+        Lowe's second-nearest match is sought among regions centred farther than this
+        (fraction of the diagonal) from the nearest: the same structure found by two detectors
+        or at two scales is no rival.
+    max_scale_change : float
+        Largest scale change of an affine hypothesis.
+    models : int
+        Affine maps per keyframe (:func:`landmarks.spatial.affine_consistent`).
+    min_inliers : int
+        Verified matches the best place needs to be recognised.
+    min_margin : float
+        ... and its lead over the best independent rival.
+    neighbour_keyframes : int
+        Keyframes this close in the walk (same segment) are neighbours: not rivals.
+    """
+
+    detectors: tuple[tuple[str, int], ...] = (
+        ("kadir-brady", 1), ("mst-laf", 1), ("mst-laf", 2), ("mst-laf", 3),
+    )  # fmt: skip
+    kadir_brady: KadirBradyParams = field(default_factory=_many_salient_regions)
+    descriptor: str = "sift"
+    min_patch_contrast: float = 4.0
+    min_views: int = 1
+    top_k: int = 3
+    candidates: int = 20
+    ratio: float = 0.9
+    tolerance: float = 0.05
+    max_scale_change: float = 2.0
+    models: int = 1
+    distinct_radius: float = 0.05
+    min_inliers: int = 4
+    min_margin: float = 1.0
+    neighbour_keyframes: int = 2
+
+    @property
+    def name(self) -> str:
+        detectors = "+".join(dict.fromkeys(d for d, _ in self.detectors))
+        return f"{detectors}/{self.descriptor}-affine"
+
+
+@dataclass
+class RegionSet:
+    """The described regions of one image."""
+
+    regions: list[Region]
+    patches: list[Patch]
+    descriptors: np.ndarray  # (n, d), unit rows
+    centres: np.ndarray  # (n, 2)
+    frames: np.ndarray  # (n, 3, 3) image_T_patch
+
+    def __len__(self) -> int:
+        return len(self.regions)
+
+
+@dataclass
+class _Keyframe:
+    place: Hashable
+    segment: int
+    regions: RegionSet
+    learned: np.ndarray  # bool per region: in the database
+    track_length: np.ndarray  # consecutive images each region has been found in so far
+
+
+def _rescaled(region: Region, patch: Patch, factor: int) -> tuple[Region, Patch]:
+    """A region found on the image upsampled by ``factor``, in the original image's pixels."""
+    down = np.diag([1.0 / factor, 1.0 / factor, 1.0])
+    r = replace(region, center=region.center / factor, shape=region.shape / factor**2,
+                scale=region.scale / factor)  # fmt: skip
+    return r, replace(patch, image_T_patch=down @ patch.image_T_patch)
+
+
+class KeyframeRecognizer:
+    """Salient-region place recogniser: keyframe retrieval, then affine spatial verification.
+
+    Parameters
+    ----------
+    config : KeyframeRecognizerConfig, optional
+    """
+
+    def __init__(self, config: KeyframeRecognizerConfig | None = None) -> None:
+        self.config = config or KeyframeRecognizerConfig()
+        if self.config.descriptor not in ("sift", "patch"):
+            raise ValueError(f"descriptor must be 'sift' or 'patch', got {self.config.descriptor!r}")
+        self.name = self.config.name
+        self.database = LocationDatabase(descriptor=self.config.descriptor)
+        self.keyframes: list[_Keyframe] = []
+        self.owner: list[tuple[int, int]] = []  # per landmark: (keyframe, region index)
+        self._segment = 0
+        self._continues = False  # the next image follows the last one
+
+    # -- the image side ------------------------------------------------------------------------
+    def describe(self, image: np.ndarray) -> RegionSet:
+        """Regions of every configured detector, normalised patches and unit descriptors."""
+        import cv2
+
+        from landmarks import detect_regions, extract_patches
+
+        grey = to_grey(image)
+        regions: list[Region] = []
+        patches: list[Patch] = []
+        for detector, factor in self.config.detectors:
+            img = grey if factor == 1 else cv2.resize(grey, None, fx=factor, fy=factor,
+                                                      interpolation=cv2.INTER_CUBIC)  # fmt: skip
+            params = self.config.kadir_brady if detector == "kadir-brady" else None
+            found = detect_regions(img, detector, params)
+            for r, p in zip(found, extract_patches(img, found), strict=True):
+                if patch_contrast(p.pixels) < self.config.min_patch_contrast:
+                    continue
+                if factor != 1:
+                    r, p = _rescaled(r, p, factor)
+                regions.append(r)
+                patches.append(p)
+        desc = describe_patches([p.pixels for p in patches], self.config.descriptor)
+        centres = np.array([r.center for r in regions], dtype=float).reshape(-1, 2)
+        frames = np.array([p.image_T_patch for p in patches], dtype=float).reshape(-1, 3, 3)
+        return RegionSet(regions, patches, desc, centres, frames)
+
+    def fit(self, images: Sequence[np.ndarray]) -> None:
+        """Nothing to train: the descriptors are fixed."""
+
+    # -- learning ------------------------------------------------------------------------------
+    def end_segment(self) -> None:
+        """The next image does not follow the last one: no links, no neighbours across the gap."""
+        self._continues = False
+        self._segment += 1
+
+    def add(self, image: np.ndarray, place: Hashable) -> None:
+        """Add the next image of the walk, showing ``place``."""
+        rs = self.describe(image)
+        n = len(rs)
+        diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
+        kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int))
+        k = len(self.keyframes)
+        self.keyframes.append(kf)
+        if self._continues and self.config.min_views > 1:
+            prev = self.keyframes[k - 1]
+            for i, j in self._links(prev.regions, rs, diagonal):
+                kf.track_length[j] = max(kf.track_length[j], prev.track_length[i] + 1)
+                if kf.track_length[j] >= self.config.min_views:
+                    self._learn(k - 1, i)
+        for j in range(n):
+            if kf.track_length[j] >= self.config.min_views:
+                self._learn(k, j)
+        self._continues = True
+
+    def _consistent_matches(
+        self, a: RegionSet, b: RegionSet, rows_b: np.ndarray, diagonal: float
+    ) -> np.ndarray:
+        """Matches ``(i, j)`` of a's regions to b's regions ``rows_b`` in one arrangement."""
+        c = self.config
+        m = mutual_ratio_matches(a.descriptors, b.descriptors[rows_b], c.ratio, b.centres[rows_b],
+                                 c.distinct_radius * diagonal)  # fmt: skip
+        m[:, 1] = rows_b[m[:, 1]]
+        ok = affine_consistent(a.centres, a.frames, b.centres, b.frames, m, c.tolerance * diagonal,
+                               c.max_scale_change, c.models)  # fmt: skip
+        return m[ok]
+
+    def _links(self, a: RegionSet, b: RegionSet, diagonal: float) -> np.ndarray:
+        return self._consistent_matches(a, b, np.arange(len(b)), diagonal)
+
+    def _learn(self, k: int, i: int) -> None:
+        kf = self.keyframes[k]
+        if kf.learned[i]:
+            return
+        kf.learned[i] = True
+        rs = kf.regions
+        self.database.add(Landmark(id=len(self.database), keyframe=k, region=rs.regions[i],
+                                   patch=rs.patches[i], descriptors=rs.descriptors[i][None],
+                                   place=str(kf.place)))  # fmt: skip
+        self.owner.append((k, i))
+
+    # -- recognition ---------------------------------------------------------------------------
+    def verify(self, query: RegionSet, k: int, diagonal: float) -> np.ndarray:
+        """The query regions matched to keyframe ``k``'s learned regions in one arrangement."""
+        kf = self.keyframes[k]
+        return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)[:, 0]
+
+    def _neighbours(self, a: int, b: int) -> bool:
+        ka, kb = self.keyframes[a], self.keyframes[b]
+        return ka.segment == kb.segment and abs(a - b) <= self.config.neighbour_keyframes
+
+    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
+        """Which learned place ``image`` shows; ``place=None`` when no keyframe verifies."""
+        cfg = self.config
+        rs = self.describe(image)
+        evidence: dict = {"regions": len(rs), "landmarks": len(self.database)}
+        if not len(self.database) or not len(rs):
+            return PlaceAnswer(None, 0.0, [], evidence)
+        mask = None
+        if allowed is not None:
+            ok = {p: bool(allowed(p)) for p in {kf.place for kf in self.keyframes}}
+            mask = np.array([ok[self.keyframes[k].place] for k, _ in self.owner])
+            if not mask.any():
+                return PlaceAnswer(None, 0.0, [], evidence)
+        votes: dict[int, set[int]] = defaultdict(set)
+        for m in self.database.query(rs.descriptors, min_similarity=-np.inf, top_k=cfg.top_k, allowed=mask):
+            votes[self.owner[m.landmark_index][0]].add(m.query_index)
+        candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
+        diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
+        matched = {k: self.verify(rs, k, diagonal) for k in candidates}
+        inliers = {k: len(v) for k, v in matched.items()}
+        by_place: dict[Hashable, int] = defaultdict(int)
+        for k, n in inliers.items():
+            by_place[self.keyframes[k].place] += n
+        ranked = sorted(by_place.items(), key=lambda kv: -kv[1])
+        evidence.update(candidates=len(candidates), inliers={str(p): n for p, n in ranked})
+        if not ranked or ranked[0][1] == 0:
+            return PlaceAnswer(None, 0.0, [(p, float(n)) for p, n in ranked], evidence)
+        place, best = ranked[0]
+        winners = [k for k in candidates if self.keyframes[k].place == place and inliers[k] > 0]
+        rival = next((n for p, n in ranked[1:]
+                      if not any(self._neighbours(w, k) for w in winners
+                                 for k in candidates if self.keyframes[k].place == p)), 0)  # fmt: skip
+        margin = float(best - rival)
+        evidence.update(best=best, rival=rival,
+                        frame=max(winners, key=lambda k: inliers[k]) if winners else None)  # fmt: skip
+        evidence["recognised"] = best >= cfg.min_inliers and margin >= cfg.min_margin
+        return PlaceAnswer(place, margin, [(p, float(n)) for p, n in ranked], evidence)
