@@ -2,11 +2,12 @@
 
 One query is a keyframe's regions (``--queries`` rows, 30) against the database, ``top_k`` = 3
 landmarks per row, matches above the similarity bound (0.8 for "patch", the loop closer's T_A;
-0.636 for "gabor", seed 000's ``d <= 20``), with an ``allowed`` mask that excludes the most
-recent 2 % of the landmarks, as ``slam.loops.detect_loop`` excludes the last metres.  Each size N
-is a fresh database of N landmarks with ``--views`` rows each; the exact index (the numpy matrix
-product the database always had) is measured in the same run on the same data, and every ratio is
-against it.
+0.636 for "gabor", seed 000's ``d <= 20``; none for "sift", as the keyframe recogniser
+``landmarks.keyframe_recognition`` asks: every row's top 3 count), with an ``allowed`` mask that
+excludes the most recent 2 % of the landmarks, as ``slam.loops.detect_loop`` excludes the last
+metres.  Each size N is a fresh database of N landmarks with ``--views`` rows each; the exact index
+(the numpy matrix product the database always had) is measured in the same run on the same data,
+and every ratio is against it.
 
 Synthetic fill, since no real map has 1e5 landmarks:
 
@@ -16,7 +17,18 @@ Synthetic fill, since no real map has 1e5 landmarks:
   half the query rows are revisits (a stored landmark's base perturbed more, NCC about 0.9), half
   new patches;
 - "gabor": real Gabor rows of the data below, each component scaled by log-normal noise
-  (sigma 0.3) per landmark and less (0.1) per view and per revisit.
+  (sigma 0.3) per landmark and less (0.1) per view and per revisit;
+- "sift": RootSIFT-like rows made as ``describe_patch_sift`` makes them from a histogram of 4x4
+  cells x 8 orientations: per cell gamma(1) bin weights plus one dominant orientation (a few
+  dominant bins per row), a log-normal cell energy (sigma 0.9), each histogram mixed with one of
+  50 shared prototypes (weight uniform in 0-0.8, as real patches share structure), then SIFT's
+  steps (L2 norm, clamp at 0.2, renormalise, x512 to integers, L1 norm, square root): non-negative,
+  unit norm.  Only the cells the real sift rows occupy get weight (today the central 2x2: the
+  OpenCV keypoint size in ``describe_patch_sift`` makes one SIFT cell 60 px wide, the whole patch,
+  so the other 12 cells are always empty; docs/database.md).  On the corridor's rows this gives
+  mean dot product 0.85 between unrelated rows (real 0.87), the top bin 7 % of the L1 mass (real
+  6 %), the top 16 bins 80 % (real 76 %).  Views: each bin scaled by log-normal noise (sigma
+  0.25); revisits 0.4; half the query rows revisits, half new rows.
 
 "search ms" is the faiss graph search alone (the same queries, timed right after; the rest of a
 query is the candidate bookkeeping, the exact re-ranking and Python).  Growth is printed for each
@@ -33,7 +45,7 @@ Kadir–Brady regions of corridor-dev (reference frames stored, query frames ask
 (even frames stored, odd asked; 320 px wide) and HPatches v_churchill (image 1 stored, 2-6
 asked; 320 px wide); one landmark per region.  The real landmarks are searched alone and again
 appended to the largest synthetic database (the real queries then have to find them among N
-distractors).
+distractors; no landmark excluded there: the real ones come last and the 2 % mask would hide them).
 
     python benchmarks/bench_database.py [--sizes 1000 10000 100000] [--views 3] [--repeats 5]
 """
@@ -50,11 +62,20 @@ import cv2
 import numpy as np
 from _common import environment, median, table
 
-from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
+from landmarks import (
+    Landmark,
+    LocationDatabase,
+    Patch,
+    Region,
+    describe_regions,
+    detect_regions,
+    extract_patches,
+)
 from landmarks.gabor import fit_alphas
 from landmarks.index import IndexParams
+from landmarks.patch_descriptor import describe_patches
 
-BOUND = {"patch": 0.8, "gabor": 1.0 - 20.0 / 55.0}
+BOUND = {"patch": 0.8, "gabor": 1.0 - 20.0 / 55.0, "sift": -np.inf}
 REGION = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="bench")
 PATCH = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
 
@@ -106,6 +127,46 @@ def synthetic_gabor(
     return Workload("gabor", rows, out, fit_alphas(real))
 
 
+def root_sift(h: np.ndarray) -> np.ndarray:
+    """RootSIFT rows of gradient histograms ``h`` (n, 128), OpenCV's normalisation steps."""
+    h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    h = np.minimum(h, 0.2)
+    h = np.floor(np.minimum(512.0 * h / np.linalg.norm(h, axis=-1, keepdims=True), 255.0))
+    return np.sqrt(h / h.sum(axis=-1, keepdims=True))
+
+
+def sift_histograms(rng: np.random.Generator, cells: np.ndarray, n: int, shared: int = 50) -> np.ndarray:
+    """``n`` gradient histograms (n, 128) over the active ``cells`` (16 bools), see module doc."""
+
+    def raw(m: int) -> np.ndarray:
+        c = int(cells.sum())
+        g = rng.gamma(1.0, 1.0, (m, c, 8))
+        dominant = rng.integers(0, 8, (m, c))
+        g[np.arange(m)[:, None], np.arange(c)[None, :], dominant] += rng.gamma(2.0, 0.5, (m, c))
+        g *= rng.lognormal(0.0, 0.9, (m, c, 1))
+        h = np.zeros((m, 16, 8))
+        h[:, cells] = g
+        return h.reshape(m, 128)
+
+    prototypes = raw(shared)
+    a = rng.uniform(0.0, 0.8, (n, 1))
+    return a * prototypes[rng.integers(0, shared, n)] + (1.0 - a) * raw(n)
+
+
+def synthetic_sift(
+    rng: np.random.Generator, cells: np.ndarray, n: int, views: int, queries: int, batches: int
+) -> Workload:
+    base = sift_histograms(rng, cells, n)
+    rows = np.stack([root_sift(base * rng.lognormal(0, 0.25, base.shape)) for _ in range(views)], axis=1)
+    half = queries // 2
+    out = []
+    for _ in range(batches):
+        pick = base[rng.integers(0, n, half)]
+        revisit = root_sift(pick * rng.lognormal(0, 0.4, pick.shape))
+        out.append(np.concatenate([revisit, root_sift(sift_histograms(rng, cells, queries - half))]))
+    return Workload("sift", rows, out)
+
+
 def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = None) -> tuple:
     """The database of the workload's landmarks (and ``extra`` one-row landmarks after them);
     seconds to add them all and run a first query (which grows the HNSW graph)."""
@@ -118,14 +179,18 @@ def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = 
     return db, time.perf_counter() - t0
 
 
-def run_queries(db: LocationDatabase, work: Workload, repeats: int) -> tuple[float, float, list, float]:
+def run_queries(
+    db: LocationDatabase, work: Workload, repeats: int, recent: int = 50
+) -> tuple[float, float, list, float]:
     """Median and smallest seconds per query over batches x repeats, each batch's answer, and the
     median seconds of the graph search alone (nan without a graph).
 
-    The smallest is what the machine can do when no other job interferes (the test machine is
-    shared: its threaded matrix products in particular wait for busy cores)."""
+    The most recent ``1/recent`` of the landmarks are not allowed (0: all are).  The smallest is
+    what the machine can do when no other job interferes (the test machine is shared: its threaded
+    matrix products in particular wait for busy cores)."""
     allowed = np.ones(len(db), bool)
-    allowed[len(db) - len(db) // 50 :] = False
+    if recent:
+        allowed[len(db) - len(db) // recent :] = False
     kw = {"min_similarity": BOUND[work.descriptor], "top_k": 3, "allowed": allowed}
     times, answers, search = [], [], []
     for q in work.batches:
@@ -169,9 +234,9 @@ def real_descriptors(root: Path) -> dict[str, list[tuple[str, list[np.ndarray], 
         "euroc-v1-01": (euroc[0::2], euroc[1::2]),
         "hpatches-v-churchill": ([churchill / "1.png"], [churchill / f"{k}.png" for k in range(2, 7)]),
     }
-    out: dict[str, list] = {"patch": [], "gabor": []}
+    out: dict[str, list] = {"patch": [], "gabor": [], "sift": []}
     for name, (stored, asked) in sets.items():
-        per: dict[str, list[list[np.ndarray]]] = {"patch": [[], []], "gabor": [[], []]}
+        per: dict[str, list[list[np.ndarray]]] = {d: [[], []] for d in out}
         for side, files in enumerate((stored, asked)):
             for f in files:
                 image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
@@ -181,6 +246,9 @@ def real_descriptors(root: Path) -> dict[str, list[tuple[str, list[np.ndarray], 
                     regions = detect_regions(image, detector)
                     if regions:
                         per[descriptor][side].append(describe_regions(image, regions, descriptor))
+                    if regions and detector == "kadir-brady":  # as the keyframe recogniser does
+                        patches = extract_patches(image, regions)
+                        per["sift"][side].append(describe_patches([p.pixels for p in patches], "sift"))
         for descriptor in out:
             out[descriptor].append((name, *per[descriptor]))
     return out
@@ -203,6 +271,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000, 10000, 100000], help="landmarks")
     ap.add_argument("--gabor-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap.add_argument("--sift-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--views", type=int, default=3, help="descriptor rows per landmark (demo map: 3.2)")
     ap.add_argument("--queries", type=int, default=30, help="descriptor rows per query")
     ap.add_argument("--batches", type=int, default=10, help="different queries per size")
@@ -224,13 +293,19 @@ def main() -> None:
         print(f"no real data at {args.real}: real-data recall skipped\n")
 
     speed, recall, largest = [], [], {}
-    plan = [("patch", n) for n in args.sizes] + [("gabor", n) for n in (args.gabor_sizes if real else [])]
+    planned = {"patch": args.sizes, "gabor": args.gabor_sizes if real else []}
+    planned["sift"] = args.sift_sizes if real else []
+    plan = [(descriptor, n) for descriptor, ns in planned.items() for n in ns]
     for descriptor, n in plan:
         if descriptor == "patch":
             work = synthetic_patch(rng, n, args.views, args.queries, args.batches)
-        else:
+        elif descriptor == "gabor":
             pool = np.concatenate([r for _, stored, _ in real["gabor"] for r in stored])
             work = synthetic_gabor(rng, pool, n, args.views, args.queries, args.batches)
+        else:  # the 4x4 cells the real sift rows use
+            pool = np.concatenate([r for _, stored, _ in real["sift"] for r in stored])
+            cells = (pool > 0).any(axis=0).reshape(16, 8).any(axis=1)
+            work = synthetic_sift(rng, cells, n, args.views, args.queries, args.batches)
         db_exact, build_exact = build(work, exact)
         t_exact, best_exact, ans_exact, _ = run_queries(db_exact, work, args.repeats)
         db_hnsw, build_hnsw = build(work, hnsw)
@@ -246,7 +321,7 @@ def main() -> None:
         )  # fmt: skip
         recall.append([f"synthetic {descriptor}", n, total, f"{rec:.4f}", same])
         print(f"  {descriptor} N={n}: exact {1e3 * t_exact:.2f} ms, hnsw {1e3 * t_hnsw:.2f} ms", flush=True)
-        if n == max(args.sizes if descriptor == "patch" else args.gabor_sizes):
+        if n == max(planned[descriptor]):
             largest[descriptor] = work
         del db_exact, db_hnsw
 
@@ -271,7 +346,8 @@ def main() -> None:
                 answers = {}
                 for params in (exact, hnsw):
                     db, _ = build(work, params, stored_rows)
-                    answers[params.kind] = run_queries(db, work, 0)[2]
+                    # none excluded: the real landmarks come last, the usual mask would hide them
+                    answers[params.kind] = run_queries(db, work, 0, recent=0)[2]
                     del db
                 rec, same, total = agreement(answers["exact"], answers["hnsw"])
                 n = len(big.rows) + len(stored_rows)
@@ -281,7 +357,7 @@ def main() -> None:
     header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "search ms", "ratio"]
     header.append("build s")
     print(table(header, speed))
-    for descriptor in ("patch", "gabor"):
+    for descriptor in ("patch", "gabor", "sift"):
         t = {(r[1], r[3]): r[4] for r in speed if r[0] == descriptor}
         sizes = sorted({n for n, _ in t})
         if len(sizes) > 1:
