@@ -63,9 +63,10 @@ def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
         _SIFT = cv2.SIFT_create()
     n = pixels.shape[0]
     img = np.clip(pixels, 0, 255).astype(np.uint8)
-    # OpenCV's descriptor window spans about size * 1.5 * 4 / 2 pixels per side of the keypoint:
-    # size = n * 2/3 makes it cover the whole patch.
-    _, d = _SIFT.compute(img, [cv2.KeyPoint(n / 2.0, n / 2.0, n * 2.0 / 3.0, 0.0)])
+    # OpenCV's 4x4 grid has cells of 3 * size / 2 pixels (SIFT_DESCR_SCL_FCTR times the
+    # keypoint's scale, size / 2): size = n / 6 spreads the grid over the n-pixel patch.  (Until
+    # 2026-12-13 the size was 2n/3, a grid four times the patch: 12 of the 16 cells were empty.)
+    _, d = _SIFT.compute(img, [cv2.KeyPoint((n - 1) / 2.0, (n - 1) / 2.0, n / 6.0, 0.0)])
     if d is None:
         return np.zeros(128)
     v = d[0].astype(np.float64)
