@@ -14,8 +14,9 @@ light -- the evidence for a place is how many of its regions match *in the same 
 3. Retrieval: each query region's nearest landmarks vote for their keyframes; the
    ``candidates`` keyframes with most votes are verified.
 4. Verification: mutual nearest neighbours with Lowe's ratio test between the query and the
-   keyframe, then the largest set consistent with one correspondence's affine map
-   (:func:`landmarks.spatial.affine_consistent`, Philbin et al., CVPR 2007).
+   keyframe (the second nearest sought away from the nearest: pooled detectors find one
+   structure several times), then the largest set consistent with one correspondence's affine
+   map (:func:`landmarks.spatial.affine_consistent`, Philbin et al., CVPR 2007).
 5. Decision: a place's evidence is the verified matches of its keyframes summed; the answer is
    the best place, its score the margin over the best *independent* rival -- a place none of
    whose keyframes is among the winner's neighbours in the walk (adjacent views share what they
