@@ -31,6 +31,7 @@ from collections import defaultdict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from landmarks.database import LocationDatabase
@@ -166,8 +167,6 @@ class KeyframeRecognizer:
     # -- the image side ------------------------------------------------------------------------
     def describe(self, image: np.ndarray) -> RegionSet:
         """Regions of every configured detector, normalised patches and unit descriptors."""
-        import cv2
-
         from landmarks import detect_regions, extract_patches
 
         grey = to_grey(image)
@@ -209,7 +208,7 @@ class KeyframeRecognizer:
         self.keyframes.append(kf)
         if self._continues and self.config.min_views > 1:
             prev = self.keyframes[k - 1]
-            for i, j in self._links(prev.regions, rs, diagonal):
+            for i, j in self._consistent_matches(prev.regions, rs, np.arange(n), diagonal):
                 kf.track_length[j] = max(kf.track_length[j], prev.track_length[i] + 1)
                 if kf.track_length[j] >= self.config.min_views:
                     self._learn(k - 1, i)
@@ -229,9 +228,6 @@ class KeyframeRecognizer:
         ok = affine_consistent(a.centres, a.frames, b.centres, b.frames, m, c.tolerance * diagonal,
                                c.max_scale_change, c.models)  # fmt: skip
         return m[ok]
-
-    def _links(self, a: RegionSet, b: RegionSet, diagonal: float) -> np.ndarray:
-        return self._consistent_matches(a, b, np.arange(len(b)), diagonal)
 
     def _learn(self, k: int, i: int) -> None:
         kf = self.keyframes[k]
@@ -272,20 +268,22 @@ class KeyframeRecognizer:
             votes[self.owner[m.landmark_index][0]].add(m.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        matched = {k: self.verify(rs, k, diagonal) for k in candidates}
-        inliers = {k: len(v) for k, v in matched.items()}
-        by_place: dict[Hashable, int] = defaultdict(int)
-        for k, n in inliers.items():
-            by_place[self.keyframes[k].place] += n
+        inliers = {k: len(self.verify(rs, k, diagonal)) for k in candidates}
+        keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
+        for k in candidates:
+            keyframes_of[self.keyframes[k].place].append(k)
+        by_place = {p: sum(inliers[k] for k in ks) for p, ks in keyframes_of.items()}
         ranked = sorted(by_place.items(), key=lambda kv: -kv[1])
         evidence.update(candidates=len(candidates), inliers={str(p): n for p, n in ranked})
         if not ranked or ranked[0][1] == 0:
             return PlaceAnswer(None, 0.0, [(p, float(n)) for p, n in ranked], evidence)
         place, best = ranked[0]
-        winners = [k for k in candidates if self.keyframes[k].place == place and inliers[k] > 0]
-        rival = next((n for p, n in ranked[1:]
-                      if not any(self._neighbours(w, k) for w in winners
-                                 for k in candidates if self.keyframes[k].place == p)), 0)  # fmt: skip
+        winners = [k for k in keyframes_of[place] if inliers[k] > 0]
+
+        def independent(p: Hashable) -> bool:
+            return not any(self._neighbours(w, k) for w in winners for k in keyframes_of[p])
+
+        rival = next((n for p, n in ranked[1:] if independent(p)), 0)
         margin = float(best - rival)
         evidence.update(best=best, rival=rival,
                         frame=max(winners, key=lambda k: inliers[k]) if winners else None)  # fmt: skip
