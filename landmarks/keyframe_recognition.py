@@ -88,6 +88,10 @@ class KeyframeRecognizerConfig:
         ... and its lead over the best independent rival.
     neighbour_keyframes : int
         Keyframes this close in the walk (same segment) are neighbours: not rivals.
+    split_shared_regions : bool
+        A learned region that also verifies in keyframes of ``n`` other places, taken in other
+        segments of the training walk, counts ``1 / (n + 1)`` toward each: what places share
+        cannot tell them apart (seed 000's distinctiveness filter, applied across places).
     """
 
     detectors: tuple[tuple[str, int], ...] = (
@@ -107,6 +111,7 @@ class KeyframeRecognizerConfig:
     min_inliers: int = 4
     min_margin: float = 1.0
     neighbour_keyframes: int = 2
+    split_shared_regions: bool = True
 
     @property
     def name(self) -> str:
@@ -135,6 +140,10 @@ class _Keyframe:
     regions: RegionSet
     learned: np.ndarray  # bool per region: in the database
     track_length: np.ndarray  # consecutive images each region has been found in so far
+    shared_with: list[set] = field(init=False)  # per region: the other places it verified in
+
+    def __post_init__(self) -> None:
+        self.shared_with = [set() for _ in range(len(self.regions))]
 
 
 def _rescaled(region: Region, patch: Patch, factor: int) -> tuple[Region, Patch]:
@@ -206,6 +215,8 @@ class KeyframeRecognizer:
         kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int))
         k = len(self.keyframes)
         self.keyframes.append(kf)
+        if self.config.split_shared_regions:
+            self._find_shared_regions(k, diagonal)
         if self._continues and self.config.min_views > 1:
             prev = self.keyframes[k - 1]
             for i, j in self._consistent_matches(prev.regions, rs, np.arange(n), diagonal):
@@ -229,6 +240,30 @@ class KeyframeRecognizer:
                                c.max_scale_change, c.models)  # fmt: skip
         return m[ok]
 
+    def _find_shared_regions(self, k: int, diagonal: float) -> None:
+        """Record which regions keyframe ``k`` shares, verified, with other places' keyframes.
+
+        Only keyframes of other segments count: within one stretch of walk a match to a place
+        seen earlier may be a revisit, the very thing to be recognised, not a look-alike.
+        """
+        kf = self.keyframes[k]
+        if not self.owner:
+            return
+        other = np.array([o.place != kf.place and o.segment != kf.segment for o in self.keyframes])
+        mask = other[np.array([owner for owner, _ in self.owner])]
+        if not mask.any():
+            return
+        votes: dict[int, set[int]] = defaultdict(set)
+        for m in self.database.query(kf.regions.descriptors, min_similarity=-np.inf, top_k=self.config.top_k,
+                                     allowed=mask):  # fmt: skip
+            votes[self.owner[m.landmark_index][0]].add(m.query_index)
+        for o in sorted(votes, key=lambda o: (-len(votes[o]), o))[: self.config.candidates]:
+            other = self.keyframes[o]
+            m = self._consistent_matches(kf.regions, other.regions, np.flatnonzero(other.learned), diagonal)
+            for j, i in m:
+                kf.shared_with[j].add(other.place)
+                other.shared_with[i].add(kf.place)
+
     def _learn(self, k: int, i: int) -> None:
         kf = self.keyframes[k]
         if kf.learned[i]:
@@ -242,9 +277,18 @@ class KeyframeRecognizer:
 
     # -- recognition ---------------------------------------------------------------------------
     def verify(self, query: RegionSet, k: int, diagonal: float) -> np.ndarray:
-        """The query regions matched to keyframe ``k``'s learned regions in one arrangement."""
+        """Matches ``(query region, keyframe region)`` to keyframe ``k``'s learned regions in one
+        arrangement."""
         kf = self.keyframes[k]
-        return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)[:, 0]
+        return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)
+
+    def evidence(self, k: int, matches: np.ndarray) -> float:
+        """What verified ``matches`` to keyframe ``k`` say for its place: one per match, or split
+        with the other places each keyframe region was also found in."""
+        if not self.config.split_shared_regions:
+            return float(len(matches))
+        shared = self.keyframes[k].shared_with
+        return float(sum(1.0 / (1 + len(shared[i])) for i in matches[:, 1]))
 
     def _neighbours(self, a: int, b: int) -> bool:
         ka, kb = self.keyframes[a], self.keyframes[b]
@@ -268,7 +312,7 @@ class KeyframeRecognizer:
             votes[self.owner[m.landmark_index][0]].add(m.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        inliers = {k: len(self.verify(rs, k, diagonal)) for k in candidates}
+        inliers = {k: self.evidence(k, self.verify(rs, k, diagonal)) for k in candidates}
         keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         for k in candidates:
             keyframes_of[self.keyframes[k].place].append(k)

@@ -95,3 +95,29 @@ def test_recogniser_learns_every_region_or_only_those_seen_twice():
 def test_unknown_descriptor_is_refused(bad):
     with pytest.raises(ValueError, match="descriptor"):
         KeyframeRecognizer(KeyframeRecognizerConfig(descriptor=bad))
+
+
+def test_regions_shared_by_places_of_different_segments_count_for_each_in_part():
+    root = shared_dataset("corridor-dev")
+    ref = [load_image(p) for p in list_images(root / "ref")]
+    views = [(ref[10], "a"), (ref[12], "b"), (ref[40], "c")]
+    split, walk, whole = KeyframeRecognizer(), KeyframeRecognizer(), KeyframeRecognizer(
+        KeyframeRecognizerConfig(split_shared_regions=False))  # fmt: skip
+    for image, place in views:
+        split.add(image, place)
+        split.end_segment()  # three separate snippets: b's view of a's structure is a look-alike
+        walk.add(image, place)  # one walk: a match to an earlier place may be a revisit
+        whole.add(image, place)
+    a, b = split.keyframes[0], split.keyframes[1]
+    shared_a = [i for i, s in enumerate(a.shared_with) if "b" in s]
+    assert len(shared_a) >= 5 and sum("a" in s for s in b.shared_with) >= 5
+    assert all(not s for kf in walk.keyframes for s in kf.shared_with)
+    # a query of a's view: a verified match to a region also found in n other places counts 1/(n+1)
+    rs = split.describe(ref[10])
+    diagonal = float(np.hypot(*ref[10].shape[:2]))
+    m = split.verify(rs, 0, diagonal)
+    others = np.array([len(a.shared_with[i]) for i in m[:, 1]])
+    assert (others == 1).sum() > 0 and others.max() <= 2
+    assert split.evidence(0, m) == pytest.approx(np.sum(1.0 / (1 + others)))
+    assert whole.evidence(0, whole.verify(rs, 0, diagonal)) == len(m)
+    assert split.query(ref[10]).place == "a" and whole.query(ref[10]).place == "a"
