@@ -16,19 +16,25 @@ Synthetic fill, since no real map has 1e5 landmarks:
   landmark's views its base patch plus a blurred perturbation (NCC about 0.95 with each other);
   half the query rows are revisits (a stored landmark's base perturbed more, NCC about 0.9), half
   new patches;
-- "gabor": real Gabor rows of the data below, each component scaled by log-normal noise
-  (sigma 0.3) per landmark and less (0.1) per view and per revisit;
-- "sift": RootSIFT-like rows made as ``describe_patch_sift`` makes them from a histogram of 4x4
-  cells x 8 orientations: per cell gamma(1) bin weights plus one dominant orientation (a few
-  dominant bins per row), a log-normal cell energy (sigma 0.9), each histogram mixed with one of
-  50 shared prototypes (weight uniform in 0-0.8, as real patches share structure), then SIFT's
-  steps (L2 norm, clamp at 0.2, renormalise, x512 to integers, L1 norm, square root): non-negative,
-  unit norm.  Only the cells the real sift rows occupy get weight (today the central 2x2: the
-  OpenCV keypoint size in ``describe_patch_sift`` makes one SIFT cell 60 px wide, the whole patch,
-  so the other 12 cells are always empty; docs/database.md).  On the corridor's rows this gives
-  mean dot product 0.85 between unrelated rows (real 0.87), the top bin 7 % of the L1 mass (real
-  6 %), the top 16 bins 80 % (real 76 %).  Views: each bin scaled by log-normal noise (sigma
-  0.25); revisits 0.4; half the query rows revisits, half new rows.
+- "gabor": draws of a multivariate Gaussian fitted to the logarithm of the real Gabor rows of the
+  data below (mean and covariance of the stored rows), each component of a landmark's views and of
+  a revisit scaled by log-normal noise (sigma 0.1); half the query rows revisits, half new draws.
+  Until 2026-12-13 the base rows were real rows with log-normal noise (sigma 0.3) on each component
+  (``--gabor-fill resampled``): 68 noisy copies of each real row at 1e5, spread over 28 dimensions
+  (90 % of the alpha-scaled variance) where the real rows need 9; the fitted Gaussian needs 10;
+- "sift": draws of a multivariate Gaussian fitted to the real RootSIFT rows (mean and covariance of
+  the stored rows), put through SIFT's steps as the histogram they are the square root of:
+  negative values 0, squared, L2 norm, clamp at 0.2, renormalise, x512 to integers, L1 norm,
+  square root (non-negative, unit norm).  A landmark's views are draws correlated with its base
+  draw (``tau`` 0.3: similarity about 0.98 between views), a revisit less (0.8: about 0.93 to a
+  view; the corridor's real revisits have about 0.92); half the query rows revisits, half new
+  draws.  Until 2026-12-13 the fill was a hand-made histogram model fitted to the rows of a buggy
+  ``describe_patch_sift`` (2x2 of the 4x4 cells filled): on the fixed rows it spread over 91
+  dimensions (90 % of the variance) where real rows need 32.
+
+Both fitted models are checked against the real rows at the end of the output (similarity of
+unrelated rows, dimensions, and the best and 3rd best similarity of real asked rows among the
+other datasets' rows against as many synthetic rows fitted without their dataset).
 
 "search ms" is the faiss graph search alone (the same queries, timed right after; the rest of a
 query is the candidate bookkeeping, the exact re-ranking and Python).  Growth is printed for each
@@ -71,6 +77,7 @@ from landmarks import (
     detect_regions,
     extract_patches,
 )
+from landmarks.classify import GABOR_UNRELATED_DISTANCE, descriptor_similarities
 from landmarks.gabor import fit_alphas
 from landmarks.index import IndexParams
 from landmarks.patch_descriptor import describe_patches
@@ -113,16 +120,26 @@ def synthetic_patch(rng: np.random.Generator, n: int, views: int, queries: int, 
     return Workload("patch", rows, out)
 
 
+def gabor_base(rng: np.random.Generator, real: np.ndarray, n: int, fill: str = "fitted") -> np.ndarray:
+    """``n`` synthetic gabor rows: draws of a Gaussian fitted to the logarithm of the ``real`` rows
+    ("fitted"), or real rows each component scaled by log-normal noise, sigma 0.3 ("resampled",
+    the fill until 2026-12-13: at 1e5, 68 noisy copies of each of the 1477 real rows)."""
+    if fill == "resampled":
+        return real[rng.integers(0, len(real), n)] * rng.lognormal(0, 0.3, (n, real.shape[1]))
+    return np.exp(Gaussian.fit(np.log(real)).draw(rng, n))
+
+
 def synthetic_gabor(
-    rng: np.random.Generator, real: np.ndarray, n: int, views: int, queries: int, batches: int
-) -> Workload:
-    base = real[rng.integers(0, len(real), n)] * rng.lognormal(0, 0.3, (n, real.shape[1]))
+    rng: np.random.Generator, real: np.ndarray, n: int, views: int, queries: int, batches: int,
+    fill: str = "fitted",
+) -> Workload:  # fmt: skip
+    base = gabor_base(rng, real, n, fill)
     rows = np.stack([base * rng.lognormal(0, 0.1, base.shape) for _ in range(views)], axis=1)
     half = queries // 2
     out = []
     for _ in range(batches):
         pick = base[rng.integers(0, n, half)]
-        fresh = real[rng.integers(0, len(real), queries - half)] * rng.lognormal(0, 0.3, (queries - half, 48))
+        fresh = gabor_base(rng, real, queries - half, fill)
         out.append(np.concatenate([pick * rng.lognormal(0, 0.1, pick.shape), fresh]))
     return Workload("gabor", rows, out, fit_alphas(real))
 
@@ -135,36 +152,90 @@ def root_sift(h: np.ndarray) -> np.ndarray:
     return np.sqrt(h / h.sum(axis=-1, keepdims=True))
 
 
-def sift_histograms(rng: np.random.Generator, cells: np.ndarray, n: int, shared: int = 50) -> np.ndarray:
-    """``n`` gradient histograms (n, 128) over the active ``cells`` (16 bools), see module doc."""
+@dataclass(frozen=True)
+class Gaussian:
+    """A multivariate Gaussian fitted to real rows (or to their logarithm), to draw synthetic ones."""
 
-    def raw(m: int) -> np.ndarray:
-        c = int(cells.sum())
-        g = rng.gamma(1.0, 1.0, (m, c, 8))
-        dominant = rng.integers(0, 8, (m, c))
-        g[np.arange(m)[:, None], np.arange(c)[None, :], dominant] += rng.gamma(2.0, 0.5, (m, c))
-        g *= rng.lognormal(0.0, 0.9, (m, c, 1))
-        h = np.zeros((m, 16, 8))
-        h[:, cells] = g
-        return h.reshape(m, 128)
+    mean: np.ndarray
+    factor: np.ndarray  # (d, d): draws are ``mean + factor @ n``, n standard normal
 
-    prototypes = raw(shared)
-    a = rng.uniform(0.0, 0.8, (n, 1))
-    return a * prototypes[rng.integers(0, shared, n)] + (1.0 - a) * raw(n)
+    @classmethod
+    def fit(cls, rows: np.ndarray) -> Gaussian:
+        w, v = np.linalg.eigh(np.cov(rows.T))
+        return cls(rows.mean(axis=0), v * np.sqrt(np.clip(w, 0.0, None)))
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return self.mean + rng.standard_normal((n, len(self.mean))) @ self.factor.T
+
+    def near(self, rng: np.random.Generator, z: np.ndarray, tau: float) -> np.ndarray:
+        """Draws correlated with ``z``: ``z`` plus ``tau`` times an independent draw about the mean,
+        shrunk back by sqrt(1 + tau^2) so that they have the model's distribution too."""
+        noise = rng.standard_normal(z.shape) @ self.factor.T
+        return self.mean + (z - self.mean + tau * noise) / np.sqrt(1.0 + tau * tau)
+
+
+def sift_rows(z: np.ndarray) -> np.ndarray:
+    """RootSIFT rows of Gaussian draws ``z``: negative values 0, squared (a histogram), SIFT's steps."""
+    return root_sift(np.maximum(z, 0.0) ** 2)
 
 
 def synthetic_sift(
-    rng: np.random.Generator, cells: np.ndarray, n: int, views: int, queries: int, batches: int
+    rng: np.random.Generator, model: Gaussian, n: int, views: int, queries: int, batches: int
 ) -> Workload:
-    base = sift_histograms(rng, cells, n)
-    rows = np.stack([root_sift(base * rng.lognormal(0, 0.25, base.shape)) for _ in range(views)], axis=1)
+    base = model.draw(rng, n)
+    rows = np.stack([sift_rows(model.near(rng, base, 0.3)) for _ in range(views)], axis=1)
     half = queries // 2
     out = []
     for _ in range(batches):
-        pick = base[rng.integers(0, n, half)]
-        revisit = root_sift(pick * rng.lognormal(0, 0.4, pick.shape))
-        out.append(np.concatenate([revisit, root_sift(sift_histograms(rng, cells, queries - half))]))
+        revisit = sift_rows(model.near(rng, base[rng.integers(0, n, half)], 0.8))
+        out.append(np.concatenate([revisit, sift_rows(model.draw(rng, queries - half))]))
     return Workload("sift", rows, out)
+
+
+def fill_check(descriptor: str, sets: list, fill: str, rng: np.random.Generator) -> list[list]:
+    """Statistics of real rows against synthetic ones (table rows): the similarity of unrelated rows
+    (random pairs; median, 5th-95th percentile), dimensions holding 90 % of the variance (of the
+    alpha-scaled rows for gabor), and each dataset's asked rows' best and 3rd best similarity
+    among the other datasets' stored rows against as many synthetic rows fitted to those rows
+    (medians over the datasets' rows, averaged over the datasets)."""
+    stored = {name: np.concatenate(s) for name, s, _ in sets}
+    pool = np.concatenate(list(stored.values()))
+    alphas = fit_alphas(pool) if descriptor == "gabor" else None
+
+    def make(real: np.ndarray, n: int) -> np.ndarray:
+        if descriptor == "gabor":
+            return gabor_base(rng, real, n, fill)
+        return sift_rows(Gaussian.fit(real).draw(rng, n))
+
+    def sim(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return descriptor_similarities(a, b, descriptor, alphas) if descriptor == "gabor" else a @ b.T
+
+    def stats(x: np.ndarray) -> list:
+        i, j = rng.integers(0, len(x), (2, 20000))
+        i, j = i[i != j], j[i != j]
+        if alphas is None:
+            pairs = np.einsum("ij,ij->i", x[i], x[j])
+        else:  # seed 000's similarity of the pairs, 1 - d / 55
+            pairs = 1.0 - np.abs((x[i] - x[j]) / alphas).sum(axis=1) / GABOR_UNRELATED_DISTANCE
+        scaled = x / alphas if alphas is not None else x
+        ev = np.sort(np.linalg.eigvalsh(np.cov(scaled.T)))[::-1]
+        dims = int(np.searchsorted(np.cumsum(ev) / ev.sum(), 0.9)) + 1
+        p5, p50, p95 = np.percentile(pairs, [5, 50, 95])
+        return [f"{p50:.3f} ({p5:.3f}-{p95:.3f})", dims]
+
+    out = []
+    nn = {"real": [], "synthetic": []}
+    for name, _, asked in sets:
+        others = np.concatenate([r for k, r in stored.items() if k != name])
+        q = np.concatenate(asked)
+        for label, x in (("real", others), ("synthetic", make(others, len(others)))):
+            top = -np.sort(-sim(q, x), axis=1)
+            nn[label].append(np.median(top[:, [0, 2]], axis=0))
+    for label, x in (("real", pool), ("synthetic", make(pool, len(pool)))):
+        best, third = np.mean(nn[label], axis=0)
+        out.append([descriptor, label if label == "real" else f"synthetic ({fill})", *stats(x)])
+        out[-1].append(f"{best:.3f} / {third:.3f}")
+    return out
 
 
 def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = None) -> tuple:
@@ -272,6 +343,10 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000, 10000, 100000], help="landmarks")
     ap.add_argument("--gabor-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--sift-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
+    ap.add_argument(
+        "--gabor-fill", choices=("fitted", "resampled"), default="fitted",
+        help="synthetic gabor rows: log-Gaussian draws fitted to the real rows (default), or noisy real rows",
+    )  # fmt: skip
     ap.add_argument("--views", type=int, default=3, help="descriptor rows per landmark (demo map: 3.2)")
     ap.add_argument("--queries", type=int, default=30, help="descriptor rows per query")
     ap.add_argument("--batches", type=int, default=10, help="different queries per size")
@@ -301,11 +376,10 @@ def main() -> None:
             work = synthetic_patch(rng, n, args.views, args.queries, args.batches)
         elif descriptor == "gabor":
             pool = np.concatenate([r for _, stored, _ in real["gabor"] for r in stored])
-            work = synthetic_gabor(rng, pool, n, args.views, args.queries, args.batches)
-        else:  # the 4x4 cells the real sift rows use
+            work = synthetic_gabor(rng, pool, n, args.views, args.queries, args.batches, args.gabor_fill)
+        else:  # a Gaussian fitted to the real stored sift rows
             pool = np.concatenate([r for _, stored, _ in real["sift"] for r in stored])
-            cells = (pool > 0).any(axis=0).reshape(16, 8).any(axis=1)
-            work = synthetic_sift(rng, cells, n, args.views, args.queries, args.batches)
+            work = synthetic_sift(rng, Gaussian.fit(pool), n, args.views, args.queries, args.batches)
         db_exact, build_exact = build(work, exact)
         t_exact, best_exact, ans_exact, _ = run_queries(db_exact, work, args.repeats)
         db_hnsw, build_hnsw = build(work, hnsw)
@@ -370,6 +444,15 @@ def main() -> None:
             )
     print("\nHNSW against exact search (recall of exact's matches; identical = whole answers equal):")
     print(table(["data", "N landmarks", "exact matches", "recall", "identical"], recall))
+    if real is not None:  # its own generator: the workloads above do not depend on this check
+        check_rng = np.random.default_rng(args.seed + 1)
+        checks = fill_check("sift", real["sift"], "fitted", check_rng)
+        checks += fill_check("gabor", real["gabor"], args.gabor_fill, check_rng)
+        print("\nSynthetic fill against real rows (similarity of unrelated rows; dimensions for 90 % of")
+        print("the variance; asked rows' best / 3rd best among the other datasets' stored rows, or as")
+        print("many synthetic rows fitted to those):")
+        header = ["descriptor", "rows", "unrelated pairs, median (5-95 %)", "90 % dims", "best / 3rd"]
+        print(table(header, checks))
     print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

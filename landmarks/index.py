@@ -13,6 +13,11 @@ the exact value and only the candidate set is approximate.
   instead of 450, which is what a search over 300 000 rows spends its time on (docs/database.md).
   The basis depends on nothing but the patch size, so it needs no training and a rebuilt graph is
   the same graph.
+- ``"sift"`` rows (128-D RootSIFT, dot product) enter the graph whole.  Graphs wider than
+  ``WIDE_ROWS`` = 64 values get ``m_wide`` = 24 neighbours per node instead of ``m`` = 16: real
+  RootSIFT rows need 32 dimensions for 90 % of their variance (patch rows about 13), and at M 16
+  the graph found only 0.944 of exact search's top 3 for real rows hidden among 1e5 synthetic
+  ones, at M 24 0.976 (docs/database.md).
 - ``"gabor"`` rows are compared by seed 000's alpha-normalised L1 distance, which HNSW cannot
   index; the graph holds the alpha-scaled rows under L2, whose neighbours are a superset of the
   L1 neighbours often enough (recall measured in docs/database.md), and the exact re-ranking
@@ -38,7 +43,9 @@ import numpy as np
 
 INDEX_KINDS = ("auto", "exact", "hnsw")
 # parameters added after maps were first written, with the value that reproduces those maps' graphs
-LEGACY_PARAMS = {"graph_dims": 0}
+LEGACY_PARAMS = {"graph_dims": 0, "m_wide": 0}
+# graphs whose rows have more values than this get ``IndexParams.m_wide`` neighbours per node
+WIDE_ROWS = 64
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,15 @@ class IndexParams:
     auto_min_rows : int
         Rows from which ``"auto"`` uses the graph.
     m : int
-        Graph neighbours per node (faiss's ``M``).
+        Graph neighbours per node (faiss's ``M``) of graphs whose rows have at most ``WIDE_ROWS`` =
+        64 values: "patch" (64 DCT coefficients) and "gabor" (48).
+    m_wide : int
+        ``M`` of graphs with wider rows: "sift" (128-D RootSIFT; and "patch" at ``graph_dims`` 0).
+        24 (added 2026-12-13): real sift rows need 32 dimensions for 90 % of their variance (real
+        patch rows about 13), and at M 16 the graph found 0.944 of exact search's top 3 for real
+        sift rows hidden among 1e5 synthetic ones, at 24 0.976 (docs/database.md).  0:
+        ``m`` for every graph, which maps written before this parameter existed had; :meth:`from_dict`
+        reads them as 0.
     ef_construction : int
         Candidate list while inserting a row.
     ef_search : int
@@ -75,6 +90,7 @@ class IndexParams:
     kind: str = "auto"
     auto_min_rows: int = 5_000
     m: int = 16
+    m_wide: int = 24
     ef_construction: int = 40
     ef_search: int = 56
     candidates: int = 24
@@ -87,9 +103,10 @@ class IndexParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"index parameter {name} must be a positive integer, got {value!r}")
-        value = self.graph_dims
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise ValueError(f"index parameter graph_dims must be a non-negative integer, got {value!r}")
+        for name in ("graph_dims", "m_wide"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"index parameter {name} must be a non-negative integer, got {value!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -102,6 +119,10 @@ class IndexParams:
         if unknown:
             raise ValueError(f"unknown index parameter(s) {unknown}")
         return cls(**{**LEGACY_PARAMS, **data})
+
+    def graph_m(self, width: int) -> int:
+        """``M`` of a graph whose rows have ``width`` values (after any projection)."""
+        return self.m_wide if width > WIDE_ROWS and self.m_wide else self.m
 
     def uses_graph(self, rows: int) -> bool:
         """Whether a database of ``rows`` descriptor rows searches with the graph."""
@@ -133,10 +154,10 @@ class HnswRows:
             raise ValueError(f"projection of shape {projection.shape} for {dim}-D rows")
         self.projection = projection
         width = dim if projection is None else projection.shape[1]
-        # rows in float16: half the memory of float32, and at 1e5 landmarks the search is bound by
-        # memory traffic (docs/database.md); the re-ranking is exact anyway.  fp16 has no trained
-        # parameters, so rows can come one by one.
-        self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.m, kind)
+        # rows in float16: half the memory of float32, and the re-ranking is exact anyway.  fp16 has
+        # no trained parameters, so rows can come one by one.  (A distance costs the same at 1e3 and
+        # 1e5 rows, 0.06 us: what grows is how many the search computes; docs/database.md.)
+        self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.graph_m(width), kind)
         self.index.hnsw.efConstruction = params.ef_construction
         self.params = params
 

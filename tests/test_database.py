@@ -8,7 +8,16 @@ import pytest
 from conftest import shared_dataset
 
 from geometry.camera import PinholeCamera
-from landmarks import Landmark, LocationDatabase, Patch, Region, describe_regions, detect_regions
+from landmarks import (
+    Landmark,
+    LocationDatabase,
+    Patch,
+    Region,
+    describe_patches,
+    describe_regions,
+    detect_regions,
+    extract_patches,
+)
 from landmarks.gabor import fit_alphas
 from landmarks.index import HnswRows, IndexParams, dct_basis
 from slam.mapstore import (
@@ -77,14 +86,16 @@ def corridor():
     """Real descriptors of corridor-dev: reference frames (stored), query frames (asked, 30 rows a batch)."""
     root = shared_dataset("corridor-dev")
     out = {}
-    for descriptor, detector in (("patch", "mst-laf"), ("gabor", "kadir-brady")):
+    for descriptor, detector in (("patch", "mst-laf"), ("gabor", "kadir-brady"), ("sift", "kadir-brady")):
         sides = []
         for side in ("ref", "query"):
             rows = []
             for f in sorted((root / side).glob("*.jpg")):
                 image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
                 regions = detect_regions(image, detector)
-                if regions:
+                if regions and descriptor == "sift":  # as landmarks.keyframe_recognition describes them
+                    rows.append(describe_patches([p.pixels for p in extract_patches(image, regions)], "sift"))
+                elif regions:
                     rows.append(describe_regions(image, regions, descriptor))
             sides.append(np.concatenate(rows))
         stored, asked = sides
@@ -333,9 +344,11 @@ def test_patch_graph_is_low_dimensional_and_gabor_graph_is_not():
 
 
 def test_maps_written_before_graph_dims_rebuild_their_full_row_graph(tmp_path):
-    db, batches = grow_like_the_frontend(np.random.default_rng(12), IndexParams(kind="hnsw", graph_dims=0))
-    legacy = {k: v for k, v in db.index.to_dict().items() if k != "graph_dims"}  # as the old writer
-    assert IndexParams.from_dict(legacy).graph_dims == 0
+    legacy_params = IndexParams(kind="hnsw", graph_dims=0, m_wide=0)
+    db, batches = grow_like_the_frontend(np.random.default_rng(12), legacy_params)
+    assert db._graph.index.d == 225 and db._graph.index.hnsw.nb_neighbors(1) == 16  # M 16, as then
+    legacy = {k: v for k, v in db.index.to_dict().items() if k not in ("graph_dims", "m_wide")}  # old writer
+    assert IndexParams.from_dict(legacy) == legacy_params
     write_map(tmp_path / "map.db", db, legacy)
     loaded = load_location_database(tmp_path / "map.db")
     assert loaded.index == db.index
@@ -367,3 +380,52 @@ def test_a_prefix_mask_searches_a_row_range_with_the_bitmaps_answer():
         ann._graph.search(q, 24, first_excluded_row), ann._graph.search(q, 24, bitmap)
     )
     assert ann.query(q, min_similarity=0.5, allowed=np.zeros(400, bool)) == []
+
+
+def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
+    """RootSIFT-like rows from a Gaussian fitted to ``real`` ones (benchmarks/bench_database.py)."""
+    w, v = np.linalg.eigh(np.cov(real.T))
+    z = real.mean(axis=0) + rng.standard_normal((n, real.shape[1])) @ (v * np.sqrt(np.clip(w, 0, None))).T
+    h = np.maximum(z, 0.0) ** 2  # the histogram, then OpenCV's normalisation and the square root
+    h = np.minimum(h / np.linalg.norm(h, axis=1, keepdims=True), 0.2)
+    h = np.floor(np.minimum(512 * h / np.linalg.norm(h, axis=1, keepdims=True), 255))
+    return np.sqrt(h / h.sum(axis=1, keepdims=True))
+
+
+def test_sift_graph_is_wider_connected_and_finds_the_exact_top_3_of_real_rows(corridor):
+    # the keyframe recogniser's query: every row's top 3 landmarks, no bound; the corridor's
+    # reference rows hidden among 3000 RootSIFT-like landmarks of 3 views
+    rng = np.random.default_rng(14)
+    stored, batches = corridor["sift"]
+    fill = sift_like(rng, stored, 9000).reshape(3000, 3, 128)
+    rows = list(fill) + list(stored)
+    exact, ann = database(rows, IndexParams(kind="exact"), "sift"), database(rows, HNSW, "sift")
+    rec, total = recall(exact, ann, batches, -np.inf)
+    assert total == 3 * sum(len(q) for q in batches)
+    # measured 0.9968 (fill seeds 0-2: 0.9968-0.9984); at M 16 0.9880 (0.9824-0.9856)
+    assert rec >= 0.99
+    hnsw = ann._graph.index.hnsw
+    assert ann._graph.index.d == 128 and hnsw.nb_neighbors(1) == 24 and hnsw.nb_neighbors(0) == 48
+    # 64-wide (patch, DCT) and 48-wide (gabor) graphs keep M 16
+    assert [HNSW.graph_m(w) for w in (48, 64, 65, 128, 225)] == [16, 16, 24, 24, 24]
+
+
+def test_maps_written_before_m_wide_rebuild_their_m_16_sift_graph(tmp_path):
+    rng = np.random.default_rng(15)
+    rows = sift_like(rng, sift_like(rng, np.abs(rng.normal(size=(400, 128))), 400), 600).reshape(200, 3, 128)
+    before = IndexParams(kind="hnsw", m_wide=0)
+    db = database(list(rows), before, "sift")
+    q = rows[:30, 0]
+    answer = db.query(q, min_similarity=-np.inf)
+    assert db._graph.index.hnsw.nb_neighbors(1) == 16
+    legacy = {k: v for k, v in before.to_dict().items() if k != "m_wide"}  # has graph_dims, not m_wide
+    assert IndexParams.from_dict(legacy) == before
+    with MapWriter(tmp_path / "map.db") as w:
+        w.write_run_info("test", CAMERA, {"frontend": {"descriptor": "sift"}}, None)
+        w.write_frontend("test", [], db.landmarks, [], None, None, legacy)
+    loaded = load_location_database(tmp_path / "map.db")
+    assert loaded.descriptor == "sift" and loaded.index == before
+    assert loaded.query(q, min_similarity=-np.inf) == answer
+    assert loaded.graph_bytes() == db.graph_bytes()
+    with pytest.raises(ValueError, match="m_wide must be a non-negative integer"):
+        IndexParams(m_wide=-1)
