@@ -17,10 +17,12 @@ light -- the evidence for a place is how many of its regions match *in the same 
    keyframe (the second nearest sought away from the nearest: pooled detectors find one
    structure several times), then the largest set consistent with one correspondence's affine
    map (:func:`landmarks.spatial.affine_consistent`, Philbin et al., CVPR 2007).
-5. Decision: a place's evidence is the verified matches of its keyframes summed; the answer is
-   the best place, its score the margin over the best *independent* rival -- a place none of
-   whose keyframes is among the winner's neighbours in the walk (adjacent views share what they
-   see, so they are no evidence against each other).
+5. Decision: a place's evidence is the verified matches of its keyframes summed, a match to a
+   region that also verified in ``n`` other places while learning counting ``1 / (n + 1)``
+   (seed 000 learns only regions distinct within their image; this is the same across places);
+   the answer is the best place, its score the margin over the best *independent* rival -- a
+   place none of whose keyframes is among the winner's neighbours in the walk (adjacent views
+   share what they see, so they are no evidence against each other).
 
 Measured against ORB with a bag of words on the real corridor in docs/loops.md.
 """
@@ -82,8 +84,9 @@ class KeyframeRecognizerConfig:
         Largest scale change of an affine hypothesis.
     models : int
         Affine maps per keyframe (:func:`landmarks.spatial.affine_consistent`).
-    min_inliers : int
-        Verified matches the best place needs to be recognised.
+    min_support : float
+        Support (verified matches, split as ``split_shared_regions`` says) the best place needs
+        to be recognised.
     min_margin : float
         ... and its lead over the best independent rival.
     neighbour_keyframes : int
@@ -91,7 +94,11 @@ class KeyframeRecognizerConfig:
     split_shared_regions : bool
         A learned region that also verifies in keyframes of ``n`` other places, taken in other
         segments of the training walk, counts ``1 / (n + 1)`` toward each: what places share
-        cannot tell them apart (seed 000's distinctiveness filter, applied across places).
+        cannot tell them apart (seed 000's distinctiveness filter, applied across places).  Each
+        added image is verified against the earlier keyframes of other segments, so an image
+        added later can lower the support of earlier places (add every image before querying, as
+        both protocols of :mod:`slam.loop_eval` do); one continuous walk (no ``end_segment``)
+        has nothing to split.
     """
 
     detectors: tuple[tuple[str, int], ...] = (
@@ -108,7 +115,7 @@ class KeyframeRecognizerConfig:
     max_scale_change: float = 2.0
     models: int = 1
     distinct_radius: float = 0.05
-    min_inliers: int = 4
+    min_support: float = 4.0
     min_margin: float = 1.0
     neighbour_keyframes: int = 2
     split_shared_regions: bool = True
@@ -140,7 +147,7 @@ class _Keyframe:
     regions: RegionSet
     learned: np.ndarray  # bool per region: in the database
     track_length: np.ndarray  # consecutive images each region has been found in so far
-    shared_with: list[set] = field(init=False)  # per region: the other places it verified in
+    shared_with: list[set[Hashable]] = field(init=False)  # per region: the other places it verified in
 
     def __post_init__(self) -> None:
         self.shared_with = [set() for _ in range(len(self.regions))]
@@ -247,20 +254,24 @@ class KeyframeRecognizer:
         seen earlier may be a revisit, the very thing to be recognised, not a look-alike.
         """
         kf = self.keyframes[k]
-        if not self.owner:
+        elsewhere = np.array([o.place != kf.place and o.segment != kf.segment for o in self.keyframes])
+        if not self.owner or not elsewhere.any():
             return
-        other = np.array([o.place != kf.place and o.segment != kf.segment for o in self.keyframes])
-        mask = other[np.array([owner for owner, _ in self.owner])]
+        mask = elsewhere[np.array([owner for owner, _ in self.owner])]
         if not mask.any():
             return
         votes: dict[int, set[int]] = defaultdict(set)
-        for m in self.database.query(kf.regions.descriptors, min_similarity=-np.inf, top_k=self.config.top_k,
-                                     allowed=mask):  # fmt: skip
-            votes[self.owner[m.landmark_index][0]].add(m.query_index)
+        for hit in self.database.query(kf.regions.descriptors, min_similarity=-np.inf,
+                                       top_k=self.config.top_k, allowed=mask):  # fmt: skip
+            votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
+        # Retrieval and the ratio test run from the newer image only, so the relation depends a
+        # little on the order images come in (a verification in both directions would double
+        # the cost of learning).
         for o in sorted(votes, key=lambda o: (-len(votes[o]), o))[: self.config.candidates]:
             other = self.keyframes[o]
-            m = self._consistent_matches(kf.regions, other.regions, np.flatnonzero(other.learned), diagonal)
-            for j, i in m:
+            matches = self._consistent_matches(kf.regions, other.regions, np.flatnonzero(other.learned),
+                                               diagonal)  # fmt: skip
+            for j, i in matches:
                 kf.shared_with[j].add(other.place)
                 other.shared_with[i].add(kf.place)
 
@@ -277,14 +288,16 @@ class KeyframeRecognizer:
 
     # -- recognition ---------------------------------------------------------------------------
     def verify(self, query: RegionSet, k: int, diagonal: float) -> np.ndarray:
-        """Matches ``(query region, keyframe region)`` to keyframe ``k``'s learned regions in one
-        arrangement."""
+        """Verified matches ``(query region, region)`` to keyframe ``k``'s learned regions."""
         kf = self.keyframes[k]
         return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)
 
-    def evidence(self, k: int, matches: np.ndarray) -> float:
-        """What verified ``matches`` to keyframe ``k`` say for its place: one per match, or split
-        with the other places each keyframe region was also found in."""
+    def support(self, k: int, matches: np.ndarray) -> float:
+        """What verified ``matches`` to keyframe ``k`` say for its place.
+
+        One per match, or with ``split_shared_regions`` ``1 / (n + 1)`` for a match to a region
+        that also verified in ``n`` other places.
+        """
         if not self.config.split_shared_regions:
             return float(len(matches))
         shared = self.keyframes[k].shared_with
@@ -308,21 +321,21 @@ class KeyframeRecognizer:
             if not mask.any():
                 return PlaceAnswer(None, 0.0, [], evidence)
         votes: dict[int, set[int]] = defaultdict(set)
-        for m in self.database.query(rs.descriptors, min_similarity=-np.inf, top_k=cfg.top_k, allowed=mask):
-            votes[self.owner[m.landmark_index][0]].add(m.query_index)
+        for hit in self.database.query(rs.descriptors, min_similarity=-np.inf, top_k=cfg.top_k, allowed=mask):
+            votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        inliers = {k: self.evidence(k, self.verify(rs, k, diagonal)) for k in candidates}
+        support = {k: self.support(k, self.verify(rs, k, diagonal)) for k in candidates}
         keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         for k in candidates:
             keyframes_of[self.keyframes[k].place].append(k)
-        by_place = {p: sum(inliers[k] for k in ks) for p, ks in keyframes_of.items()}
+        by_place = {p: sum(support[k] for k in ks) for p, ks in keyframes_of.items()}
         ranked = sorted(by_place.items(), key=lambda kv: -kv[1])
-        evidence.update(candidates=len(candidates), inliers={str(p): n for p, n in ranked})
+        evidence.update(candidates=len(candidates), support={str(p): n for p, n in ranked})
         if not ranked or ranked[0][1] == 0:
             return PlaceAnswer(None, 0.0, [(p, float(n)) for p, n in ranked], evidence)
         place, best = ranked[0]
-        winners = [k for k in keyframes_of[place] if inliers[k] > 0]
+        winners = [k for k in keyframes_of[place] if support[k] > 0]
 
         def independent(p: Hashable) -> bool:
             return not any(self._neighbours(w, k) for w in winners for k in keyframes_of[p])
@@ -330,6 +343,6 @@ class KeyframeRecognizer:
         rival = next((n for p, n in ranked[1:] if independent(p)), 0)
         margin = float(best - rival)
         evidence.update(best=best, rival=rival,
-                        frame=max(winners, key=lambda k: inliers[k]) if winners else None)  # fmt: skip
-        evidence["recognised"] = best >= cfg.min_inliers and margin >= cfg.min_margin
+                        frame=max(winners, key=lambda k: support[k]) if winners else None)  # fmt: skip
+        evidence["recognised"] = best >= cfg.min_support and margin >= cfg.min_margin
         return PlaceAnswer(place, margin, [(p, float(n)) for p, n in ranked], evidence)

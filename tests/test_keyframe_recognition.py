@@ -100,24 +100,31 @@ def test_unknown_descriptor_is_refused(bad):
 def test_regions_shared_by_places_of_different_segments_count_for_each_in_part():
     root = shared_dataset("corridor-dev")
     ref = [load_image(p) for p in list_images(root / "ref")]
-    views = [(ref[10], "a"), (ref[12], "b"), (ref[40], "c")]
+    # place "a" twice (frames 10 and 11, two snippets), "b" two frames on, "c" far down the corridor
+    views = [(ref[10], "a"), (ref[11], "a"), (ref[12], "b"), (ref[40], "c")]
     split, walk, whole = KeyframeRecognizer(), KeyframeRecognizer(), KeyframeRecognizer(
         KeyframeRecognizerConfig(split_shared_regions=False))  # fmt: skip
     for image, place in views:
         split.add(image, place)
-        split.end_segment()  # three separate snippets: b's view of a's structure is a look-alike
+        split.end_segment()  # separate snippets: what b's view shares with a's proves neither
         walk.add(image, place)  # one walk: a match to an earlier place may be a revisit
         whole.add(image, place)
-    a, b = split.keyframes[0], split.keyframes[1]
+    a, a2, b = split.keyframes[0], split.keyframes[1], split.keyframes[2]
     shared_a = [i for i, s in enumerate(a.shared_with) if "b" in s]
     assert len(shared_a) >= 5 and sum("a" in s for s in b.shared_with) >= 5
+    # a place's own views in other snippets are no rivals, and nothing is split within one walk
+    assert not any("a" in s for kf in (a, a2) for s in kf.shared_with)
     assert all(not s for kf in walk.keyframes for s in kf.shared_with)
-    # a query of a's view: a verified match to a region also found in n other places counts 1/(n+1)
+    # a match to a region also found in n other places counts 1/(n+1)
     rs = split.describe(ref[10])
     diagonal = float(np.hypot(*ref[10].shape[:2]))
     m = split.verify(rs, 0, diagonal)
     others = np.array([len(a.shared_with[i]) for i in m[:, 1]])
     assert (others == 1).sum() > 0 and others.max() <= 2
-    assert split.evidence(0, m) == pytest.approx(np.sum(1.0 / (1 + others)))
-    assert whole.evidence(0, whole.verify(rs, 0, diagonal)) == len(m)
-    assert split.query(ref[10]).place == "a" and whole.query(ref[10]).place == "a"
+    assert split.support(0, m) == pytest.approx(np.sum(1.0 / (1 + others)))
+    assert whole.support(0, whole.verify(rs, 0, diagonal)) == len(m)
+    # ... and the query's answer is built from that support
+    got, plain = split.query(ref[10]), whole.query(ref[10])
+    assert got.place == "a" and plain.place == "a"
+    assert got.evidence["support"]["a"] < plain.evidence["support"]["a"]
+    assert got.evidence["support"]["b"] < plain.evidence["support"]["b"]
