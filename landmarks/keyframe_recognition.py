@@ -88,7 +88,7 @@ class KeyframeRecognizerConfig:
         Support (verified matches, split as ``split_shared_regions`` says) the best place needs
         to be recognised.
     min_margin : float
-        ... and its lead over the best independent rival.
+        ... and its lead over the best independent rival (the score; see :meth:`query`).
     neighbour_keyframes : int
         Keyframes this close in the walk (same segment) are neighbours: not rivals.
     split_shared_regions : bool
@@ -308,7 +308,12 @@ class KeyframeRecognizer:
         return ka.segment == kb.segment and abs(a - b) <= self.config.neighbour_keyframes
 
     def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
-        """Which learned place ``image`` shows; ``place=None`` when no keyframe verifies."""
+        """Which learned place ``image`` shows.
+
+        ``place=None`` when no keyframe verifies.  The score is the best place's lead over the
+        best independent rival; when the (allowed) map holds no place independent of the
+        winner, as early in a walk, over the runner-up, and 0 in a map of one place.
+        """
         cfg = self.config
         rs = self.describe(image)
         evidence: dict = {"regions": len(rs), "landmarks": len(self.database)}
@@ -337,12 +342,32 @@ class KeyframeRecognizer:
         place, best = ranked[0]
         winners = [k for k in keyframes_of[place] if support[k] > 0]
 
-        def independent(p: Hashable) -> bool:
-            return not any(self._neighbours(w, k) for w in winners for k in keyframes_of[p])
-
-        rival = next((n for p, n in ranked[1:] if independent(p)), 0)
+        rival = self._rival(winners, ranked, allowed)
         margin = float(best - rival)
         evidence.update(best=best, rival=rival,
-                        frame=max(winners, key=lambda k: support[k]) if winners else None)  # fmt: skip
+                        frame=max(winners, key=lambda k: support[k]))  # fmt: skip
         evidence["recognised"] = best >= cfg.min_support and margin >= cfg.min_margin
         return PlaceAnswer(place, margin, [(p, float(n)) for p, n in ranked], evidence)
+
+    def _rival(self, winners: list[int], ranked: list[tuple[Hashable, float]],
+               allowed: Callable[[Hashable], bool] | None) -> float:  # fmt: skip
+        """The support the winner's lead is measured against.
+
+        The best place independent of the winner (none of its keyframes among the winners'
+        neighbours in the walk: adjacent views share what they see).  When the (allowed) map
+        holds no independent place, as early in a walk, a lead over no alternative would be the
+        whole support -- the corridor walk's most confident false answers were such
+        (docs/loops.md) -- so the runner-up counts, neighbour or not; a map of one place gives
+        no lead.
+        """
+        place = ranked[0][0]
+        neighbour: dict[Hashable, bool] = {}  # every other place of the map: next to a winner?
+        for k, kf in enumerate(self.keyframes):
+            if kf.place != place and (allowed is None or allowed(kf.place)):
+                near = neighbour.get(kf.place, False) or any(self._neighbours(w, k) for w in winners)
+                neighbour[kf.place] = near
+        if not neighbour:
+            return ranked[0][1]
+        if all(neighbour.values()):
+            return ranked[1][1] if len(ranked) > 1 else 0.0
+        return next((n for p, n in ranked[1:] if not neighbour[p]), 0.0)

@@ -128,3 +128,24 @@ def test_regions_shared_by_places_of_different_segments_count_for_each_in_part()
     assert got.place == "a" and plain.place == "a"
     assert got.evidence["support"]["a"] < plain.evidence["support"]["a"]
     assert got.evidence["support"]["b"] < plain.evidence["support"]["b"]
+
+
+def test_a_lead_is_taken_over_an_independent_place_or_else_the_runner_up():
+    root = shared_dataset("corridor-dev")
+    ref = [load_image(p) for p in list_images(root / "ref")]
+    walk = KeyframeRecognizer()
+    for f in (10, 11, 12, 40):  # one walk: keyframes 0-2 (frames 10-12) neighbour, 40 is far
+        walk.add(ref[f], f)
+    whole = walk.query(ref[10])
+    assert whole.place == 10 and whole.recognised
+    independent = dict(whole.ranking).get(40, 0.0)
+    assert whole.evidence["rival"] == independent and whole.score == whole.evidence["best"] - independent
+    # without frame 40 every other place neighbours the winner: no lead over nothing
+    near_only = walk.query(ref[10], allowed=lambda p: p <= 12)
+    assert near_only.place == 10 and near_only.evidence["best"] >= 20
+    runner_up = near_only.ranking[1][1]
+    assert runner_up > independent and near_only.evidence["rival"] == runner_up
+    assert near_only.score == near_only.evidence["best"] - runner_up < whole.score
+    # a map of one place: the answer names it and claims no lead
+    alone = walk.query(ref[10], allowed=lambda p: p == 10)
+    assert alone.place == 10 and alone.score == 0.0 and not alone.recognised

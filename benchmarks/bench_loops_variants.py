@@ -1,0 +1,176 @@
+"""Robustness of the Table-1 comparison: 22 variants of seed 001's protocol on one corridor.
+
+One evaluation on 56 queries is fragile: recall at 100 % precision falls to the rank of the first
+confident false answer.  This script repeats ``slam loops``'s two-traversal protocol
+(:func:`slam.loop_eval.evaluate_two_traversals`) for every location size ``B`` of 4, 6, 8, 10,
+every ``T <= B`` of 2, 3, 5, and both directions (the query traversal as the map and the
+reference traversal as queries, the truth transposed): 22 evaluations per method.  It prints
+
+- one row per variant: each method's recall at 100 % precision, AP, correct and not recognised;
+- how often the first method beats the second on each figure, and their means;
+- for ``KeyframeRecognizer`` methods, the trade of a stricter decision margin (``min_margin``)
+  at ``T = 5``, pooled over the variants, recomputed from the answers' recorded support and
+  margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``
+  and its margin >= ``m``; PR figures do not depend on it).
+
+``--out FILE.json`` keeps every answer (place, score, support, recognised, correct) for offline
+analysis.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
+
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_variants.py [--jobs 2] [--out v.json]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one BLAS thread per worker (docs/benchmarks.md)
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from _common import environment, table
+
+from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
+from slam.loop_eval import (
+    METHODS,
+    evaluate_two_traversals,
+    list_images,
+    load_image,
+    method_factory,
+    read_ground_truth,
+)
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "corridor-dev"
+LOCATION_SIZES = (4, 6, 8, 10)
+IMAGES_PER_LOCATION = (2, 3, 5)
+MARGINS = (1, 2, 3, 4, 5)
+
+
+def variants() -> list[tuple[str, int, int]]:
+    return [
+        (direction, b, t)
+        for direction in ("ref->query", "query->ref")
+        for b in LOCATION_SIZES
+        for t in IMAGES_PER_LOCATION
+        if t <= b
+    ]
+
+
+def load_corridor(data: Path, direction: str):
+    """Map images, query images and truth (query index -> set of map indices) for a direction."""
+    ref = [load_image(p) for p in list_images(data / "ref")]
+    query = [load_image(p) for p in list_images(data / "query")]
+    truth = read_ground_truth(data / "ground_truth.csv", len(query), len(ref))
+    if direction == "ref->query":
+        return ref, query, truth
+    transposed: dict[int, set[int]] = {r: set() for r in range(len(ref))}
+    for q, refs in truth.items():
+        for r in refs:
+            transposed[r].add(q)
+    return query, ref, transposed
+
+
+def run_one(data: str, method: str, direction: str, b: int, t: int) -> dict:
+    """One method on one variant: its figures and every answer (JSON-ready)."""
+    mapped, queries, truth = load_corridor(Path(data), direction)
+    result = evaluate_two_traversals(method_factory(method), mapped, queries, truth, b, t)
+    answers = [
+        {
+            "place": a.place,
+            "score": float(a.score),
+            "support": float(a.evidence.get("best", 0.0)),
+            "recognised": bool(a.recognised),
+            "correct": bool(c),
+        }
+        for a, c in zip(result.answers, result.correct_flags, strict=True)
+    ]
+    return {"method": method, "direction": direction, "B": b, "T": t,
+            "figures": result.figures(), "answers": answers}  # fmt: skip
+
+
+def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
+    """Correct and not-recognised rates at each ``min_margin``, pooled over ``runs``."""
+    rows = []
+    for m in MARGINS:
+        rec = correct = total = 0
+        for run in runs:
+            for a in run["answers"]:
+                total += 1
+                if a["place"] is not None and a["support"] >= min_support and a["score"] >= m:
+                    rec += 1
+                    correct += a["correct"]
+        rows.append([m, correct / rec if rec else 0.0, (total - rec) / total, rec, total])
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--data", type=Path, default=DEFAULT_DATA, help="folder with ref/, query/ and ground_truth.csv"
+    )
+    ap.add_argument(
+        "--method",
+        nargs=2,
+        default=["kadir-brady+mst-laf/sift-affine", "orb-bow"],
+        choices=list(METHODS),
+        metavar=("OURS", "BASELINE"),
+        help="the two methods compared (default: kadir-brady+mst-laf/sift-affine orb-bow)",
+    )
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--out", type=Path, help="write every answer of every run to this JSON file")
+    args = ap.parse_args(argv)
+    if not (args.data / "ground_truth.csv").is_file():
+        print(f"{args.data}: no ground_truth.csv (the layout of docs/loops.md)", file=sys.stderr)
+        return 2
+    print(environment())
+    print(f"data: {args.data}; methods: {args.method[0]} against {args.method[1]}; {args.jobs} workers")
+    tasks = [(str(args.data), m, d, b, t) for d, b, t in variants() for m in args.method]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        runs = list(pool.map(run_one, *zip(*tasks, strict=True)))
+    print(f"{len(runs)} evaluations in {time.perf_counter() - t0:.0f} s\n")
+    if args.out:
+        args.out.write_text(json.dumps({"data": str(args.data), "runs": runs}))
+
+    by = {(r["method"], r["direction"], r["B"], r["T"]): r["figures"] for r in runs}
+    ours, base = args.method
+    rows, wins_r, wins_ap, ties_r = [], 0, 0, 0
+    sums = {k: 0.0 for k in ("or", "oa", "br", "ba", "oc", "on")}
+    for d, b, t in variants():
+        fo, fb = by[(ours, d, b, t)], by[(base, d, b, t)]
+        ro, rb = fo["recall_at_100_precision"], fb["recall_at_100_precision"]
+        wins_r += ro > rb
+        ties_r += ro == rb
+        wins_ap += fo["auc_pr"] > fb["auc_pr"]
+        for key, v in zip(sums, (ro, fo["auc_pr"], rb, fb["auc_pr"], fo["correct"], fo["not_recognized"]),
+                          strict=True):  # fmt: skip
+            sums[key] += v
+        rows.append([d, b, t, round(ro, 3), round(fo["auc_pr"], 3), round(fo["correct"], 3),
+                     round(fo["not_recognized"], 3), round(rb, 3), round(fb["auc_pr"], 3)])  # fmt: skip
+    n = len(variants())
+    print(table(["direction", "B", "T", "ours R@100%P", "ours AP", "ours correct", "ours not rec.",
+                 "base R@100%P", "base AP"], rows))  # fmt: skip
+    print(f"\nours = {ours}, base = {base}")
+    print(f"ours higher R@100%P in {wins_r} of {n} (ties {ties_r}), higher AP in {wins_ap} of {n}")
+    mean = {k: v / n for k, v in sums.items()}
+    print(f"means: ours R@100%P {mean['or']:.4f}, AP {mean['oa']:.4f}, correct {mean['oc']:.4f}, "
+          f"not recognised {mean['on']:.4f}; base R@100%P {mean['br']:.4f}, AP {mean['ba']:.4f}")  # fmt: skip
+
+    if isinstance(method_factory(ours)(), KeyframeRecognizer):
+        min_support = KeyframeRecognizerConfig().min_support
+        for label, pick in (("B = 8, ref->query", lambda r: r["B"] == 8 and r["direction"] == "ref->query"),
+                            ("all", lambda r: True)):  # fmt: skip
+            sel = [r for r in runs if r["method"] == ours and r["T"] == 5 and pick(r)]
+            print(f"\nmin_margin at T = 5, {label} ({len(sel)} evaluations pooled, "
+                  f"min_support {min_support}):")  # fmt: skip
+            print(table(["min_margin", "correct", "not recognised", "recognised", "queries"],
+                        margin_trade(sel, min_support)))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
