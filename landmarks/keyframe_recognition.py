@@ -22,7 +22,8 @@ light -- the evidence for a place is how many of its regions match *in the same 
    (seed 000 learns only regions distinct within their image; this is the same across places);
    the answer is the best place, its score the margin over the best *independent* rival -- a
    place none of whose keyframes is among the winner's neighbours in the walk (adjacent views
-   share what they see, so they are no evidence against each other).
+   share what they see, so they are no evidence against each other), or the runner-up when the
+   map holds no such place.
 
 Measured against ORB with a bag of words on the real corridor in docs/loops.md.
 """

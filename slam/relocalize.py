@@ -249,9 +249,7 @@ class Relocalizer:
             query, image, self.database, [*self.poses, np.eye(4)],
             [*(k.path_length for k in self.data.keyframes), float("inf")], cam, self.loop_config,
         )  # fmt: skip
-        ranked = ranked_places(
-            self.database, descriptors, self.loop_config, None, self.canonical.__getitem__
-        )
+        ranked = ranked_places(self.database, descriptors, self.loop_config, None, self.canonical.__getitem__)
         if not ranked:
             return Relocalization(False, reason="no tentative match with a distinctive landmark")
         candidates = [self._verify(ctx, patches, score, matches) for score, matches in ranked]
