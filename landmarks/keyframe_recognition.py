@@ -100,6 +100,11 @@ class KeyframeRecognizerConfig:
         added later can lower the support of earlier places (add every image before querying, as
         both protocols of :mod:`slam.loop_eval` do); one continuous walk (no ``end_segment``)
         has nothing to split.
+    scale_sigma : float
+        A verified match counts ``exp(-ln(s)^2 / (2 scale_sigma^2))``, ``s`` the scale change
+        between its two regions (0: every match counts in full).  Views from the same spot see
+        shared structure at the same scale; a view from farther down a corridor sees the far part
+        of the same scene smaller, and so resembles the place ahead of it.
     """
 
     detectors: tuple[tuple[str, int], ...] = (
@@ -120,6 +125,7 @@ class KeyframeRecognizerConfig:
     min_margin: float = 1.0
     neighbour_keyframes: int = 2
     split_shared_regions: bool = True
+    scale_sigma: float = 0.5
 
     @property
     def name(self) -> str:
@@ -293,16 +299,25 @@ class KeyframeRecognizer:
         kf = self.keyframes[k]
         return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)
 
-    def support(self, k: int, matches: np.ndarray) -> float:
-        """What verified ``matches`` to keyframe ``k`` say for its place.
+    def support(self, k: int, matches: np.ndarray, query: RegionSet) -> float:
+        """What verified ``matches`` of ``query``'s regions to keyframe ``k`` say for its place.
 
-        One per match, or with ``split_shared_regions`` ``1 / (n + 1)`` for a match to a region
-        that also verified in ``n`` other places.
+        One per match; with ``split_shared_regions`` ``1 / (n + 1)`` for a match to a region
+        that also verified in ``n`` other places; with ``scale_sigma`` times
+        ``exp(-ln(s)^2 / (2 scale_sigma^2))`` for a match whose regions differ in scale by ``s``.
         """
-        if not self.config.split_shared_regions:
-            return float(len(matches))
-        shared = self.keyframes[k].shared_with
-        return float(sum(1.0 / (1 + len(shared[i])) for i in matches[:, 1]))
+        cfg = self.config
+        weight = np.ones(len(matches))
+        if cfg.split_shared_regions:
+            shared = self.keyframes[k].shared_with
+            weight /= 1.0 + np.array([len(shared[i]) for i in matches[:, 1]], dtype=float)
+        if cfg.scale_sigma > 0 and len(matches):
+            change = np.log(
+                _scales(query.frames[matches[:, 0]])
+                / _scales(self.keyframes[k].regions.frames[matches[:, 1]])
+            )
+            weight *= np.exp(-0.5 * (change / cfg.scale_sigma) ** 2)
+        return float(weight.sum())
 
     def _neighbours(self, a: int, b: int) -> bool:
         ka, kb = self.keyframes[a], self.keyframes[b]
@@ -331,7 +346,7 @@ class KeyframeRecognizer:
             votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        support = {k: self.support(k, self.verify(rs, k, diagonal)) for k in candidates}
+        support = {k: self.support(k, self.verify(rs, k, diagonal), rs) for k in candidates}
         keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         for k in candidates:
             keyframes_of[self.keyframes[k].place].append(k)
@@ -372,3 +387,8 @@ class KeyframeRecognizer:
         if all(neighbour.values()):
             return ranked[1][1] if len(ranked) > 1 else 0.0
         return next((n for p, n in ranked[1:] if not neighbour[p]), 0.0)
+
+
+def _scales(frames: np.ndarray) -> np.ndarray:
+    """Linear scale of each region's local affine frame (``image_T_patch``)."""
+    return np.sqrt(np.abs(np.linalg.det(frames[:, :2, :2])))

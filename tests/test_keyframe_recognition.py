@@ -121,8 +121,8 @@ def test_regions_shared_by_places_of_different_segments_count_for_each_in_part()
     m = split.verify(rs, 0, diagonal)
     others = np.array([len(a.shared_with[i]) for i in m[:, 1]])
     assert (others == 1).sum() > 0 and others.max() <= 2
-    assert split.support(0, m) == pytest.approx(np.sum(1.0 / (1 + others)))
-    assert whole.support(0, whole.verify(rs, 0, diagonal)) == len(m)
+    assert split.support(0, m, rs) == pytest.approx(np.sum(1.0 / (1 + others)))
+    assert whole.support(0, whole.verify(rs, 0, diagonal), rs) == len(m)
     # ... and the query's answer is built from that support
     got, plain = split.query(ref[10]), whole.query(ref[10])
     assert got.place == "a" and plain.place == "a"
