@@ -180,6 +180,8 @@ class KeyframeRecognizer:
         self.config = config or KeyframeRecognizerConfig()
         if self.config.descriptor not in ("sift", "patch"):
             raise ValueError(f"descriptor must be 'sift' or 'patch', got {self.config.descriptor!r}")
+        if not self.config.scale_sigma >= 0:
+            raise ValueError(f"scale_sigma must be >= 0, got {self.config.scale_sigma!r}")
         self.name = self.config.name
         self.database = LocationDatabase(descriptor=self.config.descriptor)
         self.keyframes: list[_Keyframe] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from conftest import shared_dataset
@@ -95,6 +96,31 @@ def test_recogniser_learns_every_region_or_only_those_seen_twice():
 def test_unknown_descriptor_is_refused(bad):
     with pytest.raises(ValueError, match="descriptor"):
         KeyframeRecognizer(KeyframeRecognizerConfig(descriptor=bad))
+    with pytest.raises(ValueError, match="scale_sigma"):
+        KeyframeRecognizer(KeyframeRecognizerConfig(scale_sigma=-1.0))
+
+
+def test_matches_that_change_scale_count_less():
+    root = shared_dataset("corridor-dev")
+    image = load_image(list_images(root / "ref")[10])
+    h, w = image.shape[:2]
+    # the middle half blown up to the full frame: a step forward, the scene 2x larger (the
+    # matched regions' median scale change is 1.6: detectors pick scales from a discrete set)
+    middle = image[h // 4 : h - h // 4, w // 4 : w - w // 4]
+    nearer = cv2.resize(middle, (w, h), interpolation=cv2.INTER_CUBIC)
+    weighted = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False))
+    plain = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False, scale_sigma=0.0))
+    weighted.add(image, "here")
+    plain.add(image, "here")
+    diagonal = float(np.hypot(h, w))
+    same = weighted.describe(image)
+    m_same = weighted.verify(same, 0, diagonal)
+    assert weighted.support(0, m_same, same) == pytest.approx(len(m_same))  # same view, same scales
+    ahead = weighted.describe(nearer)
+    m = weighted.verify(ahead, 0, diagonal)
+    assert len(m) >= 10 and plain.support(0, m, ahead) == len(m)
+    # exp(-ln(s)^2 / (2 * 0.5^2)): 0.64 for a match that grew 1.6x, 0.38 for 2x
+    assert 0.4 * len(m) < weighted.support(0, m, ahead) < 0.75 * len(m)
 
 
 def test_regions_shared_by_places_of_different_segments_count_for_each_in_part():
