@@ -192,8 +192,8 @@ def test_corridor_two_traversals_json(capsys):
             assert key in m
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
-    # measured (docs/loops.md), T = 5: ours 0.925 correct, 5.4 % not recognised, R@100%P 0.75
-    # (0.84 on another CPU), AP 0.90; orb-bow 0.96, 12.5 %, 0.14, 0.80
+    # measured (docs/loops.md), T = 5: ours 0.944 correct, 3.6 % not recognised, R@100%P 0.80,
+    # AP 0.94; orb-bow 0.96, 12.5 %, 0.14, 0.80
     mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
     assert mine["correct"] >= 0.8 and mine["not_recognized"] <= 0.1
     assert mine["auc_pr"] >= 0.85 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
