@@ -74,9 +74,17 @@ def load_corridor(data: Path, direction: str):
     return query, ref, transposed
 
 
-def run_one(data: str, method: str, direction: str, b: int, t: int) -> dict:
+_CORRIDOR: dict[str, tuple] = {}  # per worker process: direction -> (map, queries, truth)
+
+
+def _load_worker(data: str) -> None:
+    for direction in ("ref->query", "query->ref"):
+        _CORRIDOR[direction] = load_corridor(Path(data), direction)
+
+
+def run_one(method: str, direction: str, b: int, t: int) -> dict:
     """One method on one variant: its figures and every answer (JSON-ready)."""
-    mapped, queries, truth = load_corridor(Path(data), direction)
+    mapped, queries, truth = _CORRIDOR[direction]
     result = evaluate_two_traversals(method_factory(method), mapped, queries, truth, b, t)
     answers = [
         {
@@ -128,9 +136,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(environment())
     print(f"data: {args.data}; methods: {args.method[0]} against {args.method[1]}; {args.jobs} workers")
-    tasks = [(str(args.data), m, d, b, t) for d, b, t in variants() for m in args.method]
+    tasks = [(m, d, b, t) for d, b, t in variants() for m in args.method]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+    with ProcessPoolExecutor(max(1, args.jobs), initializer=_load_worker, initargs=(str(args.data),)) as pool:
         runs = list(pool.map(run_one, *zip(*tasks, strict=True)))
     print(f"{len(runs)} evaluations in {time.perf_counter() - t0:.0f} s\n")
     if args.out:
@@ -138,27 +146,26 @@ def main(argv: list[str] | None = None) -> int:
 
     by = {(r["method"], r["direction"], r["B"], r["T"]): r["figures"] for r in runs}
     ours, base = args.method
-    rows, wins_r, wins_ap, ties_r = [], 0, 0, 0
-    sums = {k: 0.0 for k in ("or", "oa", "br", "ba", "oc", "on")}
-    for d, b, t in variants():
-        fo, fb = by[(ours, d, b, t)], by[(base, d, b, t)]
-        ro, rb = fo["recall_at_100_precision"], fb["recall_at_100_precision"]
-        wins_r += ro > rb
-        ties_r += ro == rb
-        wins_ap += fo["auc_pr"] > fb["auc_pr"]
-        for key, v in zip(sums, (ro, fo["auc_pr"], rb, fb["auc_pr"], fo["correct"], fo["not_recognized"]),
-                          strict=True):  # fmt: skip
-            sums[key] += v
-        rows.append([d, b, t, round(ro, 3), round(fo["auc_pr"], 3), round(fo["correct"], 3),
-                     round(fo["not_recognized"], 3), round(rb, 3), round(fb["auc_pr"], 3)])  # fmt: skip
-    n = len(variants())
+    pairs = [(by[(ours, d, b, t)], by[(base, d, b, t)]) for d, b, t in variants()]
+    r100, ap = "recall_at_100_precision", "auc_pr"
+    rows = [[d, b, t, round(fo[r100], 3), round(fo[ap], 3), round(fo["correct"], 3),
+             round(fo["not_recognized"], 3), round(fb[r100], 3), round(fb[ap], 3)]
+            for (d, b, t), (fo, fb) in zip(variants(), pairs, strict=True)]  # fmt: skip
+    n = len(pairs)
     print(table(["direction", "B", "T", "ours R@100%P", "ours AP", "ours correct", "ours not rec.",
                  "base R@100%P", "base AP"], rows))  # fmt: skip
     print(f"\nours = {ours}, base = {base}")
+    wins_r = sum(fo[r100] > fb[r100] for fo, fb in pairs)
+    ties_r = sum(fo[r100] == fb[r100] for fo, fb in pairs)
+    wins_ap = sum(fo[ap] > fb[ap] for fo, fb in pairs)
     print(f"ours higher R@100%P in {wins_r} of {n} (ties {ties_r}), higher AP in {wins_ap} of {n}")
-    mean = {k: v / n for k, v in sums.items()}
-    print(f"means: ours R@100%P {mean['or']:.4f}, AP {mean['oa']:.4f}, correct {mean['oc']:.4f}, "
-          f"not recognised {mean['on']:.4f}; base R@100%P {mean['br']:.4f}, AP {mean['ba']:.4f}")  # fmt: skip
+
+    def mean(key: str, side: int) -> float:
+        return sum(pair[side][key] for pair in pairs) / n
+
+    print(f"means: ours R@100%P {mean(r100, 0):.4f}, AP {mean(ap, 0):.4f}, correct {mean('correct', 0):.4f}, "
+          f"not recognised {mean('not_recognized', 0):.4f}; base R@100%P {mean(r100, 1):.4f}, "
+          f"AP {mean(ap, 1):.4f}")  # fmt: skip
 
     if isinstance(method_factory(ours)(), KeyframeRecognizer):
         min_support = KeyframeRecognizerConfig().min_support

@@ -42,7 +42,7 @@ from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.place import PlaceAnswer
-from landmarks.spatial import affine_consistent, mutual_ratio_matches
+from landmarks.spatial import affine_consistent, affine_scale, mutual_ratio_matches
 from landmarks.types import Landmark, Patch, Region
 
 
@@ -315,8 +315,8 @@ class KeyframeRecognizer:
             weight /= 1.0 + np.array([len(shared[i]) for i in matches[:, 1]], dtype=float)
         if cfg.scale_sigma > 0 and len(matches):
             change = np.log(
-                _scales(query.frames[matches[:, 0]])
-                / _scales(self.keyframes[k].regions.frames[matches[:, 1]])
+                affine_scale(query.frames[matches[:, 0]])
+                / affine_scale(self.keyframes[k].regions.frames[matches[:, 1]])
             )
             weight *= np.exp(-0.5 * (change / cfg.scale_sigma) ** 2)
         return float(weight.sum())
@@ -379,18 +379,15 @@ class KeyframeRecognizer:
         no lead.
         """
         place = ranked[0][0]
+        reach = self.config.neighbour_keyframes
+        near = {k for w in winners for k in range(max(0, w - reach), min(len(self.keyframes), w + reach + 1))
+                if self._neighbours(w, k)}  # fmt: skip
         neighbour: dict[Hashable, bool] = {}  # every other place of the map: next to a winner?
         for k, kf in enumerate(self.keyframes):
             if kf.place != place and (allowed is None or allowed(kf.place)):
-                near = neighbour.get(kf.place, False) or any(self._neighbours(w, k) for w in winners)
-                neighbour[kf.place] = near
+                neighbour[kf.place] = neighbour.get(kf.place, False) or k in near
         if not neighbour:
             return ranked[0][1]
         if all(neighbour.values()):
             return ranked[1][1] if len(ranked) > 1 else 0.0
         return next((n for p, n in ranked[1:] if not neighbour[p]), 0.0)
-
-
-def _scales(frames: np.ndarray) -> np.ndarray:
-    """Linear scale of each region's local affine frame (``image_T_patch``)."""
-    return np.sqrt(np.abs(np.linalg.det(frames[:, :2, :2])))

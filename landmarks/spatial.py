@@ -102,7 +102,7 @@ def affine_consistent(
     fa, fb = frames_a[matches[:, 0]], frames_b[matches[:, 1]]
     centre_a, centre_b = centres_a[matches[:, 0]], centres_b[matches[:, 1]]
     b_T_a = fb @ np.linalg.inv(fa)  # one affine hypothesis per correspondence
-    scale = np.sqrt(np.abs(np.linalg.det(b_T_a[:, :2, :2])))
+    scale = affine_scale(b_T_a)
     plausible = (scale <= max_scale_change) & (scale >= 1.0 / max_scale_change)
     mapped = np.einsum("hij,kj->hki", b_T_a[:, :2, :2], centre_a) + b_T_a[:, None, :2, 2]
     support = np.linalg.norm(mapped - centre_b[None], axis=2) < tolerance
@@ -116,3 +116,8 @@ def affine_consistent(
             break
         chosen |= support[best]
     return chosen
+
+
+def affine_scale(transforms: np.ndarray) -> np.ndarray:
+    """Linear scale of each 3x3 affine transform (square root of its 2x2 part's |determinant|)."""
+    return np.sqrt(np.abs(np.linalg.det(np.asarray(transforms)[..., :2, :2])))
