@@ -489,7 +489,9 @@ def estimate_trifocal(
     max_iterations : int
         Cap on the number of samples.
     seed : int
-        Seed of the numpy generator drawing the samples: the result is reproducible.
+        Seed of the numpy generator drawing the samples.  The result is reproducible up to
+        floating-point rounding, which OpenBLAS may vary with memory alignment (seen on an AMD
+        EPYC: a re-run swapped 2 of 200 inlier flags).
     refine_epipoles : bool
         Final fit by the iterative algebraic minimisation (Alg. 16.2) rather than one re-solve.
 
