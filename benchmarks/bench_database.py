@@ -340,7 +340,7 @@ def batched(images: list[np.ndarray], size: int) -> list[np.ndarray]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000, 10000, 100000], help="landmarks")
+    ap.add_argument("--sizes", type=int, nargs="*", default=[1000, 3000, 10000, 100000], help="landmarks")
     ap.add_argument("--gabor-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument("--sift-sizes", type=int, nargs="*", default=[1000, 10000, 100000])
     ap.add_argument(

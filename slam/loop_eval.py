@@ -124,6 +124,7 @@ class MethodResult:
     seconds: float  # per query, median
     setup_seconds: float
     extra: dict = field(default_factory=dict)
+    has_truth: list[bool] | None = None  # per query: it has a true match (the bootstrap's positives)
 
     def precision_recall(self) -> dict:
         """:func:`precision_recall` of the answers' scores (unanswered queries never count)."""
@@ -177,6 +178,64 @@ def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], po
             if fp == 0:
                 r100 = recall[-1]
     return {"precision": precision, "recall": recall, "recall_at_100_precision": r100, "auc_pr": ap}
+
+
+# -- uncertainty -------------------------------------------------------------------------------
+BOOTSTRAP_LEVEL = 0.95
+
+
+def _resampled_figures(result: MethodResult, draws: np.ndarray) -> np.ndarray:
+    """(draws, 2): recall at 100 % precision and AP of ``result`` on each resample of its queries."""
+    if result.has_truth is None:
+        raise ValueError(f"{result.method}: no per-query truth flags to resample")
+    scores = [a.score if a.place is not None else None for a in result.answers]
+    out = np.empty((len(draws), 2))
+    for d, idx in enumerate(draws):
+        pr = precision_recall([scores[i] for i in idx], [result.correct_flags[i] for i in idx],
+                              sum(result.has_truth[i] for i in idx))  # fmt: skip
+        out[d] = pr["recall_at_100_precision"], pr["auc_pr"]
+    return out
+
+
+def _draws(n: int, resamples: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+
+
+def _interval(values: np.ndarray) -> list[float]:
+    tail = 100 * (1 - BOOTSTRAP_LEVEL) / 2
+    return [float(v) for v in np.percentile(values, [tail, 100 - tail])]
+
+
+def bootstrap_intervals(result: MethodResult, resamples: int = 1000, seed: int = 0) -> dict:
+    """95 % percentile-bootstrap intervals of recall at 100 % precision and of AP.
+
+    The queries are resampled with replacement (Efron & Tibshirani, *An Introduction to the
+    Bootstrap*, 1993, ch. 13): on 56 queries one confident false answer moves recall at 100 %
+    precision by tenths, and the interval says how far.  Deterministic for a given ``seed``.
+    """
+    figures = _resampled_figures(result, _draws(len(result.answers), resamples, seed))
+    return {"recall_at_100_precision_ci": _interval(figures[:, 0]), "auc_pr_ci": _interval(figures[:, 1])}
+
+
+def paired_bootstrap(a: MethodResult, b: MethodResult, resamples: int = 1000, seed: int = 0) -> dict:
+    """``a`` minus ``b`` on the same resamples of their common queries.
+
+    For each figure (recall at 100 % precision, AP): the difference on the data, its 95 %
+    interval, and the fraction of resamples in which ``a`` is strictly higher.  Resampling both
+    methods' answers to the same queries together keeps what the queries share (a hard query is
+    hard for both), so the interval of the difference is narrower than the two intervals suggest.
+    """
+    if len(a.answers) != len(b.answers) or a.has_truth != b.has_truth:
+        raise ValueError(f"{a.method} and {b.method} did not answer the same queries")
+    draws = _draws(len(a.answers), resamples, seed)
+    diff = _resampled_figures(a, draws) - _resampled_figures(b, draws)
+    fa, fb = a.precision_recall(), b.precision_recall()
+    out: dict = {"method": a.method, "baseline": b.method}
+    for j, key in enumerate(("recall_at_100_precision", "auc_pr")):
+        out[f"{key}_difference"] = fa[key] - fb[key]
+        out[f"{key}_difference_ci"] = _interval(diff[:, j])
+        out[f"{key}_higher_fraction"] = float(np.mean(diff[:, j] > 0))
+    return out
 
 
 # -- protocols ---------------------------------------------------------------------------------
@@ -240,10 +299,10 @@ def evaluate_two_traversals(
         times.append(time.perf_counter() - t)
         answers.append(a)
         flags.append(a.place is not None and bool(set(blocks[a.place]) & truth[q]))
-    positives = sum(1 for q in range(len(query)) if truth[q])
-    return MethodResult(method.name, answers, flags, positives, float(np.median(times)), setup,
+    has_truth = [bool(truth[q]) for q in range(len(query))]
+    return MethodResult(method.name, answers, flags, sum(has_truth), float(np.median(times)), setup,
                         {"images_per_location": images_per_location, "location_size": location_size,
-                         "places": len(blocks)})  # fmt: skip
+                         "places": len(blocks)}, has_truth)  # fmt: skip
 
 
 def evaluate_sequence(
@@ -268,9 +327,9 @@ def evaluate_sequence(
         answers.append(a)
         flags.append(a.place is not None and a.place in reachable[i])
         method.add(image, i)
-    positives = sum(1 for i in range(len(images)) if reachable[i])
-    return MethodResult(method.name, answers, flags, positives, float(np.median(times)), setup,
-                        {"exclude": exclude})  # fmt: skip
+    has_truth = [bool(reachable[i]) for i in range(len(images))]
+    return MethodResult(method.name, answers, flags, sum(has_truth), float(np.median(times)), setup,
+                        {"exclude": exclude}, has_truth)  # fmt: skip
 
 
 def plot_precision_recall(results: Sequence[MethodResult], path: str | Path, title: str) -> None:

@@ -22,11 +22,13 @@ from slam.loop_eval import (
     METHODS,
     LoopDataError,
     MethodResult,
+    bootstrap_intervals,
     evaluate_sequence,
     evaluate_two_traversals,
     list_images,
     load_image,
     method_factory,
+    paired_bootstrap,
     place_blocks,
     plot_precision_recall,
     read_ground_truth,
@@ -70,33 +72,88 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         help="one walk: the last N frames before a query are not candidates",
     )
     p.add_argument("--stride", type=int, default=5, help="SEQUENCE: every n-th frame is used (default 5)")
+    p.add_argument(
+        "--bootstrap",
+        type=int,
+        default=1000,
+        metavar="N",
+        help="resamples of the queries for 95 %% intervals and the comparison with orb-bow (default "
+        "1000; 0: none)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     p.add_argument("--plot", help="write the precision-recall curves to this PNG")
     p.set_defaults(func=cmd_loops)
 
 
-def _figures(result: MethodResult) -> dict:
-    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in result.figures().items()}
+BASELINE = "orb-bow"
 
 
-def _print_table(rows: list[tuple[str, dict]], mode: str) -> None:
+def _rounded(d: dict) -> dict:
+    def r(v):
+        return round(v, 4) if isinstance(v, float) else [r(x) for x in v] if isinstance(v, list) else v
+
+    return {k: r(v) for k, v in d.items()}
+
+
+def _figures(result: MethodResult, resamples: int) -> dict:
+    f = result.figures()
+    if resamples:
+        f.update(bootstrap_intervals(result, resamples))
+    return _rounded(f)
+
+
+def _comparisons(results: list[MethodResult], resamples: int) -> list[dict]:
+    """Each method against orb-bow on the same protocol (same ``T``), paired bootstrap."""
+    if not resamples:
+        return []
+    out = []
+    for base in (r for r in results if r.method == BASELINE):
+        t = base.extra.get("images_per_location")
+        for r in results:
+            if r.method != BASELINE and r.extra.get("images_per_location") == t:
+                c = paired_bootstrap(r, base, resamples)
+                if t is not None:
+                    c["images_per_location"] = t
+                out.append(_rounded(c))
+    return out
+
+
+def _ci(f: dict, key: str) -> str:
+    lo, hi = f.get(f"{key}_ci", (None, None))
+    return f"{f[key]:.3f}" if lo is None else f"{f[key]:.3f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: str) -> None:
     print(
-        f"{'method':<20} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>8} {'AP':>6} "
+        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} {'AP':>20} "
         f"{'s/query':>8}"
     )
     for name, f in rows:
         t = f.get("images_per_location", "-")
         print(
-            f"{name:<20} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
-            f"{f['recall_at_100_precision']:>8.3f} {f['auc_pr']:>6.3f} {f['seconds']:>8.3f}"
+            f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
+            f"{_ci(f, 'recall_at_100_precision'):>20} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
         )
-    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1)")
+    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1;")
+    print(" [95 % bootstrap interval over the queries])")
+    if comparisons:
+        print(f"\nagainst {BASELINE} (paired bootstrap: difference [95 % interval], resamples where higher)")
+        for c in comparisons:
+            t = c.get("images_per_location", "-")
+            parts = []
+            for key, label in (("recall_at_100_precision", "R@100%P"), ("auc_pr", "AP")):
+                lo, hi = c[f"{key}_difference_ci"]
+                parts.append(f"{label} {c[f'{key}_difference']:+.3f} [{lo:+.2f}, {hi:+.2f}] "
+                             f"{100 * c[f'{key}_higher_fraction']:.0f} %")  # fmt: skip
+            print(f"{c['method']:<32} {t!s:>3}  " + "   ".join(parts))
 
 
 def cmd_loops(args: argparse.Namespace) -> int:
     from slam.cli import UsageError
 
     names = args.method or list(METHODS)
+    if args.bootstrap < 0:
+        raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
     try:
         factories = {n: method_factory(n) for n in names}
         if args.ref or args.query:
@@ -113,7 +170,8 @@ def cmd_loops(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     if args.plot:
         plot_precision_recall(results, args.plot, meta["mode"])
-    rows = [(r.method, _figures(r)) for r in results]
+    rows = [(r.method, _figures(r, args.bootstrap)) for r in results]
+    comparisons = _comparisons(results, args.bootstrap)
     if args.json:
         methods: dict[str, dict] = {}
         for name, f in rows:
@@ -123,9 +181,9 @@ def cmd_loops(args: argparse.Namespace) -> int:
                 entry.update(f)  # the last T given (default 5) at the top level
             else:
                 entry.update(f)
-        print(json.dumps({**meta, "methods": methods}, indent=2))
+        print(json.dumps({**meta, "methods": methods, "comparisons": comparisons}, indent=2))
     else:
-        _print_table(rows, meta["mode"])
+        _print_table(rows, comparisons, meta["mode"])
         if args.plot:
             print(f"precision-recall plot: {args.plot}")
     return 0

@@ -13,9 +13,11 @@ from landmarks.place import PlaceAnswer
 from slam.cli import main
 from slam.loop_eval import (
     MethodResult,
+    bootstrap_intervals,
     evaluate_sequence,
     list_images,
     load_image,
+    paired_bootstrap,
     place_blocks,
     precision_recall,
     read_ground_truth,
@@ -48,6 +50,47 @@ def test_table_rates_follow_seed_001():
     assert f["not_recognized"] == 0.25  # over all queries
     assert f["correct"] == pytest.approx(2 / 3) and f["false"] == pytest.approx(1 / 3)  # over recognised
     assert f["recall_at_100_precision"] == 0.25
+
+
+def _result(name: str, scores: list[float], correct: list[bool]) -> MethodResult:
+    answers = [PlaceAnswer(0, s) for s in scores]
+    return MethodResult(name, answers, correct, len(scores), 0.0, 0.0, has_truth=[True] * len(scores))
+
+
+def test_bootstrap_intervals_bracket_the_figures_and_repeat_with_the_seed():
+    rng = np.random.default_rng(3)
+    scores = list(rng.random(40))
+    correct = [bool(s > 0.3 or rng.random() < 0.3) for s in scores]  # false answers rank low
+    r = _result("m", scores, correct)
+    pr = r.precision_recall()
+    ci = bootstrap_intervals(r, 500, seed=1)
+    for key in ("recall_at_100_precision", "auc_pr"):
+        lo, hi = ci[f"{key}_ci"]
+        assert 0 <= lo < pr[key] < hi <= 1
+    assert ci == bootstrap_intervals(r, 500, seed=1) and ci != bootstrap_intervals(r, 500, seed=2)
+    perfect = bootstrap_intervals(_result("p", scores, [True] * 40), 200)
+    assert perfect["recall_at_100_precision_ci"] == [1.0, 1.0]
+    assert perfect["auc_pr_ci"] == pytest.approx([1.0, 1.0])
+    with pytest.raises(ValueError, match="no per-query truth flags"):
+        bootstrap_intervals(MethodResult("x", [PlaceAnswer(0, 1.0)], [True], 1, 0.0, 0.0))
+
+
+def test_paired_bootstrap_sees_a_difference_that_the_queries_share():
+    scores = [1.0 - i / 20 for i in range(20)]
+    right = _result("right", scores, [True] * 20)
+    # the same ranking, but the five most confident answers are false
+    wrong_top = _result("wrong-top", scores, [False] * 5 + [True] * 15)
+    c = paired_bootstrap(right, wrong_top, 1000)
+    assert c["method"] == "right" and c["baseline"] == "wrong-top"
+    assert c["recall_at_100_precision_difference"] == 1.0
+    assert c["recall_at_100_precision_difference_ci"][0] > 0.5
+    assert c["recall_at_100_precision_higher_fraction"] > 0.99
+    assert c["auc_pr_difference"] == pytest.approx(1.0 - wrong_top.precision_recall()["auc_pr"])
+    assert c["auc_pr_difference_ci"][0] > 0
+    same = paired_bootstrap(right, right, 200)
+    assert same["auc_pr_difference_ci"] == [0.0, 0.0] and same["auc_pr_higher_fraction"] == 0.0
+    with pytest.raises(ValueError, match="did not answer the same queries"):
+        paired_bootstrap(right, _result("short", scores[:10], [True] * 10))
 
 
 def test_places_are_blocks_and_training_frames_their_middle():
@@ -147,6 +190,12 @@ def test_unreadable_image_names_the_file(tiny_traversals):
         [load_image(p) for p in list_images(tiny_traversals / "ref")]
 
 
+def test_negative_bootstrap_is_refused_before_any_work(tiny_traversals, capsys):
+    code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv", "--bootstrap", "-1")  # fmt: skip
+    assert code == 2 and "--bootstrap must be >= 0, got -1" in out.err and not out.out
+
+
 def test_no_input_mode_is_a_usage_error(capsys):
     code, out = _loops(capsys)
     assert code == 2 and "give --ref and --query" in out.err
@@ -198,6 +247,18 @@ def test_corridor_two_traversals_json(capsys):
     assert mine["correct"] >= 0.8 and mine["not_recognized"] <= 0.1
     assert mine["auc_pr"] >= 0.85 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
     assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.2
+    for m in (mine, orb):  # 95 % bootstrap intervals over the queries
+        for key in ("recall_at_100_precision", "auc_pr"):
+            lo, hi = m[f"{key}_ci"]
+            assert lo <= m[key] <= hi
+    # the paired comparison, measured (docs/loops.md): AP +0.136 [+0.02, +0.27], higher in 99 % of
+    # the resamples; R@100%P +0.66 [-0.11, +0.84], higher in 89 %
+    (c,) = result["comparisons"]
+    assert c["method"] == ours and c["baseline"] == "orb-bow" and c["images_per_location"] == 5
+    assert c["auc_pr_difference"] == pytest.approx(mine["auc_pr"] - orb["auc_pr"], abs=1e-3)
+    assert c["auc_pr_higher_fraction"] > 0.95 and c["recall_at_100_precision_higher_fraction"] > 0.75
+    lo, hi = c["recall_at_100_precision_difference_ci"]
+    assert lo < c["recall_at_100_precision_difference"] < hi
 
 
 def test_corridor_as_one_walk(tmp_path, capsys):
