@@ -8,6 +8,10 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
 
 - one row per variant: each method's recall at 100 % precision, AP, correct and not recognised;
 - how often the first method beats the second on each figure, and their means;
+- per variant the paired bootstrap of the first method against the second
+  (:func:`slam.loop_eval.paired_bootstrap`, 1000 resamples of the queries): the difference in
+  recall at 100 % precision and in AP with its 95 % interval, and how many variants resolve a
+  difference (an interval that excludes 0) for either method;
 - for ``KeyframeRecognizer`` methods, the trade of a stricter decision margin (``min_margin``)
   at ``T = 5``, pooled over the variants, recomputed from the answers' recorded support and
   margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``
@@ -35,12 +39,15 @@ from pathlib import Path
 from _common import environment, table
 
 from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
+from landmarks.place import PlaceAnswer
 from slam.loop_eval import (
     METHODS,
+    MethodResult,
     evaluate_two_traversals,
     list_images,
     load_image,
     method_factory,
+    paired_bootstrap,
     read_ground_truth,
 )
 
@@ -98,7 +105,19 @@ def run_one(method: str, direction: str, b: int, t: int) -> dict:
         for a, c in zip(result.answers, result.correct_flags, strict=True)
     ]
     return {"method": method, "direction": direction, "B": b, "T": t,
-            "figures": result.figures(), "answers": answers}  # fmt: skip
+            "figures": result.figures(), "answers": answers, "has_truth": result.has_truth}  # fmt: skip
+
+
+def as_result(run: dict) -> MethodResult:
+    """A recorded run back as a :class:`MethodResult` (what the bootstrap resamples)."""
+    answers = [PlaceAnswer(a["place"], a["score"]) for a in run["answers"]]
+    return MethodResult(run["method"], answers, [a["correct"] for a in run["answers"]],
+                        sum(run["has_truth"]), 0.0, 0.0, has_truth=run["has_truth"])  # fmt: skip
+
+
+def interval(c: dict, key: str) -> str:
+    lo, hi = c[f"{key}_difference_ci"]
+    return f"{c[f'{key}_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
 
 
 def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
@@ -145,21 +164,31 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.write_text(json.dumps({"data": str(args.data), "runs": runs}))
 
-    by = {(r["method"], r["direction"], r["B"], r["T"]): r["figures"] for r in runs}
+    run_of = {(r["method"], r["direction"], r["B"], r["T"]): r for r in runs}
+    by = {key: r["figures"] for key, r in run_of.items()}
     ours, base = args.method
     pairs = [(by[(ours, d, b, t)], by[(base, d, b, t)]) for d, b, t in variants()]
+    paired = [paired_bootstrap(as_result(run_of[(ours, d, b, t)]), as_result(run_of[(base, d, b, t)]))
+              for d, b, t in variants()]  # fmt: skip
     r100, ap = "recall_at_100_precision", "auc_pr"
     rows = [[d, b, t, round(fo[r100], 3), round(fo[ap], 3), round(fo["correct"], 3),
-             round(fo["not_recognized"], 3), round(fb[r100], 3), round(fb[ap], 3)]
-            for (d, b, t), (fo, fb) in zip(variants(), pairs, strict=True)]  # fmt: skip
+             round(fo["not_recognized"], 3), round(fb[r100], 3), round(fb[ap], 3), interval(c, r100),
+             interval(c, ap)]
+            for (d, b, t), (fo, fb), c in zip(variants(), pairs, paired, strict=True)]  # fmt: skip
     n = len(pairs)
     print(table(["direction", "B", "T", "ours R@100%P", "ours AP", "ours correct", "ours not rec.",
-                 "base R@100%P", "base AP"], rows))  # fmt: skip
+                 "base R@100%P", "base AP", "R@100%P ours - base [95 %]", "AP ours - base [95 %]"],
+                rows))  # fmt: skip
     print(f"\nours = {ours}, base = {base}")
     wins_r = sum(fo[r100] > fb[r100] for fo, fb in pairs)
     ties_r = sum(fo[r100] == fb[r100] for fo, fb in pairs)
     wins_ap = sum(fo[ap] > fb[ap] for fo, fb in pairs)
     print(f"ours higher R@100%P in {wins_r} of {n} (ties {ties_r}), higher AP in {wins_ap} of {n}")
+    for key, label in ((r100, "R@100%P"), (ap, "AP")):
+        lows = [c[f"{key}_difference_ci"][0] for c in paired]
+        highs = [c[f"{key}_difference_ci"][1] for c in paired]
+        print(f"{label} difference resolved (95 % paired bootstrap interval excludes 0): for ours in "
+              f"{sum(lo > 0 for lo in lows)} of {n}, for base in {sum(hi < 0 for hi in highs)}")  # fmt: skip
 
     def mean(key: str, side: int) -> float:
         return sum(pair[side][key] for pair in pairs) / n
