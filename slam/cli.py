@@ -38,7 +38,7 @@ def _progress(enabled: bool, label: str = "frames", every: int = 25):
 def _writable_file(path: Path) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
-        raise UsageError(f"{path}: is a directory, expected a map file path")
+        raise UsageError(f"{path}: is a directory, expected a file path")
     if not parent.is_dir():
         raise UsageError(f"{path}: cannot write: directory {parent} does not exist")
     if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):

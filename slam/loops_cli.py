@@ -81,6 +81,11 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         "1000; 0: none)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    p.add_argument(
+        "--answers",
+        help="write every answer to this CSV: method, T, query, place, score, recognised, correct, "
+        "has_truth (one row per method, T and query)",
+    )
     p.add_argument("--plot", help="write the precision-recall curves to this PNG")
     p.set_defaults(func=cmd_loops)
 
@@ -118,6 +123,27 @@ def _comparisons(results: list[MethodResult], resamples: int) -> list[dict]:
     return out
 
 
+def write_answers(results: list[MethodResult], path: str | Path) -> None:
+    """Every answer of every method as a CSV row, for a look at what each method got wrong."""
+    import csv
+
+    from slam.cli import UsageError
+
+    try:
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["method", "images_per_location", "query", "place", "score", "recognised", "correct",
+                        "has_truth"])  # fmt: skip
+            for r in results:
+                t = r.extra.get("images_per_location", "")
+                for q, (a, c) in enumerate(zip(r.answers, r.correct_flags, strict=True)):
+                    has = "" if r.has_truth is None else int(r.has_truth[q])
+                    w.writerow([r.method, t, q, "" if a.place is None else a.place, repr(float(a.score)),
+                                int(a.recognised), int(c), has])  # fmt: skip
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot write the answers: {exc.strerror}") from exc
+
+
 def _ci(f: dict, key: str) -> str:
     lo, hi = f.get(f"{key}_ci", (None, None))
     return f"{f[key]:.3f}" if lo is None else f"{f[key]:.3f} [{lo:.2f}, {hi:.2f}]"
@@ -149,11 +175,14 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
 
 
 def cmd_loops(args: argparse.Namespace) -> int:
-    from slam.cli import UsageError
+    from slam.cli import UsageError, _writable_file
 
     names = args.method or list(METHODS)
     if args.bootstrap < 0:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    for out in (args.answers, args.plot):  # checked before the evaluation, which takes minutes
+        if out:
+            _writable_file(Path(out))
     try:
         factories = {n: method_factory(n) for n in names}
         if args.ref or args.query:
@@ -170,6 +199,8 @@ def cmd_loops(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     if args.plot:
         plot_precision_recall(results, args.plot, meta["mode"])
+    if args.answers:
+        write_answers(results, args.answers)
     rows = [(r.method, _figures(r, args.bootstrap)) for r in results]
     comparisons = _comparisons(results, args.bootstrap)
     if args.json:

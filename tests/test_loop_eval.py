@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -196,6 +197,13 @@ def test_negative_bootstrap_is_refused_before_any_work(tiny_traversals, capsys):
     assert code == 2 and "--bootstrap must be >= 0, got -1" in out.err and not out.out
 
 
+def test_unwritable_answers_file_is_refused_before_any_work(tiny_traversals, capsys):
+    missing = tiny_traversals / "no" / "a.csv"
+    code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv", "--answers", missing)  # fmt: skip
+    assert code == 2 and "a.csv: cannot write: directory" in out.err and "does not exist" in out.err
+
+
 def test_no_input_mode_is_a_usage_error(capsys):
     code, out = _loops(capsys)
     assert code == 2 and "give --ref and --query" in out.err
@@ -218,12 +226,13 @@ def test_recogniser_finds_a_training_image_again():
         assert a.place == i // 4 and a.evidence["recognised"], a.evidence
 
 
-def test_corridor_two_traversals_json(capsys):
+def test_corridor_two_traversals_json(tmp_path, capsys):
     root = shared_dataset("corridor-dev")
     ours = "kadir-brady+mst-laf/sift-affine"
     code, out = _loops(capsys, "--ref", root / "ref", "--query", root / "query",
                        "--gt", root / "ground_truth.csv", "--method", ours,
-                       "--method", "orb-bow", "--images-per-location", "5", "--json")  # fmt: skip
+                       "--method", "orb-bow", "--images-per-location", "5", "--json",
+                       "--answers", tmp_path / "answers.csv")  # fmt: skip
     assert code == 0, out.err
     result = json.loads(out.out)
     assert result["location_size"] == 8 and result["places"] == 7
@@ -259,6 +268,15 @@ def test_corridor_two_traversals_json(capsys):
     assert c["auc_pr_higher_fraction"] > 0.95 and c["recall_at_100_precision_higher_fraction"] > 0.75
     lo, hi = c["recall_at_100_precision_difference_ci"]
     assert lo < c["recall_at_100_precision_difference"] < hi
+    # every answer in the CSV, consistent with the figures
+    with open(tmp_path / "answers.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 56 and {r["images_per_location"] for r in rows} == {"5"}
+    for name, m in ((ours, mine), ("orb-bow", orb)):
+        mine_rows = [r for r in rows if r["method"] == name]
+        assert [int(r["query"]) for r in mine_rows] == list(range(56))
+        assert sum(r["recognised"] == "1" for r in mine_rows) == m["recognized"]
+        assert sum(r["recognised"] == r["correct"] == "1" for r in mine_rows) == m["correct_count"]
 
 
 def test_corridor_as_one_walk(tmp_path, capsys):
