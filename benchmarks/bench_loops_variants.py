@@ -9,9 +9,10 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
 - one row per variant: each method's recall at 100 % precision, AP, correct and not recognised;
 - how often the first method beats the second on each figure, and their means;
 - per variant the paired bootstrap of the first method against the second
-  (:func:`slam.loop_eval.paired_bootstrap`, 1000 resamples of the queries): the difference in
-  recall at 100 % precision and in AP with its 95 % interval, and how many variants resolve a
-  difference (an interval that excludes 0) for either method;
+  (:func:`slam.loop_eval.paired_bootstrap`, 1000 resamples of the queries in blocks of
+  consecutive ones): the difference in recall at 100 % precision and in AP with its 95 %
+  interval, and how many variants resolve a difference (an interval that excludes 0) for either
+  method;
 - for ``KeyframeRecognizer`` methods, the trade of a stricter decision margin (``min_margin``)
   at ``T = 5``, pooled over the variants, recomputed from the answers' recorded support and
   margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``

@@ -197,8 +197,22 @@ def _resampled_figures(result: MethodResult, draws: np.ndarray) -> np.ndarray:
     return out
 
 
-def _draws(n: int, resamples: int, seed: int) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+def default_block(n: int) -> int:
+    """Block length of the bootstrap for ``n`` queries: ``n ** (1/3)`` rounded (Hall, Horowitz &
+    Jing, Biometrika 1995, for variances and intervals)."""
+    return max(1, round(n ** (1 / 3)))
+
+
+def _draws(n: int, resamples: int, seed: int, block: int | None = None) -> np.ndarray:
+    """(resamples, n) query indices: circular blocks of ``block`` consecutive queries (Politis &
+    Romano 1992), drawn with replacement; ``block`` 1 resamples single queries."""
+    block = default_block(n) if block is None else block
+    if block < 1:
+        raise ValueError(f"bootstrap block length must be >= 1, got {block}")
+    rng = np.random.default_rng(seed)
+    starts = rng.integers(0, n, size=(resamples, -(-n // block)))
+    idx = (starts[:, :, None] + np.arange(block)[None, None, :]) % n
+    return idx.reshape(resamples, -1)[:, :n]
 
 
 def _interval(values: np.ndarray) -> list[float]:
@@ -206,28 +220,36 @@ def _interval(values: np.ndarray) -> list[float]:
     return [float(v) for v in np.percentile(values, [tail, 100 - tail])]
 
 
-def bootstrap_intervals(result: MethodResult, resamples: int = 1000, seed: int = 0) -> dict:
+def bootstrap_intervals(
+    result: MethodResult, resamples: int = 1000, seed: int = 0, block: int | None = None
+) -> dict:
     """95 % percentile-bootstrap intervals of recall at 100 % precision and of AP.
 
     The queries are resampled with replacement (Efron & Tibshirani, *An Introduction to the
     Bootstrap*, 1993, ch. 13): on 56 queries one confident false answer moves recall at 100 %
-    precision by tenths, and the interval says how far.  Deterministic for a given ``seed``.
+    precision by tenths, and the interval says how far.  Consecutive frames of a walk see the
+    same place and fail together, so they are drawn in circular blocks of ``block`` queries
+    (default :func:`default_block`, 4 for 56 queries; 1: single queries, which treats them as
+    independent and gives narrower intervals).  Deterministic for a given ``seed``.
     """
-    figures = _resampled_figures(result, _draws(len(result.answers), resamples, seed))
+    figures = _resampled_figures(result, _draws(len(result.answers), resamples, seed, block))
     return {"recall_at_100_precision_ci": _interval(figures[:, 0]), "auc_pr_ci": _interval(figures[:, 1])}
 
 
-def paired_bootstrap(a: MethodResult, b: MethodResult, resamples: int = 1000, seed: int = 0) -> dict:
+def paired_bootstrap(
+    a: MethodResult, b: MethodResult, resamples: int = 1000, seed: int = 0, block: int | None = None
+) -> dict:
     """``a`` minus ``b`` on the same resamples of their common queries.
 
     For each figure (recall at 100 % precision, AP): the difference on the data, its 95 %
     interval, and the fraction of resamples in which ``a`` is strictly higher.  Resampling both
     methods' answers to the same queries together keeps what the queries share (a hard query is
     hard for both), so the interval of the difference is narrower than the two intervals suggest.
+    Blocks of consecutive queries as in :func:`bootstrap_intervals`.
     """
     if len(a.answers) != len(b.answers) or a.has_truth != b.has_truth:
         raise ValueError(f"{a.method} and {b.method} did not answer the same queries")
-    draws = _draws(len(a.answers), resamples, seed)
+    draws = _draws(len(a.answers), resamples, seed, block)
     diff = _resampled_figures(a, draws) - _resampled_figures(b, draws)
     fa, fb = a.precision_recall(), b.precision_recall()
     out: dict = {"method": a.method, "baseline": b.method}

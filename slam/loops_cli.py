@@ -23,6 +23,7 @@ from slam.loop_eval import (
     LoopDataError,
     MethodResult,
     bootstrap_intervals,
+    default_block,
     evaluate_sequence,
     evaluate_two_traversals,
     list_images,
@@ -80,6 +81,13 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         help="resamples of the queries for 95 %% intervals and the comparison with orb-bow (default "
         "1000; 0: none)",
     )
+    p.add_argument(
+        "--bootstrap-block",
+        type=int,
+        metavar="L",
+        help="the bootstrap draws blocks of L consecutive queries (default: the number of queries "
+        "to the power 1/3; 1: single queries)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     p.add_argument(
         "--answers",
@@ -100,14 +108,15 @@ def _rounded(d: dict) -> dict:
     return {k: r(v) for k, v in d.items()}
 
 
-def _figures(result: MethodResult, resamples: int) -> dict:
+def _figures(result: MethodResult, resamples: int, block: int | None) -> dict:
     f = result.figures()
     if resamples:
-        f.update(bootstrap_intervals(result, resamples))
+        f.update(bootstrap_intervals(result, resamples, block=block))
+        f["bootstrap_block"] = default_block(len(result.answers)) if block is None else block
     return _rounded(f)
 
 
-def _comparisons(results: list[MethodResult], resamples: int) -> list[dict]:
+def _comparisons(results: list[MethodResult], resamples: int, block: int | None) -> list[dict]:
     """Each method against orb-bow on the same protocol (same ``T``), paired bootstrap."""
     if not resamples:
         return []
@@ -116,7 +125,7 @@ def _comparisons(results: list[MethodResult], resamples: int) -> list[dict]:
         t = base.extra.get("images_per_location")
         for r in results:
             if r.method != BASELINE and r.extra.get("images_per_location") == t:
-                c = paired_bootstrap(r, base, resamples)
+                c = paired_bootstrap(r, base, resamples, block=block)
                 if t is not None:
                     c["images_per_location"] = t
                 out.append(_rounded(c))
@@ -160,8 +169,10 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
             f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
             f"{_ci(f, 'recall_at_100_precision'):>20} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
         )
-    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1;")
-    print(" [95 % bootstrap interval over the queries])")
+    blocks = sorted({f["bootstrap_block"] for _, f in rows if "bootstrap_block" in f})
+    note = f"; [95 % bootstrap interval, blocks of {'/'.join(map(str, blocks))} queries]" if blocks else ""
+    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1"
+          f"{note})")  # fmt: skip
     if comparisons:
         print(f"\nagainst {BASELINE} (paired bootstrap: difference [95 % interval], resamples where higher)")
         for c in comparisons:
@@ -180,6 +191,8 @@ def cmd_loops(args: argparse.Namespace) -> int:
     names = args.method or list(METHODS)
     if args.bootstrap < 0:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.bootstrap_block is not None and args.bootstrap_block < 1:
+        raise UsageError(f"--bootstrap-block must be >= 1, got {args.bootstrap_block}")
     for out in (args.answers, args.plot):  # checked before the evaluation, which takes minutes
         if out:
             _writable_file(Path(out))
@@ -201,8 +214,8 @@ def cmd_loops(args: argparse.Namespace) -> int:
         plot_precision_recall(results, args.plot, meta["mode"])
     if args.answers:
         write_answers(results, args.answers)
-    rows = [(r.method, _figures(r, args.bootstrap)) for r in results]
-    comparisons = _comparisons(results, args.bootstrap)
+    rows = [(r.method, _figures(r, args.bootstrap, args.bootstrap_block)) for r in results]
+    comparisons = _comparisons(results, args.bootstrap, args.bootstrap_block)
     if args.json:
         methods: dict[str, dict] = {}
         for name, f in rows:

@@ -76,19 +76,41 @@ def test_bootstrap_intervals_bracket_the_figures_and_repeat_with_the_seed():
         bootstrap_intervals(MethodResult("x", [PlaceAnswer(0, 1.0)], [True], 1, 0.0, 0.0))
 
 
+def test_bootstrap_draws_blocks_of_consecutive_queries():
+    from slam.loop_eval import _draws, default_block
+
+    assert [default_block(n) for n in (1, 8, 56, 216)] == [1, 2, 4, 6]
+    draws = _draws(10, 50, seed=0, block=4)
+    assert draws.shape == (50, 10) and draws.min() >= 0 and draws.max() <= 9
+    for row in draws:  # runs of 4 consecutive indices (circular), the last one cut at 10
+        for start in range(0, 10, 4):
+            run = row[start : start + 4]
+            assert np.all(np.diff(run) % 10 == 1)
+    with pytest.raises(ValueError, match="block length must be >= 1"):
+        _draws(10, 5, seed=0, block=0)
+    # false answers that come in runs (a stretch of look-alike views) vary more between blocked
+    # resamples than between resamples of single queries
+    rng = np.random.default_rng(4)
+    correct = [i % 20 >= 5 for i in range(80)]  # 5 false answers every 20 queries
+    r = _result("runs", list(rng.random(80)), correct)
+    single = bootstrap_intervals(r, 1000, block=1)["auc_pr_ci"]
+    blocked = bootstrap_intervals(r, 1000, block=5)["auc_pr_ci"]
+    assert blocked[1] - blocked[0] > single[1] - single[0]
+
+
 def test_paired_bootstrap_sees_a_difference_that_the_queries_share():
     scores = [1.0 - i / 20 for i in range(20)]
     right = _result("right", scores, [True] * 20)
     # the same ranking, but the five most confident answers are false
     wrong_top = _result("wrong-top", scores, [False] * 5 + [True] * 15)
-    c = paired_bootstrap(right, wrong_top, 1000)
+    c = paired_bootstrap(right, wrong_top, 1000, block=1)
     assert c["method"] == "right" and c["baseline"] == "wrong-top"
     assert c["recall_at_100_precision_difference"] == 1.0
     assert c["recall_at_100_precision_difference_ci"][0] > 0.5
     assert c["recall_at_100_precision_higher_fraction"] > 0.99
     assert c["auc_pr_difference"] == pytest.approx(1.0 - wrong_top.precision_recall()["auc_pr"])
     assert c["auc_pr_difference_ci"][0] > 0
-    same = paired_bootstrap(right, right, 200)
+    same = paired_bootstrap(right, right, 200)  # default blocks
     assert same["auc_pr_difference_ci"] == [0.0, 0.0] and same["auc_pr_higher_fraction"] == 0.0
     with pytest.raises(ValueError, match="did not answer the same queries"):
         paired_bootstrap(right, _result("short", scores[:10], [True] * 10))
@@ -195,6 +217,9 @@ def test_negative_bootstrap_is_refused_before_any_work(tiny_traversals, capsys):
     code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
                        "--gt", tiny_traversals / "gt.csv", "--bootstrap", "-1")  # fmt: skip
     assert code == 2 and "--bootstrap must be >= 0, got -1" in out.err and not out.out
+    code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv", "--bootstrap-block", "0")  # fmt: skip
+    assert code == 2 and "--bootstrap-block must be >= 1, got 0" in out.err and not out.out
 
 
 def test_unwritable_answers_file_is_refused_before_any_work(tiny_traversals, capsys):
@@ -256,12 +281,13 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
     assert mine["correct"] >= 0.8 and mine["not_recognized"] <= 0.1
     assert mine["auc_pr"] >= 0.85 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
     assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.2
-    for m in (mine, orb):  # 95 % bootstrap intervals over the queries
+    for m in (mine, orb):  # 95 % bootstrap intervals over the queries, blocks of 4 queries
+        assert m["bootstrap_block"] == 4
         for key in ("recall_at_100_precision", "auc_pr"):
             lo, hi = m[f"{key}_ci"]
             assert lo <= m[key] <= hi
-    # the paired comparison, measured (docs/loops.md): AP +0.136 [+0.02, +0.27], higher in 99 % of
-    # the resamples; R@100%P +0.66 [-0.11, +0.84], higher in 89 %
+    # the paired comparison, measured (docs/loops.md): AP +0.136 [+0.02, +0.25], higher in 99 % of
+    # the resamples; R@100%P +0.66 [-0.12, +0.91], higher in 91 %
     (c,) = result["comparisons"]
     assert c["method"] == ours and c["baseline"] == "orb-bow" and c["images_per_location"] == 5
     assert c["auc_pr_difference"] == pytest.approx(mine["auc_pr"] - orb["auc_pr"], abs=1e-3)
