@@ -413,27 +413,34 @@ def render_map_3d(data: MapData, out: str | Path, size: tuple[int, int] = RENDER
     return out
 
 
-def render_map_3d_isolated(map_path: str | Path, out: str | Path, timeout_s: float = 180.0) -> str | None:
+def render_map_3d_isolated(
+    map_path: str | Path, out: str | Path, timeout_s: float = 60.0, attempts: int = 3
+) -> str | None:
     """:func:`render_map_3d` of a map file in a child process; ``None`` on success, else why not.
 
     A child process because Filament (Open3D's renderer) writes its diagnostics to the standard
     output, which would break ``slam inspect --json``, and a machine without a usable Vulkan or
-    EGL driver may abort the whole process instead of raising.
+    EGL driver may abort the whole process instead of raising.  A render takes about 3 s on the
+    2-core test machine, but now and then the child hangs after Filament has picked its Vulkan
+    device (1 of 6 runs with Mesa's llvmpipe, 2026-12-17) and never finishes: a child that does not
+    finish in ``timeout_s`` is killed and started again, up to ``attempts`` times.
     """
     import subprocess
     import sys
 
-    try:
-        res = subprocess.run(
-            [sys.executable, "-m", "slam.report_html", "render3d", str(map_path), str(out)],
-            capture_output=True, text=True, timeout=timeout_s,
-        )  # fmt: skip
-    except subprocess.TimeoutExpired:
-        return f"Open3D's offscreen renderer did not finish in {timeout_s:g} s"
-    if res.returncode == 0 and Path(out).is_file():
-        return None
-    lines = [line for line in res.stderr.splitlines() if line.strip()] or [f"exit status {res.returncode}"]
-    return f"Open3D's offscreen renderer failed: {lines[-1][:200]}"
+    for _ in range(attempts):
+        try:
+            res = subprocess.run(
+                [sys.executable, "-m", "slam.report_html", "render3d", str(map_path), str(out)],
+                capture_output=True, text=True, timeout=timeout_s,
+            )  # fmt: skip
+        except subprocess.TimeoutExpired:
+            continue
+        if res.returncode == 0 and Path(out).is_file():
+            return None
+        lines = [ln for ln in res.stderr.splitlines() if ln.strip()] or [f"exit status {res.returncode}"]
+        return f"Open3D's offscreen renderer failed: {lines[-1][:200]}"
+    return f"Open3D's offscreen renderer did not finish in {timeout_s:g} s ({attempts} attempts)"
 
 
 def plot_map_3d(data: MapData, out: str | Path) -> Path:

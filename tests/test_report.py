@@ -125,3 +125,29 @@ def test_hallway_report_opens_in_headless_chromium_with_valid_pngs(small_hallway
     attrs, dom = _open_in_chromium(broken / "index.html")
     assert attrs.get("data-images") == f"{len(names) - 1}/{len(names)}" and attrs.get("data-errors") == "1"
     assert "could not be loaded: residuals.png" in dom
+
+
+def test_a_hung_3d_renderer_is_killed_and_started_again(tmp_path, monkeypatch):
+    from slam.report_html import render_map_3d_isolated
+
+    out = tmp_path / "map_3d.png"
+    calls = []
+
+    def hang_twice(cmd, **kwargs):  # the child hangs on its first two starts, then renders
+        calls.append(kwargs["timeout"])
+        if len(calls) < 3:
+            raise subprocess.TimeoutExpired(cmd, kwargs["timeout"])
+        out.write_bytes(b"png")
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+
+    monkeypatch.setattr(subprocess, "run", hang_twice)
+    assert render_map_3d_isolated("map.db", out, timeout_s=5.0) is None and calls == [5.0] * 3
+
+    def always_hang(cmd, **kwargs):
+        calls.append(kwargs["timeout"])
+        raise subprocess.TimeoutExpired(cmd, kwargs["timeout"])
+
+    calls.clear()
+    monkeypatch.setattr(subprocess, "run", always_hang)
+    why = render_map_3d_isolated("map.db", tmp_path / "none.png", timeout_s=5.0, attempts=2)
+    assert why == "Open3D's offscreen renderer did not finish in 5 s (2 attempts)" and len(calls) == 2
