@@ -18,7 +18,7 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
   margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``
   and its margin >= ``m``; PR figures do not depend on it).
 
-``--out FILE.json`` keeps every answer (place, score, support, margin, recognised, correct) for offline
+``--out FILE.json`` keeps every answer (place, score, support, recognised, correct) for offline
 analysis.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_variants.py [--jobs 2] [--out v.json]
@@ -99,7 +99,6 @@ def run_one(method: str, direction: str, b: int, t: int) -> dict:
             "place": a.place,
             "score": float(a.score),
             "support": float(a.evidence.get("best", 0.0)),
-            "margin": float(a.evidence.get("margin", a.score)),
             "recognised": bool(a.recognised),
             "correct": bool(c),
         }
@@ -129,7 +128,7 @@ def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
         for run in runs:
             for a in run["answers"]:
                 total += 1
-                if a["place"] is not None and a["support"] >= min_support and a["margin"] >= m:
+                if a["place"] is not None and a["support"] >= min_support and a["score"] >= m:
                     rec += 1
                     correct += a["correct"]
         rows.append([m, correct / rec if rec else 0.0, (total - rec) / total, rec, total])
