@@ -142,7 +142,9 @@ class MethodResult:
             "false": (n_rec - n_correct) / n_rec if n_rec else 0.0,
             "not_recognized": (n - n_rec) / n if n else 0.0,
             "recall_at_100_precision": pr["recall_at_100_precision"],
+            "threshold_at_100_precision": pr["threshold_at_100_precision"],
             "auc_pr": pr["auc_pr"],
+            "pr_curve": {"threshold": pr["thresholds"], "precision": pr["precision"], "recall": pr["recall"]},
             "seconds": self.seconds,
             "queries": n,
             "recognized": n_rec,
@@ -158,11 +160,20 @@ def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], po
 
     Ties are broken against the method (false answers first), so that a score that cannot tell
     right from wrong earns no recall at 100 % precision.
+
+    Returns
+    -------
+    dict
+        ``thresholds``, ``precision``, ``recall``: one point per distinct score, highest first
+        (the answers scoring at least the threshold); ``recall_at_100_precision`` and
+        ``threshold_at_100_precision``, the lowest threshold that still gives it (None when the
+        best-scored answer is already false: no threshold gives 100 % precision with any
+        recall); ``auc_pr``, the average precision.
     """
     order = sorted((i for i, s in enumerate(scores) if s is not None), key=lambda i: (-scores[i], correct[i]))
     tp = fp = 0
-    precision, recall = [], []
-    r100 = 0.0
+    thresholds, precision, recall = [], [], []
+    r100, t100 = 0.0, None
     ap = 0.0
     for k, i in enumerate(order):
         if correct[i]:
@@ -173,11 +184,13 @@ def precision_recall(scores: Sequence[float | None], correct: Sequence[bool], po
             fp += 1
         last_of_tie = k + 1 == len(order) or scores[order[k + 1]] != scores[i]
         if last_of_tie:
+            thresholds.append(float(scores[i]))
             precision.append(tp / (tp + fp))
             recall.append(tp / positives if positives else 0.0)
             if fp == 0:
-                r100 = recall[-1]
-    return {"precision": precision, "recall": recall, "recall_at_100_precision": r100, "auc_pr": ap}
+                r100, t100 = recall[-1], thresholds[-1]
+    return {"thresholds": thresholds, "precision": precision, "recall": recall,
+            "recall_at_100_precision": r100, "threshold_at_100_precision": t100, "auc_pr": ap}  # fmt: skip
 
 
 # -- uncertainty -------------------------------------------------------------------------------

@@ -103,6 +103,8 @@ BASELINE = "orb-bow"
 
 def _rounded(d: dict) -> dict:
     def r(v):
+        if isinstance(v, dict):
+            return {k: r(x) for k, x in v.items()}
         return round(v, 4) if isinstance(v, float) else [r(x) for x in v] if isinstance(v, list) else v
 
     return {k: r(v) for k, v in d.items()}
@@ -160,19 +162,21 @@ def _ci(f: dict, key: str) -> str:
 
 def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: str) -> None:
     print(
-        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} {'AP':>20} "
-        f"{'s/query':>8}"
+        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} {'at score':>9} "
+        f"{'AP':>20} {'s/query':>8}"
     )
     for name, f in rows:
         t = f.get("images_per_location", "-")
+        at = f.get("threshold_at_100_precision")
+        at = "-" if at is None else f">= {at:.4g}"
         print(
             f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
-            f"{_ci(f, 'recall_at_100_precision'):>20} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
+            f"{_ci(f, 'recall_at_100_precision'):>20} {at:>9} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
         )
     blocks = sorted({f["bootstrap_block"] for _, f in rows if "bootstrap_block" in f})
     note = f"; [95 % bootstrap interval, blocks of {'/'.join(map(str, blocks))} queries]" if blocks else ""
     print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1"
-          f"{note})")  # fmt: skip
+          f"{note}; 'at score': the lowest score threshold with 100 % precision here)")  # fmt: skip
     if comparisons:
         print(f"\nagainst {BASELINE} (paired bootstrap: difference [95 % interval], resamples where higher)")
         for c in comparisons:

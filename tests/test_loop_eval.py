@@ -35,6 +35,21 @@ def test_precision_recall_on_a_hand_example():
     assert pr["recall"] == [0.25, 0.25, 0.5]
     assert pr["recall_at_100_precision"] == 0.25
     assert pr["auc_pr"] == pytest.approx((1.0 + 2 / 3) / 4)
+    assert pr["thresholds"] == [0.9, 0.8, 0.7]
+    assert pr["threshold_at_100_precision"] == 0.9  # score >= 0.9: one right answer, none false
+
+
+def test_threshold_at_100_precision_is_the_lowest_that_keeps_every_answer_right():
+    scores = [5.0, 4.0, 4.0, 3.0, 2.0, 1.0]
+    right = [True, True, True, True, False, True]
+    pr = precision_recall(scores, right, positives=6)
+    assert pr["thresholds"] == [5.0, 4.0, 3.0, 2.0, 1.0]  # one point per distinct score
+    assert pr["threshold_at_100_precision"] == 3.0 and pr["recall_at_100_precision"] == pytest.approx(4 / 6)
+    kept = [c for s, c in zip(scores, right, strict=True) if s >= pr["threshold_at_100_precision"]]
+    assert all(kept) and len(kept) / 6 == pr["recall_at_100_precision"]
+    # a false best answer: no threshold gives 100 % precision
+    assert precision_recall([2.0, 1.0], [False, True], positives=2)["threshold_at_100_precision"] is None
+    assert precision_recall([None, None], [False, False], positives=2)["threshold_at_100_precision"] is None
 
 
 def test_ties_count_against_the_method():
@@ -303,6 +318,14 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
         assert [int(r["query"]) for r in mine_rows] == list(range(56))
         assert sum(r["recognised"] == "1" for r in mine_rows) == m["recognized"]
         assert sum(r["recognised"] == r["correct"] == "1" for r in mine_rows) == m["correct_count"]
+        # the threshold printed for 100 % precision keeps only right answers, as many as its recall
+        at = m["threshold_at_100_precision"]
+        kept = [r for r in mine_rows if r["place"] != "" and float(r["score"]) >= at - 1e-4]
+        assert all(r["correct"] == "1" for r in kept)
+        assert len(kept) == round(m["recall_at_100_precision"] * m["positives"])
+        curve = m["pr_curve"]
+        assert len(curve["threshold"]) == len(curve["precision"]) == len(curve["recall"])
+        assert curve["threshold"] == sorted(curve["threshold"], reverse=True)
 
 
 def test_corridor_as_one_walk(tmp_path, capsys):
