@@ -13,13 +13,17 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
   consecutive ones): the difference in recall at 100 % precision and in AP with its 95 %
   interval, and how many variants resolve a difference (an interval that excludes 0) for either
   method;
+- how a score threshold for 100 % precision carries over between variants: each variant's
+  ``threshold_at_100_precision`` applied to every other variant of the same method (precision
+  and recall there), and the median of the variants' thresholds applied to all of them;
 - for ``KeyframeRecognizer`` methods, the trade of a stricter decision margin (``min_margin``)
   at ``T = 5``, pooled over the variants, recomputed from the answers' recorded support and
   margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``
   and its margin >= ``m``; PR figures do not depend on it).
 
 ``--out FILE.json`` keeps every answer (place, score, support, recognised, correct) for offline
-analysis.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
+analysis; ``--from FILE.json`` prints the same analysis from such a file without evaluating
+again.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_variants.py [--jobs 2] [--out v.json]
 """
@@ -37,6 +41,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 from _common import environment, table
 
 from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
@@ -49,6 +54,7 @@ from slam.loop_eval import (
     load_image,
     method_factory,
     paired_bootstrap,
+    precision_recall,
     read_ground_truth,
 )
 
@@ -135,6 +141,48 @@ def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
     return rows
 
 
+def _kept(run: dict, threshold: float) -> list[bool]:
+    """Correct flags of the run's answers scoring at least ``threshold``."""
+    return [a["correct"] for a in run["answers"] if a["place"] is not None and a["score"] >= threshold]
+
+
+def threshold_transfer(runs: list[dict]) -> dict:
+    """Each run's threshold for 100 % precision applied to every other run (of one method).
+
+    Returns the runs' thresholds (None: the best-scored answer was false), the share of ordered
+    pairs that keep 100 % precision, the mean and worst precision and the mean recall over the
+    pairs, and the same three for the median threshold applied to every run.
+    """
+    def pr(run: dict) -> dict:
+        r = as_result(run)
+        return precision_recall([a.score if a.place is not None else None for a in r.answers],
+                                r.correct_flags, r.positives)  # fmt: skip
+
+    thresholds = [pr(r)["threshold_at_100_precision"] for r in runs]
+
+    def apply(run: dict, threshold: float) -> tuple[float, float]:
+        kept = _kept(run, threshold)
+        return (sum(kept) / len(kept) if kept else 1.0), sum(kept) / sum(run["has_truth"])
+
+    pairs = [apply(runs[j], ti) for i, ti in enumerate(thresholds) if ti is not None
+             for j in range(len(runs)) if j != i]  # fmt: skip
+    given = sorted(t for t in thresholds if t is not None)
+    median = float(np.median(given)) if given else None
+    pooled = [apply(r, median) for r in runs] if median is not None else []
+    return {
+        "thresholds": thresholds,
+        "pairs": len(pairs),
+        "perfect_share": sum(p == 1.0 for p, _ in pairs) / len(pairs) if pairs else float("nan"),
+        "mean_precision": float(np.mean([p for p, _ in pairs])) if pairs else float("nan"),
+        "worst_precision": min((p for p, _ in pairs), default=float("nan")),
+        "mean_recall": float(np.mean([r for _, r in pairs])) if pairs else float("nan"),
+        "median_threshold": median,
+        "median_mean_precision": float(np.mean([p for p, _ in pooled])) if pooled else float("nan"),
+        "median_worst_precision": min((p for p, _ in pooled), default=float("nan")),
+        "median_mean_recall": float(np.mean([r for _, r in pooled])) if pooled else float("nan"),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
@@ -150,19 +198,30 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--out", type=Path, help="write every answer of every run to this JSON file")
+    ap.add_argument("--from", dest="recorded", type=Path, metavar="FILE",
+                    help="analyse the runs of an earlier --out file instead of evaluating")  # fmt: skip
     args = ap.parse_args(argv)
-    if not (args.data / "ground_truth.csv").is_file():
-        print(f"{args.data}: no ground_truth.csv (the layout of docs/loops.md)", file=sys.stderr)
-        return 2
     print(environment())
-    print(f"data: {args.data}; methods: {args.method[0]} against {args.method[1]}; {args.jobs} workers")
-    tasks = [(m, d, b, t) for d, b, t in variants() for m in args.method]
-    t0 = time.perf_counter()
-    with ProcessPoolExecutor(max(1, args.jobs), initializer=_load_worker, initargs=(str(args.data),)) as pool:
-        runs = list(pool.map(run_one, *zip(*tasks, strict=True)))
-    print(f"{len(runs)} evaluations in {time.perf_counter() - t0:.0f} s\n")
-    if args.out:
-        args.out.write_text(json.dumps({"data": str(args.data), "runs": runs}))
+    if args.recorded:
+        try:
+            runs = json.loads(args.recorded.read_text())["runs"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            print(f"{args.recorded}: not a file written by --out ({exc})", file=sys.stderr)
+            return 2
+        print(f"runs recorded in {args.recorded}; methods: {args.method[0]} against {args.method[1]}\n")
+    else:
+        if not (args.data / "ground_truth.csv").is_file():
+            print(f"{args.data}: no ground_truth.csv (the layout of docs/loops.md)", file=sys.stderr)
+            return 2
+        print(f"data: {args.data}; methods: {args.method[0]} against {args.method[1]}; {args.jobs} workers")
+        tasks = [(m, d, b, t) for d, b, t in variants() for m in args.method]
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max(1, args.jobs), initializer=_load_worker,
+                                 initargs=(str(args.data),)) as pool:  # fmt: skip
+            runs = list(pool.map(run_one, *zip(*tasks, strict=True)))
+        print(f"{len(runs)} evaluations in {time.perf_counter() - t0:.0f} s\n")
+        if args.out:
+            args.out.write_text(json.dumps({"data": str(args.data), "runs": runs}))
 
     run_of = {(r["method"], r["direction"], r["B"], r["T"]): r for r in runs}
     by = {key: r["figures"] for key, r in run_of.items()}
@@ -196,6 +255,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"means: ours R@100%P {mean(r100, 0):.4f}, AP {mean(ap, 0):.4f}, correct {mean('correct', 0):.4f}, "
           f"not recognised {mean('not_recognized', 0):.4f}; base R@100%P {mean(r100, 1):.4f}, "
           f"AP {mean(ap, 1):.4f}")  # fmt: skip
+
+    print("\nthreshold for 100 % precision taken from one variant and applied to the others:")
+    rows = []
+    for name in (ours, base):
+        tr = threshold_transfer([run_of[(name, d, b, t)] for d, b, t in variants()])
+        given = [x for x in tr["thresholds"] if x is not None]
+        rows.append([name, f"{min(given):.3g}-{max(given):.3g}" if given else "-", tr["pairs"],
+                     round(tr["perfect_share"], 3), round(tr["mean_precision"], 3),
+                     round(tr["worst_precision"], 3), round(tr["mean_recall"], 3),
+                     "-" if tr["median_threshold"] is None else f"{tr['median_threshold']:.3g}",
+                     round(tr["median_mean_precision"], 3), round(tr["median_worst_precision"], 3),
+                     round(tr["median_mean_recall"], 3)])  # fmt: skip
+    print(table(["method", "thresholds", "pairs", "100 % kept", "precision", "worst", "recall",
+                 "median thr.", "precision", "worst", "recall"], rows))  # fmt: skip
 
     if isinstance(method_factory(ours)(), KeyframeRecognizer):
         min_support = KeyframeRecognizerConfig().min_support

@@ -162,8 +162,8 @@ def _ci(f: dict, key: str) -> str:
 
 def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: str) -> None:
     print(
-        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} {'at score':>9} "
-        f"{'AP':>20} {'s/query':>8}"
+        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} "
+        f"{'at score':>9} {'AP':>20} {'s/query':>8}"
     )
     for name, f in rows:
         t = f.get("images_per_location", "-")
