@@ -80,7 +80,9 @@ def detect_format(path: Path) -> str | None:
     return None
 
 
-def open_sequence(spec: str, fmt: str | None = None, odometry: str | None = None) -> Sequence:
+def open_sequence(
+    spec: str, fmt: str | None = None, odometry: str | None = None, *, need_odometry: bool = True
+) -> Sequence:
     """Open ``spec`` as a sequence.
 
     Parameters
@@ -94,6 +96,9 @@ def open_sequence(spec: str, fmt: str | None = None, odometry: str | None = None
     odometry : str, optional
         Where odometry comes from (``--odometry``, :func:`slam.odometry.with_odometry`):
         ``sequence`` (default), a TUM file, ``gt`` or ``gt-noisy:SEED``.
+    need_odometry : bool
+        False for users of the images and ground truth alone (``slam loops``): a sequence without
+        odometry is then opened as it is instead of refused.
 
     Raises
     ------
@@ -126,7 +131,7 @@ def open_sequence(spec: str, fmt: str | None = None, odometry: str | None = None
                 "(e.g. synthetic:hallway; see docs/formats.md for the layouts detected)"
             )
         sequence = _reader(fmt)(path_spec)
-    if odometry is not None or not sequence.metadata.get("has_odometry", True):
+    if odometry is not None or (need_odometry and not sequence.metadata.get("has_odometry", True)):
         from slam.odometry import with_odometry
 
         sequence = with_odometry(sequence, odometry)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -43,14 +44,17 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         help="evaluate place recognition / loop closing against ground truth (seed 001's Table 1, PR)",
         description="Place recognition against ground truth: seed 001's Table-1 rates and precision-recall.",
     )
-    p.add_argument("sequence", nargs="?", help="a sequence with ground-truth poses, e.g. synthetic:hallway")
+    p.add_argument("sequence", nargs="?",
+                   help="a sequence in any format of 'slam run', e.g. synthetic:hallway; the truth from its "
+                   "ground-truth poses, or from --gt")  # fmt: skip
     p.add_argument("--ref", help="folder of the reference traversal's images")
     p.add_argument("--query", help="folder of the query traversal's images")
     p.add_argument(
         "--sequence", dest="walk", nargs="+", metavar="DIR", help="folder(s) of one walk, in order"
     )
     p.add_argument(
-        "--gt", help="ground truth CSV with the columns query,matching_refs (0-based frame indices)"
+        "--gt", help="ground truth CSV with the columns query,matching_refs (0-based frame indices; with "
+        "SEQUENCE, of the frames used)"
     )
     p.add_argument(
         "--method",
@@ -115,7 +119,12 @@ def _figures(result: MethodResult, resamples: int, block: int | None) -> dict:
     if resamples:
         f.update(bootstrap_intervals(result, resamples, block=block))
         f["bootstrap_block"] = default_block(len(result.answers)) if block is None else block
-    return _rounded(f)
+    out = _rounded(f)
+    # thresholds unrounded: a rounded-up threshold, given back to the method, would drop the
+    # answer that sets it
+    out["threshold_at_100_precision"] = f["threshold_at_100_precision"]
+    out["pr_curve"]["threshold"] = f["pr_curve"]["threshold"]
+    return out
 
 
 def _comparisons(results: list[MethodResult], resamples: int, block: int | None) -> list[dict]:
@@ -168,7 +177,7 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
     for name, f in rows:
         t = f.get("images_per_location", "-")
         at = f.get("threshold_at_100_precision")
-        at = "-" if at is None else f">= {at:.4g}"
+        at = "-" if at is None else f">= {math.floor(at * 1e4) / 1e4:g}"  # rounded down: keeps its answer
         print(
             f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
             f"{_ci(f, 'recall_at_100_precision'):>20} {at:>9} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
@@ -266,13 +275,19 @@ def _two_traversals(args, factories):
     return results, meta
 
 
-def _walk(args, factories):
-    files = [f for d in args.walk for f in list_images(d)]
-    truth = read_ground_truth(_need_gt(args), len(files), len(files))
+def _walk_truth(gt: str, frames: int) -> dict[int, set[int]]:
+    """The walk's ground truth from ``gt``: every match must be an earlier frame of the walk."""
+    truth = read_ground_truth(gt, frames, frames)
     later = sorted((q, r) for q, refs in truth.items() for r in refs if r >= q)
     if later:
         q, r = later[0]
-        raise LoopDataError(f"{args.gt}: frame {q} is matched to frame {r}, which is not earlier in the walk")
+        raise LoopDataError(f"{gt}: frame {q} is matched to frame {r}, which is not earlier in the walk")
+    return truth
+
+
+def _walk(args, factories):
+    files = [f for d in args.walk for f in list_images(d)]
+    truth = _walk_truth(_need_gt(args), len(files))
     images = [load_image(p) for p in files]
     return _run_walk(factories, images, truth, args.exclude), {
         "mode": "one walk", "folders": [str(d) for d in args.walk], "gt": str(args.gt), "frames": len(images),
@@ -285,21 +300,29 @@ def _posed_sequence(args, factories):
     if args.stride < 1:
         raise LoopDataError(f"--stride must be >= 1, got {args.stride}")
     try:
-        seq = open_sequence(args.sequence)
+        seq = open_sequence(args.sequence, need_odometry=False)
     except SequenceError as exc:
         raise LoopDataError(str(exc)) from exc
     images, poses = [], []
     for frame in seq:
         if frame.index % args.stride:
             continue
-        if frame.gt_pose is None:
-            raise LoopDataError(f"{args.sequence}: frame {frame.index} has no ground-truth pose; give --gt")
+        if frame.gt_pose is None and not args.gt:
+            raise LoopDataError(
+                f"{args.sequence}: frame {frame.index} has no ground-truth pose; give --gt CSV (indices of "
+                f"the frames used, every {args.stride}-th, from 0)"
+            )
         images.append(frame.image)
         poses.append(frame.gt_pose)
-    truth = truth_from_poses(poses)
-    return _run_walk(factories, images, truth, args.exclude), {
-        "mode": "one walk, truth from poses (0.5 m, 30 deg)", "sequence": args.sequence,
-        "stride": args.stride, "frames": len(images), "exclude": args.exclude}  # fmt: skip
+    if args.gt:  # the user's truth over the poses': indices count the frames used
+        truth, mode = _walk_truth(args.gt, len(images)), "one walk, truth from --gt"
+    else:
+        truth, mode = truth_from_poses(poses), "one walk, truth from poses (0.5 m, 30 deg)"
+    meta = {"mode": mode, "sequence": args.sequence, "stride": args.stride, "frames": len(images),
+            "exclude": args.exclude}  # fmt: skip
+    if args.gt:
+        meta["gt"] = str(args.gt)
+    return _run_walk(factories, images, truth, args.exclude), meta
 
 
 def _run_walk(factories, images: list[np.ndarray], truth, exclude: int) -> list[MethodResult]:

@@ -320,7 +320,7 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
         assert sum(r["recognised"] == r["correct"] == "1" for r in mine_rows) == m["correct_count"]
         # the threshold printed for 100 % precision keeps only right answers, as many as its recall
         at = m["threshold_at_100_precision"]
-        kept = [r for r in mine_rows if r["place"] != "" and float(r["score"]) >= at - 1e-4]
+        kept = [r for r in mine_rows if r["place"] != "" and float(r["score"]) >= at]
         assert all(r["correct"] == "1" for r in kept)
         assert len(kept) == round(m["recall_at_100_precision"] * m["positives"])
         curve = m["pr_curve"]
@@ -342,3 +342,24 @@ def test_corridor_as_one_walk(tmp_path, capsys):
     # measured (docs/loops.md): AP 0.034 -- frame-level answers across the two walks are rare
     assert 0.01 < m["auc_pr"] < 1.0
     assert (tmp_path / "pr.png").stat().st_size > 1000
+
+
+def test_posed_real_sequence_needs_no_odometry_and_takes_gt(tmp_path, capsys):
+    # EuRoC has ground truth but no odometry; `slam loops` needs neither odometry nor, with --gt, poses
+    root = shared_dataset("euroc-v1-01-start")
+    args = (root, "--method", "kadir-brady/gabor", "--stride", "10", "--exclude", "3", "--bootstrap", "0",
+            "--json")  # fmt: skip
+    code, out = _loops(capsys, *args)
+    assert code == 0, out.err
+    result = json.loads(out.out)
+    assert result["mode"] == "one walk, truth from poses (0.5 m, 30 deg)" and result["frames"] == 10
+    gt = tmp_path / "walk.csv"
+    gt.write_text("query,matching_refs\n8,0 1\n9,2\n")  # indices of the frames used (every 10th)
+    code, out = _loops(capsys, *args, "--gt", gt)
+    assert code == 0, out.err
+    result = json.loads(out.out)
+    assert result["mode"] == "one walk, truth from --gt" and result["gt"] == str(gt)
+    assert result["methods"]["kadir-brady/gabor"]["positives"] == 2
+    gt.write_text("query,matching_refs\n3,7\n")
+    code, out = _loops(capsys, *args, "--gt", gt)
+    assert code == 2 and f"{gt}: frame 3 is matched to frame 7, which is not earlier" in out.err
