@@ -156,6 +156,8 @@ class MapWriter:
                 self.conn.execute(
                     "INSERT INTO walls VALUES (?, ?, ?, ?, ?, ?, ?)", (i, *w.start, *w.end, w.height, w.name)
                 )
+            if walls and walls.doors:  # a meta key, not a table: readers of version 2 ignore it
+                self._meta("wall_doors", walls.doors)
 
     def write_frontend(
         self,
@@ -389,9 +391,11 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         )
     walls = conn.execute("SELECT x0, y0, x1, y1, height, name FROM walls ORDER BY id").fetchall()
     if walls:
-        data.walls = WallModel.from_dict(
-            {"walls": [{"start": w[0:2], "end": w[2:4], "height": w[4], "name": w[5]} for w in walls]}
-        )
+        rows = [{"start": w[0:2], "end": w[2:4], "height": w[4], "name": w[5]} for w in walls]
+        try:
+            data.walls = WallModel.from_dict({"walls": rows, "doors": j("wall_doors", [])})
+        except ValueError as exc:
+            raise MapFileError(f"{path}: walls: {exc}") from exc
     for r in conn.execute(
         "SELECT kind, key_a, key_b, measurement, covariance, robust, active, chi2 FROM factors ORDER BY id"
     ):

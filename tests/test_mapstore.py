@@ -49,7 +49,10 @@ def sample_map(rng: np.random.Generator) -> MapData:
         LoopHypothesis(3, 0, 5, 2, 30, 25, 0.4, 3.2, True, "verified", poses[2], np.eye(6) * 0.01, [0, 2]),
         LoopHypothesis(2, 0, 1, 0, 0, 0, float("nan"), 0.9, False, "0 verified landmark(s), need 2"),
     ]
-    walls = WallModel.from_dict({"walls": [{"start": [0, 0], "end": [5, 0], "height": 2.6, "name": "s"}]})
+    door = {"wall_index": 0, "along": 1.5, "width": 0.9, "height": 2.0}
+    walls = WallModel.from_dict(
+        {"walls": [{"start": [0, 0], "end": [5, 0], "height": 2.6, "name": "s"}], "doors": [door]}
+    )
     return MapData(
         source="synthetic:hallway?seed=3",
         camera=cam,
