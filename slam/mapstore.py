@@ -11,6 +11,11 @@ database's vector index (:class:`landmarks.index.IndexParams`), so that
 function of the rows and these parameters, so it is rebuilt, not stored).  Version-1 files load
 as before; their runs searched exactly, and so does their rebuilt database.
 
+Wall-line factors (``slam run --wall-lines on``) have their own table, ``wall_line_factors``: one
+row per factor (keyframe, model line, the line's visible 3D end points, the image segment, noise,
+chi-square after optimisation), enough to rebuild each :func:`slam.wall_factors.wall_line_factor`.
+Files written before the table existed have no wall-line factors to read.
+
 A map made by ``slam run --map`` holds two or more sessions: the meta key ``sessions`` lists, in
 keyframe order, each session's source and keyframe range (``first_keyframe``, ``keyframes``);
 a file without it is one session.
@@ -57,6 +62,9 @@ CREATE TABLE factors (
     id INTEGER PRIMARY KEY, kind TEXT NOT NULL, key_a INTEGER NOT NULL, key_b INTEGER,
     measurement BLOB NOT NULL, covariance BLOB NOT NULL, robust TEXT NOT NULL,
     active INTEGER NOT NULL, chi2 REAL);
+CREATE TABLE wall_line_factors (
+    id INTEGER PRIMARY KEY, keyframe INTEGER NOT NULL, line INTEGER NOT NULL, points3d BLOB NOT NULL,
+    segment BLOB NOT NULL, sigma_px REAL NOT NULL, huber_px REAL, residual_px REAL, chi2 REAL);
 CREATE TABLE loop_hypotheses (
     id INTEGER PRIMARY KEY, query INTEGER NOT NULL, match INTEGER NOT NULL,
     num_tentative INTEGER, num_verified_landmarks INTEGER, num_points INTEGER, num_inliers INTEGER,
@@ -84,6 +92,21 @@ def from_npy(b: bytes | None) -> np.ndarray | None:
 
 
 @dataclass
+class WallLineFactor:
+    """A wall-line factor as stored: :func:`slam.wall_factors.wall_line_factor` on the pose of
+    keyframe ``keyframe``, tying the image ``segment`` to the visible part of a model line."""
+
+    keyframe: int
+    line: int  # index into the run's model lines (geometry.wall_lines.model_lines)
+    points3d: np.ndarray  # (2, 3) world, metres: the end points the factor projects
+    segment: np.ndarray  # (2, 2) pixels
+    sigma_px: float
+    huber_px: float | None  # None: Gaussian
+    residual_px: float = float("nan")  # at association, from the tracked pose
+    chi2: float = float("nan")  # after optimisation: squared end-point distances over sigma^2
+
+
+@dataclass
 class MapData:
     """Everything a map file holds, in memory."""
 
@@ -95,6 +118,7 @@ class MapData:
     landmarks: list[Landmark] = field(default_factory=list)
     walls: WallModel | None = None
     factors: list[Factor] = field(default_factory=list)
+    wall_line_factors: list[WallLineFactor] = field(default_factory=list)
     hypotheses: list[LoopHypothesis] = field(default_factory=list)
     loops_in_graph: list[bool] = field(default_factory=list)  # per hypothesis: kept by the gate
     summary: dict = field(default_factory=dict)
@@ -251,9 +275,18 @@ class MapWriter:
             )
 
     def write_backend(
-        self, factors: list[Factor], optimized_poses: list[np.ndarray], loops_in_graph: list[bool]
+        self,
+        factors: list[Factor],
+        optimized_poses: list[np.ndarray],
+        loops_in_graph: list[bool],
+        wall_line_factors: list[WallLineFactor] = (),
     ) -> None:
         with self.conn:
+            self.conn.executemany(
+                "INSERT INTO wall_line_factors VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(i, f.keyframe, f.line, to_npy(f.points3d), to_npy(f.segment), f.sigma_px, f.huber_px,
+                  f.residual_px, f.chi2) for i, f in enumerate(wall_line_factors)],
+            )  # fmt: skip
             self.conn.executemany(
                 "INSERT INTO factors VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
@@ -295,7 +328,7 @@ def save_map(path: str | Path, data: MapData) -> None:
             data.trifocal_rejections, data.location_index, data.sessions,
         )  # fmt: skip
         if data.optimized_poses is not None:
-            w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph)
+            w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph, data.wall_line_factors)
         w.write_summary(data.summary)
 
 
@@ -411,6 +444,16 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
                 float("nan") if r[7] is None else r[7],
             )
         )
+    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if "wall_line_factors" in tables:  # files written before it have none
+
+        def nan(v):
+            return float("nan") if v is None else float(v)
+
+        for r in conn.execute("SELECT * FROM wall_line_factors ORDER BY id"):
+            data.wall_line_factors.append(
+                WallLineFactor(r[1], r[2], from_npy(r[3]), from_npy(r[4]), r[5], r[6], nan(r[7]), nan(r[8]))
+            )
     for r in conn.execute("SELECT * FROM loop_hypotheses ORDER BY id"):
         data.hypotheses.append(
             LoopHypothesis(

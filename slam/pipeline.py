@@ -112,7 +112,7 @@ def run_sequence(
             config.graph,
         )
         odometry = [k.odometry_pose for k in fe.keyframes]
-        extra, tracked, walls = None, None, {}
+        extra, tracked, walls, observations = None, None, {}, []
         t0 = time.perf_counter()
         log.info(
             "optimising: %d keyframes, %d loop closures%s", len(fe.keyframes), len(loops),
@@ -122,14 +122,15 @@ def run_sequence(
             be, walls = _wall_planes(fe, factors, config)
         else:
             if config.walls.enabled:
-                extra, tracked, walls = _wall_lines(sequence, fe, factors, config)
+                extra, tracked, walls, observations = _wall_lines(sequence, fe, factors, config)
             be = optimise(factors, odometry, config.graph, extra, tracked)
         log.info(
             "optimised in %.1f s (%d iterations, %d closures gated)", time.perf_counter() - t0,
             be.iterations, len(be.rejected_loops),
         )  # fmt: skip
         in_graph = loops_in_graph(fe.hypotheses, be.factors)
-        writer.write_backend(be.factors, be.poses, in_graph)
+        writer.write_backend(be.factors, be.poses, in_graph,
+                             stored_wall_lines(observations, be.poses, sequence.camera, config))  # fmt: skip
 
         summary = summarise(fe, be, in_graph, config)
         summary.update(walls)
@@ -161,7 +162,24 @@ def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: R
         "wall_line_keyframes": len({o.keyframe for o in observations}),
         "model_lines": len(lines),
     }
-    return wall_line_graph(observations, sequence.camera, config.walls, X), tracked, figures
+    return wall_line_graph(observations, sequence.camera, config.walls, X), tracked, figures, observations
+
+
+def stored_wall_lines(observations: list, poses: list[np.ndarray], camera, config: RunConfig) -> list:
+    """The wall-line factors as the map file keeps them, with their chi-square at ``poses``."""
+    import gtsam
+
+    from slam.mapstore import WallLineFactor
+    from slam.wall_factors import image_line, line_residuals
+
+    sigma, huber = config.walls.sigma_px, config.walls.huber_px
+    out = []
+    for o in observations:
+        r = line_residuals(gtsam.Pose3(poses[o.keyframe]), camera.K, o.points3d, image_line(o.segment))
+        ends, segment = np.asarray(o.points3d, float), np.asarray(o.segment, float)
+        out.append(WallLineFactor(o.keyframe, o.line, ends, segment, sigma, huber, float(o.residual_px),
+                                  float(r @ r) / sigma**2))  # fmt: skip
+    return out
 
 
 def _wall_planes(fe: FrontendResult, factors: list, config: RunConfig) -> tuple[OptimisationResult, dict]:

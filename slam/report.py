@@ -28,7 +28,17 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
         lines.append(f"    trifocal      {rejected} candidates rejected (median transfer error > {px:g} px)")
     lines.append(f"  walls           {len(data.walls.walls) if data.walls else 0}")
     kinds = Counter(f.kind for f in data.factors if f.active)
+    if data.wall_line_factors:
+        kinds["wall_line"] = len(data.wall_line_factors)
     lines.append("  factors         " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
+    if data.wall_line_factors:
+        chi2 = np.array([f.chi2 for f in data.wall_line_factors])
+        px = np.sqrt(chi2 / 2.0) * np.array([f.sigma_px for f in data.wall_line_factors])
+        lines.append(
+            f"    wall lines    on {len({f.keyframe for f in data.wall_line_factors})} keyframes; "
+            f"end-point distance after optimisation median {np.nanmedian(px):.2f} px, 95th "
+            f"percentile {np.nanpercentile(px, 95):.2f} px"
+        )
     lines.append(f"  loop hypotheses {len(data.hypotheses)}")
     kept = sum(data.loops_in_graph)
     verified = sum(h.accepted for h in data.hypotheses)

@@ -284,6 +284,26 @@ def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
     # Measured (seed 0): ATE 0.263 m -> 0.0098 m with 1250 wall-line factors on 133 of 159 keyframes.
     assert s["wall_line_keyframes"] >= 0.6 * s["keyframes"]
     assert s["ate_optimized_m"] <= s["ate_odometry_m"] / 3
+    # every wall-line factor is in the map file, and rebuilds the factor the graph had
+    import gtsam
+    from gtsam.symbol_shorthand import X
+
+    from slam.mapstore import load_map
+    from slam.wall_factors import wall_line_factor
+
+    data = load_map(tmp_path / "m.db")
+    stored = data.wall_line_factors
+    assert len(stored) == s["wall_line_factors"]
+    assert len({f.keyframe for f in stored}) == s["wall_line_keyframes"]
+    chi2 = np.array([f.chi2 for f in stored])
+    assert np.median(chi2) < 1.0  # optimised: most end points within a sigma (1.5 px) of their segment
+    for f in stored[:: max(1, len(stored) // 50)]:
+        values = gtsam.Values()
+        values.insert(X(f.keyframe), gtsam.Pose3(data.optimized_poses[f.keyframe]))
+        factor = wall_line_factor(X(f.keyframe), data.camera.K, f.points3d, f.segment, f.sigma_px, None)
+        assert factor.error(values) == pytest.approx(0.5 * f.chi2, rel=1e-6, abs=1e-9)
+    summary = slam("inspect", str(tmp_path / "m.db"))
+    assert summary.returncode == 0 and f"wall_line {len(stored)}" in summary.stdout
     bad = slam("run", SMALL, "--out", str(tmp_path / "n.db"), "--wall-lines", "on", "--optimizer", "isam2")
     assert bad.returncode == 2 and "--wall-lines needs --optimizer batch" in bad.stderr
 
