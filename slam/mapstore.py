@@ -14,7 +14,10 @@ as before; their runs searched exactly, and so does their rebuilt database.
 Wall-line factors (``slam run --wall-lines on``) have their own table, ``wall_line_factors``: one
 row per factor (keyframe, model line, the line's visible 3D end points, the image segment, noise,
 chi-square after optimisation), enough to rebuild each :func:`slam.wall_factors.wall_line_factor`.
-Files written before the table existed have no wall-line factors to read.
+Walls from depth (``--wall-source depth``) likewise: ``wall_planes`` holds the optimised walls
+(``OrientedPlane3`` coefficients ``(n, d)``, world frame) and ``wall_plane_factors`` one row per
+``OrientedPlane3Factor`` (keyframe, wall, the measured camera-frame plane, its sigmas, chi-square
+after optimisation).  Files written before the tables existed have none of these to read.
 
 A map made by ``slam run --map`` holds two or more sessions: the meta key ``sessions`` lists, in
 keyframe order, each session's source and keyframe range (``first_keyframe``, ``keyframes``);
@@ -65,6 +68,10 @@ CREATE TABLE factors (
 CREATE TABLE wall_line_factors (
     id INTEGER PRIMARY KEY, keyframe INTEGER NOT NULL, line INTEGER NOT NULL, points3d BLOB NOT NULL,
     segment BLOB NOT NULL, sigma_px REAL NOT NULL, huber_px REAL, residual_px REAL, chi2 REAL);
+CREATE TABLE wall_planes (id INTEGER PRIMARY KEY, coefficients BLOB NOT NULL);
+CREATE TABLE wall_plane_factors (
+    id INTEGER PRIMARY KEY, keyframe INTEGER NOT NULL, wall INTEGER NOT NULL REFERENCES wall_planes(id),
+    plane BLOB NOT NULL, sigmas BLOB NOT NULL, chi2 REAL);
 CREATE TABLE loop_hypotheses (
     id INTEGER PRIMARY KEY, query INTEGER NOT NULL, match INTEGER NOT NULL,
     num_tentative INTEGER, num_verified_landmarks INTEGER, num_points INTEGER, num_inliers INTEGER,
@@ -107,6 +114,18 @@ class WallLineFactor:
 
 
 @dataclass
+class WallPlaneFactor:
+    """A wall-plane factor as stored: ``gtsam.OrientedPlane3Factor`` between the pose of keyframe
+    ``keyframe`` and wall ``wall`` (:func:`slam.wall_planes.plane_factor`)."""
+
+    keyframe: int
+    wall: int  # index into MapData.wall_planes
+    plane: np.ndarray  # (4,) the keyframe's measured plane (n, d), camera frame
+    sigmas: np.ndarray  # (3,) normal (2, radians) and offset (metres)
+    chi2: float = float("nan")  # after optimisation
+
+
+@dataclass
 class MapData:
     """Everything a map file holds, in memory."""
 
@@ -119,6 +138,8 @@ class MapData:
     walls: WallModel | None = None
     factors: list[Factor] = field(default_factory=list)
     wall_line_factors: list[WallLineFactor] = field(default_factory=list)
+    wall_planes: list[np.ndarray] = field(default_factory=list)  # walls from depth, optimised (n, d)
+    wall_plane_factors: list[WallPlaneFactor] = field(default_factory=list)
     hypotheses: list[LoopHypothesis] = field(default_factory=list)
     loops_in_graph: list[bool] = field(default_factory=list)  # per hypothesis: kept by the gate
     summary: dict = field(default_factory=dict)
@@ -280,8 +301,17 @@ class MapWriter:
         optimized_poses: list[np.ndarray],
         loops_in_graph: list[bool],
         wall_line_factors: list[WallLineFactor] = (),
+        wall_planes: list[np.ndarray] = (),
+        wall_plane_factors: list[WallPlaneFactor] = (),
     ) -> None:
         with self.conn:
+            planes = [(i, to_npy(np.asarray(w, float))) for i, w in enumerate(wall_planes)]
+            self.conn.executemany("INSERT INTO wall_planes VALUES (?, ?)", planes)
+            self.conn.executemany(
+                "INSERT INTO wall_plane_factors VALUES (?, ?, ?, ?, ?, ?)",
+                [(i, f.keyframe, f.wall, to_npy(f.plane), to_npy(f.sigmas), f.chi2)
+                 for i, f in enumerate(wall_plane_factors)],
+            )  # fmt: skip
             self.conn.executemany(
                 "INSERT INTO wall_line_factors VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(i, f.keyframe, f.line, to_npy(f.points3d), to_npy(f.segment), f.sigma_px, f.huber_px,
@@ -328,7 +358,8 @@ def save_map(path: str | Path, data: MapData) -> None:
             data.trifocal_rejections, data.location_index, data.sessions,
         )  # fmt: skip
         if data.optimized_poses is not None:
-            w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph, data.wall_line_factors)
+            w.write_backend(data.factors, data.optimized_poses, data.loops_in_graph, data.wall_line_factors,
+                            data.wall_planes, data.wall_plane_factors)  # fmt: skip
         w.write_summary(data.summary)
 
 
@@ -454,6 +485,12 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
             data.wall_line_factors.append(
                 WallLineFactor(r[1], r[2], from_npy(r[3]), from_npy(r[4]), r[5], r[6], nan(r[7]), nan(r[8]))
             )
+    if "wall_planes" in tables:
+        rows = conn.execute("SELECT coefficients FROM wall_planes ORDER BY id")
+        data.wall_planes = [from_npy(r[0]) for r in rows]
+        for r in conn.execute("SELECT * FROM wall_plane_factors ORDER BY id"):
+            chi2 = float("nan") if r[5] is None else float(r[5])
+            data.wall_plane_factors.append(WallPlaneFactor(r[1], r[2], from_npy(r[3]), from_npy(r[4]), chi2))
     for r in conn.execute("SELECT * FROM loop_hypotheses ORDER BY id"):
         data.hypotheses.append(
             LoopHypothesis(

@@ -112,14 +112,14 @@ def run_sequence(
             config.graph,
         )
         odometry = [k.odometry_pose for k in fe.keyframes]
-        extra, tracked, walls, observations = None, None, {}, []
+        extra, tracked, walls, observations, planes = None, None, {}, [], ([], [])
         t0 = time.perf_counter()
         log.info(
             "optimising: %d keyframes, %d loop closures%s", len(fe.keyframes), len(loops),
             f", walls from the {config.walls.source}" if config.walls.enabled else "",
         )  # fmt: skip
         if config.walls.enabled and config.walls.source == "depth":
-            be, walls = _wall_planes(fe, factors, config)
+            be, walls, planes = _wall_planes(fe, factors, config)
         else:
             if config.walls.enabled:
                 extra, tracked, walls, observations = _wall_lines(sequence, fe, factors, config)
@@ -129,8 +129,8 @@ def run_sequence(
             be.iterations, len(be.rejected_loops),
         )  # fmt: skip
         in_graph = loops_in_graph(fe.hypotheses, be.factors)
-        writer.write_backend(be.factors, be.poses, in_graph,
-                             stored_wall_lines(observations, be.poses, sequence.camera, config))  # fmt: skip
+        lines = stored_wall_lines(observations, be.poses, sequence.camera, config)
+        writer.write_backend(be.factors, be.poses, in_graph, lines, *planes)
 
         summary = summarise(fe, be, in_graph, config)
         summary.update(walls)
@@ -182,8 +182,11 @@ def stored_wall_lines(observations: list, poses: list[np.ndarray], camera, confi
     return out
 
 
-def _wall_planes(fe: FrontendResult, factors: list, config: RunConfig) -> tuple[OptimisationResult, dict]:
-    """Walls from the keyframes' depth planes as OrientedPlane3 variables; the optimised result."""
+def _wall_planes(
+    fe: FrontendResult, factors: list, config: RunConfig
+) -> tuple[OptimisationResult, dict, tuple]:
+    """Walls from the keyframes' depth planes as OrientedPlane3 variables; the optimised result,
+    the figures, and (walls, factors) as the map file keeps them."""
     from slam.wall_planes import optimise_with_walls, track_planes, wall_plane_graph, wall_values
 
     if any(k.planes is None for k in fe.keyframes):
@@ -204,4 +207,23 @@ def _wall_planes(fe: FrontendResult, factors: list, config: RunConfig) -> tuple[
         "wall_plane_observations": [sum(o.wall == j for o in observations) for j in range(len(walls))],
         "wall_planes_estimated": [[round(float(v), 5) for v in p] for p in planes],
     }
-    return be, figures
+    return be, figures, (planes, stored_wall_planes(observations, be.poses, planes))
+
+
+def stored_wall_planes(observations: list, poses: list[np.ndarray], planes: list[np.ndarray]) -> list:
+    """The plane factors as the map file keeps them, with their chi-square at ``poses`` and ``planes``."""
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    from slam.mapstore import WallPlaneFactor
+    from slam.wall_planes import plane_factor
+
+    out = []
+    for o in observations:
+        values = gtsam.Values()
+        values.insert(X(o.keyframe), gtsam.Pose3(poses[o.keyframe]))
+        values.insert(L(o.wall), gtsam.OrientedPlane3(planes[o.wall]))
+        chi2 = 2.0 * plane_factor(X(o.keyframe), L(o.wall), o).error(values)
+        measured, sigmas = np.asarray(o.plane, float), np.asarray(o.sigmas, float)
+        out.append(WallPlaneFactor(o.keyframe, o.wall, measured, sigmas, chi2))
+    return out

@@ -26,10 +26,13 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
         rejected = stats.get("trifocal_rejected", 0)
         px = data.config.get("frontend", {}).get("trifocal_threshold_px", 3.0)
         lines.append(f"    trifocal      {rejected} candidates rejected (median transfer error > {px:g} px)")
-    lines.append(f"  walls           {len(data.walls.walls) if data.walls else 0}")
+    from_depth = f"  ({len(data.wall_planes)} estimated from depth)" if data.wall_planes else ""
+    lines.append(f"  walls           {len(data.walls.walls) if data.walls else 0}{from_depth}")
     kinds = Counter(f.kind for f in data.factors if f.active)
     if data.wall_line_factors:
         kinds["wall_line"] = len(data.wall_line_factors)
+    if data.wall_plane_factors:
+        kinds["wall_plane"] = len(data.wall_plane_factors)
     lines.append("  factors         " + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
     if data.wall_line_factors:
         chi2 = np.array([f.chi2 for f in data.wall_line_factors])

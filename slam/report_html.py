@@ -60,9 +60,10 @@ def plot_residuals(data: MapData, out: Path) -> Path:
     plt = _figure()
     kinds = sorted({f.kind for f in data.factors})
     values = [[f.chi2 for f in data.factors if f.kind == k and np.isfinite(f.chi2)] for k in kinds]
-    if data.wall_line_factors:
-        kinds.append("wall_line")
-        values.append([f.chi2 for f in data.wall_line_factors if np.isfinite(f.chi2)])
+    for kind, stored in (("wall_line", data.wall_line_factors), ("wall_plane", data.wall_plane_factors)):
+        if stored:
+            kinds.append(kind)
+            values.append([f.chi2 for f in stored if np.isfinite(f.chi2)])
     fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
     shown = [(k, v) for k, v in zip(kinds, values, strict=True) if v]
     if shown:

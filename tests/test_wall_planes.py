@@ -178,11 +178,34 @@ def test_walls_from_depth_need_depth():
 
 
 @pytest.fixture(scope="module")
-def planes_run(tmp_path_factory):
+def planes_map(tmp_path_factory):
     cfg = RunConfig()
     cfg.walls.enabled, cfg.walls.source, cfg.loops.enabled = True, "depth", False
     out = tmp_path_factory.mktemp("planes") / "map.db"
-    return run_sequence(with_depth_noise(open_sequence(SMALL), 0.01, seed=0), out, cfg)
+    return run_sequence(with_depth_noise(open_sequence(SMALL), 0.01, seed=0), out, cfg), out
+
+
+@pytest.fixture(scope="module")
+def planes_run(planes_map):
+    return planes_map[0]
+
+
+@pytest.mark.slow
+def test_map_file_keeps_the_walls_and_every_plane_factor(planes_map):
+    from slam.mapstore import load_map
+    from slam.report import text_summary
+
+    run, path = planes_map
+    s, data = run.summary, load_map(path)
+    assert len(data.wall_planes) == s["wall_planes"]
+    assert len(data.wall_plane_factors) == s["wall_plane_factors"]
+    np.testing.assert_allclose(data.wall_planes, s["wall_planes_estimated"], atol=1e-5)
+    counts = np.bincount([f.wall for f in data.wall_plane_factors], minlength=len(data.wall_planes))
+    assert counts.tolist() == s["wall_plane_observations"]
+    # chi-square at the optimum: the factors agree with the optimised poses and walls (3 dof each)
+    chi2 = np.array([f.chi2 for f in data.wall_plane_factors])
+    assert np.isfinite(chi2).all() and np.median(chi2) < 3.0
+    assert f"wall_plane {len(chi2)}" in text_summary(data, path)
 
 
 @pytest.mark.slow
