@@ -26,6 +26,7 @@ curve (average precision, the sum of precision at each correct answer over the p
 from __future__ import annotations
 
 import csv
+import re
 import time
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ import numpy as np
 
 from landmarks.place import PlaceAnswer
 
+_INDEX = re.compile(r"[0-9]+", re.ASCII)  # int() would also take "+1", "0_1" and other scripts' digits
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 MIN_WIDTH = 320  # smaller images are upsampled: the detectors' scales assume at least this
 
@@ -47,13 +49,17 @@ class LoopDataError(ValueError):
 
 # -- data --------------------------------------------------------------------------------------
 def list_images(folder: str | Path) -> list[Path]:
-    """The images of a folder in file-name order."""
+    """The images of a folder in natural file-name order ("img2" before "img10"), as ``slam run``'s
+    folder reader orders them."""
+    from natsort import natsorted  # evo's dependency
+
     folder = Path(folder)
     if not folder.exists():
         raise LoopDataError(f"{folder}: no such folder")
     if not folder.is_dir():
         raise LoopDataError(f"{folder}: not a folder of images")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    files = natsorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
+                      key=lambda p: p.name)  # fmt: skip
     if not files:
         raise LoopDataError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
     return files
@@ -69,19 +75,32 @@ def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict
     if not path.is_file():
         raise LoopDataError(f"{path}: no such ground-truth file")
     try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            if reader.fieldnames is None or not {"query", "matching_refs"} <= set(reader.fieldnames):
-                raise LoopDataError(
-                    f"{path}: expected the columns 'query,matching_refs', found {reader.fieldnames or 'none'}"
-                )
+        # utf-8-sig: spreadsheets write a byte-order mark before the header
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            reader = csv.reader(f)
+            header = [h.strip() for h in next(reader, [])]
+            if not {"query", "matching_refs"} <= set(header):
+                found = header or "none"
+                raise LoopDataError(f"{path}: expected the columns 'query,matching_refs', found {found}")
+            repeated = sorted({h for h in header if header.count(h) > 1})
+            if repeated:
+                raise LoopDataError(f"{path}: column(s) {repeated} given twice")
+            col_q, col_refs = header.index("query"), header.index("matching_refs")
             truth: dict[int, set[int]] = {}
-            for line, row in enumerate(reader, start=2):
-                try:
-                    q = int(row["query"])
-                    refs = {int(v) for v in (row["matching_refs"] or "").split()}
-                except ValueError:
-                    raise LoopDataError(f"{path}, line {line}: indices must be integers") from None
+            for fields in reader:
+                line = reader.line_num
+                if not fields or not any(v.strip() for v in fields):
+                    continue  # a blank line
+                if len(fields) > len(header):
+                    raise LoopDataError(
+                        f"{path}, line {line}: {len(fields)} fields, the header has {len(header)} (reference "
+                        "indices are separated by spaces, not commas)"
+                    )
+                fields += [""] * (len(header) - len(fields))  # missing trailing fields are empty
+                tokens = [fields[col_q].strip(), *fields[col_refs].split()]
+                if not all(_INDEX.fullmatch(t) for t in tokens):
+                    raise LoopDataError(f"{path}, line {line}: indices must be non-negative integers")
+                q, refs = int(tokens[0]), {int(v) for v in tokens[1:]}
                 if not 0 <= q < num_queries:
                     raise LoopDataError(
                         f"{path}, line {line}: query {q} is not a frame index (0..{num_queries - 1})"
@@ -96,6 +115,8 @@ def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict
                 truth[q] = refs
     except UnicodeDecodeError:
         raise LoopDataError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise LoopDataError(f"{path}: not a readable CSV file ({exc})") from None
     for q in range(num_queries):
         truth.setdefault(q, set())
     return truth
@@ -304,6 +325,15 @@ def training_frames(block: list[int], images_per_location: int) -> list[int]:
     return block[start : start + t]
 
 
+def _fit(method: Recogniser, images: list[np.ndarray]) -> None:
+    """``method.fit``; a method that cannot learn from these images is bad input, not a crash."""
+    try:
+        method.fit(images)
+    except ValueError as exc:
+        n = len(images)
+        raise LoopDataError(f"{method.name}: cannot learn from the {n} training images: {exc}") from exc
+
+
 def evaluate_two_traversals(
     factory: Factory,
     ref: Sequence[np.ndarray],
@@ -319,7 +349,7 @@ def evaluate_two_traversals(
     t0 = time.perf_counter()
     method = factory()
     train = [(p, f) for p, block in enumerate(blocks) for f in training_frames(block, images_per_location)]
-    method.fit([ref[f] for _, f in train])
+    _fit(method, [ref[f] for _, f in train])
     last = None
     for p, f in train:
         if last is not None and f != last + 1 and hasattr(method, "end_segment"):
@@ -346,7 +376,7 @@ def evaluate_sequence(
     """One walk: each frame queried against the frames before it (less the last ``exclude``)."""
     t0 = time.perf_counter()
     method = factory()
-    method.fit(list(images))
+    _fit(method, list(images))
     setup = time.perf_counter() - t0
     # A frame whose true matches all lie in the excluded recent past cannot be answered right.
     reachable = {i: {r for r in truth[i] if r < i - exclude} for i in truth}

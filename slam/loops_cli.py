@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -62,13 +64,15 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         choices=list(METHODS),
         help="method to evaluate (repeat for several; default: all)",
     )
-    p.add_argument("--location-size", type=int, default=8, help="B: reference frames per place (default 8)")
+    p.add_argument(
+        "--location-size", type=int, help="two traversals: B, reference frames per place (default 8)"
+    )
     p.add_argument(
         "--images-per-location",
         type=int,
         nargs="+",
-        default=[2, 3, 5],
-        help="T: training frames per place, one evaluation each (default: 2 3 5, as seed 001)",
+        help="two traversals: T, training frames per place, one evaluation each (default: 2 3 5, as "
+        "seed 001)",
     )
     p.add_argument(
         "--exclude",
@@ -98,7 +102,7 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         help="write every answer to this CSV: method, T, query, place, score, recognised, correct, "
         "has_truth (one row per method, T and query)",
     )
-    p.add_argument("--plot", help="write the precision-recall curves to this PNG")
+    p.add_argument("--plot", help="write the precision-recall curves to this image (PNG, SVG, PDF, ...)")
     p.set_defaults(func=cmd_loops)
 
 
@@ -147,21 +151,16 @@ def write_answers(results: list[MethodResult], path: str | Path) -> None:
     """Every answer of every method as a CSV row, for a look at what each method got wrong."""
     import csv
 
-    from slam.cli import UsageError
-
-    try:
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["method", "images_per_location", "query", "place", "score", "recognised", "correct",
-                        "has_truth"])  # fmt: skip
-            for r in results:
-                t = r.extra.get("images_per_location", "")
-                for q, (a, c) in enumerate(zip(r.answers, r.correct_flags, strict=True)):
-                    has = "" if r.has_truth is None else int(r.has_truth[q])
-                    w.writerow([r.method, t, q, "" if a.place is None else a.place, repr(float(a.score)),
-                                int(a.recognised), int(c), has])  # fmt: skip
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot write the answers: {exc.strerror}") from exc
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "images_per_location", "query", "place", "score", "recognised", "correct",
+                    "has_truth"])  # fmt: skip
+        for r in results:
+            t = r.extra.get("images_per_location", "")
+            for q, (a, c) in enumerate(zip(r.answers, r.correct_flags, strict=True)):
+                has = "" if r.has_truth is None else int(r.has_truth[q])
+                w.writerow([r.method, t, q, "" if a.place is None else a.place, repr(float(a.score)),
+                            int(a.recognised), int(c), has])  # fmt: skip
 
 
 def _ci(f: dict, key: str) -> str:
@@ -198,17 +197,80 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
             print(f"{c['method']:<32} {t!s:>3}  " + "   ".join(parts))
 
 
-def cmd_loops(args: argparse.Namespace) -> int:
+DEFAULT_LOCATION_SIZE = 8
+DEFAULT_IMAGES_PER_LOCATION = (2, 3, 5)
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """Every option checked before the evaluation, which takes minutes: a mistake costs nothing."""
     from slam.cli import UsageError, _writable_file
 
-    names = args.method or list(METHODS)
+    modes = [m for m, given in (("--ref/--query", args.ref or args.query), ("--sequence DIR", args.walk),
+                                ("SEQUENCE", args.sequence)) if given]  # fmt: skip
+    if len(modes) > 1:
+        raise UsageError(f"give one of --ref/--query, --sequence DIR or SEQUENCE, not {' and '.join(modes)}")
+    if modes and modes[0] != "--ref/--query":
+        options = {"--location-size": args.location_size, "--images-per-location": args.images_per_location}
+        given = [o for o, v in options.items() if v is not None]
+        if given:
+            raise UsageError(f"{' and '.join(given)}: only for two traversals (--ref/--query); a walk has "
+                             "no places")  # fmt: skip
+    b = DEFAULT_LOCATION_SIZE if args.location_size is None else args.location_size
+    ts = list(DEFAULT_IMAGES_PER_LOCATION if args.images_per_location is None else args.images_per_location)
+    if b < 1:
+        raise UsageError(f"--location-size must be >= 1, got {b}")
+    for t in ts:
+        if not 1 <= t <= b:
+            raise UsageError(f"--images-per-location {t}: T must be between 1 and the location size B = {b}")
+    args.location_size, args.images_per_location = b, ts
+    if args.exclude < 0:
+        raise UsageError(f"--exclude must be >= 0, got {args.exclude}")
+    if args.stride < 1:
+        raise UsageError(f"--stride must be >= 1, got {args.stride}")
     if args.bootstrap < 0:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
     if args.bootstrap_block is not None and args.bootstrap_block < 1:
         raise UsageError(f"--bootstrap-block must be >= 1, got {args.bootstrap_block}")
-    for out in (args.answers, args.plot):  # checked before the evaluation, which takes minutes
+    outputs = {}
+    for option, out in (("--answers", args.answers), ("--plot", args.plot)):
         if out:
-            _writable_file(Path(out))
+            path = _writable_file(Path(out)).resolve()
+            if args.gt and path == Path(args.gt).resolve():
+                raise UsageError(f"{out}: {option} would overwrite the ground truth --gt")
+            if path in outputs.values():
+                raise UsageError(f"{out}: given to both --answers and --plot")
+            outputs[option] = path
+    if args.plot:
+        formats = _plot_formats()
+        suffix = Path(args.plot).suffix.lower().lstrip(".")
+        if suffix not in formats:
+            raise UsageError(f"{args.plot}: --plot writes an image named by its extension; one of "
+                             f"{', '.join('.' + f for f in sorted(formats))}")  # fmt: skip
+
+
+def _plot_formats() -> set[str]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    return set(FigureCanvasAgg(Figure()).get_supported_filetypes())
+
+
+def _replace_atomically(path: str | Path, write: Callable[[Path], None]) -> None:
+    """``write`` a temporary file beside ``path``, then rename it: a failed write leaves the old file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def cmd_loops(args: argparse.Namespace) -> int:
+    from slam.cli import UsageError
+
+    names = args.method or list(METHODS)
+    _check_options(args)
     try:
         factories = {n: method_factory(n) for n in names}
         if args.ref or args.query:
@@ -223,10 +285,6 @@ def cmd_loops(args: argparse.Namespace) -> int:
             )
     except LoopDataError as exc:
         raise UsageError(str(exc)) from exc
-    if args.plot:
-        plot_precision_recall(results, args.plot, meta["mode"])
-    if args.answers:
-        write_answers(results, args.answers)
     rows = [(r.method, _figures(r, args.bootstrap, args.bootstrap_block)) for r in results]
     comparisons = _comparisons(results, args.bootstrap, args.bootstrap_block)
     if args.json:
@@ -241,8 +299,20 @@ def cmd_loops(args: argparse.Namespace) -> int:
         print(json.dumps({**meta, "methods": methods, "comparisons": comparisons}, indent=2))
     else:
         _print_table(rows, comparisons, meta["mode"])
-        if args.plot:
-            print(f"precision-recall plot: {args.plot}")
+    sys.stdout.flush()
+    # the figures are out before any file is written: a full disk loses a file, not the evaluation
+    writes = []
+    if args.plot:
+        writes.append((args.plot, "the plot", lambda tmp: plot_precision_recall(results, tmp, meta["mode"])))
+    if args.answers:
+        writes.append((args.answers, "the answers", lambda tmp: write_answers(results, tmp)))
+    for path, what, write in writes:
+        try:
+            _replace_atomically(path, write)
+        except OSError as exc:
+            raise UsageError(f"{path}: cannot write {what}: {exc.strerror or exc}") from exc
+        if path == args.plot and not args.json:
+            print(f"precision-recall plot: {path}")
     return 0
 
 
@@ -297,8 +367,6 @@ def _walk(args, factories):
 def _posed_sequence(args, factories):
     from slam.io import SequenceError, open_sequence
 
-    if args.stride < 1:
-        raise LoopDataError(f"--stride must be >= 1, got {args.stride}")
     try:
         seq = open_sequence(args.sequence, need_odometry=False)
     except SequenceError as exc:

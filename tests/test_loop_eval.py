@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from geometry.se3 import make_pose
 from landmarks.place import PlaceAnswer
 from slam.cli import main
 from slam.loop_eval import (
+    LoopDataError,
     MethodResult,
     bootstrap_intervals,
     evaluate_sequence,
@@ -215,6 +217,40 @@ def test_csv_with_unknown_frame_or_wrong_columns(tiny_traversals, capsys):
         read_ground_truth(bad, 4, 4)
 
 
+def test_csv_rows_are_read_strictly_and_name_their_physical_line(tmp_path):
+    gt = tmp_path / "gt.csv"
+    # a byte-order mark, spaces after the commas, a blank line, a missing trailing field
+    gt.write_text("\ufeffquery, matching_refs\n0, 0 1\n\n\n2\n3,3\n", encoding="utf-8")
+    assert read_ground_truth(gt, 4, 4) == {0: {0, 1}, 1: set(), 2: set(), 3: {3}}
+    for body, message in (
+        ("0,0,1,2\n", r"line 2: 4 fields, the header has 2 \(reference indices are separated by spaces"),
+        ("\n\n1,+1\n", r"line 4: indices must be non-negative integers"),  # the file's own line number
+        ("1,0_1\n", r"line 2: indices must be non-negative integers"),
+        ("-1,0\n", r"line 2: indices must be non-negative integers"),
+        ("1,\u0661\n", r"line 2: indices must be non-negative integers"),  # an Arabic-Indic digit
+    ):
+        gt.write_text("query,matching_refs\n" + body, encoding="utf-8")
+        with pytest.raises(LoopDataError, match=message):
+            read_ground_truth(gt, 4, 4)
+    gt.write_text("query,matching_refs,query\n0,0,1\n")
+    with pytest.raises(LoopDataError, match=r"column\(s\) \['query'\] given twice"):
+        read_ground_truth(gt, 4, 4)
+    gt.write_text("matching_refs,query\n3\n")  # the query field missing
+    with pytest.raises(LoopDataError, match="line 2: indices must be non-negative integers"):
+        read_ground_truth(gt, 4, 4)
+    gt.write_text("query,matching_refs\n0," + "1 " * 70_000 + "\n")  # beyond the csv module's field limit
+    with pytest.raises(LoopDataError, match="not a readable CSV file"):
+        read_ground_truth(gt, 4, 4)
+
+
+def test_images_are_listed_in_natural_order(tmp_path):
+    import cv2
+
+    for name in ("10.png", "2.png", "1.png"):
+        cv2.imwrite(str(tmp_path / name), np.zeros((4, 4), np.uint8))
+    assert [p.name for p in list_images(tmp_path)] == ["1.png", "2.png", "10.png"]
+
+
 def test_walk_truth_must_point_backwards(tiny_traversals, capsys):
     gt = tiny_traversals / "walk.csv"
     gt.write_text("query,matching_refs\n1,5\n")
@@ -242,6 +278,64 @@ def test_unwritable_answers_file_is_refused_before_any_work(tiny_traversals, cap
     code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
                        "--gt", tiny_traversals / "gt.csv", "--answers", missing)  # fmt: skip
     assert code == 2 and "a.csv: cannot write: directory" in out.err and "does not exist" in out.err
+
+
+def test_conflicting_or_impossible_options_are_refused_before_any_work(tiny_traversals, capsys, monkeypatch):
+    import slam.loop_eval
+
+    def no_images(path):
+        raise AssertionError(f"{path} read: the options should have been refused first")
+
+    monkeypatch.setattr(slam.loop_eval, "load_image", no_images)
+    ref, query, gt = tiny_traversals / "ref", tiny_traversals / "query", tiny_traversals / "gt.csv"
+    two = ("--ref", ref, "--query", query, "--gt", gt)
+    for args, message in (
+        ((*two, "--plot", tiny_traversals / "pr.txt"), "pr.txt: --plot writes an image named by its"),
+        ((*two, "--plot", tiny_traversals / "pr"), "--plot writes an image named by its extension; one of"),
+        ((*two, "--answers", gt), "gt.csv: --answers would overwrite the ground truth --gt"),
+        ((*two, "--answers", tiny_traversals / "x.png", "--plot", tiny_traversals / "x.png"),
+         "given to both --answers and --plot"),
+        ((*two, "--location-size", "4", "--images-per-location", "2", "6"),
+         "--images-per-location 6: T must be between 1 and the location size B = 4"),
+        ((*two, "--location-size", "0"), "--location-size must be >= 1, got 0"),
+        ((*two, "--sequence", ref), "give one of --ref/--query, --sequence DIR or SEQUENCE, not --ref"),
+        (("--sequence", ref, "--gt", gt, "--location-size", "4"),
+         "--location-size: only for two traversals (--ref/--query)"),
+        (("--sequence", ref, "--gt", gt, "--exclude", "-5"), "--exclude must be >= 0, got -5"),
+    ):  # fmt: skip
+        code, out = _loops(capsys, *args)
+        assert code == 2 and message in out.err and not out.out, (args, out.err)
+
+
+def test_figures_are_printed_before_the_files_and_a_failed_write_keeps_the_old_file(
+    tiny_traversals, capsys, monkeypatch
+):
+    import slam.loops_cli
+
+    answers = tiny_traversals / "answers.csv"
+    answers.write_text("the previous answers\n")
+
+    def full_disk(results, path):
+        Path(path).write_text("half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(slam.loops_cli, "write_answers", full_disk)
+    code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv", "--method", "kadir-brady/sift",
+                       "--images-per-location", "1", "--location-size", "2", "--bootstrap", "0",
+                       "--answers", answers)  # fmt: skip
+    assert code == 2 and "answers.csv: cannot write the answers: No space left on device" in out.err
+    assert "kadir-brady/sift" in out.out  # the table came first
+    assert answers.read_text() == "the previous answers\n"  # the old file is untouched ...
+    assert sorted(p.name for p in tiny_traversals.iterdir()) == ["answers.csv", "gt.csv", "query", "ref"]
+
+
+def test_a_method_that_cannot_learn_from_the_images_is_a_clear_error(tiny_traversals, capsys):
+    # blank images: no salient regions, so seed 000's Gabor distance scales cannot be fitted
+    code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
+                       "--gt", tiny_traversals / "gt.csv", "--method", "kadir-brady/gabor",
+                       "--images-per-location", "1", "--location-size", "2")  # fmt: skip
+    assert code == 2 and "kadir-brady/gabor: cannot learn from the 2 training images: no regions" in out.err
 
 
 def test_no_input_mode_is_a_usage_error(capsys):
