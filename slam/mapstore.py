@@ -373,7 +373,9 @@ def load_map(path: str | Path) -> MapData:
     journal = path.with_name(path.name + "-journal")
     writable = journal.exists() and os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
     try:
-        conn = sqlite3.connect(path) if writable else sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        # as_uri() percent-encodes '#', '?' and '%', which a raw "file:" URI would read as its own syntax
+        read_only = f"{path.resolve().as_uri()}?mode=ro"
+        conn = sqlite3.connect(path) if writable else sqlite3.connect(read_only, uri=True)
         try:
             return _read(conn, path)
         finally:
@@ -401,11 +403,24 @@ def _read(conn: sqlite3.Connection, path: Path) -> MapData:
         raise MapFileError(f"{path}: incomplete map file (the run stopped before writing its camera)")
 
     def j(key: str, default):
-        return json.loads(meta[key]) if key in meta else default
+        if key not in meta:
+            return default
+        try:
+            value = json.loads(meta[key])
+        except (TypeError, json.JSONDecodeError) as exc:
+            raise MapFileError(f"{path}: meta '{key}' is not valid JSON ({exc})") from None
+        if not isinstance(value, type(default)):
+            found, expected = type(value).__name__, type(default).__name__
+            raise MapFileError(f"{path}: meta '{key}' is a {found}, expected a {expected}")
+        return value
 
+    try:
+        camera = PinholeCamera.from_dict(j("camera", {}))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MapFileError(f"{path}: meta 'camera' is not a camera ({exc!r})") from None
     data = MapData(
         source=j("source", ""),
-        camera=PinholeCamera.from_dict(j("camera", {})),
+        camera=camera,
         config=j("config", {}),
         summary=j("summary", {}),
         metadata=j("metadata", {}),

@@ -135,6 +135,34 @@ def test_not_a_map_file(tmp_path):
         load_map(tmp_path / "missing.db")
 
 
+def test_map_paths_with_uri_characters_read_the_named_file(tmp_path):
+    # '#', '?' and '%' mean something in a SQLite URI; the file is read by its name all the same
+    data = sample_map(np.random.default_rng(4))
+    for name in ("map#1.db", "run?1.db", "x%41.db"):
+        save_map(tmp_path / name, data)
+        assert len(load_map(tmp_path / name).keyframes) == len(data.keyframes)
+    (tmp_path / "y%41.db").write_text("not a map")
+    save_map(tmp_path / "yA.db", data)  # what an unescaped 'y%41.db' would have read
+    with pytest.raises(MapFileError, match=r"y%41\.db: not a readable map file"):
+        load_map(tmp_path / "y%41.db")
+    names = ["map#1.db", "run?1.db", "x%41.db", "y%41.db", "yA.db"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == names  # and no stray "map" or "run" file
+
+
+def test_damaged_metadata_is_a_clear_error(tmp_path):
+    path = tmp_path / "map.db"
+    for key, value, message in (
+        ("camera", "{oops", r"meta 'camera' is not valid JSON"),
+        ("camera", "{}", r"meta 'camera' is not a camera"),
+        ("summary", "[1, 2]", r"meta 'summary' is a list, expected a dict"),
+    ):
+        save_map(path, sample_map(np.random.default_rng(5)))
+        with sqlite3.connect(path) as conn:
+            conn.execute("UPDATE meta SET value = ? WHERE key = ?", (value, key))
+        with pytest.raises(MapFileError, match=message):
+            load_map(path)
+
+
 def test_newer_schema_is_refused(tmp_path):
     path = tmp_path / "future.db"
     save_map(path, sample_map(np.random.default_rng(3)))
