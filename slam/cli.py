@@ -194,7 +194,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         page = write_report(data, report, args.map)
         plot = report / "top_view.png"
     if args.json:
-        print(json.dumps({**data.summary, "map": args.map, "plot": str(plot) if plot else None}))
+        from slam.report import written_stage
+
+        stage = written_stage(data)
+        status = {"complete": stage == "summary", "written": stage, "keyframes": len(data.keyframes),
+                  "landmarks": len(data.landmarks)}  # fmt: skip
+        print(json.dumps({**status, **data.summary, "map": args.map, "plot": str(plot) if plot else None}))
     else:
         print(text_summary(data, args.map))
         if plot:

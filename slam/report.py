@@ -11,13 +11,21 @@ import numpy as np
 from slam.mapstore import MapData
 
 
+def written_stage(data: MapData) -> str:
+    """The last stage of the run the map holds: "run info", "front end", "back end" or "summary"
+    (a complete run; the summary is written last)."""
+    if data.summary:
+        return "summary"
+    if data.optimized_poses is not None:
+        return "back end"
+    return "front end" if data.keyframes else "run info"
+
+
 def text_summary(data: MapData, path: str | Path = "") -> str:
     s = data.summary
     lines = [f"map {path}" if path else "map", f"  source          {data.source}"]
     if not s:  # the summary is the last stage written: without it the run was interrupted
-        stage = "front end" if data.optimized_poses is None else "back end"
-        stage = stage if data.keyframes else "run info"
-        lines.append(f"  status          incomplete: the run stopped after writing its {stage}")
+        lines.append(f"  status          incomplete: the run stopped after writing its {written_stage(data)}")
     lines.append(f"  keyframes       {len(data.keyframes)}  (of {s.get('frames', '?')} frames)")
     distinctive = sum(lm.distinctive for lm in data.landmarks)
     lines.append(f"  landmarks       {len(data.landmarks)}  ({distinctive} distinctive)")
@@ -95,7 +103,7 @@ def plot_top_view(data: MapData, out: str | Path) -> Path:
         for n, w in enumerate(data.walls.walls):
             xs, ys = [w.start[0], w.end[0]], [w.start[1], w.end[1]]
             ax.plot(xs, ys, color="0.35", lw=2.0, solid_capstyle="butt", label="walls" if n == 0 else None)
-    odo = np.array([k.odometry_pose[:3, 3] for k in data.keyframes])
+    odo = np.array([k.odometry_pose[:3, 3] for k in data.keyframes]).reshape(-1, 3)  # none: run info only
     if all(k.gt_pose is not None for k in data.keyframes) and data.keyframes:
         gt = np.array([k.gt_pose[:3, 3] for k in data.keyframes])
         ax.plot(gt[:, 0], gt[:, 1], color="k", lw=1.2, label="ground truth")

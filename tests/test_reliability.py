@@ -162,3 +162,9 @@ def test_sigkill_leaves_a_map_that_opens_with_the_committed_stages(tmp_path):
     res = slam("inspect", str(db))
     assert res.returncode == 0, res.stderr
     assert "incomplete" in res.stdout
+    # the report and the JSON of what there is (no keyframes yet: the report's top view crashed)
+    res = slam("inspect", str(db), "--json", "--report", str(tmp_path / "report"))
+    assert res.returncode == 0, res.stderr
+    status = json.loads(res.stdout)
+    assert status["complete"] is False and status["written"] in ("run info", "front end")
+    assert (tmp_path / "report" / "index.html").is_file() and (tmp_path / "report" / "top_view.png").is_file()
