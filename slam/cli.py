@@ -80,6 +80,7 @@ def _run(
     floorplan: str | None = None,
     old_map: Path | None = None,
     odometry: str | None = None,
+    report: Path | None = None,
 ) -> int:
     from slam.io import SequenceError, open_sequence
     from slam.mapstore import load_map
@@ -114,12 +115,20 @@ def _run(
     data = load_map(out)
     if plot is not None:
         plot_top_view(data, plot)
+    page = None
+    if report is not None:
+        from slam.report_html import write_report
+
+        page = write_report(data, report, out)
     if as_json:
-        print(json.dumps({**summary, "map": str(out), "plot": str(plot) if plot else None}))
+        extra = {"report": str(page)} if page else {}
+        print(json.dumps({**summary, "map": str(out), "plot": str(plot) if plot else None, **extra}))
     else:
         print(text_summary(data, out))
         if plot is not None:
             print(f"  top view        {plot}")
+        if page is not None:
+            print(f"  report          {page}")
     return 0
 
 
@@ -149,15 +158,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UsageError(f"{out_dir}: cannot create output directory: {exc.strerror}") from exc
     out = _writable_file(out_dir / "map.db")
+    report = None
+    if not args.no_report:
+        report = out_dir / "report"
+        try:
+            report.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"{report}: cannot create report directory: {exc.strerror}") from exc
+        _writable_file(report / "index.html")
     return _run(
-        args.sequence,
-        None,
-        out,
-        _load_config(args.config, args),
-        out_dir / "top_view.png",
-        args.json,
-        args.progress,
-    )
+        args.sequence, None, out, _load_config(args.config, args), out_dir / "top_view.png", args.json,
+        args.progress, report=report,
+    )  # fmt: skip
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -371,6 +383,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main job on the embedded rendered hallway")
     demo.add_argument("--out", default="slam-demo", help="output directory (default: ./slam-demo)")
     demo.add_argument("--sequence", default=DEFAULT_DEMO, help=argparse.SUPPRESS)
+    demo.add_argument(
+        "--no-report", action="store_true",
+        help="skip DIR/report/index.html (the report of `slam inspect --report`: about 10 s more)",
+    )  # fmt: skip
     _add_run_options(demo)
     demo.set_defaults(func=cmd_demo)
 

@@ -116,6 +116,10 @@ def test_demo_meets_the_foundation_targets(tmp_path):
     assert s["ate_odometry_m"] >= 0.5  # the drift is real ...
     assert s["ate_optimized_m"] <= 0.1 * s["ate_odometry_m"]  # ... and closing loops removes it
     assert (tmp_path / "demo" / "map.db").is_file() and (tmp_path / "demo" / "top_view.png").is_file()
+    # ... and the map's report, as `slam inspect --report` writes it
+    assert s["report"] == str(tmp_path / "demo" / "report" / "index.html")
+    page = (tmp_path / "demo" / "report" / "index.html").read_text()
+    assert "residuals.png" in page and (tmp_path / "demo" / "report" / "pr_curve.png").is_file()
 
 
 @pytest.mark.slow
