@@ -124,9 +124,13 @@ def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict
 
 def load_image(path: Path) -> np.ndarray:
     """A colour image, upsampled by an integer factor when narrower than ``MIN_WIDTH``."""
+    from slam.readers.common import truncated_jpeg
+
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise LoopDataError(f"{path}: cannot read the image")
+    if truncated_jpeg(path):
+        raise LoopDataError(f"{path}: JPEG file cut short (no end-of-image marker)")
     factor = int(np.ceil(MIN_WIDTH / image.shape[1]))
     if factor > 1:
         image = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)

@@ -264,6 +264,23 @@ def test_unreadable_image_names_the_file(tiny_traversals):
         [load_image(p) for p in list_images(tiny_traversals / "ref")]
 
 
+def test_a_jpeg_cut_short_is_refused_not_read_half_grey(tmp_path):
+    import cv2
+
+    from slam.readers.common import read_image
+
+    rng = np.random.default_rng(0)
+    _, data = cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    whole, cut = tmp_path / "whole.jpg", tmp_path / "cut.jpg"
+    whole.write_bytes(data.tobytes() + b"trailing bytes some cameras append")
+    cut.write_bytes(data.tobytes()[: len(data) // 2])
+    assert cv2.imread(str(cut)) is not None  # OpenCV decodes it, the lower half grey
+    assert load_image(whole).shape == (240, 320, 3)
+    with pytest.raises(LoopDataError, match=r"cut\.jpg: JPEG file cut short"):
+        load_image(cut)
+    assert read_image(cut) is None and read_image(whole) is not None  # a sequence skips the frame
+
+
 def test_negative_bootstrap_is_refused_before_any_work(tiny_traversals, capsys):
     code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
                        "--gt", tiny_traversals / "gt.csv", "--bootstrap", "-1")  # fmt: skip

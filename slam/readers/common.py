@@ -284,6 +284,25 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
+def truncated_jpeg(path: str | Path) -> bool:
+    """Whether ``path`` is a JPEG file cut short (a copy or a recording that stopped mid-write).
+
+    libjpeg decodes such a file into an image whose missing part is grey, and says so only on
+    stderr.  The end-of-image marker FF D9 cannot occur inside the entropy-coded data (an FF byte
+    there is followed by 00 or a restart marker D0-D7), so a JPEG whose last kilobyte lacks it
+    was cut (trailing bytes after the marker, which some cameras append, are allowed).
+    """
+    try:
+        with open(path, "rb") as f:
+            if f.read(2) != b"\xff\xd8":
+                return False
+            f.seek(0, 2)
+            f.seek(max(0, f.tell() - 1024))
+            return b"\xff\xd9" not in f.read()
+    except OSError:
+        return False
+
+
 def read_image(path: Path) -> np.ndarray | None:
     """The grey image of a file, or ``None`` (with a warning naming it) when missing or corrupt."""
     if not path.is_file():
@@ -298,6 +317,9 @@ def read_image(path: Path) -> np.ndarray | None:
         cv2.utils.logging.setLogLevel(level)
     if image is None or image.size == 0:
         log.warning("%s: image file unreadable (corrupt or not an image); frame skipped", path)
+        return None
+    if truncated_jpeg(path):
+        log.warning("%s: JPEG file cut short (no end-of-image marker); frame skipped", path)
         return None
     return to_grey(image)
 
