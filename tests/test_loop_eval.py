@@ -474,3 +474,21 @@ def test_posed_real_sequence_needs_no_odometry_and_takes_gt(tmp_path, capsys):
     gt.write_text("query,matching_refs\n3,7\n")
     code, out = _loops(capsys, *args, "--gt", gt)
     assert code == 2 and f"{gt}: frame 3 is matched to frame 7, which is not earlier" in out.err
+
+
+def test_hallway_laps_are_written_in_the_two_traversal_layout(tmp_path):
+    """benchmarks/bench_loops_hallway.py's data: lap 0 as ref/, lap 1 as query/, truth from poses."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_loops_hallway import write_two_laps
+
+    counts = write_two_laps("synthetic:hallway?size=small&laps=2&seed=0", 10, tmp_path, downsample=2)
+    refs, queries = list_images(tmp_path / "ref"), list_images(tmp_path / "query")
+    assert (len(refs), len(queries)) == (counts["refs"], counts["queries"]) and len(refs) >= 20
+    assert load_image(refs[0]).shape == (240, 320, 3)  # written at 160x120, read back upsampled
+    truth = read_ground_truth(tmp_path / "ground_truth.csv", len(queries), len(refs))
+    assert sum(bool(v) for v in truth.values()) == counts["with_match"] >= 0.9 * len(queries)
+    # a lap later the robot is back where it was: query q is near reference q (every 10th frame, 1 m)
+    aligned = sum(bool({q - 1, q, q + 1} & refs_q) for q, refs_q in truth.items())
+    assert aligned >= 0.9 * len(queries)
