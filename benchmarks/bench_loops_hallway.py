@@ -27,6 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one BLAS thread (docs/benc
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -48,6 +49,8 @@ BASE = "orb-bow"
 def write_two_laps(spec: str, stride: int, out: Path, downsample: int = 1) -> dict:
     """``ref/`` (lap 0), ``query/`` (lap 1) and ``ground_truth.csv`` of a rendered hallway; the
     images shrunk ``downsample`` times (area averaging), e.g. 2 for corridor-dev's 160x120."""
+    for folder in ("ref", "query"):  # a kept folder of an earlier run would add its images
+        shutil.rmtree(out / folder, ignore_errors=True)
     seq = open_sequence(spec)
     laps = seq.metadata["lap"]
     poses: dict[int, list[np.ndarray]] = {0: [], 1: []}
@@ -63,9 +66,7 @@ def write_two_laps(spec: str, stride: int, out: Path, downsample: int = 1) -> di
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         cv2.imwrite(str(folder / f"{len(poses[lap]):05d}.png"), image)
         poses[lap].append(frame.gt_pose)
-    truth = {
-        q: {r for r, R in enumerate(poses[0]) if _near(Q, R)} for q, Q in enumerate(poses[1])
-    }
+    truth = {q: {r for r, R in enumerate(poses[0]) if _near(Q, R)} for q, Q in enumerate(poses[1])}
     write_ground_truth(out / "ground_truth.csv", truth)
     return {"refs": len(poses[0]), "queries": len(poses[1]),
             "with_match": sum(bool(v) for v in truth.values())}  # fmt: skip

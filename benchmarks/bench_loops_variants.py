@@ -153,6 +153,7 @@ def threshold_transfer(runs: list[dict]) -> dict:
     pairs that keep 100 % precision, the mean and worst precision and the mean recall over the
     pairs, and the same three for the median threshold applied to every run.
     """
+
     def pr(run: dict) -> dict:
         r = as_result(run)
         return precision_recall([a.score if a.place is not None else None for a in r.answers],

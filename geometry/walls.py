@@ -83,7 +83,10 @@ class WallModel:
             ]
         }
         if self.doors:
-            out["doors"] = [{k: d[k] for k in ("wall_index", "along", "width", "height")} for d in self.doors]
+            out["doors"] = [
+                {"wall_index": int(d["wall_index"]), **{k: float(d[k]) for k in ("along", "width", "height")}}
+                for d in self.doors
+            ]  # plain numbers: a model built with numpy values still writes as JSON
         return out
 
     @classmethod

@@ -55,8 +55,9 @@ def add_loops_parser(sub: argparse._SubParsersAction) -> None:
         "--sequence", dest="walk", nargs="+", metavar="DIR", help="folder(s) of one walk, in order"
     )
     p.add_argument(
-        "--gt", help="ground truth CSV with the columns query,matching_refs (0-based frame indices; with "
-        "SEQUENCE, of the frames used)"
+        "--gt",
+        help="ground truth CSV with the columns query,matching_refs (0-based frame indices; with "
+        "SEQUENCE, of the frames used)",
     )
     p.add_argument(
         "--method",
@@ -124,10 +125,10 @@ def _figures(result: MethodResult, resamples: int, block: int | None) -> dict:
         f.update(bootstrap_intervals(result, resamples, block=block))
         f["bootstrap_block"] = default_block(len(result.answers)) if block is None else block
     out = _rounded(f)
-    # thresholds unrounded: a rounded-up threshold, given back to the method, would drop the
-    # answer that sets it
+    # the threshold table unrounded: a rounded-up threshold, given back to the method, would drop
+    # the answer that sets it, and a precision of 0.99996 is not 1
     out["threshold_at_100_precision"] = f["threshold_at_100_precision"]
-    out["pr_curve"]["threshold"] = f["pr_curve"]["threshold"]
+    out["pr_curve"] = f["pr_curve"]
     return out
 
 
@@ -163,6 +164,13 @@ def write_answers(results: list[MethodResult], path: str | Path) -> None:
                             int(a.recognised), int(c), has])  # fmt: skip
 
 
+def _rounded_down(x: float) -> str:
+    """``x`` at four decimals, rounded down: as a threshold it still admits the answer scoring ``x``."""
+    if 0 < abs(x) < 1e-3:
+        return repr(x)
+    return f"{math.floor(x * 1e4) / 1e4:.4f}".rstrip("0").rstrip(".")
+
+
 def _ci(f: dict, key: str) -> str:
     lo, hi = f.get(f"{key}_ci", (None, None))
     return f"{f[key]:.3f}" if lo is None else f"{f[key]:.3f} [{lo:.2f}, {hi:.2f}]"
@@ -176,7 +184,7 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
     for name, f in rows:
         t = f.get("images_per_location", "-")
         at = f.get("threshold_at_100_precision")
-        at = "-" if at is None else f">= {math.floor(at * 1e4) / 1e4:g}"  # rounded down: keeps its answer
+        at = "-" if at is None else f">= {_rounded_down(at)}"
         print(
             f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
             f"{_ci(f, 'recall_at_100_precision'):>20} {at:>9} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
@@ -231,6 +239,8 @@ def _check_options(args: argparse.Namespace) -> None:
         raise UsageError(f"--bootstrap must be >= 0, got {args.bootstrap}")
     if args.bootstrap_block is not None and args.bootstrap_block < 1:
         raise UsageError(f"--bootstrap-block must be >= 1, got {args.bootstrap_block}")
+    if args.gt and not Path(args.gt).is_file():
+        raise UsageError(f"{args.gt}: no such ground-truth file")
     outputs = {}
     for option, out in (("--answers", args.answers), ("--plot", args.plot)):
         if out:
@@ -371,7 +381,9 @@ def _posed_sequence(args, factories):
         seq = open_sequence(args.sequence, need_odometry=False)
     except SequenceError as exc:
         raise LoopDataError(str(exc)) from exc
-    images, poses = [], []
+    expected = list(range(0, seq.num_frames, args.stride))  # the frames used, if every one reads
+    truth = _walk_truth(args.gt, len(expected)) if args.gt else None  # checked before any is decoded
+    images, poses, used = [], [], []
     for frame in seq:
         if frame.index % args.stride:
             continue
@@ -382,8 +394,15 @@ def _posed_sequence(args, factories):
             )
         images.append(frame.image)
         poses.append(frame.gt_pose)
-    if args.gt:  # the user's truth over the poses': indices count the frames used
-        truth, mode = _walk_truth(args.gt, len(images)), "one walk, truth from --gt"
+        used.append(frame.index)
+    if truth is not None:  # the user's truth over the poses': its indices count the frames used
+        if used != expected:
+            missing = sorted(set(expected) - set(used))[:5]
+            raise LoopDataError(
+                f"{args.sequence}: frame(s) {missing} could not be read, so the indices of {args.gt} "
+                "would point at later frames; repair or remove them and number the CSV again"
+            )
+        mode = "one walk, truth from --gt"
     else:
         truth, mode = truth_from_poses(poses), "one walk, truth from poses (0.5 m, 30 deg)"
     meta = {"mode": mode, "sequence": args.sequence, "stride": args.stride, "frames": len(images),

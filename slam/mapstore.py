@@ -30,6 +30,7 @@ import io
 import json
 import os
 import sqlite3
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -104,7 +105,7 @@ class WallLineFactor:
     keyframe ``keyframe``, tying the image ``segment`` to the visible part of a model line."""
 
     keyframe: int
-    line: int  # index into the run's model lines (geometry.wall_lines.model_lines)
+    line: int  # into the run's model lines: model_lines(walls, slam.pipeline.run_doors(walls, metadata))
     points3d: np.ndarray  # (2, 3) world, metres: the end points the factor projects
     segment: np.ndarray  # (2, 2) pixels
     sigma_px: float
@@ -202,7 +203,7 @@ class MapWriter:
                     "INSERT INTO walls VALUES (?, ?, ?, ?, ?, ?, ?)", (i, *w.start, *w.end, w.height, w.name)
                 )
             if walls and walls.doors:  # a meta key, not a table: readers of version 2 ignore it
-                self._meta("wall_doors", walls.doors)
+                self._meta("wall_doors", walls.to_dict()["doors"])
 
     def write_frontend(
         self,
@@ -300,9 +301,9 @@ class MapWriter:
         factors: list[Factor],
         optimized_poses: list[np.ndarray],
         loops_in_graph: list[bool],
-        wall_line_factors: list[WallLineFactor] = (),
-        wall_planes: list[np.ndarray] = (),
-        wall_plane_factors: list[WallPlaneFactor] = (),
+        wall_line_factors: Sequence[WallLineFactor] = (),
+        wall_planes: Sequence[np.ndarray] = (),
+        wall_plane_factors: Sequence[WallPlaneFactor] = (),
     ) -> None:
         with self.conn:
             planes = [(i, to_npy(np.asarray(w, float))) for i, w in enumerate(wall_planes)]

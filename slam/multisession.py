@@ -287,6 +287,11 @@ def _merged_map(old, sequence, fe, be, config, summary, n_old) -> MapData:
         optimized_poses=be.poses,
         landmarks=list(old.landmarks) + new_lms,
         factors=be.factors,
+        # the joint graph has no walls (--wall-lines is refused with --map): the old session's wall
+        # factors were not in this optimisation, and their chi-square was of the old poses
+        wall_line_factors=[],
+        wall_planes=[],
+        wall_plane_factors=[],
         hypotheses=list(old.hypotheses) + new_hyps,
         loops_in_graph=in_graph,
         summary=summary,

@@ -140,6 +140,14 @@ def run_sequence(
     return RunResult(fe, be, summary)
 
 
+def run_doors(walls, metadata: dict) -> list[dict]:
+    """The doors whose lines the wall-line factors use: the sequence's (the rendered hallway keeps
+    them in its metadata, which the map file stores), else the floorplan's.  With the map's walls
+    and metadata, ``geometry.wall_lines.model_lines(walls, run_doors(walls, metadata))`` gives the
+    lines that ``WallLineFactor.line`` indexes."""
+    return metadata.get("doors") or walls.doors
+
+
 def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: RunConfig):
     """Wall-line factors of the keyframes (tracked against the model), the tracked poses, figures."""
     from gtsam.symbol_shorthand import X
@@ -151,7 +159,7 @@ def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: R
         raise ValueError(
             f"{sequence.source}: wall lines need a wall model (floorplan); the sequence has none"
         )
-    lines = model_lines(sequence.wall_model, sequence.metadata.get("doors") or sequence.wall_model.doors)
+    lines = model_lines(sequence.wall_model, run_doors(sequence.wall_model, sequence.metadata))
     steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
     observations, tracked = track_walls(
         [k.segments for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps,

@@ -47,7 +47,7 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
         px = np.sqrt(chi2 / 2.0) * np.array([f.sigma_px for f in data.wall_line_factors])
         lines.append(
             f"    wall lines    on {len({f.keyframe for f in data.wall_line_factors})} keyframes; "
-            f"end-point distance after optimisation median {np.nanmedian(px):.2f} px, 95th "
+            f"RMS end-point distance after optimisation median {np.nanmedian(px):.2f} px, 95th "
             f"percentile {np.nanpercentile(px, 95):.2f} px"
         )
     lines.append(f"  loop hypotheses {len(data.hypotheses)}")

@@ -301,7 +301,16 @@ def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
     assert len({f.keyframe for f in stored}) == s["wall_line_keyframes"]
     chi2 = np.array([f.chi2 for f in stored])
     assert np.median(chi2) < 1.0  # optimised: most end points within a sigma (1.5 px) of their segment
+    from geometry.wall_lines import model_lines
+    from slam.pipeline import run_doors
+
+    lines = model_lines(data.walls, run_doors(data.walls, data.metadata))
+    assert {(f.sigma_px, f.huber_px) for f in stored} == {(1.5, 3.0)}  # the run's [walls] noise
     for f in stored[:: max(1, len(stored) // 50)]:
+        # the stored end points lie on the model line the factor names
+        a, b = lines.points[f.line]
+        for p in f.points3d:
+            assert np.linalg.norm(np.cross(p - a, b - a)) / np.linalg.norm(b - a) < 1e-6
         values = gtsam.Values()
         values.insert(X(f.keyframe), gtsam.Pose3(data.optimized_poses[f.keyframe]))
         factor = wall_line_factor(X(f.keyframe), data.camera.K, f.points3d, f.segment, f.sigma_px, None)

@@ -272,7 +272,7 @@ def test_a_jpeg_cut_short_is_refused_not_read_half_grey(tmp_path):
     rng = np.random.default_rng(0)
     _, data = cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
     whole, cut = tmp_path / "whole.jpg", tmp_path / "cut.jpg"
-    whole.write_bytes(data.tobytes() + b"trailing bytes some cameras append")
+    whole.write_bytes(data.tobytes() + b"trailing bytes some cameras append" * 100)  # 3.4 kB
     cut.write_bytes(data.tobytes()[: len(data) // 2])
     assert cv2.imread(str(cut)) is not None  # OpenCV decodes it, the lower half grey
     assert load_image(whole).shape == (240, 320, 3)
@@ -298,12 +298,13 @@ def test_unwritable_answers_file_is_refused_before_any_work(tiny_traversals, cap
 
 
 def test_conflicting_or_impossible_options_are_refused_before_any_work(tiny_traversals, capsys, monkeypatch):
-    import slam.loop_eval
+    import slam.loops_cli
 
     def no_images(path):
         raise AssertionError(f"{path} read: the options should have been refused first")
 
-    monkeypatch.setattr(slam.loop_eval, "load_image", no_images)
+    monkeypatch.setattr(slam.loops_cli, "load_image", no_images)  # the name the command calls
+    monkeypatch.setattr(slam.loops_cli, "list_images", no_images)
     ref, query, gt = tiny_traversals / "ref", tiny_traversals / "query", tiny_traversals / "gt.csv"
     two = ("--ref", ref, "--query", query, "--gt", gt)
     for args, message in (
@@ -319,6 +320,7 @@ def test_conflicting_or_impossible_options_are_refused_before_any_work(tiny_trav
         (("--sequence", ref, "--gt", gt, "--location-size", "4"),
          "--location-size: only for two traversals (--ref/--query)"),
         (("--sequence", ref, "--gt", gt, "--exclude", "-5"), "--exclude must be >= 0, got -5"),
+        (("synthetic:hallway", "--gt", tiny_traversals / "nope.csv"), "nope.csv: no such ground-truth file"),
     ):  # fmt: skip
         code, out = _loops(capsys, *args)
         assert code == 2 and message in out.err and not out.out, (args, out.err)

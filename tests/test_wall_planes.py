@@ -206,6 +206,14 @@ def test_map_file_keeps_the_walls_and_every_plane_factor(planes_map):
     chi2 = np.array([f.chi2 for f in data.wall_plane_factors])
     assert np.isfinite(chi2).all() and np.median(chi2) < 3.0
     assert f"wall_plane {len(chi2)}" in text_summary(data, path)
+    # each row rebuilds its factor: its error at the stored optimum is the stored chi-square / 2
+    for f in data.wall_plane_factors[::10]:
+        values = gtsam.Values()
+        values.insert(X(f.keyframe), gtsam.Pose3(data.optimized_poses[f.keyframe]))
+        values.insert(L(f.wall), gtsam.OrientedPlane3(data.wall_planes[f.wall]))
+        obs = PlaneObservation(f.keyframe, f.wall, f.plane, f.sigmas)
+        error = plane_factor(X(f.keyframe), L(f.wall), obs).error(values)
+        assert error == pytest.approx(0.5 * f.chi2, rel=1e-9)
 
 
 @pytest.mark.slow

@@ -288,19 +288,33 @@ def truncated_jpeg(path: str | Path) -> bool:
     """Whether ``path`` is a JPEG file cut short (a copy or a recording that stopped mid-write).
 
     libjpeg decodes such a file into an image whose missing part is grey, and says so only on
-    stderr.  The end-of-image marker FF D9 cannot occur inside the entropy-coded data (an FF byte
-    there is followed by 00 or a restart marker D0-D7), so a JPEG whose last kilobyte lacks it
-    was cut (trailing bytes after the marker, which some cameras append, are allowed).
+    stderr.  The header segments are walked by their lengths to the start of the scan (so that an
+    EXIF thumbnail's own end marker is not taken for the image's); after it, the end-of-image
+    marker FF D9 must follow, as it cannot occur inside entropy-coded data (an FF byte there is
+    followed by 00 or a restart marker D0-D7).  Bytes after the marker, which some cameras
+    append (a motion photo's video), are allowed.  A file that is not a JPEG is not truncated.
     """
     try:
-        with open(path, "rb") as f:
-            if f.read(2) != b"\xff\xd8":
-                return False
-            f.seek(0, 2)
-            f.seek(max(0, f.tell() - 1024))
-            return b"\xff\xd9" not in f.read()
+        data = Path(path).read_bytes()
     except OSError:
         return False
+    if data[:2] != b"\xff\xd8":
+        return False
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return True  # lost in the header: not a well-formed JPEG
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0xD9:
+            return False  # an image with no scan ends here
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker == 0xDA:  # start of scan: entropy-coded data (and any further scans) follow
+            return data.find(b"\xff\xd9", i + 2 + length) < 0
+        i += 2 + length
+    return True
 
 
 def read_image(path: Path) -> np.ndarray | None:
