@@ -102,3 +102,9 @@ def _fmt(v: object) -> str:
             return f"{v:.2f}"
         return f"{v:.2e}"
     return "-" if v is None else str(v)
+
+
+def paired_difference(c: dict, key: str) -> str:
+    """``+0.12 [-0.03, +0.25]``: a :func:`slam.loop_eval.paired_bootstrap` difference and its interval."""
+    lo, hi = c[f"{key}_difference_ci"]
+    return f"{c[f'{key}_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"

@@ -36,9 +36,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from _common import environment, table
+from _common import environment, paired_difference, table
 
-from geometry.se3 import pose_distance
+from slam.evaluate import LoopTruth
 from slam.io import open_sequence
 from slam.loop_eval import write_ground_truth
 
@@ -66,15 +66,11 @@ def write_two_laps(spec: str, stride: int, out: Path, downsample: int = 1) -> di
             image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         cv2.imwrite(str(folder / f"{len(poses[lap]):05d}.png"), image)
         poses[lap].append(frame.gt_pose)
-    truth = {q: {r for r, R in enumerate(poses[0]) if _near(Q, R)} for q, Q in enumerate(poses[1])}
+    near = LoopTruth().is_true  # 0.5 m and 30 deg, the loop closures' rule
+    truth = {q: {r for r, R in enumerate(poses[0]) if near(Q, R)} for q, Q in enumerate(poses[1])}
     write_ground_truth(out / "ground_truth.csv", truth)
     return {"refs": len(poses[0]), "queries": len(poses[1]),
             "with_match": sum(bool(v) for v in truth.values())}  # fmt: skip
-
-
-def _near(a: np.ndarray, b: np.ndarray, metres: float = 0.5, degrees: float = 30.0) -> bool:
-    d, angle = pose_distance(a, b)
-    return d <= metres and angle <= degrees
 
 
 def run_loops(data: Path, b: int, ts: list[int]) -> dict:
@@ -122,8 +118,9 @@ def main(argv: list[str] | None = None) -> int:
                          f"{mine['correct']:.3f} / {mine['not_recognized']:.3f}",
                          f"{base['correct']:.3f} / {base['not_recognized']:.3f}",
                          f"{mine['recall_at_100_precision']:.3f}", f"{base['recall_at_100_precision']:.3f}",
-                         _diff(c, "recall_at_100_precision"),
-                         f"{mine['auc_pr']:.3f}", f"{base['auc_pr']:.3f}", _diff(c, "auc_pr")])  # fmt: skip
+                         paired_difference(c, "recall_at_100_precision"),
+                         f"{mine['auc_pr']:.3f}", f"{base['auc_pr']:.3f}",
+                         paired_difference(c, "auc_pr")])  # fmt: skip
     print(f"\n{len(args.seeds)} buildings in {time.perf_counter() - t0:.0f} s; data in {root}\n")
     print(table(["seed", "T", "ours correct / not rec.", "orb-bow correct / not rec.", "ours R@100%P",
                  "orb R@100%P", "R@100%P ours - orb [95 %]", "ours AP", "orb AP", "AP ours - orb [95 %]"],
@@ -139,11 +136,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.write_text(json.dumps(runs, indent=1))
     return 0
-
-
-def _diff(c: dict, key: str) -> str:
-    lo, hi = c[f"{key}_difference_ci"]
-    return f"{c[f'{key}_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
 
 
 if __name__ == "__main__":

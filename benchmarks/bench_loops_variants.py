@@ -42,7 +42,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from _common import environment, table
+from _common import environment, paired_difference, table
 
 from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
 from landmarks.place import PlaceAnswer
@@ -54,7 +54,6 @@ from slam.loop_eval import (
     load_image,
     method_factory,
     paired_bootstrap,
-    precision_recall,
     read_ground_truth,
 )
 
@@ -121,11 +120,6 @@ def as_result(run: dict) -> MethodResult:
                         sum(run["has_truth"]), 0.0, 0.0, has_truth=run["has_truth"])  # fmt: skip
 
 
-def interval(c: dict, key: str) -> str:
-    lo, hi = c[f"{key}_difference_ci"]
-    return f"{c[f'{key}_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"
-
-
 def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
     """Correct and not-recognised rates at each ``min_margin``, pooled over ``runs``."""
     rows = []
@@ -153,13 +147,7 @@ def threshold_transfer(runs: list[dict]) -> dict:
     pairs that keep 100 % precision, the mean and worst precision and the mean recall over the
     pairs, and the same three for the median threshold applied to every run.
     """
-
-    def pr(run: dict) -> dict:
-        r = as_result(run)
-        return precision_recall([a.score if a.place is not None else None for a in r.answers],
-                                r.correct_flags, r.positives)  # fmt: skip
-
-    thresholds = [pr(r)["threshold_at_100_precision"] for r in runs]
+    thresholds = [as_result(r).precision_recall()["threshold_at_100_precision"] for r in runs]
 
     def apply(run: dict, threshold: float) -> tuple[float, float]:
         kept = _kept(run, threshold)
@@ -232,8 +220,8 @@ def main(argv: list[str] | None = None) -> int:
               for d, b, t in variants()]  # fmt: skip
     r100, ap = "recall_at_100_precision", "auc_pr"
     rows = [[d, b, t, round(fo[r100], 3), round(fo[ap], 3), round(fo["correct"], 3),
-             round(fo["not_recognized"], 3), round(fb[r100], 3), round(fb[ap], 3), interval(c, r100),
-             interval(c, ap)]
+             round(fo["not_recognized"], 3), round(fb[r100], 3), round(fb[ap], 3), paired_difference(c, r100),
+             paired_difference(c, ap)]
             for (d, b, t), (fo, fb), c in zip(variants(), pairs, paired, strict=True)]  # fmt: skip
     n = len(pairs)
     print(table(["direction", "B", "T", "ours R@100%P", "ours AP", "ours correct", "ours not rec.",

@@ -37,9 +37,9 @@ import cv2
 import numpy as np
 
 from landmarks.place import PlaceAnswer
+from slam.readers.common import CUT_SHORT, IMAGE_SUFFIXES, decode_image
 
 _INDEX = re.compile(r"[0-9]+", re.ASCII)  # int() would also take "+1", "0_1" and other scripts' digits
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 MIN_WIDTH = 320  # smaller images are upsampled: the detectors' scales assume at least this
 
 
@@ -49,17 +49,16 @@ class LoopDataError(ValueError):
 
 # -- data --------------------------------------------------------------------------------------
 def list_images(folder: str | Path) -> list[Path]:
-    """The images of a folder in natural file-name order ("img2" before "img10"), as ``slam run``'s
-    folder reader orders them."""
-    from natsort import natsorted  # evo's dependency
+    """The images of a folder in natural file-name order ("img2" before "img10"): the order of
+    ``slam run``'s folder reader, whose listing this is."""
+    from slam.readers import folder as folder_reader
 
     folder = Path(folder)
     if not folder.exists():
         raise LoopDataError(f"{folder}: no such folder")
     if not folder.is_dir():
         raise LoopDataError(f"{folder}: not a folder of images")
-    files = natsorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES),
-                      key=lambda p: p.name)  # fmt: skip
+    files = folder_reader.list_images(folder)
     if not files:
         raise LoopDataError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
     return files
@@ -124,13 +123,11 @@ def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict
 
 def load_image(path: Path) -> np.ndarray:
     """A colour image, upsampled by an integer factor when narrower than ``MIN_WIDTH``."""
-    from slam.readers.common import truncated_jpeg
-
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image, cut_short = decode_image(path, cv2.IMREAD_COLOR)
+    if cut_short:
+        raise LoopDataError(f"{path}: {CUT_SHORT}")
     if image is None:
         raise LoopDataError(f"{path}: cannot read the image")
-    if truncated_jpeg(path):
-        raise LoopDataError(f"{path}: JPEG file cut short (no end-of-image marker)")
     factor = int(np.ceil(MIN_WIDTH / image.shape[1]))
     if factor > 1:
         image = cv2.resize(image, None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)

@@ -112,8 +112,6 @@ BASELINE = "orb-bow"
 
 def _rounded(d: dict) -> dict:
     def r(v):
-        if isinstance(v, dict):
-            return {k: r(x) for k, x in v.items()}
         return round(v, 4) if isinstance(v, float) else [r(x) for x in v] if isinstance(v, list) else v
 
     return {k: r(v) for k, v in d.items()}
@@ -124,12 +122,10 @@ def _figures(result: MethodResult, resamples: int, block: int | None) -> dict:
     if resamples:
         f.update(bootstrap_intervals(result, resamples, block=block))
         f["bootstrap_block"] = default_block(len(result.answers)) if block is None else block
-    out = _rounded(f)
     # the threshold table unrounded: a rounded-up threshold, given back to the method, would drop
     # the answer that sets it, and a precision of 0.99996 is not 1
-    out["threshold_at_100_precision"] = f["threshold_at_100_precision"]
-    out["pr_curve"] = f["pr_curve"]
-    return out
+    exact = ("threshold_at_100_precision", "pr_curve")
+    return {**_rounded({k: v for k, v in f.items() if k not in exact}), **{k: f[k] for k in exact}}
 
 
 def _comparisons(results: list[MethodResult], resamples: int, block: int | None) -> list[dict]:

@@ -29,13 +29,13 @@ def _read_image(path: str):
 
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no such image file")
-    from slam.readers.common import truncated_jpeg
+    from slam.readers.common import CUT_SHORT, decode_image
 
-    image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    image, cut_short = decode_image(path, cv2.IMREAD_GRAYSCALE)
+    if cut_short:
+        raise ValueError(f"{path}: {CUT_SHORT}")
     if image is None:
         raise ValueError(f"{path}: cannot read image (not a PNG/JPEG image OpenCV can decode)")
-    if truncated_jpeg(path):
-        raise ValueError(f"{path}: JPEG file cut short (no end-of-image marker)")
     return image
 
 

@@ -284,20 +284,19 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
-def truncated_jpeg(path: str | Path) -> bool:
-    """Whether ``path`` is a JPEG file cut short (a copy or a recording that stopped mid-write).
+CUT_SHORT = "JPEG file cut short (no end-of-image marker)"
+
+
+def jpeg_cut_short(data: bytes) -> bool:
+    """Whether ``data`` is a JPEG file cut short (a copy or a recording that stopped mid-write).
 
     libjpeg decodes such a file into an image whose missing part is grey, and says so only on
     stderr.  The header segments are walked by their lengths to the start of the scan (so that an
     EXIF thumbnail's own end marker is not taken for the image's); after it, the end-of-image
     marker FF D9 must follow, as it cannot occur inside entropy-coded data (an FF byte there is
     followed by 00 or a restart marker D0-D7).  Bytes after the marker, which some cameras
-    append (a motion photo's video), are allowed.  A file that is not a JPEG is not truncated.
+    append (a motion photo's video), are allowed.  Data that is not a JPEG is not cut short.
     """
-    try:
-        data = Path(path).read_bytes()
-    except OSError:
-        return False
     if data[:2] != b"\xff\xd8":
         return False
     i = 2
@@ -317,6 +316,22 @@ def truncated_jpeg(path: str | Path) -> bool:
     return True
 
 
+def decode_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> tuple[np.ndarray | None, bool]:
+    """The image of a file, read once: ``(image, cut_short)``.
+
+    ``cut_short`` is true for a JPEG without its end (:func:`jpeg_cut_short`), which is then not
+    decoded (``cv2.imread`` would give it a grey lower part, ``cv2.imdecode`` refuses it); the
+    image is None also for a file that cannot be read or that OpenCV cannot decode.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return None, False
+    if jpeg_cut_short(data):
+        return None, True
+    return (cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None), False
+
+
 def read_image(path: Path) -> np.ndarray | None:
     """The grey image of a file, or ``None`` (with a warning naming it) when missing or corrupt."""
     if not path.is_file():
@@ -326,14 +341,14 @@ def read_image(path: Path) -> np.ndarray | None:
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        image, cut_short = decode_image(path)
     finally:
         cv2.utils.logging.setLogLevel(level)
+    if cut_short:
+        log.warning("%s: %s; frame skipped", path, CUT_SHORT)
+        return None
     if image is None or image.size == 0:
         log.warning("%s: image file unreadable (corrupt or not an image); frame skipped", path)
-        return None
-    if truncated_jpeg(path):
-        log.warning("%s: JPEG file cut short (no end-of-image marker); frame skipped", path)
         return None
     return to_grey(image)
 
