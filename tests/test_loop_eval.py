@@ -258,6 +258,38 @@ def test_walk_truth_must_point_backwards(tiny_traversals, capsys):
     assert code == 2 and "frame 1 is matched to frame 5, which is not earlier" in out.err
 
 
+def test_a_walk_without_revisits_says_its_recall_is_undefined(tmp_path, capsys):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    (tmp_path / "walk").mkdir()
+    for i in range(6):  # textured, so that ORB finds features to learn
+        cv2.imwrite(str(tmp_path / "walk" / f"{i}.png"), rng.integers(0, 255, (120, 160), dtype=np.uint8))
+    gt = tmp_path / "walk.csv"
+    gt.write_text("query,matching_refs\n")
+    code, out = _loops(capsys, "--sequence", tmp_path / "walk", "--gt", gt, "--method", "orb-bow", "--json")
+    assert code == 0 and "no query has a true match here" in out.err
+    figures = json.loads(out.out)["methods"]["orb-bow"]
+    assert figures["positives"] == 0 and figures["recall_at_100_precision"] == 0
+
+
+def test_an_exclude_that_hides_every_match_is_refused_before_decoding(tiny_traversals, capsys, monkeypatch):
+    import slam.loops_cli
+
+    def no_decoding(path):
+        raise AssertionError(f"{path} decoded")
+
+    monkeypatch.setattr(slam.loops_cli, "load_image", no_decoding)
+    gt = tiny_traversals / "walk.csv"  # 8 frames; matches 4 -> 0 and 7 -> 5, 4 and 2 frames back
+    gt.write_text("query,matching_refs\n4,0\n7,5\n")
+    code, out = _loops(capsys, "--sequence", tiny_traversals / "ref", tiny_traversals / "query", "--gt", gt,
+                       "--exclude", "4")  # fmt: skip
+    assert code == 2 and "--exclude 4 hides all 2 matches" in out.err and not out.out
+    with pytest.raises(AssertionError, match="decoded"):  # at 3, 4 -> 0 stays reachable: the run goes on
+        _loops(capsys, "--sequence", tiny_traversals / "ref", tiny_traversals / "query", "--gt", gt,
+               "--exclude", "3")  # fmt: skip
+
+
 def test_unreadable_image_names_the_file(tiny_traversals):
     (tiny_traversals / "ref" / "004.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match=r"004\.png: cannot read the image"):
@@ -279,6 +311,22 @@ def test_a_jpeg_cut_short_is_refused_not_read_half_grey(tmp_path):
     with pytest.raises(LoopDataError, match=r"cut\.jpg: JPEG file cut short"):
         load_image(cut)
     assert read_image(cut) is None and read_image(whole) is not None  # a sequence skips the frame
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.9, -12])  # inside the image data; only the end chunk lost
+def test_a_png_cut_short_is_refused(tmp_path, keep):
+    import cv2
+
+    from slam.readers.common import read_image
+
+    rng = np.random.default_rng(0)
+    _, data = cv2.imencode(".png", rng.integers(0, 255, (120, 160), dtype=np.uint8))
+    data = data.tobytes()
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(data[: int(len(data) * keep)] if keep > 0 else data[:keep])
+    with pytest.raises(LoopDataError, match=r"cut\.png: cannot read the image"):
+        load_image(cut)  # libpng refuses a stream without its end; nothing is half decoded
+    assert read_image(cut) is None
 
 
 def test_negative_bootstrap_is_refused_before_any_work(tiny_traversals, capsys):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from slam.cli import main
-from slam.mapstore import load_map
+from slam.mapstore import WallLineFactor, WallPlaneFactor, load_map, save_map
 from slam.pipeline import run_sequence
 from slam.synthetic import HallwayConfig, make_hallway
 
@@ -20,17 +20,37 @@ THIRD_LAP = "synthetic:hallway?size=small&laps=3&first_lap=2&seed=0"
 
 
 @pytest.fixture(scope="module")
-def joined(small_hallway_map, tmp_path_factory):
+def old_map_with_walls(small_hallway_map, tmp_path_factory):
+    """The small hallway's map, rewritten with one wall-line factor, one wall and its plane factor
+    (as a run with --wall-lines / --wall-source depth stores them) to see what the join keeps."""
+    data = load_map(small_hallway_map)
+    data.wall_line_factors = [WallLineFactor(keyframe=3, line=0, points3d=np.array([[0.0, 1, 0], [1, 1, 0]]),
+                                             segment=np.array([[10.0, 20], [60, 22]]), sigma_px=1.5,
+                                             huber_px=2.0, residual_px=0.4, chi2=0.1)]  # fmt: skip
+    data.wall_planes = [np.array([0.0, 1, 0, -1])]
+    data.wall_plane_factors = [WallPlaneFactor(keyframe=3, wall=0, plane=np.array([0.0, 0, 1, -1.2]),
+                                               sigmas=np.array([0.02, 0.02, 0.05]), chi2=0.3)]  # fmt: skip
+    path = tmp_path_factory.mktemp("walled") / "map.db"
+    save_map(path, data)
+    return path
+
+
+@pytest.fixture(scope="module")
+def joined(old_map_with_walls, tmp_path_factory):
     out = tmp_path_factory.mktemp("joined") / "both.db"
-    code = main(["run", THIRD_LAP, "--map", str(small_hallway_map), "--out", str(out), "--json"])
+    code = main(["run", THIRD_LAP, "--map", str(old_map_with_walls), "--out", str(out), "--json"])
     assert code == 0
     return out
 
 
 @pytest.mark.slow
-def test_two_sessions_end_in_one_frame(joined, small_hallway_map, capsys):
+def test_two_sessions_end_in_one_frame(joined, old_map_with_walls, capsys):
     data = load_map(joined)
-    old = load_map(small_hallway_map)
+    old = load_map(old_map_with_walls)
+    assert len(old.wall_line_factors) == len(old.wall_planes) == len(old.wall_plane_factors) == 1
+    # the joint graph has no walls: factors the old session's optimisation weighed are not carried
+    # over as if they were in this one (their chi-square was of the old poses)
+    assert data.wall_line_factors == [] and data.wall_planes == [] and data.wall_plane_factors == []
     s = data.summary
     assert s["joined"] and s["sessions"] == 2
     assert [x["first_keyframe"] for x in data.sessions] == [0, len(old.keyframes)]
