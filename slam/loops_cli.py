@@ -291,9 +291,7 @@ def cmd_loops(args: argparse.Namespace) -> int:
             )
     except LoopDataError as exc:
         raise UsageError(str(exc)) from exc
-    if results and not any(r.positives for r in results):
-        _progress("no query has a true match here, so recall at 100 % precision and AP are 0 of 0 "
-                  "(printed as 0); 'false' is what to read: every answer given is a false one")  # fmt: skip
+    _note_if_nothing_to_find(results, args, meta["mode"])
     rows = [(r.method, _figures(r, args.bootstrap, args.bootstrap_block)) for r in results]
     comparisons = _comparisons(results, args.bootstrap, args.bootstrap_block)
     if args.json:
@@ -323,6 +321,20 @@ def cmd_loops(args: argparse.Namespace) -> int:
         if path == args.plot and not args.json:
             print(f"precision-recall plot: {path}")
     return 0
+
+
+def _note_if_nothing_to_find(results: list[MethodResult], args: argparse.Namespace, mode: str) -> None:
+    """Say so when no query has a true match it could find: recall and AP are then 0 of 0.
+
+    Not an error: a walk without a revisit is how one measures false loop closures.
+    """
+    if not results or any(r.positives for r in results):
+        return
+    where = (f"no frame has a true match more than --exclude {args.exclude} frames before it"
+             if mode.startswith("one walk") else "no query has a true match")  # fmt: skip
+    answered = ", ".join(f"{r.method} {r.figures()['recognized']} of {len(r.answers)}" for r in results)
+    _progress(f"{where}, so recall at 100 % precision and AP are 0 of 0 (printed as 0); every answer "
+              f"given is a false one (answered: {answered})")  # fmt: skip
 
 
 def _need_gt(args: argparse.Namespace) -> Path:
@@ -364,20 +376,9 @@ def _walk_truth(gt: str, frames: int) -> dict[int, set[int]]:
     return truth
 
 
-def _check_reachable(truth: dict[int, set[int]], exclude: int, source: str) -> None:
-    """Refuse a walk in which ``--exclude`` hides every true match: recall would be 0 / 0."""
-    matches = sum(len(refs) for refs in truth.values())
-    if matches and not any(r < q - exclude for q, refs in truth.items() for r in refs):
-        raise LoopDataError(
-            f"{source}: --exclude {exclude} hides all {matches} matches (each lies within {exclude} "
-            f"frames before its query, or the walk has only {len(truth)} frames); lower --exclude"
-        )
-
-
 def _walk(args, factories):
     files = [f for d in args.walk for f in list_images(d)]
     truth = _walk_truth(_need_gt(args), len(files))
-    _check_reachable(truth, args.exclude, str(args.gt))
     images = [load_image(p) for p in files]
     return _run_walk(factories, images, truth, args.exclude), {
         "mode": "one walk", "folders": [str(d) for d in args.walk], "gt": str(args.gt), "frames": len(images),
@@ -393,8 +394,6 @@ def _posed_sequence(args, factories):
         raise LoopDataError(str(exc)) from exc
     expected = list(range(0, seq.num_frames, args.stride))  # the frames used, if every one reads
     truth = _walk_truth(args.gt, len(expected)) if args.gt else None  # checked before any is decoded
-    if truth is not None:
-        _check_reachable(truth, args.exclude, str(args.gt))
     images, poses, used = [], [], []
     for frame in seq:
         if frame.index % args.stride:
@@ -417,7 +416,6 @@ def _posed_sequence(args, factories):
         mode = "one walk, truth from --gt"
     else:
         truth, mode = truth_from_poses(poses), "one walk, truth from poses (0.5 m, 30 deg)"
-        _check_reachable(truth, args.exclude, f"{args.sequence} (truth from its poses)")
     meta = {"mode": mode, "sequence": args.sequence, "stride": args.stride, "frames": len(images),
             "exclude": args.exclude}  # fmt: skip
     if args.gt:

@@ -43,10 +43,11 @@ from slam.graph import Factor
 from slam.loops import LoopHypothesis
 from slam.mapdata import MapData, MapFileError, WallLineFactor, WallPlaneFactor, from_npy, to_npy
 
-# the types live in slam.mapdata; this module, the file's reader and writer, is where users get them
+# the types are defined in slam.mapdata and named here too, beside the file's reader and writer
 __all__ = [
-    "MapData", "MapFileError", "MapWriter", "WallLineFactor", "WallPlaneFactor", "from_npy",
-    "load_location_database", "load_map", "location_database", "save_map", "to_npy",
+    "OLDEST_SCHEMA_VERSION", "SCHEMA_VERSION", "MapData", "MapFileError", "MapWriter", "WallLineFactor",
+    "WallPlaneFactor", "from_npy", "load_location_database", "load_map", "location_database", "save_map",
+    "to_npy",
 ]  # fmt: skip
 
 SCHEMA_VERSION = 2

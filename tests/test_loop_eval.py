@@ -258,36 +258,33 @@ def test_walk_truth_must_point_backwards(tiny_traversals, capsys):
     assert code == 2 and "frame 1 is matched to frame 5, which is not earlier" in out.err
 
 
-def test_a_walk_without_revisits_says_its_recall_is_undefined(tmp_path, capsys):
+def test_a_walk_with_nothing_to_find_is_scored_and_says_so(tmp_path, capsys):
     import cv2
 
     rng = np.random.default_rng(0)
+    texture = rng.integers(0, 255, (120, 160), dtype=np.uint8)
     (tmp_path / "walk").mkdir()
-    for i in range(6):  # textured, so that ORB finds features to learn
-        cv2.imwrite(str(tmp_path / "walk" / f"{i}.png"), rng.integers(0, 255, (120, 160), dtype=np.uint8))
+    for i in range(6):  # one view again and again: every answer names an earlier frame
+        cv2.imwrite(str(tmp_path / "walk" / f"{i}.png"), np.roll(texture, i, axis=1))
     gt = tmp_path / "walk.csv"
-    gt.write_text("query,matching_refs\n")
-    code, out = _loops(capsys, "--sequence", tmp_path / "walk", "--gt", gt, "--method", "orb-bow", "--json")
-    assert code == 0 and "no query has a true match here" in out.err
+    gt.write_text("query,matching_refs\n")  # no revisit: the way to count false loop closures
+    code, out = _loops(capsys, "--sequence", tmp_path / "walk", "--gt", gt, "--method", "orb-bow", "--json",
+                       "--exclude", "0")  # fmt: skip
     figures = json.loads(out.out)["methods"]["orb-bow"]
-    assert figures["positives"] == 0 and figures["recall_at_100_precision"] == 0
-
-
-def test_an_exclude_that_hides_every_match_is_refused_before_decoding(tiny_traversals, capsys, monkeypatch):
-    import slam.loops_cli
-
-    def no_decoding(path):
-        raise AssertionError(f"{path} decoded")
-
-    monkeypatch.setattr(slam.loops_cli, "load_image", no_decoding)
-    gt = tiny_traversals / "walk.csv"  # 8 frames; matches 4 -> 0 and 7 -> 5, 4 and 2 frames back
-    gt.write_text("query,matching_refs\n4,0\n7,5\n")
-    code, out = _loops(capsys, "--sequence", tiny_traversals / "ref", tiny_traversals / "query", "--gt", gt,
-                       "--exclude", "4")  # fmt: skip
-    assert code == 2 and "--exclude 4 hides all 2 matches" in out.err and not out.out
-    with pytest.raises(AssertionError, match="decoded"):  # at 3, 4 -> 0 stays reachable: the run goes on
-        _loops(capsys, "--sequence", tiny_traversals / "ref", tiny_traversals / "query", "--gt", gt,
-               "--exclude", "3")  # fmt: skip
+    assert code == 0 and figures["positives"] == 0 and figures["queries"] == 6
+    assert figures["recognized"] >= 3 and figures["false"] == 1.0 and figures["recall_at_100_precision"] == 0
+    assert "no frame has a true match more than --exclude 0 frames before it" in out.err
+    assert f"orb-bow {figures['recognized']} of 6" in out.err
+    # matches all inside the excluded window: the same (positives count reachable matches only)
+    gt.write_text("query,matching_refs\n4,2\n5,3 4\n")
+    code, out = _loops(capsys, "--sequence", tmp_path / "walk", "--gt", gt, "--method", "orb-bow", "--json",
+                       "--exclude", "2")  # fmt: skip
+    assert code == 0 and json.loads(out.out)["methods"]["orb-bow"]["positives"] == 0
+    assert "more than --exclude 2 frames before it" in out.err
+    gt.write_text("query,matching_refs\n4,1\n")  # 3 back: reachable at --exclude 2, no note
+    code, out = _loops(capsys, "--sequence", tmp_path / "walk", "--gt", gt, "--method", "orb-bow", "--json",
+                       "--exclude", "2")  # fmt: skip
+    assert json.loads(out.out)["methods"]["orb-bow"]["positives"] == 1 and "0 of 0" not in out.err
 
 
 def test_unreadable_image_names_the_file(tiny_traversals):
