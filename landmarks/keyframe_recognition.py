@@ -42,7 +42,7 @@ from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.place import PlaceAnswer
-from landmarks.spatial import affine_consistent, affine_scale, mutual_ratio_matches
+from landmarks.spatial import affine_consistent, affine_scale, lowe_ratios, mutual_ratio_matches
 from landmarks.types import Landmark, Patch, Region
 
 
@@ -86,8 +86,10 @@ class KeyframeRecognizerConfig:
     models : int
         Affine maps per keyframe (:func:`landmarks.spatial.affine_consistent`).
     min_support : float
-        Support (verified matches, split as ``split_shared_regions`` says) the best place needs
-        to be recognised.
+        Support (verified matches weighted as ``ratio_weight``, ``split_shared_regions`` and
+        ``scale_sigma`` say) the best place needs to be recognised.  1.0 and ``min_margin`` 0.25:
+        the 4 and 1 verified matches of the unweighted count, times 0.23, the median weight
+        ``ln(1 / r)`` of a verified match on corridor-dev (the tuning set), rounded.
     min_margin : float
         ... and its lead over the best independent rival (the score; see :meth:`query`).
     neighbour_keyframes : int
@@ -100,6 +102,14 @@ class KeyframeRecognizerConfig:
         added later can lower the support of earlier places (add every image before querying, as
         both protocols of :mod:`slam.loop_eval` do); one continuous walk (no ``end_segment``)
         has nothing to split.
+    ratio_weight : bool
+        A verified match counts ``ln(1 / r)``, ``r`` its Lowe ratio (its distance over the
+        distance to the keyframe's second nearest distinct region, :func:`landmarks.spatial.lowe_ratios`,
+        floored at ``min_ratio``): a match whose region has a near rival in the keyframe -- a door
+        among look-alike doors -- says little, one far closer than any rival says much (Lowe,
+        IJCV 2004: the ratio separates correct from chance matches).  False: every match counts 1.
+    min_ratio : float
+        Floor of ``r`` (a match without a rival in the keyframe, ``r = 0``, counts ``ln(1 / min_ratio)``).
     scale_sigma : float
         A verified match counts ``exp(-ln(s)^2 / (2 scale_sigma^2))``, ``s`` the scale change
         between its two regions (0: every match counts in full).  Views from the same spot see
@@ -121,10 +131,12 @@ class KeyframeRecognizerConfig:
     max_scale_change: float = 2.0
     models: int = 1
     distinct_radius: float = 0.05
-    min_support: float = 4.0
-    min_margin: float = 1.0
+    min_support: float = 1.0
+    min_margin: float = 0.25
     neighbour_keyframes: int = 2
     split_shared_regions: bool = True
+    ratio_weight: bool = True
+    min_ratio: float = 0.05
     scale_sigma: float = 0.5
 
     @property
@@ -154,6 +166,7 @@ class _Keyframe:
     regions: RegionSet
     learned: np.ndarray  # bool per region: in the database
     track_length: np.ndarray  # consecutive images each region has been found in so far
+    diagonal: float  # of the image, pixels
     shared_with: list[set[Hashable]] = field(init=False)  # per region: the other places it verified in
 
     def __post_init__(self) -> None:
@@ -182,6 +195,8 @@ class KeyframeRecognizer:
             raise ValueError(f"descriptor must be 'sift' or 'patch', got {self.config.descriptor!r}")
         if not self.config.scale_sigma >= 0:
             raise ValueError(f"scale_sigma must be >= 0, got {self.config.scale_sigma!r}")
+        if not 0 < self.config.min_ratio <= 1:
+            raise ValueError(f"min_ratio must be in (0, 1], got {self.config.min_ratio!r}")
         self.name = self.config.name
         self.database = LocationDatabase(descriptor=self.config.descriptor)
         self.keyframes: list[_Keyframe] = []
@@ -228,7 +243,7 @@ class KeyframeRecognizer:
         rs = self.describe(image)
         n = len(rs)
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int))
+        kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int), diagonal)
         k = len(self.keyframes)
         self.keyframes.append(kf)
         if self.config.split_shared_regions:
@@ -301,15 +316,26 @@ class KeyframeRecognizer:
         kf = self.keyframes[k]
         return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)
 
-    def support(self, k: int, matches: np.ndarray, query: RegionSet) -> float:
+    def support(self, k: int, matches: np.ndarray, query: RegionSet, diagonal: float | None = None) -> float:
         """What verified ``matches`` of ``query``'s regions to keyframe ``k`` say for its place.
 
-        One per match; with ``split_shared_regions`` ``1 / (n + 1)`` for a match to a region
-        that also verified in ``n`` other places; with ``scale_sigma`` times
-        ``exp(-ln(s)^2 / (2 scale_sigma^2))`` for a match whose regions differ in scale by ``s``.
+        One per match; with ``ratio_weight`` ``ln(1 / r)`` for a match of Lowe ratio ``r``
+        among the keyframe's learned regions (``diagonal``, of the query image, sets the distinct
+        second neighbour's radius as in :meth:`verify`; default the keyframe's); with
+        ``split_shared_regions`` times ``1 / (n + 1)`` for a match to a region that also verified
+        in ``n`` other places; with ``scale_sigma`` times ``exp(-ln(s)^2 / (2 scale_sigma^2))``
+        for a match whose regions differ in scale by ``s``.
         """
         cfg = self.config
         weight = np.ones(len(matches))
+        if cfg.ratio_weight and len(matches):
+            kf = self.keyframes[k]
+            rows = np.flatnonzero(kf.learned)  # verify matched among these
+            radius = cfg.distinct_radius * (kf.diagonal if diagonal is None else diagonal)
+            pairs = np.stack([matches[:, 0], np.searchsorted(rows, matches[:, 1])], axis=1)
+            r = lowe_ratios(query.descriptors, kf.regions.descriptors[rows], pairs, kf.regions.centres[rows],
+                            radius)  # fmt: skip
+            weight *= np.log(1.0 / np.maximum(r, cfg.min_ratio))
         if cfg.split_shared_regions:
             shared = self.keyframes[k].shared_with
             weight /= 1.0 + np.array([len(shared[i]) for i in matches[:, 1]], dtype=float)
@@ -348,7 +374,7 @@ class KeyframeRecognizer:
             votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        support = {k: self.support(k, self.verify(rs, k, diagonal), rs) for k in candidates}
+        support = {k: self.support(k, self.verify(rs, k, diagonal), rs, diagonal) for k in candidates}
         keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         for k in candidates:
             keyframes_of[self.keyframes[k].place].append(k)

@@ -17,6 +17,25 @@ from __future__ import annotations
 import numpy as np
 
 
+def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * (np.asarray(a, float) @ np.asarray(b, float).T)))
+
+
+def _second_nearest(dist: np.ndarray, nearest: np.ndarray, centres_b: np.ndarray | None,
+                    distinct_radius: float) -> np.ndarray:  # fmt: skip
+    """Per row of ``dist``, the distance to the nearest column other than ``nearest`` (and, with
+    centres, other than any column centred within ``distinct_radius`` of it); inf when none."""
+    if dist.shape[1] < 2:
+        return np.full(len(dist), np.inf)
+    if centres_b is not None and distinct_radius > 0:
+        # the same structure found by two detectors or at two scales is not a rival match
+        near = np.linalg.norm(centres_b[nearest][:, None] - centres_b[None], axis=2) < distinct_radius
+    else:
+        near = np.zeros(dist.shape, dtype=bool)
+        near[np.arange(len(dist)), nearest] = True
+    return np.where(near, np.inf, dist).min(axis=1)
+
+
 def mutual_ratio_matches(
     a: np.ndarray,
     b: np.ndarray,
@@ -44,19 +63,37 @@ def mutual_ratio_matches(
     """
     if len(a) == 0 or len(b) == 0:
         return np.zeros((0, 2), dtype=int)
-    dist = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * (np.asarray(a, float) @ np.asarray(b, float).T)))
+    dist = _distances(a, b)
     nearest = dist.argmin(axis=1)
     rows = np.arange(len(a))
     keep = dist.argmin(axis=0)[nearest] == rows
     if len(b) > 1:
-        if centres_b is not None and distinct_radius > 0:
-            # the same structure found by two detectors or at two scales is not a rival match
-            near = np.linalg.norm(centres_b[nearest][:, None] - centres_b[None], axis=2) < distinct_radius
-            second = np.where(near, np.inf, dist).min(axis=1)
-        else:
-            second = np.partition(dist, 1, axis=1)[:, 1]
+        second = _second_nearest(dist, nearest, centres_b, distinct_radius)
         keep &= dist[rows, nearest] < ratio * np.maximum(second, 1e-12)
     return np.stack([rows[keep], nearest[keep]], axis=1)
+
+
+def lowe_ratios(
+    a: np.ndarray,
+    b: np.ndarray,
+    matches: np.ndarray,
+    centres_b: np.ndarray | None = None,
+    distinct_radius: float = 0.0,
+) -> np.ndarray:
+    """Lowe's ratio of each match ``(i, j)``: the distance from ``a[i]`` to ``b[j]`` over its
+    distance to the second nearest row of ``b``, that second sought as in
+    :func:`mutual_ratio_matches` (0 when ``b`` holds no rival).
+
+    The smaller the ratio, the less likely the match is one of chance among ``b``'s rows
+    (Lowe, IJCV 2004, Fig. 11: the ratio's distributions for correct and incorrect matches).
+    """
+    matches = np.asarray(matches, dtype=int).reshape(-1, 2)
+    if len(matches) == 0:
+        return np.zeros(0)
+    dist = _distances(np.asarray(a)[matches[:, 0]], b)
+    nearest = dist[np.arange(len(matches)), matches[:, 1]]
+    second = _second_nearest(dist, matches[:, 1], centres_b, distinct_radius)
+    return np.where(np.isfinite(second), nearest / np.maximum(second, 1e-12), 0.0)
 
 
 def affine_consistent(

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 from conftest import shared_dataset
 
 from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
-from landmarks.spatial import affine_consistent, mutual_ratio_matches
+from landmarks.spatial import affine_consistent, lowe_ratios, mutual_ratio_matches
 from slam.loop_eval import list_images, load_image
 
 
@@ -34,6 +36,21 @@ def test_mutual_matches_recover_a_permutation_and_refuse_ambiguity():
     twice = np.vstack([b, b])
     assert len(mutual_ratio_matches(a, twice, ratio=0.9)) == 0
     assert mutual_ratio_matches(a[:0], b).shape == (0, 2)
+
+
+def test_lowe_ratio_is_the_distance_over_the_distinct_second_nearest():
+    b = np.eye(4)  # unit rows, pairwise distance sqrt(2)
+    centres = np.array([[0.0, 0], [1, 0], [50, 0], [100, 0]])
+    a = _unit(np.array([[1.0, 0.2, 0.0, 0.0]]))  # nearest b[0], then b[1] (same spot), then b[2], b[3]
+    d = np.linalg.norm(a[0] - b, axis=1)
+    assert lowe_ratios(a, b, np.array([[0, 0]]))[0] == pytest.approx(d[0] / d[1])
+    # b[1] sits within the distinct radius of b[0]: the same structure twice is no rival
+    assert lowe_ratios(a, b, np.array([[0, 0]]), centres, 5.0)[0] == pytest.approx(d[0] / d[2])
+    assert lowe_ratios(a, b[:1], np.array([[0, 0]]))[0] == 0.0  # no rival at all
+    assert lowe_ratios(a, b, np.zeros((0, 2), int)).shape == (0,)
+    # the same second neighbour as the matcher's ratio test
+    m = mutual_ratio_matches(a, b, ratio=0.9, centres_b=centres, distinct_radius=5.0)
+    assert m.tolist() == [[0, 0]] and d[0] / d[2] < 0.9
 
 
 def test_affine_consistency_keeps_the_true_matches_and_drops_the_rest():
@@ -108,8 +125,9 @@ def test_matches_that_change_scale_count_less():
     # matched regions' median scale change is 1.6: detectors pick scales from a discrete set)
     middle = image[h // 4 : h - h // 4, w // 4 : w - w // 4]
     nearer = cv2.resize(middle, (w, h), interpolation=cv2.INTER_CUBIC)
-    weighted = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False))
-    plain = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False, scale_sigma=0.0))
+    weighted = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False, ratio_weight=False))
+    plain = KeyframeRecognizer(KeyframeRecognizerConfig(split_shared_regions=False, ratio_weight=False,
+                                                        scale_sigma=0.0))  # fmt: skip
     weighted.add(image, "here")
     plain.add(image, "here")
     diagonal = float(np.hypot(h, w))
@@ -123,13 +141,39 @@ def test_matches_that_change_scale_count_less():
     assert 0.4 * len(m) < weighted.support(0, m, ahead) < 0.75 * len(m)
 
 
+def test_a_match_counts_by_how_far_its_rivals_are():
+    root = shared_dataset("corridor-dev")
+    image = load_image(list_images(root / "ref")[10])
+    h, w = image.shape[:2]
+    middle = image[h // 8 : h - h // 8, w // 8 : w - w // 8]  # a step forward
+    nearer = cv2.resize(middle, (w, h), interpolation=cv2.INTER_CUBIC)
+    cfg = KeyframeRecognizerConfig(split_shared_regions=False, scale_sigma=0.0)
+    rec, unweighted = KeyframeRecognizer(cfg), KeyframeRecognizer(replace(cfg, ratio_weight=False))
+    rec.add(image, "here")
+    unweighted.add(image, "here")
+    diagonal = float(np.hypot(h, w))
+    # the same image: every match has distance 0, ratio 0, and counts ln(1 / min_ratio) = ln 20
+    same = rec.describe(image)
+    m_same = rec.verify(same, 0, diagonal)
+    assert len(m_same) >= 50 and rec.support(0, m_same, same) == pytest.approx(np.log(20) * len(m_same))
+    # another view: each match counts ln(1 / r), its Lowe ratio among the keyframe's regions
+    ahead = rec.describe(nearer)
+    m = rec.verify(ahead, 0, diagonal)
+    kf = rec.keyframes[0]
+    r = lowe_ratios(ahead.descriptors, kf.regions.descriptors, m, kf.regions.centres, 0.05 * diagonal)
+    assert len(m) >= 10 and 0 < r.min() and r.max() < 0.9  # every verified match passed the 0.9 test
+    assert rec.support(0, m, ahead) == pytest.approx(np.sum(np.log(1 / np.maximum(r, 0.05))))
+    assert unweighted.support(0, m, ahead) == len(m)
+
+
 def test_regions_shared_by_places_of_different_segments_count_for_each_in_part():
     root = shared_dataset("corridor-dev")
     ref = [load_image(p) for p in list_images(root / "ref")]
     # place "a" twice (frames 10 and 11, two snippets), "b" two frames on, "c" far down the corridor
     views = [(ref[10], "a"), (ref[11], "a"), (ref[12], "b"), (ref[40], "c")]
-    split, walk, whole = KeyframeRecognizer(), KeyframeRecognizer(), KeyframeRecognizer(
-        KeyframeRecognizerConfig(split_shared_regions=False))  # fmt: skip
+    counted = KeyframeRecognizerConfig(ratio_weight=False)  # every match 1 before the split
+    split, walk = KeyframeRecognizer(counted), KeyframeRecognizer()
+    whole = KeyframeRecognizer(replace(counted, split_shared_regions=False))
     for image, place in views:
         split.add(image, place)
         split.end_segment()  # separate snippets: what b's view shares with a's proves neither
