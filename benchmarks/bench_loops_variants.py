@@ -60,7 +60,8 @@ from slam.loop_eval import (
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "corridor-dev"
 LOCATION_SIZES = (4, 6, 8, 10)
 IMAGES_PER_LOCATION = (2, 3, 5)
-MARGINS = (1, 2, 3, 4, 5)
+# min_margin in steps of the default (0.25 since the ratio weight; 1 in runs recorded before it)
+MARGIN_STEPS = (1, 2, 3, 4, 5)
 
 
 def variants() -> list[tuple[str, int, int]]:
@@ -120,10 +121,11 @@ def as_result(run: dict) -> MethodResult:
                         sum(run["has_truth"]), 0.0, 0.0, has_truth=run["has_truth"])  # fmt: skip
 
 
-def margin_trade(runs: list[dict], min_support: float) -> list[list[object]]:
-    """Correct and not-recognised rates at each ``min_margin``, pooled over ``runs``."""
+def margin_trade(runs: list[dict], min_support: float, step: float) -> list[list[object]]:
+    """Correct and not-recognised rates at each ``min_margin`` (``MARGIN_STEPS`` times ``step``),
+    pooled over ``runs``."""
     rows = []
-    for m in MARGINS:
+    for m in (k * step for k in MARGIN_STEPS):
         rec = correct = total = 0
         for run in runs:
             for a in run["answers"]:
@@ -260,14 +262,15 @@ def main(argv: list[str] | None = None) -> int:
                  "median thr.", "precision", "worst", "recall"], rows))  # fmt: skip
 
     if isinstance(method_factory(ours)(), KeyframeRecognizer):
-        min_support = KeyframeRecognizerConfig().min_support
+        default = KeyframeRecognizerConfig()
+        min_support = default.min_support
         for label, pick in (("B = 8, ref->query", lambda r: r["B"] == 8 and r["direction"] == "ref->query"),
                             ("all", lambda r: True)):  # fmt: skip
             sel = [r for r in runs if r["method"] == ours and r["T"] == 5 and pick(r)]
             print(f"\nmin_margin at T = 5, {label} ({len(sel)} evaluations pooled, "
                   f"min_support {min_support}):")  # fmt: skip
             print(table(["min_margin", "correct", "not recognised", "recognised", "queries"],
-                        margin_trade(sel, min_support)))  # fmt: skip
+                        margin_trade(sel, min_support, default.min_margin)))  # fmt: skip
     return 0
 
 

@@ -17,8 +17,10 @@ light -- the evidence for a place is how many of its regions match *in the same 
    keyframe (the second nearest sought away from the nearest: pooled detectors find one
    structure several times), then the largest set consistent with one correspondence's affine
    map (:func:`landmarks.spatial.affine_consistent`, Philbin et al., CVPR 2007).
-5. Decision: a place's evidence is the verified matches of its keyframes summed, a match to a
-   region that also verified in ``n`` other places while learning counting ``1 / (n + 1)``
+5. Decision: a place's evidence is the verified matches of its keyframes summed, each counting
+   ``ln(1 / r)`` for its Lowe ratio ``r`` (a match with a near rival in the keyframe, a door
+   among look-alike doors, says little), a match to a region that also verified in ``n`` other
+   places while learning times ``1 / (n + 1)``
    (seed 000 learns only regions distinct within their image; this is the same across places);
    the answer is the best place, its score the margin over the best *independent* rival -- a
    place none of whose keyframes is among the winner's neighbours in the walk (adjacent views

@@ -448,10 +448,11 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
             assert key in m
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
-    # measured (docs/loops.md), T = 5: ours 0.944 correct, 3.6 % not recognised, R@100%P 0.80,
-    # AP 0.94; orb-bow 0.96, 12.5 %, 0.14, 0.80
+    # measured (docs/loops.md), T = 5: ours 0.964 correct (0.036 false), 1.8 % not recognised,
+    # R@100%P 0.82, AP 0.96; orb-bow 0.96, 12.5 %, 0.14, 0.80. The aim is >= 0.95 / <= 0.05;
+    # one answer is 0.018 of them, so one answer flipped by another CPU's arithmetic is allowed.
     mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
-    assert mine["correct"] >= 0.8 and mine["not_recognized"] <= 0.1
+    assert mine["correct"] >= 0.94 and mine["not_recognized"] <= 0.05
     assert mine["auc_pr"] >= 0.85 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
     assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.2
     for m in (mine, orb):  # 95 % bootstrap intervals over the queries, blocks of 4 queries
