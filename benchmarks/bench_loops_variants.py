@@ -193,13 +193,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="analyse the runs of an earlier --out file instead of evaluating")  # fmt: skip
     args = ap.parse_args(argv)
     print(environment())
+    default = KeyframeRecognizerConfig()
+    decision = {"min_support": default.min_support, "min_margin": default.min_margin}
     if args.recorded:
         try:
-            runs = json.loads(args.recorded.read_text())["runs"]
+            recorded = json.loads(args.recorded.read_text())
+            runs = recorded["runs"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             print(f"{args.recorded}: not a file written by --out ({exc})", file=sys.stderr)
             return 2
         print(f"runs recorded in {args.recorded}; methods: {args.method[0]} against {args.method[1]}\n")
+        if "decision" in recorded:
+            decision = recorded["decision"]
+        else:  # written before the file kept it: its scores may be in other units than today's
+            print(f"(no decision thresholds recorded: the min_margin table uses today's, {decision})\n")
     else:
         if not (args.data / "ground_truth.csv").is_file():
             print(f"{args.data}: no ground_truth.csv (the layout of docs/loops.md)", file=sys.stderr)
@@ -212,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
             runs = list(pool.map(run_one, *zip(*tasks, strict=True)))
         print(f"{len(runs)} evaluations in {time.perf_counter() - t0:.0f} s\n")
         if args.out:
-            args.out.write_text(json.dumps({"data": str(args.data), "runs": runs}))
+            args.out.write_text(json.dumps({"data": str(args.data), "decision": decision, "runs": runs}))
 
     run_of = {(r["method"], r["direction"], r["B"], r["T"]): r for r in runs}
     by = {key: r["figures"] for key, r in run_of.items()}
@@ -262,15 +269,14 @@ def main(argv: list[str] | None = None) -> int:
                  "median thr.", "precision", "worst", "recall"], rows))  # fmt: skip
 
     if isinstance(method_factory(ours)(), KeyframeRecognizer):
-        default = KeyframeRecognizerConfig()
-        min_support = default.min_support
+        min_support = decision["min_support"]
         for label, pick in (("B = 8, ref->query", lambda r: r["B"] == 8 and r["direction"] == "ref->query"),
                             ("all", lambda r: True)):  # fmt: skip
             sel = [r for r in runs if r["method"] == ours and r["T"] == 5 and pick(r)]
             print(f"\nmin_margin at T = 5, {label} ({len(sel)} evaluations pooled, "
                   f"min_support {min_support}):")  # fmt: skip
             print(table(["min_margin", "correct", "not recognised", "recognised", "queries"],
-                        margin_trade(sel, min_support, default.min_margin)))  # fmt: skip
+                        margin_trade(sel, min_support, decision["min_margin"])))  # fmt: skip
     return 0
 
 

@@ -91,7 +91,9 @@ class KeyframeRecognizerConfig:
         Support (verified matches weighted as ``ratio_weight``, ``split_shared_regions`` and
         ``scale_sigma`` say) the best place needs to be recognised.  1.0 and ``min_margin`` 0.25:
         the 4 and 1 verified matches of the unweighted count, times 0.23, the median weight
-        ``ln(1 / r)`` of a verified match on corridor-dev (the tuning set), rounded.
+        ``ln(1 / r)`` of a verified match on corridor-dev (the tuning set), rounded.  So one
+        match far closer than any rival (``r <= 0.37``) can reach it alone; the margin over the
+        independent rival still has to follow.
     min_margin : float
         ... and its lead over the best independent rival (the score; see :meth:`query`).
     neighbour_keyframes : int
@@ -334,7 +336,10 @@ class KeyframeRecognizer:
             kf = self.keyframes[k]
             rows = np.flatnonzero(kf.learned)  # verify matched among these
             radius = cfg.distinct_radius * (kf.diagonal if diagonal is None else diagonal)
-            pairs = np.stack([matches[:, 0], np.searchsorted(rows, matches[:, 1])], axis=1)
+            pos = np.minimum(np.searchsorted(rows, matches[:, 1]), len(rows) - 1)
+            if not np.array_equal(rows[pos], matches[:, 1]):
+                raise ValueError(f"matches name regions keyframe {k} did not learn: pass what verify() gave")
+            pairs = np.stack([matches[:, 0], pos], axis=1)
             r = lowe_ratios(query.descriptors, kf.regions.descriptors[rows], pairs, kf.regions.centres[rows],
                             radius)  # fmt: skip
             weight *= np.log(1.0 / np.maximum(r, cfg.min_ratio))

@@ -16,9 +16,15 @@ from __future__ import annotations
 
 import numpy as np
 
+# distances below this are rounding (|a| = |b| = 1): the same descriptor.  Zero for both the
+# matcher and lowe_ratios, which compute them from different products, so that they agree
+SAME = 1e-6
+
 
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * (np.asarray(a, float) @ np.asarray(b, float).T)))
+    d = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * (np.asarray(a, float) @ np.asarray(b, float).T)))
+    d[d < SAME] = 0.0
+    return d
 
 
 def _second_nearest(dist: np.ndarray, nearest: np.ndarray, centres_b: np.ndarray | None,
@@ -69,7 +75,7 @@ def mutual_ratio_matches(
     keep = dist.argmin(axis=0)[nearest] == rows
     if len(b) > 1:
         second = _second_nearest(dist, nearest, centres_b, distinct_radius)
-        keep &= dist[rows, nearest] < ratio * np.maximum(second, 1e-12)
+        keep &= dist[rows, nearest] < ratio * second  # a twin (second 0) is no match
     return np.stack([rows[keep], nearest[keep]], axis=1)
 
 
@@ -82,7 +88,7 @@ def lowe_ratios(
 ) -> np.ndarray:
     """Lowe's ratio of each match ``(i, j)``: the distance from ``a[i]`` to ``b[j]`` over its
     distance to the second nearest row of ``b``, that second sought as in
-    :func:`mutual_ratio_matches` (0 when ``b`` holds no rival).
+    :func:`mutual_ratio_matches` (0 when ``b`` holds no rival, 1 when the rival is as close).
 
     The smaller the ratio, the less likely the match is one of chance among ``b``'s rows
     (Lowe, IJCV 2004, Fig. 11: the ratio's distributions for correct and incorrect matches).
@@ -93,7 +99,9 @@ def lowe_ratios(
     dist = _distances(np.asarray(a)[matches[:, 0]], b)
     nearest = dist[np.arange(len(matches)), matches[:, 1]]
     second = _second_nearest(dist, matches[:, 1], centres_b, distinct_radius)
-    return np.where(np.isfinite(second), nearest / np.maximum(second, 1e-12), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(second > 0, nearest / second, 1.0)
+    return np.where(np.isfinite(second), r, 0.0)
 
 
 def affine_consistent(

@@ -51,6 +51,11 @@ def test_lowe_ratio_is_the_distance_over_the_distinct_second_nearest():
     # the same second neighbour as the matcher's ratio test
     m = mutual_ratio_matches(a, b, ratio=0.9, centres_b=centres, distinct_radius=5.0)
     assert m.tolist() == [[0, 0]] and d[0] / d[2] < 0.9
+    # a twin: the same descriptor at two distinct places is no match, and its ratio is 1 (weight 0),
+    # however the two functions' rounding falls
+    twin = np.vstack([a, b[1], b[2], a])  # the copy 100 px away
+    assert len(mutual_ratio_matches(a, twin, ratio=0.9, centres_b=centres, distinct_radius=5.0)) == 0
+    assert lowe_ratios(a, twin, np.array([[0, 0]]), centres, 5.0)[0] == 1.0
 
 
 def test_affine_consistency_keeps_the_true_matches_and_drops_the_rest():
@@ -164,6 +169,8 @@ def test_a_match_counts_by_how_far_its_rivals_are():
     assert len(m) >= 10 and 0 < r.min() and r.max() < 0.9  # every verified match passed the 0.9 test
     assert rec.support(0, m, ahead) == pytest.approx(np.sum(np.log(1 / np.maximum(r, 0.05))))
     assert unweighted.support(0, m, ahead) == len(m)
+    with pytest.raises(ValueError, match="did not learn"):
+        rec.support(0, np.array([[0, len(kf.regions)]]), ahead)
 
 
 def test_regions_shared_by_places_of_different_segments_count_for_each_in_part():
