@@ -336,8 +336,8 @@ class KeyframeRecognizer:
             kf = self.keyframes[k]
             rows = np.flatnonzero(kf.learned)  # verify matched among these
             radius = cfg.distinct_radius * (kf.diagonal if diagonal is None else diagonal)
-            pos = np.minimum(np.searchsorted(rows, matches[:, 1]), len(rows) - 1)
-            if not np.array_equal(rows[pos], matches[:, 1]):
+            pos = np.minimum(np.searchsorted(rows, matches[:, 1]), max(len(rows) - 1, 0))
+            if not len(rows) or not np.array_equal(rows[pos], matches[:, 1]):
                 raise ValueError(f"matches name regions keyframe {k} did not learn: pass what verify() gave")
             pairs = np.stack([matches[:, 0], pos], axis=1)
             r = lowe_ratios(query.descriptors, kf.regions.descriptors[rows], pairs, kf.regions.centres[rows],
