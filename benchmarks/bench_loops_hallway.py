@@ -16,7 +16,7 @@ printing per building and ``T`` both methods' Table-1 rates, recall at 100 % pre
 and the paired differences; then how many (building, T) rows each method leads and how many
 differences the bootstrap resolves.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_hallway.py [--seeds 0 1 2] [--keep DIR]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_hallway.py [--seeds 0 1 2] [--keep DIR] [--ours NAME]
 """
 
 from __future__ import annotations
@@ -73,9 +73,9 @@ def write_two_laps(spec: str, stride: int, out: Path, downsample: int = 1) -> di
             "with_match": sum(bool(v) for v in truth.values())}  # fmt: skip
 
 
-def run_loops(data: Path, b: int, ts: list[int]) -> dict:
+def run_loops(data: Path, b: int, ts: list[int], ours: str = OURS) -> dict:
     cmd = [sys.executable, "-m", "slam.cli", "loops", "--ref", str(data / "ref"), "--query",
-           str(data / "query"), "--gt", str(data / "ground_truth.csv"), "--method", OURS, "--method", BASE,
+           str(data / "query"), "--gt", str(data / "ground_truth.csv"), "--method", ours, "--method", BASE,
            "--location-size", str(b), "--images-per-location", *map(str, ts), "--json"]  # fmt: skip
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode:
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                     "upsamples images narrower than 320 px)")  # fmt: skip
     ap.add_argument("--keep", type=Path, help="write the data sets here (default: a temporary folder)")
     ap.add_argument("--out", type=Path, help="write every run's JSON to this file")
+    ap.add_argument("--ours", default=OURS, help=f"the salient-patch method compared (default {OURS})")
     args = ap.parse_args(argv)
     print(environment())
     root = args.keep or Path(tempfile.mkdtemp(prefix="hallway-laps-"))
@@ -104,14 +105,14 @@ def main(argv: list[str] | None = None) -> int:
         spec = f"synthetic:hallway?seed={seed}&laps=2&size={args.size}"
         data = root / f"seed{seed}"
         counts = write_two_laps(spec, args.stride, data, args.downsample)
-        result = run_loops(data, args.location_size, args.images_per_location)
+        result = run_loops(data, args.location_size, args.images_per_location, args.ours)
         runs.append({"spec": spec, **counts, "result": result})
         print(f"{spec}: {counts['refs']} reference and {counts['queries']} query frames "
               f"({counts['with_match']} with a true match), {result['places']} places",
               flush=True)  # fmt: skip
         comparisons = {c["images_per_location"]: c for c in result["comparisons"]}
         for t in args.images_per_location:
-            mine = result["methods"][OURS]["by_images_per_location"][str(t)]
+            mine = result["methods"][args.ours]["by_images_per_location"][str(t)]
             base = result["methods"][BASE]["by_images_per_location"][str(t)]
             c = comparisons[t]
             rows.append([seed, t,

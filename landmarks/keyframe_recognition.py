@@ -44,7 +44,14 @@ from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.place import PlaceAnswer
-from landmarks.spatial import affine_consistent, affine_scale, lowe_ratios, mutual_ratio_matches
+from landmarks.spatial import (
+    SAME,
+    affine_consistent,
+    affine_scale,
+    descriptor_distances,
+    lowe_ratios,
+    mutual_ratio_matches,
+)
 from landmarks.types import Landmark, Patch, Region
 
 
@@ -119,6 +126,17 @@ class KeyframeRecognizerConfig:
         between its two regions (0: every match counts in full).  Views from the same spot see
         shared structure at the same scale; a view from farther down a corridor sees the far part
         of the same scene smaller, and so resembles the place ahead of it.
+    distinct_places : bool
+        A verified match counts only when its query region is closer (in descriptor distance) to
+        its partner than to every learned region of the map's other places, adjacent places
+        excepted: a region that resembles structure elsewhere in the building as much as its
+        partner -- a door among the building's look-alike doors -- proves nothing, however well
+        it fits the arrangement (Lowe's ratio test at ratio 1 over the whole map instead of one
+        keyframe; seed 000's distinctiveness filter at the database level).  Adjacent places
+        have keyframes within ``neighbour_keyframes`` of each other in the order images were
+        added, across a segment break too (the Table-1 protocol's places are consecutive
+        stretches of one traversal): their views overlap, so they show the same structure.  Costs
+        one descriptor product of the matched query regions against every learned region a query.
     """
 
     detectors: tuple[tuple[str, int], ...] = (
@@ -142,11 +160,12 @@ class KeyframeRecognizerConfig:
     ratio_weight: bool = True
     min_ratio: float = 0.05
     scale_sigma: float = 0.5
+    distinct_places: bool = False
 
     @property
     def name(self) -> str:
         detectors = "+".join(dict.fromkeys(d for d, _ in self.detectors))
-        return f"{detectors}/{self.descriptor}-affine"
+        return f"{detectors}/{self.descriptor}-affine" + ("+distinct" if self.distinct_places else "")
 
 
 @dataclass
@@ -205,6 +224,9 @@ class KeyframeRecognizer:
         self.database = LocationDatabase(descriptor=self.config.descriptor)
         self.keyframes: list[_Keyframe] = []
         self.owner: list[tuple[int, int]] = []  # per landmark: (keyframe, region index)
+        self._place_ids: dict[Hashable, int] = {}  # place -> column of ``_nearest_by_place``
+        self._landmark_place: list[int] = []  # per landmark: its place's id
+        self._adjacent: dict[Hashable, set[Hashable]] = defaultdict(set)
         self._segment = 0
         self._continues = False  # the next image follows the last one
 
@@ -249,6 +271,11 @@ class KeyframeRecognizer:
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
         kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int), diagonal)
         k = len(self.keyframes)
+        for other in self.keyframes[max(0, k - self.config.neighbour_keyframes) :]:
+            if other.place != place:  # the walk went between them: their views overlap
+                self._adjacent[place].add(other.place)
+                self._adjacent[other.place].add(place)
+        self._place_ids.setdefault(place, len(self._place_ids))
         self.keyframes.append(kf)
         if self.config.split_shared_regions:
             self._find_shared_regions(k, diagonal)
@@ -313,6 +340,7 @@ class KeyframeRecognizer:
                                    patch=rs.patches[i], descriptors=rs.descriptors[i][None],
                                    place=str(kf.place)))  # fmt: skip
         self.owner.append((k, i))
+        self._landmark_place.append(self._place_ids[kf.place])
 
     # -- recognition ---------------------------------------------------------------------------
     def verify(self, query: RegionSet, k: int, diagonal: float) -> np.ndarray:
@@ -320,7 +348,8 @@ class KeyframeRecognizer:
         kf = self.keyframes[k]
         return self._consistent_matches(query, kf.regions, np.flatnonzero(kf.learned), diagonal)
 
-    def support(self, k: int, matches: np.ndarray, query: RegionSet, diagonal: float | None = None) -> float:
+    def support(self, k: int, matches: np.ndarray, query: RegionSet, diagonal: float | None = None,
+                nearest_by_place: np.ndarray | None = None) -> float:  # fmt: skip
         """What verified ``matches`` of ``query``'s regions to keyframe ``k`` say for its place.
 
         One per match; with ``ratio_weight`` ``ln(1 / r)`` for a match of Lowe ratio ``r``
@@ -328,10 +357,15 @@ class KeyframeRecognizer:
         second neighbour's radius as in :meth:`verify`; default the keyframe's); with
         ``split_shared_regions`` times ``1 / (n + 1)`` for a match to a region that also verified
         in ``n`` other places; with ``scale_sigma`` times ``exp(-ln(s)^2 / (2 scale_sigma^2))``
-        for a match whose regions differ in scale by ``s``.
+        for a match whose regions differ in scale by ``s``; with ``distinct_places`` 0 for a
+        match whose query region is as close to a learned region of another, non-adjacent place
+        (``nearest_by_place``: per query region, the distance to each place's nearest learned
+        region, as :meth:`nearest_by_place` gives; default over the whole map).
         """
         cfg = self.config
         weight = np.ones(len(matches))
+        if cfg.distinct_places and len(matches):
+            weight *= self._distinct(k, matches, query, nearest_by_place)
         if cfg.ratio_weight and len(matches):
             kf = self.keyframes[k]
             rows = np.flatnonzero(kf.learned)  # verify matched among these
@@ -353,6 +387,36 @@ class KeyframeRecognizer:
             )
             weight *= np.exp(-0.5 * (change / cfg.scale_sigma) ** 2)
         return float(weight.sum())
+
+    def nearest_by_place(self, query: RegionSet, rows: np.ndarray,
+                         allowed: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """Descriptor distance (len(rows), places) from each query region ``rows`` to the nearest
+        learned region of each place (columns in the order places were first added; inf for a
+        place with no learned region, or none ``allowed``: a bool per landmark)."""
+        out = np.full((len(rows), len(self._place_ids)), np.inf)
+        place = np.asarray(self._landmark_place, dtype=int)
+        keep = np.flatnonzero(np.ones(len(place), bool) if allowed is None else allowed)
+        if not len(rows) or not len(keep):
+            return out
+        order = keep[np.argsort(place[keep], kind="stable")]
+        # one descriptor row per landmark (``_learn``): landmark i is database row i
+        dist = descriptor_distances(query.descriptors[rows], self.database.descriptors[order])
+        ids, starts = np.unique(place[order], return_index=True)
+        out[:, ids] = np.minimum.reduceat(dist, starts, axis=1)
+        return out
+
+    def _distinct(self, k: int, matches: np.ndarray, query: RegionSet, near: np.ndarray | None) -> np.ndarray:
+        """1 for each match whose query region is closer to its partner than to any learned region
+        of a place other than keyframe ``k``'s and its adjacent ones, else 0."""
+        kf = self.keyframes[k]
+        near = self.nearest_by_place(query, matches[:, 0]) if near is None else near[matches[:, 0]]
+        near = np.array(near, dtype=float)  # a copy: the caller's rows serve other keyframes too
+        near[:, [self._place_ids[p] for p in {kf.place} | self._adjacent[kf.place]]] = np.inf
+        rival = near.min(axis=1) if near.shape[1] else np.full(len(matches), np.inf)
+        a, b = query.descriptors[matches[:, 0]], kf.regions.descriptors[matches[:, 1]]
+        own = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * np.einsum("ij,ij->i", a, b)))
+        own[own < SAME] = 0.0
+        return (own < rival).astype(float)
 
     def _neighbours(self, a: int, b: int) -> bool:
         ka, kb = self.keyframes[a], self.keyframes[b]
@@ -381,7 +445,13 @@ class KeyframeRecognizer:
             votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        support = {k: self.support(k, self.verify(rs, k, diagonal), rs, diagonal) for k in candidates}
+        verified = {k: self.verify(rs, k, diagonal) for k in candidates}
+        near = None
+        if cfg.distinct_places:  # only the regions that verified somewhere need their rivals
+            used = np.unique(np.concatenate([m[:, 0] for m in verified.values()] + [np.zeros(0, int)]))
+            near = np.full((len(rs), len(self._place_ids)), np.inf)
+            near[used] = self.nearest_by_place(rs, used, mask)
+        support = {k: self.support(k, verified[k], rs, diagonal, near) for k in candidates}
         keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         for k in candidates:
             keyframes_of[self.keyframes[k].place].append(k)

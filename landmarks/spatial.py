@@ -21,6 +21,12 @@ import numpy as np
 SAME = 1e-6
 
 
+def descriptor_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distances (n, m) between unit-norm descriptor rows, ``sqrt(2 - 2 a.b)``; below
+    ``SAME`` they are 0 (rounding of equal rows), as the matcher and :func:`lowe_ratios` see them."""
+    return _distances(a, b)
+
+
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     d = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * (np.asarray(a, float) @ np.asarray(b, float).T)))
     d[d < SAME] = 0.0

@@ -461,6 +461,8 @@ METHODS: dict[str, Factory] = {
     ),
     # seed 000's and seed 001's regions together, keyframes verified by affine spatial consistency
     "kadir-brady+mst-laf/sift-affine": _keyframe_method(),
+    # ... counting only matches that no look-alike place elsewhere in the map fits as well
+    "kadir-brady+mst-laf/sift-affine+distinct": _keyframe_method(distinct_places=True),
     # the baseline: ORB, DBoW2-style vocabulary, TF-IDF and a fundamental-matrix check
     "orb-bow": _orb_bow,
 }

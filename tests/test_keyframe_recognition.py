@@ -226,3 +226,40 @@ def test_a_lead_is_taken_over_an_independent_place_or_else_the_runner_up():
     # a map of one place: the answer names it and claims no lead
     alone = walk.query(ref[10], allowed=lambda p: p == 10)
     assert alone.place == 10 and alone.score == 0.0 and not alone.recognised
+
+
+def test_distinct_places_ignore_matches_that_fit_a_look_alike_place_as_well():
+    root = shared_dataset("corridor-dev")
+    ref = [load_image(p) for p in list_images(root / "ref")]
+    cfg = KeyframeRecognizerConfig(distinct_places=True)
+    # frame 10 learned at place "a" and, three keyframes later, again at place "d": a perfect
+    # look-alike of "a" elsewhere in the building; "c" and "x" in between are other views
+    twin = KeyframeRecognizer(cfg)
+    for f, place in ((10, "a"), (40, "c"), (50, "x"), (10, "d")):
+        twin.add(ref[f], place)
+    assert twin._adjacent["a"] == {"c", "x"} and "a" not in twin._adjacent["d"]
+    rs = twin.describe(ref[10])
+    diagonal = float(np.hypot(*ref[10].shape[:2]))
+    m = twin.verify(rs, 0, diagonal)
+    assert len(m) >= 20
+    # each matched region has its very twin at "d": as close as its partner, so it proves nothing
+    assert twin.support(0, m, rs) == 0.0 and twin.support(3, twin.verify(rs, 3, diagonal), rs) == 0.0
+    support = twin.query(ref[10]).evidence["support"]
+    assert support["a"] == 0.0 and support["d"] == 0.0
+    # the copy right after "a" is an adjacent place (overlapping views), no rival: "a" keeps its support
+    near = KeyframeRecognizer(cfg)
+    plain = KeyframeRecognizer()
+    for f, place in ((10, "a"), (10, "b"), (40, "c"), (50, "x")):
+        near.add(ref[f], place)
+        plain.add(ref[f], place)
+    assert near.support(0, m, rs) > 0.5 * plain.support(0, m, rs) > 0
+    # the distances it compares: to each place's nearest learned region, as brute force has them
+    rows = np.array([0, 5, len(rs) - 1])
+    got = near.nearest_by_place(rs, rows)
+    for j, place in enumerate(("a", "b", "c", "x")):
+        kfs = [kf for kf in near.keyframes if kf.place == place]
+        learned = np.concatenate([kf.regions.descriptors[kf.learned] for kf in kfs])
+        want = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * rs.descriptors[rows] @ learned.T)).min(axis=1)
+        assert got[:, j] == pytest.approx(want, abs=1e-9)
+    allowed = np.array([near.keyframes[k].place != "c" for k, _ in near.owner])
+    assert np.isinf(near.nearest_by_place(rs, rows, allowed)[:, 2]).all()
