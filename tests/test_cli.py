@@ -108,10 +108,10 @@ def test_demo_meets_the_foundation_targets(tmp_path):
     ):
         assert key in s
     assert s["loop_precision"] == 1.0 and s["loop_closures_accepted"] >= 10
-    # Every revisited stretch closed on the Intel Xeon VM (5 of 5); on the AMD EPYC VM the same
-    # code closes 4 of 5: the stretch of keyframes 243-270 sees doors and two posters whose
-    # second-lap views match their first-lap landmarks at NCC 0.72-0.86, and its first accepted
-    # closure falls at keyframe 272, two past its end (README, docs/benchmarks.md).
+    # Every revisited stretch closed on the Intel Xeon and the AMD EPYC Zen 4 VMs (5 of 5); on the
+    # AMD EPYC Zen 3 VM the same code closes 4 of 5: the stretch of keyframes 243-270 sees doors
+    # and two posters whose second-lap views match their first-lap landmarks at NCC 0.72-0.86, and
+    # its first accepted closure falls at keyframe 272, two past its end (README, docs/benchmarks.md).
     assert s["revisited_stretches"] == 5 and s["revisited_stretches_closed"] >= 4
     assert s["ate_odometry_m"] >= 0.5  # the drift is real ...
     assert s["ate_optimized_m"] <= 0.1 * s["ate_odometry_m"]  # ... and closing loops removes it
