@@ -40,7 +40,7 @@ from _common import environment, paired_difference, table
 
 from slam.evaluate import LoopTruth
 from slam.io import open_sequence
-from slam.loop_eval import write_ground_truth
+from slam.loop_eval import METHODS, write_ground_truth
 
 OURS = "kadir-brady+mst-laf/sift-affine"
 BASE = "orb-bow"
@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
                     "upsamples images narrower than 320 px)")  # fmt: skip
     ap.add_argument("--keep", type=Path, help="write the data sets here (default: a temporary folder)")
     ap.add_argument("--out", type=Path, help="write every run's JSON to this file")
-    ap.add_argument("--ours", default=OURS, help=f"the salient-patch method compared (default {OURS})")
+    ap.add_argument("--ours", default=OURS, choices=[m for m in METHODS if m != BASE],
+                    help=f"the salient-patch method compared (default {OURS})")  # fmt: skip
     args = ap.parse_args(argv)
     print(environment())
     root = args.keep or Path(tempfile.mkdtemp(prefix="hallway-laps-"))

@@ -48,9 +48,9 @@ from landmarks.spatial import (
     SAME,
     affine_consistent,
     affine_scale,
-    descriptor_distances,
     lowe_ratios,
     mutual_ratio_matches,
+    nearest_by_group,
 )
 from landmarks.types import Landmark, Patch, Region
 
@@ -260,7 +260,8 @@ class KeyframeRecognizer:
 
     # -- learning ------------------------------------------------------------------------------
     def end_segment(self) -> None:
-        """The next image does not follow the last one: no links, no neighbours across the gap."""
+        """The next image does not follow the last one: no links, no neighbours across the gap
+        (``distinct_places``'s adjacent places still span it: see the config)."""
         self._continues = False
         self._segment += 1
 
@@ -359,8 +360,9 @@ class KeyframeRecognizer:
         in ``n`` other places; with ``scale_sigma`` times ``exp(-ln(s)^2 / (2 scale_sigma^2))``
         for a match whose regions differ in scale by ``s``; with ``distinct_places`` 0 for a
         match whose query region is as close to a learned region of another, non-adjacent place
-        (``nearest_by_place``: per query region, the distance to each place's nearest learned
-        region, as :meth:`nearest_by_place` gives; default over the whole map).
+        (``nearest_by_place``, shape (len(query), places): every query region's distance to each
+        place's nearest learned region, :meth:`nearest_by_place` of all of them; default over the
+        whole map).
         """
         cfg = self.config
         weight = np.ones(len(matches))
@@ -390,33 +392,49 @@ class KeyframeRecognizer:
 
     def nearest_by_place(self, query: RegionSet, rows: np.ndarray,
                          allowed: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-        """Descriptor distance (len(rows), places) from each query region ``rows`` to the nearest
-        learned region of each place (columns in the order places were first added; inf for a
-        place with no learned region, or none ``allowed``: a bool per landmark)."""
-        out = np.full((len(rows), len(self._place_ids)), np.inf)
+        """Descriptor distance from query regions to each place's nearest learned region.
+
+        Parameters
+        ----------
+        query : RegionSet
+        rows : ndarray of int
+            The query regions asked about.
+        allowed : ndarray of bool, optional
+            Per landmark: whether it counts (the query's mask); default all.
+
+        Returns
+        -------
+        ndarray, shape (len(rows), places)
+            Columns in the order places were first added; inf for a place without (allowed)
+            learned regions.
+        """
+        if self.database.num_rows != len(self.owner):  # ``_learn`` adds one row per landmark
+            raise RuntimeError("the recogniser's database holds other rows than its own landmarks")
         place = np.asarray(self._landmark_place, dtype=int)
         keep = np.flatnonzero(np.ones(len(place), bool) if allowed is None else allowed)
-        if not len(rows) or not len(keep):
-            return out
-        order = keep[np.argsort(place[keep], kind="stable")]
-        # one descriptor row per landmark (``_learn``): landmark i is database row i
-        dist = descriptor_distances(query.descriptors[rows], self.database.descriptors[order])
-        ids, starts = np.unique(place[order], return_index=True)
-        out[:, ids] = np.minimum.reduceat(dist, starts, axis=1)
-        return out
+        rows = np.asarray(rows, dtype=int)
+        return nearest_by_group(query.descriptors[rows], self.database.descriptors[keep], place[keep],
+                                len(self._place_ids))  # fmt: skip
 
     def _distinct(self, k: int, matches: np.ndarray, query: RegionSet, near: np.ndarray | None) -> np.ndarray:
-        """1 for each match whose query region is closer to its partner than to any learned region
-        of a place other than keyframe ``k``'s and its adjacent ones, else 0."""
+        """1 for each match whose query region is closer, by more than rounding (``SAME``), to its
+        partner than to any learned region of a place other than keyframe ``k``'s and its adjacent
+        ones; else 0 (an exact look-alike ties)."""
         kf = self.keyframes[k]
-        near = self.nearest_by_place(query, matches[:, 0]) if near is None else near[matches[:, 0]]
+        if near is None:
+            near = self.nearest_by_place(query, matches[:, 0])
+        elif near.shape != (len(query), len(self._place_ids)):
+            raise ValueError(f"nearest_by_place of shape {near.shape}: need one row per query region "
+                             f"and one column per place, {(len(query), len(self._place_ids))}")  # fmt: skip
+        else:
+            near = near[matches[:, 0]]
         near = np.array(near, dtype=float)  # a copy: the caller's rows serve other keyframes too
         near[:, [self._place_ids[p] for p in {kf.place} | self._adjacent[kf.place]]] = np.inf
         rival = near.min(axis=1) if near.shape[1] else np.full(len(matches), np.inf)
         a, b = query.descriptors[matches[:, 0]], kf.regions.descriptors[matches[:, 1]]
         own = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * np.einsum("ij,ij->i", a, b)))
-        own[own < SAME] = 0.0
-        return (own < rival).astype(float)
+        # the two distances come from different products: equal rows may differ by rounding
+        return (own + SAME < rival).astype(float)
 
     def _neighbours(self, a: int, b: int) -> bool:
         ka, kb = self.keyframes[a], self.keyframes[b]

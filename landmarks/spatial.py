@@ -21,10 +21,31 @@ import numpy as np
 SAME = 1e-6
 
 
-def descriptor_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euclidean distances (n, m) between unit-norm descriptor rows, ``sqrt(2 - 2 a.b)``; below
-    ``SAME`` they are 0 (rounding of equal rows), as the matcher and :func:`lowe_ratios` see them."""
-    return _distances(a, b)
+def nearest_by_group(a: np.ndarray, b: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
+    """Distance from each row of ``a`` to the nearest row of ``b`` in each group.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (n, d) and (m, d)
+        Unit-norm descriptor rows; distances ``sqrt(2 - 2 a.b)``, 0 below ``SAME`` (the rounding
+        of equal rows), as the matcher and :func:`lowe_ratios` see them.
+    groups : ndarray of int, shape (m,)
+        Group of each row of ``b``, in ``0 .. n_groups - 1``.
+    n_groups : int
+
+    Returns
+    -------
+    ndarray, shape (n, n_groups)
+        inf for a group without rows.
+    """
+    out = np.full((len(a), n_groups), np.inf)
+    groups = np.asarray(groups, dtype=int)
+    if not len(a) or not len(groups):
+        return out
+    order = np.argsort(groups, kind="stable")
+    ids, starts = np.unique(groups[order], return_index=True)
+    out[:, ids] = np.minimum.reduceat(_distances(a, np.asarray(b)[order]), starts, axis=1)
+    return out
 
 
 def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:

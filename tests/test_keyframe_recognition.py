@@ -246,13 +246,23 @@ def test_distinct_places_ignore_matches_that_fit_a_look_alike_place_as_well():
     assert twin.support(0, m, rs) == 0.0 and twin.support(3, twin.verify(rs, 3, diagonal), rs) == 0.0
     support = twin.query(ref[10]).evidence["support"]
     assert support["a"] == 0.0 and support["d"] == 0.0
+    # another view of the place: its matches fit the twins at "a" and "d" equally (up to rounding)
+    other = twin.describe(ref[11])
+    m11 = twin.verify(other, 0, diagonal)
+    assert len(m11) >= 10 and twin.support(0, m11, other) == 0.0
+    # a walk's query sees only the allowed map: with "d" hidden, "a" is distinct again
+    assert twin.query(ref[10], allowed=lambda p: p != "d").evidence["support"]["a"] > 0
+    with pytest.raises(ValueError, match="one row per query region"):
+        twin.support(0, m, rs, nearest_by_place=twin.nearest_by_place(rs, m[:5, 0]))
     # the copy right after "a" is an adjacent place (overlapping views), no rival: "a" keeps its support
     near = KeyframeRecognizer(cfg)
     plain = KeyframeRecognizer()
     for f, place in ((10, "a"), (10, "b"), (40, "c"), (50, "x")):
         near.add(ref[f], place)
         plain.add(ref[f], place)
-    assert near.support(0, m, rs) > 0.5 * plain.support(0, m, rs) > 0
+    m_near = near.verify(rs, 0, diagonal)
+    assert near.support(0, m_near, rs) > 0.5 * plain.support(0, plain.verify(rs, 0, diagonal), rs) > 0
+    assert near.name == "kadir-brady+mst-laf/sift-affine+distinct" and plain.name + "+distinct" == near.name
     # the distances it compares: to each place's nearest learned region, as brute force has them
     rows = np.array([0, 5, len(rs) - 1])
     got = near.nearest_by_place(rs, rows)

@@ -14,6 +14,7 @@ from geometry.se3 import make_pose
 from landmarks.place import PlaceAnswer
 from slam.cli import main
 from slam.loop_eval import (
+    METHODS,
     LoopDataError,
     MethodResult,
     bootstrap_intervals,
@@ -28,6 +29,12 @@ from slam.loop_eval import (
     truth_from_poses,
     write_ground_truth,
 )
+
+
+def test_every_method_reports_the_name_it_is_asked_by():
+    # `slam loops --json` keys its methods by the recognisers' names; benchmarks ask by the CLI's
+    for name, factory in METHODS.items():
+        assert factory().name == name
 
 
 def test_precision_recall_on_a_hand_example():
