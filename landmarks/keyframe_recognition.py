@@ -25,7 +25,8 @@ light -- the evidence for a place is how many of its regions match *in the same 
    the answer is the best place, its score the margin over the best *independent* rival -- a
    place none of whose keyframes is among the winner's neighbours in the walk (adjacent views
    share what they see, so they are no evidence against each other), or the runner-up when the
-   map holds no such place.
+   map holds no such place.  With ``distinct_places``, a match counts only when no learned
+   region of a non-adjacent other place is as close to its query region (look-alike buildings).
 
 Measured against ORB with a bag of words on the real corridor in docs/loops.md.
 """
