@@ -431,7 +431,7 @@ class KeyframeRecognizer:
             near = near[matches[:, 0]]
         near = np.array(near, dtype=float)  # a copy: the caller's rows serve other keyframes too
         near[:, [self._place_ids[p] for p in {kf.place} | self._adjacent[kf.place]]] = np.inf
-        rival = near.min(axis=1) if near.shape[1] else np.full(len(matches), np.inf)
+        rival = near.min(axis=1)  # the keyframe's own place is a column: never empty
         a, b = query.descriptors[matches[:, 0]], kf.regions.descriptors[matches[:, 1]]
         own = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * np.einsum("ij,ij->i", a, b)))
         # the two distances come from different products: equal rows may differ by rounding
