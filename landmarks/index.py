@@ -241,15 +241,35 @@ def _dct_basis(side: int, k: int) -> np.ndarray:
 
 @contextmanager
 def _one_thread(faiss) -> Iterator[None]:
-    """faiss's OpenMP on one thread for the duration.
+    """faiss on one OpenMP thread and at one SIMD level for the duration.
 
-    A query's 30 rows take about a millisecond on one core; split over OpenMP threads they wait
-    for each other whenever the machine is busy (measured 15 ms instead of 0.9 ms on the 2-core
-    test machine under load), and the spinning workers then slow the next numpy product too.
+    One thread: a query's 30 rows take about a millisecond on one core; split over OpenMP
+    threads they wait for each other whenever the machine is busy (measured 15 ms instead of
+    0.9 ms on the 2-core test machine under load), and the spinning workers then slow the next
+    numpy product too.
+
+    One SIMD level: faiss picks its distance kernels at run time, and its AVX-512 kernels sum the
+    float16 rows in 16 lanes where the AVX2 ones use 8, so the last bits of a distance, and with
+    them the graph's neighbour choices, differ between CPUs: the same rows made different graphs
+    (and different ``slam loops`` answers) on AVX2 and AVX-512 machines.  The graph is built and
+    searched with the AVX2 kernels wherever the CPU has them (every x86-64 CPU of the last
+    decade), so a map file rebuilds the same graph on any of them.  faiss builds without run-time
+    dispatch (``SIMDConfig``, faiss-cpu 1.16.1 tested) keep their own kernels.
     """
     before = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)
+    config = getattr(faiss, "SIMDConfig", None)
+    pin = (
+        config is not None
+        and config.has_dynamic_dispatch()
+        and config.is_simd_level_available(faiss.SIMDLevel_AVX2)
+    )
+    level = config.get_level() if pin else None
+    if pin:
+        config.set_level(faiss.SIMDLevel_AVX2)
     try:
         yield
     finally:
         faiss.omp_set_num_threads(before)
+        if pin:
+            config.set_level(level)

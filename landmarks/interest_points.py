@@ -80,6 +80,13 @@ def interest_points(image: np.ndarray, params: InterestPointParams | None = None
     n = min(round(params.num_points * image.size / (320 * 240)), int(np.count_nonzero(flat)))
     if n == 0:
         return np.zeros((0, 2))
-    idx = np.argpartition(-flat, n - 1)[:n]
+    # The n highest values, ties at the n-th broken by raster order, and the points in raster
+    # order: argpartition alone picks among ties and orders its result by the sort's SIMD
+    # implementation (AVX2 and AVX-512 builds of numpy differ), and the clustering's kNN graph
+    # follows the order of the points.
+    kth = np.partition(flat, flat.size - n)[flat.size - n]
+    above = np.flatnonzero(flat > kth)
+    idx = np.concatenate([above, np.flatnonzero(flat == kth)[: n - above.size]])
+    idx.sort()
     ys, xs = np.unravel_index(idx, v.shape)
     return np.stack([xs, ys], axis=1).astype(float)

@@ -53,18 +53,34 @@ def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[n
     n = len(points)
     if n < max(params.min_cluster_size, 2):
         return []
+    # Equidistant neighbours and equally long edges are everyday on the pixel grid; whichever
+    # the kNN query and the tree keep among them follows the order of the points, so the points
+    # are put in a canonical (x, y) order first and the clusters are a function of the set.
+    canonical = np.lexsort(points.T[::-1])
+    points = points[canonical]
     k = min(params.knn, n - 1)
     dist, nbr = cKDTree(points).query(points, k=k + 1)
     dist, nbr = dist[:, 1:], nbr[:, 1:]
     threshold = dist.mean(axis=1)
     rows = np.repeat(np.arange(n), k)
-    # +1e-9: coincident points must still be edges (a sparse matrix drops explicit zeros).
-    graph = coo_matrix((dist.ravel() + 1e-9, (rows, nbr.ravel())), shape=(n, n)).tocsr()
+    # Interest points sit on the pixel grid, so many edges are equally long, and Kruskal's result
+    # among ties follows the order of scipy's unstable edge sort, which differs between AVX2 and
+    # AVX-512 builds of numpy's sort: the clusters changed with the CPU.  Each undirected edge is
+    # therefore weighted by its rank in (length, lower node, higher node) order: the tree is the
+    # MST of the distances with ties broken by the canonical node order, whatever the sort does.
+    lo, hi = np.minimum(rows, nbr.ravel()), np.maximum(rows, nbr.ravel())
+    edge, first = np.unique(lo * n + hi, return_index=True)
+    length = dist.ravel()[first]
+    order = np.lexsort((edge, length))
+    rank = np.empty(len(order))
+    rank[order] = np.arange(1, len(order) + 1)
+    graph = coo_matrix((rank, (edge // n, edge % n)), shape=(n, n)).tocsr()
     mst = minimum_spanning_tree(graph).tocoo()
+    tree_length = length[order][mst.data.astype(np.int64) - 1]
     limit = params.inconsistency_factor * np.maximum(threshold[mst.row], threshold[mst.col])
-    keep = mst.data <= limit
+    keep = tree_length <= limit
     forest = coo_matrix((np.ones(keep.sum()), (mst.row[keep], mst.col[keep])), shape=(n, n))
     _, labels = connected_components(forest, directed=False)
     order = np.argsort(labels, kind="stable")
     splits = np.flatnonzero(np.diff(labels[order])) + 1
-    return [c for c in np.split(order, splits) if len(c) >= params.min_cluster_size]
+    return [canonical[c] for c in np.split(order, splits) if len(c) >= params.min_cluster_size]

@@ -405,7 +405,7 @@ class Frontend:
                 descriptors, track.descriptor[None], cfg.descriptor, self.database.alphas
             )
             sim = sim[:, 0]
-            for j in np.argsort(-sim)[:2]:
+            for j in np.argsort(-sim, kind="stable")[:2]:
                 if sim[j] < cfg.track_similarity or int(j) in taken:
                     continue
                 res = verify_match(track.patch.pixels, image, patches[j].image_T_patch, corners=track.corners)

@@ -362,7 +362,7 @@ def _admissible(
     """
     if not len(outside):
         return outside
-    candidates = outside[np.argsort(r2[outside])[:screen]]
+    candidates = outside[np.argsort(r2[outside], kind="stable")[:screen]]
     return np.sort(candidates[_innovations(pg, graph, values, candidates, +1.0) < bound])
 
 
@@ -421,8 +421,8 @@ def _suspects(
     """
     if count <= 0 or not len(kept):
         return kept[:0]
-    kept = kept[np.argsort(-r2[kept])[:screen]]
-    return kept[np.argsort(-_innovations(pg, graph, values, kept, -1.0))[:count]]
+    kept = kept[np.argsort(-r2[kept], kind="stable")[:screen]]
+    return kept[np.argsort(-_innovations(pg, graph, values, kept, -1.0), kind="stable")[:count]]
 
 
 # ----------------------------------------------------------------------------------- evaluation

@@ -429,3 +429,37 @@ def test_maps_written_before_m_wide_rebuild_their_m_16_sift_graph(tmp_path):
     assert loaded.graph_bytes() == db.graph_bytes()
     with pytest.raises(ValueError, match="m_wide must be a non-negative integer"):
         IndexParams(m_wide=-1)
+
+
+def test_graph_uses_the_avx2_kernels_so_every_x86_cpu_builds_the_same_graph():
+    faiss = pytest.importorskip("faiss")
+    config = getattr(faiss, "SIMDConfig", None)
+    if config is None or not config.has_dynamic_dispatch():
+        pytest.skip("this faiss build has no run-time SIMD dispatch: its kernels are fixed")
+    levels = (faiss.SIMDLevel_AVX512, faiss.SIMDLevel_AVX512_VPOPCNT)
+    wider = [lv for lv in levels if config.is_simd_level_available(lv)]
+    if not wider:
+        pytest.skip("this CPU has no SIMD level above AVX2 to compare with")
+    hist = np.random.default_rng(0).gamma(1.0, size=(2000, 128))
+    rows = np.sqrt(hist / hist.sum(axis=1, keepdims=True))  # RootSIFT-like unit rows
+    params = IndexParams(kind="hnsw")
+
+    def graph_at(level: int) -> bytes:
+        fp16, ip = faiss.ScalarQuantizer.QT_fp16, faiss.METRIC_INNER_PRODUCT
+        index = faiss.IndexHNSWSQ(128, fp16, params.graph_m(128), ip)
+        index.hnsw.efConstruction = params.ef_construction
+        before = config.get_level()
+        config.set_level(level)
+        try:
+            for row in rows.astype(np.float32):
+                index.add(row[None])
+        finally:
+            config.set_level(before)
+        return faiss.serialize_index(index).tobytes()
+
+    ours = HnswRows(128, "ip", params)
+    ours.add(rows)
+    avx2 = graph_at(faiss.SIMDLevel_AVX2)
+    assert ours.to_bytes() == avx2
+    assert graph_at(wider[-1]) != avx2  # the kernels do round differently: the pin is what makes it equal
+    assert config.get_level() == config.auto_detect_simd_level()  # the caller's level is restored

@@ -2,6 +2,8 @@
 unit behaviour, and measured on real images with ground truth."""
 
 import csv
+import os
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,10 +20,11 @@ from landmarks import (
     verify_match,
 )
 from landmarks.affine_frame import normalise
-from landmarks.interest_points import interest_points
+from landmarks.interest_points import InterestPointParams, cornerness_variation, interest_points
 from landmarks.mst_clustering import ZahnParams, mst_clusters
 from landmarks.patch_descriptor import describe_patch
 
+ROOT = Path(__file__).resolve().parents[1]
 PATCH_CORNERS = np.array([[0, 0], [59, 0], [59, 59], [0, 59]], float)
 
 
@@ -80,6 +83,60 @@ def test_mst_clustering_separates_distant_blobs_and_keeps_one_whole():
     assert {frozenset(c) for c in clusters} == {frozenset(range(200)), frozenset(range(200, 400))}
     assert [len(c) for c in mst_clusters(blob, ZahnParams())] == [200]
     assert mst_clusters(blob[:5], ZahnParams(min_cluster_size=8)) == []
+
+
+def test_mst_clusters_do_not_depend_on_the_order_of_the_points():
+    # Interest points lie on the pixel grid: many kNN distances and tree edges are equally long,
+    # and the clusters must not follow the order the points come in (nor the sort's SIMD path).
+    img = cv2.imread(str(shared_dataset("corridor-dev") / "ref" / "0000010.jpg"), cv2.IMREAD_GRAYSCALE)
+    pts = interest_points(img)
+    as_sets = lambda p, cs: {frozenset(map(tuple, p[c])) for c in cs}  # noqa: E731
+    reference = as_sets(pts, mst_clusters(pts))
+    assert len(reference) > 10
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        shuffled = pts[rng.permutation(len(pts))]
+        assert as_sets(shuffled, mst_clusters(shuffled)) == reference
+
+
+def test_interest_points_break_ties_in_raster_order():
+    img = np.full((60, 80), 100, np.uint8)
+    img[20:40:4, 20:60:4] = 200  # 50 identical dots: many pixels share each cornerness value
+    params = InterestPointParams(num_points=round(40 * 320 * 240 / img.size))
+    pts = interest_points(img, params)
+    v = cornerness_variation(img, params)
+    v[:4], v[-4:], v[:, :4], v[:, -4:] = 0, 0, 0, 0
+    best = np.sort(np.argsort(-v.ravel(), kind="stable")[:40])
+    assert len(pts) == 40
+    np.testing.assert_array_equal(pts, np.stack(np.unravel_index(best, v.shape)[::-1], axis=1))
+
+
+def test_mst_laf_regions_are_the_same_without_avx512():
+    # numpy's sorts take an AVX-512 path where the CPU has it and order ties differently there;
+    # the regions once changed with the CPU.  Compare with a run that has AVX-512 switched off.
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    if not __cpu_features__.get("AVX512_SKX"):
+        pytest.skip("this CPU has no AVX-512: there is no second SIMD path to compare with")
+    import subprocess
+    import sys
+
+    images = sorted((shared_dataset("corridor-dev") / "query").glob("*.jpg"))[:6]
+    script = (
+        "import sys, cv2, numpy as np\n"
+        "from landmarks import detect_regions\n"
+        "for f in sys.argv[1:]:\n"
+        "    r = detect_regions(cv2.imread(f, cv2.IMREAD_GRAYSCALE), 'mst-laf')\n"
+        "    print(np.array([[*x.center, x.scale, *x.shape.ravel()] for x in r]).tobytes().hex())\n"
+    )
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES="X86_V4 AVX512_ICL AVX512_SPR",
+               OPENCV_CPU_DISABLE="AVX512-SKX,AVX512-CLX", OPENBLAS_CORETYPE="Haswell")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", script, *map(str, images)], env=env, cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout.split()  # fmt: skip
+    for f, hexed in zip(images, out, strict=True):
+        r = detect_regions(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), "mst-laf")
+        here = np.array([[*x.center, x.scale, *x.shape.ravel()] for x in r])
+        assert here.tobytes().hex() == hexed, f.name
 
 
 def test_interest_points_sit_on_corners_not_on_flat_or_edges():

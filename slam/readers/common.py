@@ -118,7 +118,7 @@ def associate(a: np.ndarray, b: np.ndarray, max_difference: float = MAX_ASSOCIAT
     if not len(a) or not len(b):
         return {}
     # candidates through a sorted search instead of all pairs: the window is small
-    order = np.argsort(b)
+    order = np.argsort(b, kind="stable")
     bs = b[order]
     pairs = []
     for i, t in enumerate(a):
