@@ -179,7 +179,7 @@ class HnswRows:
     def add(self, rows: np.ndarray) -> None:
         """Append rows (ids continue from ``len(self)``), one insertion per row (see module doc)."""
         x = self._graph_space(rows)
-        with _one_thread(self._faiss):
+        with _one_thread_fixed_kernels(self._faiss):
             for i in range(len(x)):
                 self.index.add(x[i : i + 1])
 
@@ -204,7 +204,7 @@ class HnswRows:
                 bits = np.packbits(np.asarray(allowed_rows, dtype=bool), bitorder="little")
                 selector = faiss.IDSelectorBitmap(len(allowed_rows), faiss.swig_ptr(bits))
             params.sel = selector
-        with _one_thread(faiss):
+        with _one_thread_fixed_kernels(faiss):
             _, ids = self.index.search(x, k, params=params)
         return ids
 
@@ -240,7 +240,7 @@ def _dct_basis(side: int, k: int) -> np.ndarray:
 
 
 @contextmanager
-def _one_thread(faiss) -> Iterator[None]:
+def _one_thread_fixed_kernels(faiss) -> Iterator[None]:
     """faiss on one OpenMP thread and at one SIMD level for the duration.
 
     One thread: a query's 30 rows take about a millisecond on one core; split over OpenMP

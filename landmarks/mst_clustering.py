@@ -71,12 +71,12 @@ def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[n
     lo, hi = np.minimum(rows, nbr.ravel()), np.maximum(rows, nbr.ravel())
     edge, first = np.unique(lo * n + hi, return_index=True)
     length = dist.ravel()[first]
-    order = np.lexsort((edge, length))
-    rank = np.empty(len(order))
-    rank[order] = np.arange(1, len(order) + 1)
+    by_length = np.lexsort((edge, length))
+    rank = np.empty(len(by_length))
+    rank[by_length] = np.arange(1, len(by_length) + 1)
     graph = coo_matrix((rank, (edge // n, edge % n)), shape=(n, n)).tocsr()
     mst = minimum_spanning_tree(graph).tocoo()
-    tree_length = length[order][mst.data.astype(np.int64) - 1]
+    tree_length = length[by_length[mst.data.astype(np.int64) - 1]]
     limit = params.inconsistency_factor * np.maximum(threshold[mst.row], threshold[mst.col])
     keep = tree_length <= limit
     forest = coo_matrix((np.ones(keep.sum()), (mst.row[keep], mst.col[keep])), shape=(n, n))
