@@ -8,7 +8,10 @@ Euclidean distance matrix (``scipy.spatial.distance_matrix``) and scipy's
 
 - the MST total length (the sparse k-NN graph can miss MST edges between far groups of points
   when it is disconnected: it then gives a spanning forest, shorter than the MST), and
-- the clusters (identical sets of point indices?).
+- the clusters (identical sets of point indices?), against the baseline's own MST and against
+  the exact MST with ``mst_clusters``' tie rule (equally long edges in (length, node, node) order
+  of the canonically ordered points): on the pixel grid many edges tie, and the baseline's scipy
+  picks among them by its own sort, so only the second column tells a difference of method.
 
 Beyond ``--dense-max`` the exact MST comes from the Delaunay triangulation (the Euclidean MST is
 a subgraph of it), so the length and clusters are checked at every size; its time is printed as
@@ -70,17 +73,26 @@ def dense_mst(points: np.ndarray) -> tuple[np.ndarray, object]:
     return d, minimum_spanning_tree(d)
 
 
-def delaunay_mst(points: np.ndarray) -> object:
+def delaunay_mst(points: np.ndarray, tie_broken: bool = False) -> object:
     """The exact Euclidean MST from the Delaunay edges (it is a subgraph of the triangulation).
 
     Not a timed baseline: it checks the MST length at sizes where the dense matrix does not fit.
+    With ``tie_broken`` equally long edges are taken in (length, lower node, higher node) order,
+    the rule of ``mst_clusters`` (whose points must then come in its canonical (x, y) order):
+    without it scipy picks among them by its own sort, and the clusters differ by that alone.
     """
     tri = Delaunay(points)
     a = tri.simplices[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     a = np.unique(np.sort(a, axis=1), axis=0)
     length = np.linalg.norm(points[a[:, 0]] - points[a[:, 1]], axis=1)
     n = len(points)
-    return minimum_spanning_tree(coo_matrix((length, (a[:, 0], a[:, 1])), shape=(n, n)).tocsr())
+    if not tie_broken:
+        return minimum_spanning_tree(coo_matrix((length, (a[:, 0], a[:, 1])), shape=(n, n)).tocsr())
+    order = np.lexsort((a[:, 1], a[:, 0], length))
+    rank = np.empty(len(order))
+    rank[order] = np.arange(1, len(order) + 1)
+    tree = minimum_spanning_tree(coo_matrix((rank, (a[:, 0], a[:, 1])), shape=(n, n)).tocsr()).tocoo()
+    return coo_matrix((length[order[tree.data.astype(np.int64) - 1]], (tree.row, tree.col)), shape=(n, n))
 
 
 def zahn_cut(mst, local: np.ndarray, params) -> list[np.ndarray]:
@@ -106,12 +118,15 @@ def dense_clusters(points: np.ndarray, params) -> tuple[list[np.ndarray], float]
     return zahn_cut(mst, local, params), float(mst.data.sum())
 
 
-def delaunay_clusters(points: np.ndarray, params) -> tuple[list[np.ndarray], float]:
-    """The same clustering from the exact Delaunay MST (local thresholds from a k-d tree)."""
+def delaunay_clusters(points: np.ndarray, params, tie_broken: bool = False) -> tuple[list[np.ndarray], float]:
+    """The same clustering from the exact Delaunay MST (local thresholds from a k-d tree); with
+    ``tie_broken``, from the MST under ``mst_clusters``' tie rule (:func:`delaunay_mst`)."""
+    canonical = np.lexsort(points.T[::-1]) if tie_broken else np.arange(len(points))
+    points = points[canonical]
     k = min(params.knn, len(points) - 1)
     local = cKDTree(points).query(points, k=k + 1)[0][:, 1:].mean(axis=1)
-    mst = delaunay_mst(points)
-    return zahn_cut(mst, local, params), float(mst.data.sum())
+    mst = delaunay_mst(points, tie_broken)
+    return [canonical[c] for c in zahn_cut(mst, local, params)], float(mst.data.sum())
 
 
 def same_clusters(a: list[np.ndarray], b: list[np.ndarray]) -> tuple[bool, str]:
@@ -168,6 +183,7 @@ def main() -> None:
             rows.append([name, n, 1e3 * t_sparse, None, None, None])
         rows[-1] += [1e3 * t_del, t_del / t_sparse]
         same, diff = same_clusters(sparse, exact)
+        tied, tied_diff = same_clusters(sparse, delaunay_clusters(pts, params, tie_broken=True)[0])
         checks.append(
             [
                 name,
@@ -180,6 +196,7 @@ def main() -> None:
                 len(sparse),
                 len(exact),
                 "yes" if same else diff,
+                "yes" if tied else tied_diff,
             ]
         )
 
@@ -207,6 +224,7 @@ def main() -> None:
         "clusters (sparse)",
         "clusters (exact)",
         "same clusters",
+        "same clusters, exact MST with mst_clusters' tie rule",
     ]
     print(table(header, checks))
 

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from landmarks.bow_vocabulary import BowDatabase, BowVector, Vocabulary
+from landmarks.camera_mask import MIN_FIXED_IMAGES, fixed_pixels
 from landmarks.image import grey as to_grey
 from landmarks.place import PlaceAnswer
 
@@ -70,6 +71,13 @@ class OrbBowConfig:
         Largest Hamming distance of a match.  ORB-SLAM's ``TH_LOW`` is 50 of 256 bits; between
         the two corridor traversals (blur, 2x upsampling) true matches are further apart, and 64
         doubles the inliers of true pairs while unrelated pairs stay below 14 (docs/orb_bow.md).
+    fixed_margin : int
+        Optional mask: no features within this many pixels of the camera's fixed pixels
+        (:func:`landmarks.camera_mask.fixed_pixels` of the images given to
+        :meth:`OrbBowRecognizer.fit`), the mask the salient-region recogniser uses.  Off by
+        default (0): on corridor-dev 8 px raised recall at 100 % precision at T = 5 from 0.14 to
+        0.59 but lowered it at T = 3 from 0.73 to 0.41, and the corridor walk's AP from 0.33 to
+        0.31 (docs/loops.md).
     ratio : float
         Nearest/second-nearest distance ratio (ORB-SLAM's loop-closing matcher 0.75; 0.8 is
         Lowe's value, chosen for the same reason as ``max_hamming``).
@@ -95,6 +103,7 @@ class OrbBowConfig:
     fast_threshold: int = 7
     dark_level: int = 0
     dark_margin: int = 10
+    fixed_margin: int = 0
     branching: int = 10
     levels: int = 4
     seed: int = 0
@@ -162,25 +171,34 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return to_grey(image, require_uint8=True)
 
 
-def valid_mask(grey: np.ndarray, dark_level: int, margin: int) -> np.ndarray | None:
-    """Where features may be detected: not in or near the near-black parts (a fisheye rim)."""
-    if dark_level <= 0:
-        return None
-    valid = (cv2.blur(grey, (9, 9)) >= dark_level).astype(np.uint8)
-    if margin > 0:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
-        valid = cv2.erode(valid, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    return valid * np.uint8(255)
+def valid_mask(grey: np.ndarray, dark_level: int, margin: int, fixed: np.ndarray | None = None,
+               fixed_margin: int = 0) -> np.ndarray | None:  # fmt: skip
+    """Where features may be detected: not in or near the near-black parts (a fisheye rim), nor
+    within ``fixed_margin`` pixels of the ``fixed`` (camera's) pixels when given."""
+    valid = None
+    if dark_level > 0:
+        valid = (cv2.blur(grey, (9, 9)) >= dark_level).astype(np.uint8)
+        if margin > 0:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+            valid = cv2.erode(valid, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    if fixed is not None and fixed_margin > 0 and fixed.shape == grey.shape:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * fixed_margin + 1, 2 * fixed_margin + 1))
+        scene = 1 - cv2.dilate(fixed.astype(np.uint8), kernel)
+        valid = scene if valid is None else valid & scene
+    return None if valid is None else valid * np.uint8(255)
 
 
-def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None) -> OrbFeatures:
-    """ORB keypoints and descriptors (OpenCV), not yet quantised."""
+def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None, fixed: np.ndarray | None = None
+                ) -> OrbFeatures:  # fmt: skip
+    """ORB keypoints and descriptors (OpenCV), not yet quantised; ``fixed``: the camera's pixels
+    (used with ``config.fixed_margin``)."""
     c = config or OrbBowConfig()
     orb = cv2.ORB_create(
         nfeatures=c.n_features, scaleFactor=c.scale_factor, nlevels=c.n_levels, fastThreshold=c.fast_threshold
     )
     grey = _grey(image)
-    kps, desc = orb.detectAndCompute(grey, valid_mask(grey, c.dark_level, c.dark_margin))
+    mask = valid_mask(grey, c.dark_level, c.dark_margin, fixed, c.fixed_margin)
+    kps, desc = orb.detectAndCompute(grey, mask)
     if desc is None:
         desc = np.zeros((0, 32), dtype=np.uint8)
     empty = np.zeros(len(kps), dtype=np.int64)
@@ -299,6 +317,7 @@ class OrbBowRecognizer:
         self.database = BowDatabase()
         self.features: list[OrbFeatures] = []
         self.places: list[Hashable] = []
+        self._fixed: np.ndarray | None = None  # the camera's pixels (``fixed_margin``)
 
     def __len__(self) -> int:
         return len(self.features)
@@ -307,7 +326,7 @@ class OrbBowRecognizer:
         """ORB features of an image, quantised in the vocabulary, with their bag of words."""
         if self.vocabulary is None:
             raise RuntimeError("no vocabulary: call fit() with training images first")
-        f = extract_orb(image, self.config)
+        f = extract_orb(image, self.config, self._fixed)
         self._quantize(f)
         return f
 
@@ -320,7 +339,10 @@ class OrbBowRecognizer:
         """Train the vocabulary on these images' ORB descriptors (unsupervised); images stored
         before are re-quantised in the new vocabulary."""
         c = self.config
-        sets = [extract_orb(im, c).descriptors for im in images]
+        sizes = {np.asarray(im).shape[:2] for im in images}
+        if c.fixed_margin > 0 and len(images) >= MIN_FIXED_IMAGES and len(sizes) == 1:
+            self._fixed = fixed_pixels(images)
+        sets = [extract_orb(im, c, self._fixed).descriptors for im in images]
         self.vocabulary = Vocabulary.train(sets, c.branching, c.levels, c.seed)
         self.database = BowDatabase()
         for f in self.features:

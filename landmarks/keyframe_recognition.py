@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from landmarks.camera_mask import MIN_FIXED_IMAGES, fixed_fraction, fixed_pixels
 from landmarks.database import LocationDatabase
 from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
@@ -138,6 +139,26 @@ class KeyframeRecognizerConfig:
         added, across a segment break too (the Table-1 protocol's places are consecutive
         stretches of one traversal): their views overlap, so they show the same structure.  Costs
         one descriptor product of the matched query regions against every learned region a query.
+    skip_tracked : bool
+        A verified match counts 0 when its learned region was found again in each following image
+        of the walk up to one the query may not use (a ``query`` with ``allowed``, as a walk's
+        query excludes its last few seconds): that structure has been in view ever since, so
+        finding it again is tracking, not a revisit.  ORB-SLAM discards the keyframes covisible
+        with the current one from its loop candidates for the same reason (Mur-Artal et al., IEEE
+        T-RO 2015, Sec. VII-A).  Links are the consecutive images' verified matches (the ones
+        ``min_views`` counts); costs one verification per added image.  No effect on a query
+        without ``allowed`` (the Table-1 protocol's).
+    max_fixed_fraction : float
+        Regions whose normalised patch has more than this fraction of its pixels on the camera's
+        fixed pixels are dropped (:func:`landmarks.camera_mask.fixed_pixels` of the images given
+        to :meth:`KeyframeRecognizer.fit`): a fisheye's rim, the robot's own body, an overlay sit
+        at the same image position in every frame, and a region on them matches itself there, at
+        scale 1, in every other frame -- evidence for every place at once.  0.2, a fifth of the
+        patch, set before measuring; 1.0 keeps every region.  On corridor-dev's fisheye frames it
+        drops about 4 % of the regions, on the rendered hallway none (docs/loops.md).
+    fixed_relative_std : float
+        A pixel is the camera's when its grey level's standard deviation over the frames is below
+        this fraction of the median pixel's (:func:`landmarks.camera_mask.fixed_pixels`).
     """
 
     detectors: tuple[tuple[str, int], ...] = (
@@ -162,6 +183,9 @@ class KeyframeRecognizerConfig:
     min_ratio: float = 0.05
     scale_sigma: float = 0.5
     distinct_places: bool = False
+    skip_tracked: bool = True
+    max_fixed_fraction: float = 0.2
+    fixed_relative_std: float = 0.25
 
     @property
     def name(self) -> str:
@@ -191,6 +215,7 @@ class _Keyframe:
     learned: np.ndarray  # bool per region: in the database
     track_length: np.ndarray  # consecutive images each region has been found in so far
     diagonal: float  # of the image, pixels
+    track: np.ndarray  # per region: id of its track (the chain of links to the images before)
     shared_with: list[set[Hashable]] = field(init=False)  # per region: the other places it verified in
 
     def __post_init__(self) -> None:
@@ -221,6 +246,10 @@ class KeyframeRecognizer:
             raise ValueError(f"scale_sigma must be >= 0, got {self.config.scale_sigma!r}")
         if not 0 < self.config.min_ratio <= 1:
             raise ValueError(f"min_ratio must be in (0, 1], got {self.config.min_ratio!r}")
+        if not 0 <= self.config.max_fixed_fraction <= 1:
+            raise ValueError(f"max_fixed_fraction must be in [0, 1], got {self.config.max_fixed_fraction!r}")
+        if not self.config.fixed_relative_std > 0:
+            raise ValueError(f"fixed_relative_std must be > 0, got {self.config.fixed_relative_std!r}")
         self.name = self.config.name
         self.database = LocationDatabase(descriptor=self.config.descriptor)
         self.keyframes: list[_Keyframe] = []
@@ -230,6 +259,8 @@ class KeyframeRecognizer:
         self._adjacent: dict[Hashable, set[Hashable]] = defaultdict(set)
         self._segment = 0
         self._continues = False  # the next image follows the last one
+        self._track_end: list[int] = []  # per track: the last keyframe it reaches
+        self._fixed: np.ndarray | None = None
 
     # -- the image side ------------------------------------------------------------------------
     def describe(self, image: np.ndarray) -> RegionSet:
@@ -237,6 +268,7 @@ class KeyframeRecognizer:
         from landmarks import detect_regions, extract_patches
 
         grey = to_grey(image)
+        fixed = self._fixed if self._fixed is not None and self._fixed.shape == grey.shape else None
         regions: list[Region] = []
         patches: list[Patch] = []
         for detector, factor in self.config.detectors:
@@ -249,6 +281,8 @@ class KeyframeRecognizer:
                     continue
                 if factor != 1:
                     r, p = _rescaled(r, p, factor)
+                if fixed is not None and fixed_fraction(p, fixed) > self.config.max_fixed_fraction:
+                    continue
                 regions.append(r)
                 patches.append(p)
         desc = describe_patches([p.pixels for p in patches], self.config.descriptor)
@@ -257,7 +291,16 @@ class KeyframeRecognizer:
         return RegionSet(regions, patches, desc, centres, frames)
 
     def fit(self, images: Sequence[np.ndarray]) -> None:
-        """Nothing to train: the descriptors are fixed."""
+        """Find the camera's fixed pixels in ``images`` (frames of the walks to be learned; no labels).
+
+        Needs ``MIN_FIXED_IMAGES`` images of one size; with fewer, or sizes that differ, no pixel
+        is taken for the camera's and every region is kept.
+        """
+        cfg = self.config
+        self._fixed = None
+        sizes = {np.asarray(im).shape[:2] for im in images}
+        if cfg.max_fixed_fraction < 1.0 and len(images) >= MIN_FIXED_IMAGES and len(sizes) == 1:
+            self._fixed = fixed_pixels(images, cfg.fixed_relative_std)
 
     # -- learning ------------------------------------------------------------------------------
     def end_segment(self) -> None:
@@ -271,8 +314,10 @@ class KeyframeRecognizer:
         rs = self.describe(image)
         n = len(rs)
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
-        kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int), diagonal)
         k = len(self.keyframes)
+        tracks = np.arange(len(self._track_end), len(self._track_end) + n)
+        self._track_end.extend([k] * n)
+        kf = _Keyframe(place, self._segment, rs, np.zeros(n, bool), np.ones(n, int), diagonal, tracks)
         for other in self.keyframes[max(0, k - self.config.neighbour_keyframes) :]:
             if other.place != place:  # the walk went between them: their views overlap
                 self._adjacent[place].add(other.place)
@@ -281,12 +326,14 @@ class KeyframeRecognizer:
         self.keyframes.append(kf)
         if self.config.split_shared_regions:
             self._find_shared_regions(k, diagonal)
-        if self._continues and self.config.min_views > 1:
+        if self._continues and (self.config.min_views > 1 or self.config.skip_tracked):
             prev = self.keyframes[k - 1]
             for i, j in self._consistent_matches(prev.regions, rs, np.arange(n), diagonal):
                 kf.track_length[j] = max(kf.track_length[j], prev.track_length[i] + 1)
                 if kf.track_length[j] >= self.config.min_views:
                     self._learn(k - 1, i)
+                kf.track[j] = prev.track[i]  # matches are mutual: one link per region
+                self._track_end[prev.track[i]] = k
         for j in range(n):
             if kf.track_length[j] >= self.config.min_views:
                 self._learn(k, j)
@@ -437,6 +484,13 @@ class KeyframeRecognizer:
         # the two distances come from different products: equal rows may differ by rounding
         return (own + SAME < rival).astype(float)
 
+    def _untracked(self, k: int, regions: np.ndarray, allowed: Callable[[Hashable], bool]) -> np.ndarray:
+        """Per region of keyframe ``k``: False when the last keyframe its track reaches is one ``allowed``
+        refuses (in a walk: the recent frames, all of them after the allowed ones)."""
+        end = np.array([self._track_end[t] for t in self.keyframes[k].track[regions]], dtype=int)
+        refused = {e: not allowed(self.keyframes[e].place) for e in np.unique(end)}
+        return np.array([not refused[e] for e in end], dtype=bool)
+
     def _neighbours(self, a: int, b: int) -> bool:
         ka, kb = self.keyframes[a], self.keyframes[b]
         return ka.segment == kb.segment and abs(a - b) <= self.config.neighbour_keyframes
@@ -465,6 +519,8 @@ class KeyframeRecognizer:
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
         diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
         verified = {k: self.verify(rs, k, diagonal) for k in candidates}
+        if cfg.skip_tracked and allowed is not None:
+            verified = {k: m[self._untracked(k, m[:, 1], allowed)] for k, m in verified.items()}
         near = None
         if cfg.distinct_places:  # only the regions that verified somewhere need their rivals
             used = np.unique(np.concatenate([m[:, 0] for m in verified.values()] + [np.zeros(0, int)]))

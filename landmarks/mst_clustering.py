@@ -46,8 +46,8 @@ def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[n
     O(n log n) for thousands of points.  On real interest points, which come in tight groups,
     that graph is not connected, so the result is a spanning forest that lacks the long bridging
     edges of the exact MST; those would be cut by the rule anyway.  Measured
-    (docs/benchmarks.md): clusters identical to the exact MST's at 3000 points of a 240x320
-    image, 2 of 695 clusters (0.16 % of the points) different at 30 720 points.
+    (docs/benchmarks.md, 2026-12-22): clusters identical to those of the exact MST with the same
+    tie rule at 3000 points of a 240x320 image, 1 of 688 clusters (19 points) different at 30 720.
     """
     params = params or ZahnParams()
     n = len(points)

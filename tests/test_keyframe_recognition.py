@@ -270,6 +270,34 @@ def test_distinct_places_ignore_matches_that_fit_a_look_alike_place_as_well():
         kfs = [kf for kf in near.keyframes if kf.place == place]
         learned = np.concatenate([kf.regions.descriptors[kf.learned] for kf in kfs])
         want = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * rs.descriptors[rows] @ learned.T)).min(axis=1)
-        assert got[:, j] == pytest.approx(want, abs=1e-9)
+        # a region and its very copy are sqrt(2 - 2 x.y) apart with x.y = 1 up to rounding: one
+        # unit in the last place of the product is 1.5e-8 after the root, whichever BLAS kernel ran
+        assert got[:, j] == pytest.approx(want, abs=1e-7)
     allowed = np.array([near.keyframes[k].place != "c" for k, _ in near.owner])
     assert np.isinf(near.nearest_by_place(rs, rows, allowed)[:, 2]).all()
+
+
+def test_matches_tracked_into_the_excluded_recent_frames_do_not_count():
+    # a walk down the corridor: each frame its own place, as `slam loops --sequence` adds them
+    root = shared_dataset("corridor-dev")
+    walk = [load_image(p) for p in list_images(root / "ref")[:13]]
+    tracked = KeyframeRecognizer()
+    untracked = KeyframeRecognizer(KeyframeRecognizerConfig(skip_tracked=False))
+    for rec in (tracked, untracked):
+        rec.fit(walk)
+        for i, image in enumerate(walk[:12]):
+            rec.add(image, i)
+    # links: a region found again in the next frame continues its track
+    kf = tracked.keyframes
+    ends = np.array(tracked._track_end)
+    assert (ends[kf[5].track] > 5).sum() > 10
+    # frame 12 asked against frames 0-5 (6-11 are the recent past): structure tracked from an
+    # allowed frame into frames 6-11 has been in view ever since, and its matches count 0
+    allowed = lambda p: p < 6  # noqa: E731
+    a, b = tracked.query(walk[12], allowed), untracked.query(walk[12], allowed)
+    on, off = a.evidence["support"], b.evidence["support"]
+    assert set(on) <= set(off) and all(on.get(p, 0.0) <= off[p] + 1e-12 for p in off)
+    assert sum(on.values()) < sum(off.values())
+    # a query without excluded frames (the Table-1 protocol's) is answered as before
+    a, b = tracked.query(walk[12]), untracked.query(walk[12])
+    assert (a.place, a.score, a.evidence["support"]) == (b.place, b.score, b.evidence["support"])

@@ -455,24 +455,24 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
             assert key in m
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
-    # measured (docs/loops.md), T = 5: ours 0.964 correct (0.036 false), 1.8 % not recognised,
-    # R@100%P 0.82, AP 0.96; orb-bow 0.96, 12.5 %, 0.14, 0.80. The aim is >= 0.95 / <= 0.05;
-    # one answer is 0.018 of them, so one answer flipped by another CPU's arithmetic is allowed.
+    # measured (docs/loops.md, 2026-12-22), T = 5: ours 0.963 correct (0.037 false), 3.6 % not
+    # recognised, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim:
+    # >= 0.95 correct, <= 0.05 false (the answers are the same on every x86 CPU since dc3aed6).
     mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
-    assert mine["correct"] >= 0.94 and mine["not_recognized"] <= 0.05
-    assert mine["auc_pr"] >= 0.85 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
-    assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.2
+    assert mine["correct"] >= 0.95 and mine["false"] <= 0.05 and mine["not_recognized"] <= 0.05
+    assert mine["auc_pr"] >= 0.9 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
+    assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.5
     for m in (mine, orb):  # 95 % bootstrap intervals over the queries, blocks of 4 queries
         assert m["bootstrap_block"] == 4
         for key in ("recall_at_100_precision", "auc_pr"):
             lo, hi = m[f"{key}_ci"]
             assert lo <= m[key] <= hi
-    # the paired comparison, measured (docs/loops.md): AP +0.136 [+0.02, +0.25], higher in 99 % of
-    # the resamples; R@100%P +0.66 [-0.12, +0.91], higher in 91 %
+    # the paired comparison, measured (docs/loops.md): AP +0.125 [+0.02, +0.24], higher in 98 % of
+    # the resamples; R@100%P +0.79 [+0.02, +0.89], higher in 98 %
     (c,) = result["comparisons"]
     assert c["method"] == ours and c["baseline"] == "orb-bow" and c["images_per_location"] == 5
     assert c["auc_pr_difference"] == pytest.approx(mine["auc_pr"] - orb["auc_pr"], abs=1e-3)
-    assert c["auc_pr_higher_fraction"] > 0.95 and c["recall_at_100_precision_higher_fraction"] > 0.75
+    assert c["auc_pr_higher_fraction"] > 0.95 and c["recall_at_100_precision_higher_fraction"] > 0.9
     lo, hi = c["recall_at_100_precision_difference_ci"]
     assert lo < c["recall_at_100_precision_difference"] < hi
     # every answer in the CSV, consistent with the figures
