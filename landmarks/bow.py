@@ -74,7 +74,8 @@ class OrbBowConfig:
     fixed_margin : int
         Optional mask: no features within this many pixels of the camera's fixed pixels
         (:func:`landmarks.camera_mask.fixed_pixels` of the images given to
-        :meth:`OrbBowRecognizer.fit`), the mask the salient-region recogniser uses.  Off by
+        :meth:`OrbBowRecognizer.fit`, at its default ``relative_std``, as the salient-region
+        recogniser's default; call ``fit`` before adding images).  Off by
         default (0): on corridor-dev 8 px raised recall at 100 % precision at T = 5 from 0.14 to
         0.59 but lowered it at T = 3 from 0.73 to 0.41, and the corridor walk's AP from 0.33 to
         0.31 (docs/loops.md).
@@ -339,6 +340,7 @@ class OrbBowRecognizer:
         """Train the vocabulary on these images' ORB descriptors (unsupervised); images stored
         before are re-quantised in the new vocabulary."""
         c = self.config
+        self._fixed = None
         sizes = {np.asarray(im).shape[:2] for im in images}
         if c.fixed_margin > 0 and len(images) >= MIN_FIXED_IMAGES and len(sizes) == 1:
             self._fixed = fixed_pixels(images)

@@ -35,7 +35,8 @@ def fixed_pixels(images: Sequence[np.ndarray], relative_std: float = 0.25) -> np
         fraction of the median pixel's.  Scene pixels of a moving camera vary by tens of grey
         levels; the lens rim of corridor-dev by a few (median pixel 39, rim 1-10).  The median
         pixel must be a scene pixel: the camera's pixels must be fewer than half of the frame
-        (otherwise none is found).
+        (otherwise the threshold falls to a camera pixel's own small variation, and few or none are
+        found).
 
     Returns
     -------
@@ -59,7 +60,12 @@ def fixed_pixels(images: Sequence[np.ndarray], relative_std: float = 0.25) -> np
 
 
 def fixed_fraction(patch: Patch, fixed: np.ndarray) -> float:
-    """Fraction of ``patch``'s pixels (its footprint in the image) that lie on ``fixed`` pixels."""
+    """Fraction of ``patch``'s pixels (its footprint in the image) that lie on ``fixed`` pixels.
+
+    The part of the footprint outside the image counts as not fixed (the patch sampler repeats
+    the border pixels there), so a region hanging over an image corner that is the camera's
+    counts only its inside part.
+    """
     n = patch.pixels.shape[0]
     inside = cv2.warpAffine(fixed.astype(np.float32), patch.image_T_patch[:2].astype(np.float64), (n, n),
                             flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT,

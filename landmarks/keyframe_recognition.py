@@ -294,7 +294,8 @@ class KeyframeRecognizer:
         """Find the camera's fixed pixels in ``images`` (frames of the walks to be learned; no labels).
 
         Needs ``MIN_FIXED_IMAGES`` images of one size; with fewer, or sizes that differ, no pixel
-        is taken for the camera's and every region is kept.
+        is taken for the camera's and every region is kept.  Call it before :meth:`add`: images
+        added before keep the regions they were described with.
         """
         cfg = self.config
         self._fixed = None

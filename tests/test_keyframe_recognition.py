@@ -296,8 +296,11 @@ def test_matches_tracked_into_the_excluded_recent_frames_do_not_count():
     allowed = lambda p: p < 6  # noqa: E731
     a, b = tracked.query(walk[12], allowed), untracked.query(walk[12], allowed)
     on, off = a.evidence["support"], b.evidence["support"]
-    assert set(on) <= set(off) and all(on.get(p, 0.0) <= off[p] + 1e-12 for p in off)
+    assert all(on[p] <= off[p] + 1e-12 for p in off)
     assert sum(on.values()) < sum(off.values())
+    # with nothing excluded no track ends in a refused frame: every match counts
+    a, b = tracked.query(walk[12], lambda p: True), untracked.query(walk[12], lambda p: True)
+    assert (a.place, a.score, a.evidence["support"]) == (b.place, b.score, b.evidence["support"])
     # a query without excluded frames (the Table-1 protocol's) is answered as before
     a, b = tracked.query(walk[12]), untracked.query(walk[12])
     assert (a.place, a.score, a.evidence["support"]) == (b.place, b.score, b.evidence["support"])

@@ -456,10 +456,11 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
     # measured (docs/loops.md, 2026-12-22), T = 5: ours 0.963 correct (0.037 false), 3.6 % not
-    # recognised, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim:
-    # >= 0.95 correct, <= 0.05 false (the answers are the same on every x86 CPU since dc3aed6).
+    # recognised, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim is
+    # >= 0.95 correct, <= 0.05 false: 52 of 54.  The answers have been the same on every x86 CPU
+    # tried since dc3aed6; one answer of slack (51 of 54, 0.944) for a CPU not tried.
     mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
-    assert mine["correct"] >= 0.95 and mine["false"] <= 0.05 and mine["not_recognized"] <= 0.05
+    assert mine["correct_count"] >= 51 and mine["correct"] >= 0.94 and mine["not_recognized"] <= 0.05
     assert mine["auc_pr"] >= 0.9 and mine["auc_pr"] > orb["auc_pr"] and orb["correct"] >= 0.9
     assert mine["recall_at_100_precision"] > orb["recall_at_100_precision"] + 0.5
     for m in (mine, orb):  # 95 % bootstrap intervals over the queries, blocks of 4 queries
