@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from landmarks.bow_vocabulary import BowDatabase, BowVector, Vocabulary
-from landmarks.camera_mask import MIN_FIXED_IMAGES, fixed_pixels
+from landmarks.camera_mask import camera_pixels
 from landmarks.image import grey as to_grey
 from landmarks.place import PlaceAnswer
 
@@ -172,33 +172,40 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return to_grey(image, require_uint8=True)
 
 
-def valid_mask(grey: np.ndarray, dark_level: int, margin: int, fixed: np.ndarray | None = None,
-               fixed_margin: int = 0) -> np.ndarray | None:  # fmt: skip
-    """Where features may be detected: not in or near the near-black parts (a fisheye rim), nor
-    within ``fixed_margin`` pixels of the ``fixed`` (camera's) pixels when given."""
+def valid_mask(grey: np.ndarray, dark_level: int, margin: int, scene: np.ndarray | None = None
+               ) -> np.ndarray | None:  # fmt: skip
+    """Where features may be detected: not in or near the near-black parts (a fisheye rim), and
+    only where ``scene`` (0/1, :func:`scene_mask`) is 1 when it is given for this image size."""
     valid = None
     if dark_level > 0:
         valid = (cv2.blur(grey, (9, 9)) >= dark_level).astype(np.uint8)
         if margin > 0:
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
             valid = cv2.erode(valid, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    if fixed is not None and fixed_margin > 0 and fixed.shape == grey.shape:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * fixed_margin + 1, 2 * fixed_margin + 1))
-        scene = 1 - cv2.dilate(fixed.astype(np.uint8), kernel)
+    if scene is not None and scene.shape == grey.shape:
         valid = scene if valid is None else valid & scene
     return None if valid is None else valid * np.uint8(255)
 
 
-def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None, fixed: np.ndarray | None = None
+def scene_mask(fixed: np.ndarray | None, margin: int) -> np.ndarray | None:
+    """0/1 mask of the pixels farther than ``margin`` from the camera's ``fixed`` pixels (None:
+    no mask, with no fixed pixels or ``margin`` 0)."""
+    if fixed is None or margin <= 0:
+        return None
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
+    return 1 - cv2.dilate(fixed.astype(np.uint8), kernel)
+
+
+def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None, scene: np.ndarray | None = None
                 ) -> OrbFeatures:  # fmt: skip
-    """ORB keypoints and descriptors (OpenCV), not yet quantised; ``fixed``: the camera's pixels
-    (used with ``config.fixed_margin``)."""
+    """ORB keypoints and descriptors (OpenCV), not yet quantised; ``scene``: where features may
+    be (:func:`scene_mask`; default everywhere but where ``config``'s dark mask says)."""
     c = config or OrbBowConfig()
     orb = cv2.ORB_create(
         nfeatures=c.n_features, scaleFactor=c.scale_factor, nlevels=c.n_levels, fastThreshold=c.fast_threshold
     )
     grey = _grey(image)
-    mask = valid_mask(grey, c.dark_level, c.dark_margin, fixed, c.fixed_margin)
+    mask = valid_mask(grey, c.dark_level, c.dark_margin, scene)
     kps, desc = orb.detectAndCompute(grey, mask)
     if desc is None:
         desc = np.zeros((0, 32), dtype=np.uint8)
@@ -318,7 +325,7 @@ class OrbBowRecognizer:
         self.database = BowDatabase()
         self.features: list[OrbFeatures] = []
         self.places: list[Hashable] = []
-        self._fixed: np.ndarray | None = None  # the camera's pixels (``fixed_margin``)
+        self._scene: np.ndarray | None = None  # away from the camera's pixels (``fixed_margin``)
 
     def __len__(self) -> int:
         return len(self.features)
@@ -327,7 +334,7 @@ class OrbBowRecognizer:
         """ORB features of an image, quantised in the vocabulary, with their bag of words."""
         if self.vocabulary is None:
             raise RuntimeError("no vocabulary: call fit() with training images first")
-        f = extract_orb(image, self.config, self._fixed)
+        f = extract_orb(image, self.config, self._scene)
         self._quantize(f)
         return f
 
@@ -340,11 +347,9 @@ class OrbBowRecognizer:
         """Train the vocabulary on these images' ORB descriptors (unsupervised); images stored
         before are re-quantised in the new vocabulary."""
         c = self.config
-        self._fixed = None
-        sizes = {np.asarray(im).shape[:2] for im in images}
-        if c.fixed_margin > 0 and len(images) >= MIN_FIXED_IMAGES and len(sizes) == 1:
-            self._fixed = fixed_pixels(images)
-        sets = [extract_orb(im, c, self._fixed).descriptors for im in images]
+        # dilated once here, not for every image described
+        self._scene = scene_mask(camera_pixels(images), c.fixed_margin) if c.fixed_margin > 0 else None
+        sets = [extract_orb(im, c, self._scene).descriptors for im in images]
         self.vocabulary = Vocabulary.train(sets, c.branching, c.levels, c.seed)
         self.database = BowDatabase()
         for f in self.features:

@@ -59,6 +59,15 @@ def fixed_pixels(images: Sequence[np.ndarray], relative_std: float = 0.25) -> np
     return std < relative_std * float(np.median(std))
 
 
+def camera_pixels(images: Sequence[np.ndarray], relative_std: float = 0.25) -> np.ndarray | None:
+    """:func:`fixed_pixels` of ``images`` when they can tell: at least ``MIN_FIXED_IMAGES`` frames
+    of one size; None otherwise (no pixel is taken for the camera's)."""
+    sizes = {np.asarray(im).shape[:2] for im in images}
+    if len(images) < MIN_FIXED_IMAGES or len(sizes) != 1:
+        return None
+    return fixed_pixels(images, relative_std)
+
+
 def fixed_fraction(patch: Patch, fixed: np.ndarray) -> float:
     """Fraction of ``patch``'s pixels (its footprint in the image) that lie on ``fixed`` pixels.
 

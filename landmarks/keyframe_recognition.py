@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from landmarks.camera_mask import MIN_FIXED_IMAGES, fixed_fraction, fixed_pixels
+from landmarks.camera_mask import camera_pixels, fixed_fraction
 from landmarks.database import LocationDatabase
 from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
@@ -298,10 +298,7 @@ class KeyframeRecognizer:
         added before keep the regions they were described with.
         """
         cfg = self.config
-        self._fixed = None
-        sizes = {np.asarray(im).shape[:2] for im in images}
-        if cfg.max_fixed_fraction < 1.0 and len(images) >= MIN_FIXED_IMAGES and len(sizes) == 1:
-            self._fixed = fixed_pixels(images, cfg.fixed_relative_std)
+        self._fixed = camera_pixels(images, cfg.fixed_relative_std) if cfg.max_fixed_fraction < 1.0 else None
 
     # -- learning ------------------------------------------------------------------------------
     def end_segment(self) -> None:
