@@ -37,7 +37,10 @@ unrelated rows, dimensions, and the best and 3rd best similarity of real asked r
 other datasets' rows against as many synthetic rows fitted without their dataset).
 
 "search ms" is the faiss graph search alone (the same queries, timed right after; the rest of a
-query is the candidate bookkeeping, the exact re-ranking and Python).  Growth is printed for each
+query is the candidate bookkeeping, the exact re-ranking and Python).  The graph search splits a
+query's rows over the cores (``landmarks.index.search_threads``: 2 on the test machine); "1 thread
+ms" is the whole query again with the graph searched on the calling thread alone, as until
+2026-12-22 — the figure of the search's work rather than of its latency.  Growth is printed for each
 index and for ``"auto"``, the default (exact below ``auto_min_rows`` rows, the graph from there).
 
 Recall is the fraction of the exact index's (query row, landmark) matches that the HNSW index
@@ -252,9 +255,10 @@ def build(work: Workload, params: IndexParams, extra: list[np.ndarray] | None = 
 
 def run_queries(
     db: LocationDatabase, work: Workload, repeats: int, recent: int = 50
-) -> tuple[float, float, list, float]:
-    """Median and smallest seconds per query over batches x repeats, each batch's answer, and the
-    median seconds of the graph search alone (nan without a graph).
+) -> tuple[float, float, list, float, float]:
+    """Median and smallest seconds per query over batches x repeats, each batch's answer, the
+    median seconds of the graph search alone, and the median seconds per query with the graph
+    searched on one thread (both nan without a graph).
 
     The most recent ``1/recent`` of the landmarks are not allowed (0: all are).  The smallest is
     what the machine can do when no other job interferes (the test machine is shared: its threaded
@@ -263,23 +267,31 @@ def run_queries(
     if recent:
         allowed[len(db) - len(db) // recent :] = False
     kw = {"min_similarity": BOUND[work.descriptor], "top_k": 3, "allowed": allowed}
-    times, answers, search = [], [], []
+    times, answers, search, single = [], [], [], []
     for q in work.batches:
         answers.append(db.query(q, **kw))
         for _ in range(repeats):
             t0 = time.perf_counter()
             db.query(q, **kw)
             times.append(time.perf_counter() - t0)
-        if db.uses_graph and repeats:  # the faiss search of the same query, alone
+        if db.uses_graph and repeats:  # the faiss search of the same query, alone; then on one thread
             k = min(db.index.candidates * (2 if work.descriptor == "gabor" else 1), db.num_rows)
             graph_q, rows = db._graph_rows(q), db._allowed_rows(allowed)
             for _ in range(repeats):
                 t0 = time.perf_counter()
                 db._graph.search(graph_q, k, rows)
                 search.append(time.perf_counter() - t0)
+            db._graph.threads = 1
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                db.query(q, **kw)
+                single.append(time.perf_counter() - t0)
+            db._graph.threads = None
+    nan = float("nan")
     if not times:
-        return float("nan"), float("nan"), answers, float("nan")
-    return median(times), min(times), answers, (median(search) if search else float("nan"))
+        return nan, nan, answers, nan, nan
+    t_search, t_single = (median(x) if x else nan for x in (search, single))
+    return median(times), min(times), answers, t_search, t_single
 
 
 def agreement(exact: list, ann: list) -> tuple[float, float, int]:
@@ -381,15 +393,16 @@ def main() -> None:
             pool = np.concatenate([r for _, stored, _ in real["sift"] for r in stored])
             work = synthetic_sift(rng, Gaussian.fit(pool), n, args.views, args.queries, args.batches)
         db_exact, build_exact = build(work, exact)
-        t_exact, best_exact, ans_exact, _ = run_queries(db_exact, work, args.repeats)
+        t_exact, best_exact, ans_exact, *_ = run_queries(db_exact, work, args.repeats)
         db_hnsw, build_hnsw = build(work, hnsw)
-        t_hnsw, best_hnsw, ans_hnsw, t_search = run_queries(db_hnsw, work, args.repeats)
+        t_hnsw, best_hnsw, ans_hnsw, t_search, t_single = run_queries(db_hnsw, work, args.repeats)
         rec, same, total = agreement(ans_exact, ans_hnsw)
         rows = db_exact.num_rows
-        speed.append([descriptor, n, rows, "exact", 1e3 * t_exact, 1e3 * best_exact, "-", 1.0, build_exact])
+        ms_exact = [1e3 * t_exact, 1e3 * best_exact]
+        speed.append([descriptor, n, rows, "exact", *ms_exact, "-", "-", 1.0, build_exact])
         speed.append(
             [
-                descriptor, n, rows, "hnsw", 1e3 * t_hnsw, 1e3 * best_hnsw, 1e3 * t_search,
+                descriptor, n, rows, "hnsw", 1e3 * t_hnsw, 1e3 * best_hnsw, 1e3 * t_search, 1e3 * t_single,
                 t_hnsw / t_exact, build_hnsw,
             ]
         )  # fmt: skip
@@ -428,14 +441,16 @@ def main() -> None:
                 recall.append([f"all real {descriptor} + synthetic", n, total, f"{rec:.4f}", same])
 
     print("\nQuery latency (median, best; ratio = median / exact's median at the same N), build time:")
-    header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "search ms", "ratio"]
-    header.append("build s")
+    header = ["descriptor", "N landmarks", "rows", "index", "ms/query", "best ms", "search ms"]
+    header += ["1 thread ms", "ratio", "build s"]
     print(table(header, speed))
     for descriptor in ("patch", "gabor", "sift"):
         t = {(r[1], r[3]): r[4] for r in speed if r[0] == descriptor}
         sizes = sorted({n for n, _ in t})
         if len(sizes) > 1:
             grow = ", ".join(f"{k} {t[(sizes[-1], k)] / t[(sizes[0], k)]:.2f}x" for k in ("exact", "hnsw"))
+            one = {r[1]: r[7] for r in speed if r[0] == descriptor and r[3] == "hnsw"}
+            grow += f", hnsw on 1 thread {one[sizes[-1]] / one[sizes[0]]:.2f}x"
             rows = {r[1]: r[2] for r in speed if r[0] == descriptor}
             auto = {n: t[(n, "hnsw" if IndexParams().uses_graph(rows[n]) else "exact")] for n in sizes}
             print(

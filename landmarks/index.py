@@ -34,7 +34,9 @@ projected alone or in a batch (tested).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
@@ -46,6 +48,10 @@ INDEX_KINDS = ("auto", "exact", "hnsw")
 LEGACY_PARAMS = {"graph_dims": 0, "m_wide": 0}
 # graphs whose rows have more values than this get ``IndexParams.m_wide`` neighbours per node
 WIDE_ROWS = 64
+# a search splits its query rows over at most this many threads, with at least MIN_ROWS_PER_THREAD
+# rows each: a row's walk takes 30-180 us, handing rows to another thread and back about 30 us
+MAX_SEARCH_THREADS = 4
+MIN_ROWS_PER_THREAD = 8
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,8 @@ class HnswRows:
         self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.graph_m(width), kind)
         self.index.hnsw.efConstruction = params.ef_construction
         self.params = params
+        # threads a search may use (None: :func:`search_threads`); the answers do not depend on it
+        self.threads: int | None = None
 
     def __len__(self) -> int:
         return int(self.index.ntotal)
@@ -190,6 +198,10 @@ class HnswRows:
         (recent landmarks, the nearest ones to a query) do not take the candidate places of
         allowed ones: a bool per row, or an int ``r`` for rows ``0 .. r-1`` (the front end's
         usual mask, "all but the most recent landmarks", without building a bitmap of every row).
+
+        The query rows are split over up to :func:`search_threads` Python threads (faiss releases
+        the GIL), each searching its rows on one OpenMP thread: every row's walk through the graph
+        is independent of the others, so the ids are the same for any split (tested).
         """
         faiss = self._faiss
         x = self._graph_space(queries)
@@ -204,9 +216,17 @@ class HnswRows:
                 bits = np.packbits(np.asarray(allowed_rows, dtype=bool), bitorder="little")
                 selector = faiss.IDSelectorBitmap(len(allowed_rows), faiss.swig_ptr(bits))
             params.sel = selector
+
+        def part(rows: np.ndarray) -> np.ndarray:
+            faiss.omp_set_num_threads(1)  # OpenMP's thread count is per calling thread
+            return self.index.search(rows, k, params=params)[1]
+
+        threads = search_threads(len(x)) if self.threads is None else max(1, min(self.threads, len(x)))
+        chunks = np.array_split(x, threads)
         with _one_thread_fixed_kernels(faiss):
-            _, ids = self.index.search(x, k, params=params)
-        return ids
+            # the calling thread searches the first chunk itself rather than wait idle
+            others = [_search_pool().submit(part, c) for c in chunks[1:]]
+            return np.concatenate([part(chunks[0])] + [f.result() for f in others])
 
     def to_bytes(self) -> bytes:
         """The graph as faiss's own serialisation (no pickle)."""
@@ -239,14 +259,40 @@ def _dct_basis(side: int, k: int) -> np.ndarray:
     return basis
 
 
+def search_threads(rows: int) -> int:
+    """Threads a graph search of ``rows`` query rows uses.
+
+    The cores this process may run on, at most ``MAX_SEARCH_THREADS`` = 4 and at most
+    ``OMP_NUM_THREADS`` when that is set (the usual limit on faiss's threads; 1 gives a search on
+    the calling thread alone), and at least ``MIN_ROWS_PER_THREAD`` = 8 rows a thread.
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if limit.isdigit() and int(limit) > 0:
+        cores = min(cores, int(limit))
+    return max(1, min(cores, MAX_SEARCH_THREADS, rows // MIN_ROWS_PER_THREAD))
+
+
+_POOL: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def _search_pool() -> ThreadPoolExecutor:
+    """The process's search threads (a forked child gets its own: the parent's are not in it)."""
+    global _POOL
+    if _POOL is None or _POOL[0] != os.getpid():
+        _POOL = (os.getpid(), ThreadPoolExecutor(MAX_SEARCH_THREADS - 1, thread_name_prefix="graph-search"))
+    return _POOL[1]
+
+
 @contextmanager
 def _one_thread_fixed_kernels(faiss) -> Iterator[None]:
     """faiss on one OpenMP thread and at one SIMD level for the duration.
 
-    One thread: a query's 30 rows take about a millisecond on one core; split over OpenMP
-    threads they wait for each other whenever the machine is busy (measured 15 ms instead of
-    0.9 ms on the 2-core test machine under load), and the spinning workers then slow the next
-    numpy product too.
+    One OpenMP thread: a query's 30 rows take about a millisecond on one core at 1e3 landmarks;
+    split over OpenMP threads they wait for each other whenever the machine is busy (measured 15
+    ms instead of 0.9 ms on the 2-core test machine under load), and the spinning workers then
+    slow the next numpy product too.  :meth:`HnswRows.search` splits the rows over Python threads
+    instead, which block rather than spin while they wait (docs/database.md, "Search threads").
 
     One SIMD level: faiss picks its distance kernels at run time, and its AVX-512 kernels sum the
     float16 rows in 16 lanes where the AVX2 ones use 8, so the last bits of a distance, and with

@@ -19,7 +19,7 @@ from landmarks import (
     extract_patches,
 )
 from landmarks.gabor import fit_alphas
-from landmarks.index import HnswRows, IndexParams, dct_basis
+from landmarks.index import HnswRows, IndexParams, dct_basis, search_threads
 from slam.mapstore import (
     MapData,
     MapFileError,
@@ -380,6 +380,33 @@ def test_a_prefix_mask_searches_a_row_range_with_the_bitmaps_answer():
         ann._graph.search(q, 24, first_excluded_row), ann._graph.search(q, 24, bitmap)
     )
     assert ann.query(q, min_similarity=0.5, allowed=np.zeros(400, bool)) == []
+
+
+def test_a_search_split_over_threads_proposes_what_one_thread_does(monkeypatch):
+    rng = np.random.default_rng(15)
+    base = smooth_patches(rng, 600)
+    rows = [unit(b + 0.3 * smooth_patches(rng, 1 + i % 3, 1.0)) for i, b in enumerate(base)]
+    ann = database(rows, HNSW)
+    q = unit(base[rng.integers(0, 600, 40)] + 0.3 * smooth_patches(rng, 40, 1.0))
+    answer = ann.query(q, min_similarity=0.5)  # (builds the graph)
+    graph_q = ann._graph_rows(q)
+    ann._graph.threads = 1
+    one = ann._graph.search(graph_q, 24, 900)
+    assert ann.query(q, min_similarity=0.5) == answer
+    for threads in (2, 3, 4, 40):  # 40 threads for 40 rows: one row each
+        ann._graph.threads = threads
+        np.testing.assert_array_equal(ann._graph.search(graph_q, 24, 900), one)
+        assert ann.query(q, min_similarity=0.5) == answer
+    # the automatic split: the cores, at most 4 threads and OMP_NUM_THREADS, 8 rows or more a thread
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert [search_threads(n) for n in (1, 8, 15, 16, 30, 100)] == [1, 1, 1, 2, 3, 4]
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert search_threads(100) == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")
+    assert search_threads(100) == 2
+    ann._graph.threads = None
+    assert ann.query(q, min_similarity=0.5) == answer
 
 
 def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
