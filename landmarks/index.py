@@ -35,8 +35,9 @@ projected alone or in a batch (tested).
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
@@ -166,7 +167,8 @@ class HnswRows:
         self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.graph_m(width), kind)
         self.index.hnsw.efConstruction = params.ef_construction
         self.params = params
-        # threads a search may use (None: :func:`search_threads`); the answers do not depend on it
+        # threads a search uses (None: :func:`search_threads`; at most MAX_SEARCH_THREADS run at
+        # once, more only cut the rows finer); the answers do not depend on it
         self.threads: int | None = None
 
     def __len__(self) -> int:
@@ -224,9 +226,20 @@ class HnswRows:
         threads = search_threads(len(x)) if self.threads is None else max(1, min(self.threads, len(x)))
         chunks = np.array_split(x, threads)
         with _one_thread_fixed_kernels(faiss):
-            # the calling thread searches the first chunk itself rather than wait idle
-            others = [_search_pool().submit(part, c) for c in chunks[1:]]
-            return np.concatenate([part(chunks[0])] + [f.result() for f in others])
+            others: list[Future] = []
+            try:
+                for c in chunks[1:]:
+                    others.append(_search_pool().submit(part, c))
+            except RuntimeError:  # the interpreter is shutting down: no new threads; search here
+                pass
+            try:
+                # the calling thread searches the first chunk (and any not handed over) itself
+                mine = [part(c) for c in chunks[: len(chunks) - len(others)]]
+                return np.concatenate(mine + [f.result() for f in others])
+            finally:
+                # workers hold raw pointers to ``bits`` and rely on the pinned kernels: never leave
+                # this block (an exception, an interrupt) while one of them is still searching
+                wait(others)
 
     def to_bytes(self) -> bytes:
         """The graph as faiss's own serialisation (no pickle)."""
@@ -264,20 +277,28 @@ def search_threads(rows: int) -> int:
 
     The cores this process may run on, at most ``MAX_SEARCH_THREADS`` = 4 and at most
     ``OMP_NUM_THREADS`` when that is set (the usual limit on faiss's threads; 1 gives a search on
-    the calling thread alone), and at least ``MIN_ROWS_PER_THREAD`` = 8 rows a thread.
+    the calling thread alone; values OpenMP would not accept are ignored), and at least
+    ``MIN_ROWS_PER_THREAD`` = 8 rows a thread.
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    limit = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if limit.isdigit() and int(limit) > 0:
+    # OpenMP's form: a count, or a list whose first entry is the outermost level's ("2,1")
+    limit = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    if limit.isascii() and limit.isdecimal() and int(limit) > 0:
         cores = min(cores, int(limit))
     return max(1, min(cores, MAX_SEARCH_THREADS, rows // MIN_ROWS_PER_THREAD))
 
 
 _POOL: tuple[int, ThreadPoolExecutor] | None = None
+# held while faiss runs pinned (``_one_thread_fixed_kernels``): the SIMD level is one setting for the
+# whole process, so a second caller restoring it must wait until the first one's search is done
+_FAISS_LOCK = threading.Lock()
 
 
 def _search_pool() -> ThreadPoolExecutor:
-    """The process's search threads (a forked child gets its own: the parent's are not in it)."""
+    """The process's search threads (a forked child gets its own: the parent's are not in it).
+
+    Only called under ``_FAISS_LOCK``, so one pool is made per process.
+    """
     global _POOL
     if _POOL is None or _POOL[0] != os.getpid():
         _POOL = (os.getpid(), ThreadPoolExecutor(MAX_SEARCH_THREADS - 1, thread_name_prefix="graph-search"))
@@ -300,22 +321,24 @@ def _one_thread_fixed_kernels(faiss) -> Iterator[None]:
     (and different ``slam loops`` answers) on AVX2 and AVX-512 machines.  The graph is built and
     searched with the AVX2 kernels wherever the CPU has them (every x86-64 CPU of the last
     decade), so a map file rebuilds the same graph on any of them.  faiss builds without run-time
-    dispatch (``SIMDConfig``, faiss-cpu 1.16.1 tested) keep their own kernels.
+    dispatch (``SIMDConfig``, faiss-cpu 1.16.1 tested) keep their own kernels.  The level is one
+    setting for the whole process, so callers on several threads take turns (a lock).
     """
-    before = faiss.omp_get_max_threads()
-    faiss.omp_set_num_threads(1)
-    config = getattr(faiss, "SIMDConfig", None)
-    pin = (
-        config is not None
-        and config.has_dynamic_dispatch()
-        and config.is_simd_level_available(faiss.SIMDLevel_AVX2)
-    )
-    level = config.get_level() if pin else None
-    if pin:
-        config.set_level(faiss.SIMDLevel_AVX2)
-    try:
-        yield
-    finally:
-        faiss.omp_set_num_threads(before)
+    with _FAISS_LOCK:  # one caller at a time: the level is the whole process's
+        before = faiss.omp_get_max_threads()
+        faiss.omp_set_num_threads(1)
+        config = getattr(faiss, "SIMDConfig", None)
+        pin = (
+            config is not None
+            and config.has_dynamic_dispatch()
+            and config.is_simd_level_available(faiss.SIMDLevel_AVX2)
+        )
+        level = config.get_level() if pin else None
         if pin:
-            config.set_level(level)
+            config.set_level(faiss.SIMDLevel_AVX2)
+        try:
+            yield
+        finally:
+            faiss.omp_set_num_threads(before)
+            if pin:
+                config.set_level(level)

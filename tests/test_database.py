@@ -1,6 +1,8 @@
 """The location database's indexes: HNSW against exact search, reload from a map file, edge cases."""
 
 import sqlite3
+import threading
+import time
 
 import cv2
 import numpy as np
@@ -405,8 +407,52 @@ def test_a_search_split_over_threads_proposes_what_one_thread_does(monkeypatch):
     assert search_threads(100) == 1
     monkeypatch.setenv("OMP_NUM_THREADS", "2")
     assert search_threads(100) == 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "3,1")  # OpenMP's nested form: the outer level counts
+    assert search_threads(100) == 3
+    for ignored in ("", "0", "abc", "\u00b2", "-2"):  # not an OpenMP thread count
+        monkeypatch.setenv("OMP_NUM_THREADS", ignored)
+        assert search_threads(100) == 4
     ann._graph.threads = None
     assert ann.query(q, min_similarity=0.5) == answer
+
+
+class _SlowOrFailingSearch:
+    """Stands in for a faiss index: the calling thread's chunk fails, the workers' take a while."""
+
+    def __init__(self, caller: int) -> None:
+        self.caller, self.finished = caller, []
+
+    def search(self, rows, k, params=None):
+        if threading.get_ident() == self.caller:
+            raise KeyboardInterrupt
+        time.sleep(0.2)
+        self.finished.append(len(rows))
+        return None, np.zeros((len(rows), k), np.int64)
+
+
+def test_a_split_search_waits_for_its_threads_and_searches_alone_at_shutdown(monkeypatch):
+    rng = np.random.default_rng(16)
+    rows = [unit(b[None]) for b in smooth_patches(rng, 300)]
+    ann = database(rows, HNSW)
+    q = rows[0].repeat(32, axis=0)
+    ann.query(q, min_similarity=0.5)  # builds the graph
+    graph, real = ann._graph, ann._graph.index
+    graph.threads = 4
+    expected = graph.search(ann._graph_rows(q), 8)
+    # an interrupt in the caller's chunk: the search ends only once the other three have
+    graph.index = _SlowOrFailingSearch(threading.get_ident())
+    with pytest.raises(KeyboardInterrupt):
+        graph.search(ann._graph_rows(q), 8)
+    assert graph.index.finished == [8, 8, 8]
+    # at interpreter shutdown no new thread can start: the calling thread searches every chunk
+
+    class ShutDown:
+        def submit(self, *args):
+            raise RuntimeError("cannot schedule new futures after interpreter shutdown")
+
+    graph.index = real
+    monkeypatch.setattr("landmarks.index._search_pool", lambda: ShutDown())
+    np.testing.assert_array_equal(graph.search(ann._graph_rows(q), 8), expected)
 
 
 def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
