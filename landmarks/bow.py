@@ -180,8 +180,7 @@ def valid_mask(grey: np.ndarray, dark_level: int, margin: int, scene: np.ndarray
     if dark_level > 0:
         valid = (cv2.blur(grey, (9, 9)) >= dark_level).astype(np.uint8)
         if margin > 0:
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
-            valid = cv2.erode(valid, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=1)
+            valid = cv2.erode(valid, _disc(margin), borderType=cv2.BORDER_CONSTANT, borderValue=1)
     if scene is not None and scene.shape == grey.shape:
         valid = scene if valid is None else valid & scene
     return None if valid is None else valid * np.uint8(255)
@@ -192,8 +191,12 @@ def scene_mask(fixed: np.ndarray | None, margin: int) -> np.ndarray | None:
     no mask, with no fixed pixels or ``margin`` 0)."""
     if fixed is None or margin <= 0:
         return None
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1, 2 * margin + 1))
-    return 1 - cv2.dilate(fixed.astype(np.uint8), kernel)
+    return 1 - cv2.dilate(fixed.astype(np.uint8), _disc(margin))
+
+
+def _disc(radius: int) -> np.ndarray:
+    """A disc of ``radius`` pixels, the structuring element of both masks' margins."""
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None, scene: np.ndarray | None = None
