@@ -105,6 +105,7 @@ def _fmt(v: object) -> str:
 
 
 def paired_difference(c: dict, key: str) -> str:
-    """``+0.12 [-0.03, +0.25]``: a :func:`slam.loop_eval.paired_bootstrap` difference and its interval."""
+    """``+0.12 [-0.03, +0.25]``: a :func:`slam.evaluation.loops.paired_bootstrap` difference and its
+    interval."""
     lo, hi = c[f"{key}_difference_ci"]
     return f"{c[f'{key}_difference']:+.2f} [{lo:+.2f}, {hi:+.2f}]"

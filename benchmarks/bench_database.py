@@ -2,8 +2,8 @@
 
 One query is a keyframe's regions (``--queries`` rows, 30) against the database, ``top_k`` = 3
 landmarks per row, matches above the similarity bound (0.8 for "patch", the loop closer's T_A;
-0.636 for "gabor", seed 000's ``d <= 20``; none for "sift", as the keyframe recogniser
-``landmarks.keyframe_recognition`` asks: every row's top 3 count), with an ``allowed`` mask that
+0.636 for "gabor", seed 000's ``d <= 20``; none for "sift", as the keyframe recognizer
+``landmarks.recognition.keyframe`` asks: every row's top 3 count), with an ``allowed`` mask that
 excludes the most recent 2 % of the landmarks, as ``slam.loops.detect_loop`` excludes the last
 metres.  Each size N is a fresh database of N landmarks with ``--views`` rows each; the exact index
 (the numpy matrix product the database always had) is measured in the same run on the same data,
@@ -329,7 +329,7 @@ def real_descriptors(root: Path) -> dict[str, list[tuple[str, list[np.ndarray], 
                     regions = detect_regions(image, detector)
                     if regions:
                         per[descriptor][side].append(describe_regions(image, regions, descriptor))
-                    if regions and detector == "kadir-brady":  # as the keyframe recogniser does
+                    if regions and detector == "kadir-brady":  # as the keyframe recognizer does
                         patches = extract_patches(image, regions)
                         per["sift"][side].append(describe_patches([p.pixels for p in patches], "sift"))
         for descriptor in out:

@@ -4,16 +4,16 @@ A map is made from the first two laps (``slam.pipeline.run_sequence``); the quer
 a third lap of the same hallway, never seen by the map, chosen where the camera faces a door
 without a poster (a look-alike: every door is the same texture) at 1-6 m.  For each frame:
 
-- **lines alone** (:func:`slam.relocalize.relocalize_lines`): a global search, every keyframe
-  pose of the map (optimised) turned by each of ``--yaw`` offsets is a starting guess, refined
+- **lines alone** (:func:`slam.relocalization.relocalizer.relocalize_lines`): a global search, every keyframe
+  pose of the map (optimized) turned by each of ``--yaw`` offsets is a starting guess, refined
   against the wall model's lines seen in the image (pose-only LM, associations at 20, 10, 4 and
   4 px).  Distinct answers (> 0.25 m apart) whose associations are >= 80 % of the best's and
   whose RMS is within 1.5x the best's (floor 0.3 px) are "equally good".  In a corridor of
   identical doors there are several; each is listed with its cost and whether it is right
   (within 0.3 m and 10 deg of the truth).
-- **+ salient patches** (:func:`slam.relocalize.relocalize`): the patch pose against the map's
+- **+ salient patches** (:func:`slam.relocalization.relocalizer.relocalize`): the patch pose against the map's
   location database, then the equally good line answer nearest to it is the choice, and the
-  patch pose refined by the lines (:func:`slam.relocalize.fit_lines`) is the final pose.
+  patch pose refined by the lines (:func:`slam.relocalization.relocalizer.fit_lines`) is the final pose.
 
     python benchmarks/bench_kidnapped.py [--seed 0] [--size small] [--every 3] [--yaw -10 0 10]
 """
@@ -31,10 +31,10 @@ from _common import environment
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
 from geometry.wall_lines import detect_segments, model_lines
-from slam.mapstore import load_map
+from slam.map.store import load_map
 from slam.pipeline import run_sequence
-from slam.relocalize import Relocalizer, equally_good, fit_lines, relocalize_lines
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.relocalization.relocalizer import Relocalizer, equally_good, fit_lines, relocalize_lines
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 
 def faces_lookalike_door(

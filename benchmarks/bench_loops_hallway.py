@@ -1,6 +1,6 @@
 """Seed 001's Table 1 on data no setting was chosen on: two laps of rendered hallways.
 
-Every setting of the salient-patch recognisers was chosen on the real corridor (corridor-dev, the
+Every setting of the salient-patch recognizers was chosen on the real corridor (corridor-dev, the
 only place-recognition data here), whose held-out part is not available.  This script makes
 two-traversal data sets of the layout ``slam loops --ref/--query/--gt`` reads (docs/loops.md)
 from the rendered hallway -- 18 identical doors, 10 distinct posters, the repetitive building of
@@ -38,9 +38,9 @@ import cv2
 import numpy as np
 from _common import environment, paired_difference, table
 
-from slam.evaluate import LoopTruth
+from slam.evaluation.loops import METHODS, write_ground_truth
+from slam.evaluation.trajectory import LoopTruth
 from slam.io import open_sequence
-from slam.loop_eval import METHODS, write_ground_truth
 
 OURS = "kadir-brady+mst-laf/sift-affine"
 BASE = "orb-bow"

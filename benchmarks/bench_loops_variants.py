@@ -2,14 +2,14 @@
 
 One evaluation on 56 queries is fragile: recall at 100 % precision falls to the rank of the first
 confident false answer.  This script repeats ``slam loops``'s two-traversal protocol
-(:func:`slam.loop_eval.evaluate_two_traversals`) for every location size ``B`` of 4, 6, 8, 10,
+(:func:`slam.evaluation.loops.evaluate_two_traversals`) for every location size ``B`` of 4, 6, 8, 10,
 every ``T <= B`` of 2, 3, 5, and both directions (the query traversal as the map and the
 reference traversal as queries, the truth transposed): 22 evaluations per method.  It prints
 
 - one row per variant: each method's recall at 100 % precision, AP, correct and not recognised;
 - how often the first method beats the second on each figure, and their means;
 - per variant the paired bootstrap of the first method against the second
-  (:func:`slam.loop_eval.paired_bootstrap`, 1000 resamples of the queries in blocks of
+  (:func:`slam.evaluation.loops.paired_bootstrap`, 1000 resamples of the queries in blocks of
   consecutive ones): the difference in recall at 100 % precision and in AP with its 95 %
   interval, and how many variants resolve a difference (an interval that excludes 0) for either
   method;
@@ -44,9 +44,9 @@ from pathlib import Path
 import numpy as np
 from _common import environment, paired_difference, table
 
-from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
-from landmarks.place import PlaceAnswer
-from slam.loop_eval import (
+from landmarks.recognition.keyframe import KeyframeRecognizer, KeyframeRecognizerConfig
+from landmarks.recognition.place import PlaceAnswer
+from slam.evaluation.loops import (
     METHODS,
     MethodResult,
     evaluate_two_traversals,

@@ -5,8 +5,8 @@ rendering every frame), measured in the same run.  Then ``slam.pipeline.run_sequ
 copy of the same sequence with the stage functions wrapped by timers (monkeypatched at runtime,
 here only, and restored afterwards), where the pipeline modules look them up:
 
-- scene textures   ``slam.synthetic.build_hallway_scene``
-- rendering        ``slam.synthetic.render`` (``geometry.raycast.render``)
+- scene textures   ``slam.sim.hallway.build_hallway_scene``
+- rendering        ``slam.sim.hallway.render`` (``geometry.raycast.render``)
 - detection        ``slam.frontend.detect_regions``, and inside it ``landmarks.mst_laf``'s
                    ``interest_points`` and ``mst_clusters``
 - patches          ``slam.frontend.extract_patches``
@@ -14,7 +14,7 @@ here only, and restored afterwards), where the pipeline modules look them up:
 - loop detection   ``slam.frontend.detect_loop``
 - verification     ``slam.loops.verify_match`` (loop places) and ``slam.frontend.verify_match``
                    (landmark tracking and the look-alike test)
-- optimisation     ``slam.pipeline.optimise``
+- optimization     ``slam.pipeline.optimize``
 
 Verification inside loop detection, and interest points and clustering inside detection, are
 nested: the "own s" column gives each stage's own (exclusive) time, so that the rows add up to
@@ -43,8 +43,8 @@ from slam.io import open_sequence
 from slam.pipeline import run_sequence
 
 STAGES = [
-    ("slam.synthetic", "build_hallway_scene", "scene textures"),
-    ("slam.synthetic", "render", "rendering"),
+    ("slam.sim.hallway", "build_hallway_scene", "scene textures"),
+    ("slam.sim.hallway", "render", "rendering"),
     ("slam.frontend", "detect_regions", "region detection (own time)"),
     ("landmarks.mst_laf", "interest_points", "detection: interest points"),
     ("landmarks.mst_laf", "mst_clusters", "detection: MST clustering"),
@@ -53,7 +53,7 @@ STAGES = [
     ("slam.frontend", "detect_loop", "loop detection (own time)"),
     ("slam.loops", "verify_match", "verification: loop places"),
     ("slam.frontend", "verify_match", "verification: tracking, look-alikes"),
-    ("slam.pipeline", "optimise", "optimisation"),
+    ("slam.pipeline", "optimize", "optimization"),
 ]
 QUALITY = [
     "frames",

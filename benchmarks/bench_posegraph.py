@@ -1,7 +1,7 @@
-"""``slam.posegraph`` on the shared g2o benchmarks, against bare gtsam and under false loop closures.
+"""``slam.backend.posegraph`` on the shared g2o benchmarks, against bare gtsam and under false loop closures.
 
 Part 1, for every graph: the bare gtsam script (``readG2o``, a prior, chordal (3D) or lago (2D)
-initialisation, ``LevenbergMarquardtOptimizer``) against ``load_g2o`` + ``optimise(robust="none")``:
+initialisation, ``LevenbergMarquardtOptimizer``) against ``load_g2o`` + ``optimize(robust="none")``:
 final errors, their relative difference, seconds (median of ``--repeats``) and the time ratio; also
 plain LM from the file's odometry on torus3D, the known trap.
 
@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 from _common import environment, measure, median, table
 
-from slam import posegraph as P
+from slam.backend import posegraph as P
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pose-graphs"
 GRAPHS = ["smallGrid3D", "intel", "CSAIL", "sphere2500", "parking-garage", "torus3D"]
@@ -72,28 +72,28 @@ def part1(graphs: list[str], repeats: int) -> None:
         bare_error = bare_gtsam(path, is3d)
         t_bare = median(measure(lambda p=path, d=is3d: bare_gtsam(p, d), repeats))
         results: list[P.Result] = []
-        t_ours = median(measure(lambda p=path, out=results: out.append(P.optimise(P.load_g2o(p))), repeats))
+        t_ours = median(measure(lambda p=path, out=results: out.append(P.optimize(P.load_g2o(p))), repeats))
         ours = results[-1]
         t_opt = median([r.seconds for r in results])
         rows.append(
             [name, ours.init, bare_error, ours.final_error, (ours.final_error - bare_error) / bare_error,
              t_bare, t_ours, t_ours / t_bare, t_opt]
         )  # fmt: skip
-    print("\n## Part 1: the optimum, slam.posegraph against the bare gtsam script\n")
+    print("\n## Part 1: the optimum, slam.backend.posegraph against the bare gtsam script\n")
     print("errors: gtsam's 0.5 * sum of squared Mahalanobis residuals; seconds: median of", repeats)
-    print("ours = load_g2o (own validation, then gtsam.readG2o) + optimise(robust='none', init='auto')\n")
+    print("ours = load_g2o (own validation, then gtsam.readG2o) + optimize(robust='none', init='auto')\n")
     header = ["graph", "init", "bare error", "ours error", "rel. diff", "bare s", "ours s", "ratio",
-              "optimise() s"]  # fmt: skip
+              "optimize() s"]  # fmt: skip
     print(table(header, rows))
     if "torus3D" in graphs:
         path = DATA / "torus3D.g2o"
-        chordal = P.optimise(P.load_g2o(path))
+        chordal = P.optimize(P.load_g2o(path))
         bare_odo, t_bare = timed(lambda: bare_gtsam(path, True, init="odometry"))
-        odo = P.optimise(P.load_g2o(path), init="odometry")
+        odo = P.optimize(P.load_g2o(path), init="odometry")
         print("\ntorus3D from odometry (the known trap):\n")
         print(table(["run", "final error", "x chordal optimum", "LM iterations", "seconds"], [
             ["bare gtsam LM from the file's vertices", bare_odo, bare_odo / chordal.final_error, "-", t_bare],
-            ["optimise(init='odometry')", odo.final_error, odo.final_error / chordal.final_error,
+            ["optimize(init='odometry')", odo.final_error, odo.final_error / chordal.final_error,
              odo.iterations, odo.seconds],
         ]))  # fmt: skip
 
@@ -105,7 +105,7 @@ def part2(graphs: list[str], fractions: list[float], methods: list[str], args: a
     rows = []
     for name in graphs:
         pg = P.load_g2o(DATA / f"{name}.g2o")
-        clean = P.optimise(pg)
+        clean = P.optimize(pg)
         extent = P.map_extent(clean.values, pg.is3d)
         large = len(pg.loop_closures) > args.large
         for fraction in fractions:
@@ -120,7 +120,7 @@ def part2(graphs: list[str], fractions: list[float], methods: list[str], args: a
                     continue
                 capped = large and method in ("none", "huber", "cauchy")
                 kw = {"max_iterations": args.lm_iterations} if capped else {}
-                r = P.optimise(dirty, robust=method, **kw)
+                r = P.optimize(dirty, robust=method, **kw)
                 found, true = set(r.outliers.tolist()), set(injected.tolist())
                 rmse = P.position_rmse(r.values, clean.values, pg.is3d)
                 hits = len(found & true)

@@ -20,7 +20,7 @@ from _common import environment, median, table
 
 from geometry.camera import PinholeCamera
 from geometry.raycast import Scene, render
-from slam.synthetic import HallwayConfig, build_hallway_scene, hallway_trajectory, make_hallway
+from slam.sim.hallway import HallwayConfig, build_hallway_scene, hallway_trajectory, make_hallway
 
 FLOOR, CEILING, NOTHING = -2, -3, -1
 

@@ -48,8 +48,9 @@ from bench_seed001 import limit_threads, load_datasets, restore_threads, thread_
 from scipy.spatial.transform import Rotation
 
 import landmarks
-from landmarks import classify, distinctiveness, gabor, reliability
-from landmarks import region_metrics as rm
+from landmarks import classify, gabor
+from landmarks.analysis import distinctiveness, reliability
+from landmarks.analysis import region_metrics as rm
 
 DATA = Path("/work/shared/data")
 TARGET_MS = 20.0

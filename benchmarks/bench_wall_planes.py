@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_wall_planes.py [--size small|default] [--seeds 0 1] [--noise 0.01]
 
-Prints one JSON line per run: ATE (evo-style SE(3) alignment, ``slam.evaluate.ate_rmse``), walls,
+Prints one JSON line per run: ATE (evo-style SE(3) alignment, ``slam.evaluation.trajectory.ate_rmse``), walls,
 plane factors, closures, run time.
 """
 
@@ -18,9 +18,9 @@ import numpy as np
 from geometry.wall_planes import wall_planes
 from slam.config import RunConfig
 from slam.io import open_sequence
+from slam.io.sequence import with_depth_noise
 from slam.pipeline import run_sequence
-from slam.sequence import with_depth_noise
-from slam.wall_planes import rigid_alignment, true_wall_errors
+from slam.walls.planes import rigid_alignment, true_wall_errors
 
 VARIANTS = {
     "odometry": {"walls": False, "loops": False},

@@ -2,7 +2,7 @@
 
 It renders grey images and depth maps of scenes made of vertical wall rectangles standing on a
 flat floor (the :mod:`geometry.walls` model), for synthetic sequences such as the rendered
-hallway of :mod:`slam.synthetic`.
+hallway of :mod:`slam.sim.hallway`.
 
 The column-casting trick
 ------------------------

@@ -17,7 +17,7 @@ Here: :func:`tensor_from_cameras` (eq. 15.1); :func:`epipoles`, :func:`fundament
 :func:`cameras_from_tensor` (Alg. 15.1); :func:`linear_trifocal` (Alg. 16.1 -- normalisation,
 4 trilinearities per triplet, SVD -- made geometrically valid by Alg. 16.2's algebraic
 minimisation through the epipoles); :func:`estimate_trifocal` (it inside RANSAC, Alg. 16.4 /
-Alg. 4.5, with local optimisation); :func:`transfer_point`, :func:`transfer_error`,
+Alg. 4.5, with local optimization); :func:`transfer_point`, :func:`transfer_error`,
 :func:`triplet_errors` (transfer through the line in view 2 perpendicular to the epipolar line,
 H&Z Sec. 15.3).  Not here: the Gold Standard (maximum-likelihood) estimate of Alg. 16.3 and
 the 6-point minimal solver.
@@ -472,7 +472,7 @@ def estimate_trifocal(
     both its transfer error in view 3 and its Sampson distance to ``F21`` are within
     ``threshold`` pixels (:func:`triplet_errors`, uncorrected for speed).  The number of samples
     adapts to the best inlier ratio ``w`` so far, ``N = log(1 - confidence) / log(1 - w^7)``
-    (Alg. 4.5); each new best is re-fitted on its inliers (local optimisation).  The best
+    (Alg. 4.5); each new best is re-fitted on its inliers (local optimization).  The best
     hypothesis is re-estimated from all its inliers with the epipoles refined, and the inliers
     recomputed, until their set stops growing (at most 5 rounds).
 
@@ -529,7 +529,7 @@ def estimate_trifocal(
             continue
         inliers = _ransac_errors(T, h1, b, c) <= threshold
         if inliers.sum() > best.sum():
-            # Local optimisation (Chum et al.'s LO-RANSAC): a 7-triplet solution is noisy, so a
+            # Local optimization (Chum et al.'s LO-RANSAC): a 7-triplet solution is noisy, so a
             # good sample finds only part of the inliers; re-fitting on them finds the rest and
             # lets the adaptive sample count fall as it should.
             for _ in range(3):

@@ -62,7 +62,7 @@ def model_lines(
     walls : WallModel
         Vertical walls standing on the floor.
     doors : sequence of mapping, optional
-        Doors as in ``slam.synthetic.hallway_layout`` (the sequence metadata): each with
+        Doors as in ``slam.sim.hallway.hallway_layout`` (the sequence metadata): each with
         ``wall_index``, ``along`` (centre, metres from the wall start), ``width`` and ``height``.
         Each adds its two vertical frame edges and its head (``door_top``).
     extra_lines : np.ndarray, optional

@@ -6,8 +6,9 @@ Public entry points (see DESIGN.md): :func:`detect_regions`, :func:`describe_reg
 Two methods of each kind: seed 001's ``"mst-laf"`` regions with the ``"patch"`` descriptor (unit
 norm, dot products are NCC), and seed 000's ``"kadir-brady"`` regions with the ``"gabor"``
 descriptor (48 Gabor texture features, compared by :func:`landmarks.gabor.gabor_distance` with
-the alphas of a reference set; :mod:`landmarks.distinctiveness`, :mod:`landmarks.reliability` and
-:mod:`landmarks.classify` hold the rest of seed 000's method).
+the alphas of a reference set; :mod:`landmarks.analysis.distinctiveness`,
+:mod:`landmarks.analysis.reliability` and :mod:`landmarks.classify` hold the rest of seed 000's
+method).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.image import grey
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
 from landmarks.patch_descriptor import describe_patches
-from landmarks.place import PlaceAnswer
+from landmarks.recognition.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
 

@@ -22,7 +22,7 @@ centroid up to second-order perspective effects on a small patch) is one more po
 Everything is a plain function over arrays: :func:`check_candidate` for one keyframe triple,
 :func:`check_views` for a candidate followed through n >= 3 keyframes (what the front end's
 reliability step calls, recording ``accepted``, ``median_error`` and ``reason``), and
-:func:`centre_check`, the callable ``landmarks.reliability.reliable_tracks`` takes.
+:func:`centre_check`, the callable ``landmarks.analysis.reliability.reliable_tracks`` takes.
 """
 
 from __future__ import annotations
@@ -428,7 +428,7 @@ def centre_check(
     tracks: Sequence[np.ndarray] | None = None,
     records: list[TrifocalRecord] | None = None,
 ) -> Callable[[int, np.ndarray], np.ndarray]:
-    """The check as a ``landmarks.reliability.TrifocalCheck`` callable, on region centres.
+    """The check as a ``landmarks.analysis.reliability.TrifocalCheck`` callable, on region centres.
 
     For region tracks known by their centres only (seed 000's Kadir-Brady regions), each
     candidate is one point triplet: ``check(first_view, regions)`` gets the ``(n, 3)`` region

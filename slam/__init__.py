@@ -1,0 +1,91 @@
+"""Offline visual SLAM with salient-patch landmarks: the pipeline, its stages, the map file, the CLI.
+
+The package by stage (``docs/architecture.md`` has the picture)::
+
+    slam.io            sequences: readers of real formats, odometry sources
+    slam.sim           the rendered hallway (the embedded default sequence)
+    slam.frontend      1. keyframes and salient-patch landmarks
+    slam.loops         2. loop closing against the location database
+    slam.backend       3-4. factor graphs and their optimization (gtsam), g2o pose graphs
+    slam.walls         optional wall factors (floorplan lines, depth planes)
+    slam.map           the map file, its report and exports
+    slam.evaluation    ATE/RPE through evo, place recognition against ground truth
+    slam.relocalization  relocalization in a saved map, multi-session maps
+    slam.pipeline      the stages in order, for one sequence
+    slam.cli           the ``slam`` command
+    slam.types, slam.config, slam.errors   shared data types, run configuration, errors
+
+Modules of the earlier flat layout (``slam.mapstore``, ``slam.synthetic``, ``slam.graph``, ...)
+still import, as aliases of their new homes, with a :class:`DeprecationWarning`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.machinery
+import sys
+import warnings
+
+__version__ = "0.1.0"
+
+# old module -> new module, for outside scripts written against the flat layout
+MOVED_MODULES = {
+    "slam.eval_cli": "slam.cli.eval",
+    "slam.loops_cli": "slam.cli.loops",
+    "slam.relocalize_cli": "slam.cli.relocalize",
+    "slam.evaluate": "slam.evaluation.trajectory",
+    "slam.loop_eval": "slam.evaluation.loops",
+    "slam.export": "slam.map.export",
+    "slam.mapstore": "slam.map.store",
+    "slam.mapdata": "slam.types",
+    "slam.report": "slam.map.report",
+    "slam.report_html": "slam.map.report_html",
+    "slam.g2o": "slam.backend.g2o",
+    "slam.graph": "slam.backend.graph",
+    "slam.posegraph": "slam.backend.posegraph",
+    "slam.pcm": "slam.backend.pcm",
+    "slam.hallway_textures": "slam.sim.textures",
+    "slam.synthetic": "slam.sim.hallway",
+    "slam.sequence": "slam.io.sequence",
+    "slam.odometry": "slam.io.odometry",
+    "slam.readers": "slam.io",
+    "slam.readers.common": "slam.io.common",
+    "slam.readers.bag": "slam.io.bag",
+    "slam.readers.euroc": "slam.io.euroc",
+    "slam.readers.folder": "slam.io.folder",
+    "slam.readers.kitti": "slam.io.kitti",
+    "slam.readers.tum": "slam.io.tum",
+    "slam.readers.video": "slam.io.video",
+    "slam.multisession": "slam.relocalization.multisession",
+    "slam.relocalize": "slam.relocalization.relocalizer",
+    "slam.wall_factors": "slam.walls.line_factors",
+    "slam.wall_planes": "slam.walls.planes",
+    "slam.wall_tracking": "slam.walls.tracking",
+}
+
+
+class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Imports an old module name as the module at its new home (the same object, so that
+    ``slam.mapstore.load_map is slam.map.store.load_map``)."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name not in MOVED_MODULES:
+            return None
+        return importlib.machinery.ModuleSpec(name, self, is_package=name == "slam.readers")
+
+    def create_module(self, spec):
+        new = MOVED_MODULES[spec.name]
+        warnings.warn(f"{spec.name} is now {new}", DeprecationWarning, stacklevel=2)
+        module = importlib.import_module(new)
+        self._specs = getattr(self, "_specs", {})
+        self._specs[spec.name] = module.__spec__
+        return module
+
+    def exec_module(self, module):
+        # the import system set the module's __spec__ to the old name's: give it back its own
+        module.__spec__ = self._specs.pop(module.__spec__.name)
+
+
+if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
+    sys.meta_path.append(_MovedModules())

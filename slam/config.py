@@ -155,7 +155,7 @@ class LoopConfig:
 
 @dataclass
 class GraphConfig:
-    """Factor graph noise models and optimiser.
+    """Factor graph noise models and optimizer.
 
     Attributes
     ----------
@@ -177,12 +177,12 @@ class GraphConfig:
     loop_covariance_scale : float
         Inflation of the PnP fit covariance (model error beyond pixel noise).
     outlier_chi2 : float
-        A closure whose Mahalanobis error after optimisation exceeds this (chi-square, 6 dof,
-        99.9 %) is rejected and the graph re-optimised without it.
+        A closure whose Mahalanobis error after optimization exceeds this (chi-square, 6 dof,
+        99.9 %) is rejected and the graph re-optimized without it.
     max_iterations : int
         Levenberg-Marquardt iterations.
     init : str
-        Initial estimate of the batch optimiser: "chordal" (``gtsam.InitializePose3`` over the
+        Initial estimate of the batch optimizer: "chordal" (``gtsam.InitializePose3`` over the
         prior, odometry and loop closures: rotations first, so heading drift is spread over the
         loops before LM starts), "odometry", or "auto": chordal, unless it fails or starts worse
         (higher graph error) than odometry.  The summary says which was used.
@@ -218,10 +218,10 @@ class WallConfig:
     source : str
         "floorplan": detect line segments (LSD) in every keyframe, track the pose against the
         sequence's wall model's lines and add one wall-line factor per association
-        (``slam.wall_tracking``).  "depth" (RGB-D sequences): segment vertical planes in every
+        (``slam.walls.tracking``).  "depth" (RGB-D sequences): segment vertical planes in every
         keyframe's depth image (Open3D RANSAC, ``geometry.wall_planes``), associate them with
         walls that are variables of the graph (``gtsam.OrientedPlane3``) and add one
-        ``gtsam.OrientedPlane3Factor`` per observation (``slam.wall_planes``).
+        ``gtsam.OrientedPlane3Factor`` per observation (``slam.walls.planes``).
     max_angle_deg, predict_distance_px, max_distance_px : float
         Association gates: from the predicted pose, then from the refined one.
     sigma_px, huber_px : float

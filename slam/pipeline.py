@@ -1,4 +1,19 @@
-"""Offline SLAM on one sequence: front end, factor graph, optimisation, map file, evaluation."""
+"""Offline SLAM on one sequence, stage by stage, each stage written to the map as it finishes.
+
+::
+
+    sequence ──> 1. front end ──> 2. loop closing ──> 3. graph ──> 4. optimize ──> 5. summary
+    (slam.io)    keyframes,       location-database   prior,       LM / GNC /       figures, ATE
+                 landmarks        queries, verified   odometry,    iSAM2 with the   against ground
+                 (slam.frontend)  hypotheses          loops, walls  outlier gate    truth
+                                  (slam.loops)        (slam.backend, slam.walls)
+
+Stages 1 and 2 run keyframe by keyframe (:func:`map_keyframes`): loop closing queries the location
+database as it stood before the keyframe, then the front end learns the keyframe's landmarks.  The
+map file holds, after each stage, everything computed so far (:class:`slam.map.store.MapWriter`):
+run info, then keyframes, landmarks and hypotheses, then factors and optimized poses, then the
+summary.  Multi-session runs (:mod:`slam.relocalization.multisession`) reuse these stages.
+"""
 
 from __future__ import annotations
 
@@ -10,35 +25,141 @@ from pathlib import Path
 
 import numpy as np
 
+from slam.backend.graph import OptimizationResult, make_factors, optimize
 from slam.config import RunConfig
-from slam.evaluate import LoopTruth, ate_rmse, revisited_stretches
-from slam.frontend import FrontendResult, run_frontend
-from slam.graph import OptimisationResult, make_factors, optimise
-from slam.mapstore import MapWriter
-from slam.sequence import Sequence
+from slam.evaluation.trajectory import LoopTruth, ate_rmse, revisited_stretches
+from slam.frontend import Frontend, FrontendResult
+from slam.io.sequence import Sequence
+from slam.loops import LoopCloser
+from slam.map.store import MapWriter
+from slam.types import Factor, KeyframeObservation, LoopHypothesis
+from slam.walls.stage import optimize_with_wall_planes, stored_wall_lines, wall_line_factors
 
 log = logging.getLogger("slam.pipeline")
+
+Progress = Callable[[int, int], None]
 
 
 @dataclass
 class RunResult:
     frontend: FrontendResult
-    backend: OptimisationResult
+    backend: OptimizationResult
     summary: dict
 
 
-def loops_in_graph(hypotheses: list, factors: list, first_key: int = 0) -> list[bool]:
-    """Per hypothesis, whether its loop factor is in the optimised graph (kept by the gate).
+def run_sequence(
+    sequence: Sequence, out: str | Path, config: RunConfig | None = None, progress: Progress | None = None
+) -> RunResult:
+    """Run offline SLAM on ``sequence`` and write the map file ``out``."""
+    config = config or RunConfig()
+    start = time.perf_counter()
+    with MapWriter(out) as writer:
+        writer.write_run_info(
+            sequence.source, sequence.camera, config.to_dict(), sequence.wall_model, sequence.metadata
+        )
 
-    The accepted hypotheses' loop factors are the ``"loop"`` factors on keys ``>= first_key``, in
-    the same order (:func:`slam.graph.make_factors`).
+        # 1-2. front end and loop closing, keyframe by keyframe
+        fe = map_keyframes(sequence, config, progress)
+        writer.write_frontend(
+            sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses, fe.descriptor_alphas,
+            fe.trifocal_rejections,
+        )  # fmt: skip
+
+        # 3. the graph: a prior, odometry between consecutive keyframes, the accepted loop closures
+        factors = graph_factors(fe, config)
+
+        # 4. optimize, with the walls as extra factors when asked
+        t0 = time.perf_counter()
+        log.info(
+            "optimizing: %d keyframes, %d loop closures%s", len(fe.keyframes),
+            sum(f.kind == "loop" for f in factors),
+            f", walls from the {config.walls.source}" if config.walls.enabled else "",
+        )  # fmt: skip
+        odometry = [k.odometry_pose for k in fe.keyframes]
+        wall_figures: dict = {}
+        stored_lines: list = []
+        planes: tuple[list, list] = ([], [])
+        if config.walls.enabled and config.walls.source == "depth":
+            be, wall_figures, planes = optimize_with_wall_planes(fe, factors, config)
+        elif config.walls.enabled:
+            extra, tracked, wall_figures, observations = wall_line_factors(sequence, fe, factors, config)
+            be = optimize(factors, odometry, config.graph, extra, tracked)
+            stored_lines = stored_wall_lines(observations, be.poses, sequence.camera, config)
+        else:
+            be = optimize(factors, odometry, config.graph)
+        log.info(
+            "optimized in %.1f s (%d iterations, %d closures gated)", time.perf_counter() - t0,
+            be.iterations, len(be.rejected_loops),
+        )  # fmt: skip
+        in_graph = loops_in_graph(fe.hypotheses, be.factors)
+        writer.write_backend(be.factors, be.poses, in_graph, stored_lines, *planes)
+
+        # 5. the run's figures, against ground truth when the sequence has it
+        summary = summarise(fe, be, in_graph, config)
+        summary.update(wall_figures)
+        summary["seconds"] = time.perf_counter() - start
+        summary["frontend_seconds"] = fe.seconds
+        writer.write_summary(summary)
+    return RunResult(fe, be, summary)
+
+
+def map_keyframes(
+    sequence: Sequence,
+    config: RunConfig,
+    progress: Progress | None = None,
+    frontend: Frontend | None = None,
+    each_keyframe: Callable[[KeyframeObservation], None] | None = None,
+) -> FrontendResult:
+    """Stages 1 and 2 over the whole sequence: keyframes, their loop hypotheses, the landmarks.
+
+    ``frontend``: a front end set up by the caller (multi-session gives it the old map's
+    descriptor scales); ``each_keyframe``: called with every keyframe's observation after loop
+    closing and learning (multi-session relocalizes some of them in the old map).
     """
-    kept = iter([f.active for f in factors if f.kind == "loop" and f.keys[0] >= first_key])
-    return [next(kept) if h.accepted else False for h in hypotheses]
+    start = time.perf_counter()
+    frontend = frontend or Frontend(sequence.camera, config)
+    closer = LoopCloser(sequence.camera, config.loops)
+    n = 0
+    for frame in sequence:
+        obs = frontend.observe(frame)
+        if obs is not None:
+            hyp = closer.query(obs, frontend.database, frontend.keyframes)
+            if hyp is not None and hyp.look_alike:
+                frontend.mark_look_alike_place(hyp.landmark_ids)
+            frontend.learn(obs)
+            if each_keyframe is not None:
+                each_keyframe(obs)
+        n += 1
+        if progress is not None:
+            progress(n, len(sequence))
+    frontend.finish()
+    return frontend.result(n, time.perf_counter() - start, closer.hypotheses)
+
+
+def graph_factors(fe: FrontendResult, config: RunConfig) -> list[Factor]:
+    """Prior, odometry and one loop factor per accepted hypothesis, which it names."""
+    accepted = [(i, h) for i, h in enumerate(fe.hypotheses) if h.accepted]
+    return make_factors(
+        [k.odometry_pose for k in fe.keyframes],
+        [k.path_length for k in fe.keyframes],
+        [(h.match, h.query, h.relative_pose, h.covariance) for _, h in accepted],
+        config.graph,
+        hypotheses=[i for i, _ in accepted],
+    )
+
+
+def loops_in_graph(hypotheses: list[LoopHypothesis], factors: list[Factor], first: int = 0) -> list[bool]:
+    """Per hypothesis, whether its loop factor is in the optimized graph (kept by the gate).
+
+    ``first``: the index the hypotheses' own numbering starts at in ``factors`` (multi-session:
+    the new session's hypotheses come after the old map's).
+    """
+    kept = {f.hypothesis for f in factors if f.kind == "loop" and f.active and f.hypothesis is not None}
+    return [first + i in kept for i in range(len(hypotheses))]
 
 
 def summarise(
-    frontend: FrontendResult, backend: OptimisationResult, loops_in_graph: list[bool], config: RunConfig
+    frontend: FrontendResult, backend: OptimizationResult, loops_in_graph: list[bool], config: RunConfig
 ) -> dict:
     """The figures of a run; ground-truth figures only when the sequence has ground truth."""
     kfs = frontend.keyframes
@@ -82,156 +203,3 @@ def summarise(
             }
         )
     return summary
-
-
-def run_sequence(
-    sequence: Sequence,
-    out: str | Path,
-    config: RunConfig | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> RunResult:
-    """Run offline SLAM on ``sequence`` and write the map file ``out``."""
-    config = config or RunConfig()
-    start = time.perf_counter()
-    with MapWriter(out) as writer:
-        writer.write_run_info(
-            sequence.source, sequence.camera, config.to_dict(), sequence.wall_model, sequence.metadata
-        )
-        fe = run_frontend(sequence, config, progress)
-        writer.write_frontend(
-            sequence.source, fe.keyframes, fe.landmarks, fe.hypotheses, fe.descriptor_alphas,
-            fe.trifocal_rejections,
-        )  # fmt: skip
-
-        accepted = [h for h in fe.hypotheses if h.accepted]
-        loops = [(h.match, h.query, h.relative_pose, h.covariance) for h in accepted]
-        factors = make_factors(
-            [k.odometry_pose for k in fe.keyframes],
-            [k.path_length for k in fe.keyframes],
-            loops,
-            config.graph,
-        )
-        odometry = [k.odometry_pose for k in fe.keyframes]
-        extra, tracked, walls, observations, planes = None, None, {}, [], ([], [])
-        t0 = time.perf_counter()
-        log.info(
-            "optimising: %d keyframes, %d loop closures%s", len(fe.keyframes), len(loops),
-            f", walls from the {config.walls.source}" if config.walls.enabled else "",
-        )  # fmt: skip
-        if config.walls.enabled and config.walls.source == "depth":
-            be, walls, planes = _wall_planes(fe, factors, config)
-        else:
-            if config.walls.enabled:
-                extra, tracked, walls, observations = _wall_lines(sequence, fe, factors, config)
-            be = optimise(factors, odometry, config.graph, extra, tracked)
-        log.info(
-            "optimised in %.1f s (%d iterations, %d closures gated)", time.perf_counter() - t0,
-            be.iterations, len(be.rejected_loops),
-        )  # fmt: skip
-        in_graph = loops_in_graph(fe.hypotheses, be.factors)
-        lines = stored_wall_lines(observations, be.poses, sequence.camera, config)
-        writer.write_backend(be.factors, be.poses, in_graph, lines, *planes)
-
-        summary = summarise(fe, be, in_graph, config)
-        summary.update(walls)
-        summary["seconds"] = time.perf_counter() - start
-        summary["frontend_seconds"] = fe.seconds
-        writer.write_summary(summary)
-    return RunResult(fe, be, summary)
-
-
-def run_doors(walls, metadata: dict) -> list[dict]:
-    """The doors whose lines the wall-line factors use: the sequence's (the rendered hallway keeps
-    them in its metadata, which the map file stores), else the floorplan's.  With the map's walls
-    and metadata, ``geometry.wall_lines.model_lines(walls, run_doors(walls, metadata))`` gives the
-    lines that ``WallLineFactor.line`` indexes."""
-    return metadata.get("doors") or walls.doors
-
-
-def _wall_lines(sequence: Sequence, fe: FrontendResult, factors: list, config: RunConfig):
-    """Wall-line factors of the keyframes (tracked against the model), the tracked poses, figures."""
-    from gtsam.symbol_shorthand import X
-
-    from geometry.wall_lines import model_lines
-    from slam.wall_tracking import track_walls, wall_line_graph
-
-    if sequence.wall_model is None:
-        raise ValueError(
-            f"{sequence.source}: wall lines need a wall model (floorplan); the sequence has none"
-        )
-    lines = model_lines(sequence.wall_model, run_doors(sequence.wall_model, sequence.metadata))
-    steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
-    observations, tracked = track_walls(
-        [k.segments for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps,
-        sequence.camera, sequence.wall_model, lines, config.walls,
-    )  # fmt: skip
-    figures = {
-        "wall_line_factors": len(observations),
-        "wall_line_keyframes": len({o.keyframe for o in observations}),
-        "model_lines": len(lines),
-    }
-    return wall_line_graph(observations, sequence.camera, config.walls, X), tracked, figures, observations
-
-
-def stored_wall_lines(observations: list, poses: list[np.ndarray], camera, config: RunConfig) -> list:
-    """The wall-line factors as the map file keeps them, with their chi-square at ``poses``."""
-    import gtsam
-
-    from slam.mapstore import WallLineFactor
-    from slam.wall_factors import image_line, line_residuals
-
-    sigma, huber = config.walls.sigma_px, config.walls.huber_px
-    out = []
-    for o in observations:
-        r = line_residuals(gtsam.Pose3(poses[o.keyframe]), camera.K, o.points3d, image_line(o.segment))
-        ends, segment = np.asarray(o.points3d, float), np.asarray(o.segment, float)
-        out.append(WallLineFactor(o.keyframe, o.line, ends, segment, sigma, huber, float(o.residual_px),
-                                  float(r @ r) / sigma**2))  # fmt: skip
-    return out
-
-
-def _wall_planes(
-    fe: FrontendResult, factors: list, config: RunConfig
-) -> tuple[OptimisationResult, dict, tuple]:
-    """Walls from the keyframes' depth planes as OrientedPlane3 variables; the optimised result,
-    the figures, and (walls, factors) as the map file keeps them."""
-    from slam.wall_planes import optimise_with_walls, track_planes, wall_plane_graph, wall_values
-
-    if any(k.planes is None for k in fe.keyframes):
-        raise ValueError(
-            "walls from depth need the keyframes' planes (run the front end with source 'depth')"
-        )
-    steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
-    observations, walls, tracked = track_planes(
-        [k.planes for k in fe.keyframes], [k.odometry_pose for k in fe.keyframes], steps, config.walls
-    )
-    be, planes = optimise_with_walls(
-        factors, config.graph, wall_plane_graph(observations), tracked, wall_values(walls)
-    )
-    figures = {
-        "wall_planes": len(walls),
-        "wall_plane_factors": len(observations),
-        "wall_plane_keyframes": len({o.keyframe for o in observations}),
-        "wall_plane_observations": [sum(o.wall == j for o in observations) for j in range(len(walls))],
-        "wall_planes_estimated": [[round(float(v), 5) for v in p] for p in planes],
-    }
-    return be, figures, (planes, stored_wall_planes(observations, be.poses, planes))
-
-
-def stored_wall_planes(observations: list, poses: list[np.ndarray], planes: list[np.ndarray]) -> list:
-    """The plane factors as the map file keeps them, with their chi-square at ``poses`` and ``planes``."""
-    import gtsam
-    from gtsam.symbol_shorthand import L, X
-
-    from slam.mapstore import WallPlaneFactor
-    from slam.wall_planes import plane_factor
-
-    out = []
-    for o in observations:
-        values = gtsam.Values()
-        values.insert(X(o.keyframe), gtsam.Pose3(poses[o.keyframe]))
-        values.insert(L(o.wall), gtsam.OrientedPlane3(planes[o.wall]))
-        chi2 = 2.0 * plane_factor(X(o.keyframe), L(o.wall), o).error(values)
-        measured, sigmas = np.asarray(o.plane, float), np.asarray(o.sigmas, float)
-        out.append(WallPlaneFactor(o.keyframe, o.wall, measured, sigmas, chi2))
-    return out

@@ -29,7 +29,7 @@ def small_hallway_map(tmp_path_factory) -> Path:
     Tests only read it (those that write make their own copy).
     """
     from slam.pipeline import run_sequence
-    from slam.synthetic import HallwayConfig, make_hallway
+    from slam.sim.hallway import HallwayConfig, make_hallway
 
     path = tmp_path_factory.mktemp("small_hallway") / "map.db"
     run_sequence(make_hallway(HallwayConfig(seed=0, laps=2, size="small")), path)

@@ -1,5 +1,5 @@
-"""The ORB bag-of-words baseline (landmarks.bow, landmarks.bow_vocabulary): DBoW2's vocabulary,
-score and inverted index, the geometric check on HPatches, and the corridor measurement."""
+"""The ORB bag-of-words baseline (landmarks.recognition.bow and bow_vocabulary): DBoW2's
+vocabulary, score and inverted index, the geometric check on HPatches, and the corridor measurement."""
 
 import csv
 import time
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import shared_dataset
 
-from landmarks.bow import OrbBowConfig, OrbBowRecognizer, extract_orb, verify_pair
-from landmarks.bow_vocabulary import (
+from landmarks.recognition.bow import OrbBowConfig, OrbBowRecognizer, extract_orb, verify_pair
+from landmarks.recognition.bow_vocabulary import (
     BowDatabase,
     BowVector,
     Vocabulary,
@@ -19,7 +19,7 @@ from landmarks.bow_vocabulary import (
     l1_score,
     majority_bits,
 )
-from landmarks.place import PlaceAnswer
+from landmarks.recognition.place import PlaceAnswer
 
 
 def clustered_descriptors(rng, n_centres=30, per_centre=40, flips=20):
@@ -159,7 +159,7 @@ def test_inverted_index_scores_equal_brute_force_scores():
     assert db.query(bags[3])[3] == pytest.approx(1.0)
 
 
-# --- recogniser on synthetic scenes ------------------------------------------------------------
+# --- recognizer on synthetic scenes ------------------------------------------------------------
 
 
 def test_recognizer_answers_the_warped_place_and_respects_allowed():

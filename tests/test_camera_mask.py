@@ -1,4 +1,5 @@
-"""The camera's fixed pixels (landmarks.camera_mask) and the regions the recognisers drop on them."""
+"""The camera's fixed pixels (landmarks.recognition.camera_mask) and the regions the recognizers drop
+on them."""
 
 from __future__ import annotations
 
@@ -7,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import shared_dataset
 
-from landmarks.bow import OrbBowConfig, OrbBowRecognizer, extract_orb
-from landmarks.camera_mask import MIN_FIXED_IMAGES, fixed_fraction, fixed_pixels
-from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
+from landmarks.recognition.bow import OrbBowConfig, OrbBowRecognizer, extract_orb
+from landmarks.recognition.camera_mask import MIN_FIXED_IMAGES, fixed_fraction, fixed_pixels
+from landmarks.recognition.keyframe import KeyframeRecognizer, KeyframeRecognizerConfig
 from landmarks.types import Patch
-from slam.loop_eval import list_images, load_image
+from slam.evaluation.loops import list_images, load_image
 
 
 def _ring_frames(n: int = 12, shape: tuple[int, int] = (60, 80)) -> tuple[list[np.ndarray], np.ndarray]:

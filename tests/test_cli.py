@@ -40,10 +40,10 @@ def test_inspect_prints_summary_and_writes_plot(small_run, tmp_path):
     out, s = small_run
     res = slam("inspect", str(out / "map.db"), "--report", str(tmp_path))
     assert res.returncode == 0, res.stderr
-    assert "loop hypotheses" in res.stdout and "ATE optimised" in res.stdout
+    assert "loop hypotheses" in res.stdout and "ATE optimized" in res.stdout
     # every closure the outlier gate dropped is listed with its chi-square
     assert res.stdout.count("    gated ") == s["loop_closures_rejected_by_gate"]
-    assert "optimiser       batch, start: chordal" in res.stdout
+    assert "optimizer       batch, start: chordal" in res.stdout
     assert (tmp_path / "top_view.png").is_file()
     js = json.loads(slam("inspect", str(out / "map.db"), "--json").stdout)
     assert js["loop_closures_accepted"] == s["loop_closures_accepted"]
@@ -127,9 +127,9 @@ def test_demo_meets_the_foundation_targets(tmp_path):
 def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, kernel, optimizer):
     """A closure that puts a lap-2 keyframe at a look-alike door 4+ m away must not bend the map."""
     from geometry.se3 import relative
+    from slam.backend.graph import Factor, optimize
     from slam.config import GraphConfig
-    from slam.graph import Factor, optimise
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     out, _ = small_run
     data = load_map(out / "map.db")
@@ -140,7 +140,7 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
     def fresh():
         return [Factor(f.kind, f.keys, f.measurement, f.covariance, f.robust) for f in data.factors]
 
-    clean = optimise(fresh(), odo, cfg)
+    clean = optimize(fresh(), odo, cfg)
     # Query: a lap-2 keyframe; its true partner p in lap 1; the wrong partner w: a lap-1 keyframe
     # 4-6 m away along the corridor. The closure claims the query is seen from w as from p.
     n = len(gt)
@@ -149,7 +149,7 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
     w = next(k for k in range(p + 1, n // 2) if 4.0 < np.linalg.norm(gt[k][:3, 3] - gt[p][:3, 3]) < 6.0)
     loop_cov = next(f.covariance for f in data.factors if f.kind == "loop")
     wrong = Factor("loop", (w, i), relative(gt[p], gt[i]), loop_cov, robust=cfg.robust_kernel)
-    result = optimise([*fresh(), wrong], odo, cfg)
+    result = optimize([*fresh(), wrong], odo, cfg)
     assert len(data.factors) in result.rejected_loops  # the injected one, at the end
     shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(result.poses, clean.poses, strict=True))
     assert shift < 0.01
@@ -157,9 +157,9 @@ def test_hallway_wrong_door_closure_is_rejected_and_map_unchanged(small_run, ker
 
 @pytest.mark.slow
 def test_hallway_isam2_ends_within_a_centimetre_of_batch(small_run):
+    from slam.backend.graph import Factor, optimize
     from slam.config import GraphConfig
-    from slam.graph import Factor, optimise
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     out, _ = small_run
     data = load_map(out / "map.db")
@@ -168,7 +168,7 @@ def test_hallway_isam2_ends_within_a_centimetre_of_batch(small_run):
     for optimizer in ("batch", "isam2"):
         cfg = GraphConfig(**{**data.config["graph"], "optimizer": optimizer})
         factors = [Factor(f.kind, f.keys, f.measurement, f.covariance, f.robust) for f in data.factors]
-        results[optimizer] = optimise(factors, odo, cfg)
+        results[optimizer] = optimize(factors, odo, cfg)
     batch, isam2 = results["batch"], results["isam2"]
     assert batch.init == "chordal" and isam2.optimizer == "isam2"
     # the same closures survive both gates
@@ -182,7 +182,7 @@ def test_export_tum_and_g2o_read_back(small_run, tmp_path):
     import gtsam
     from evo.tools import file_interface
 
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     out, s = small_run
     tum, gt, g2o = tmp_path / "est.tum", tmp_path / "gt.tum", tmp_path / "graph.g2o"
@@ -217,7 +217,7 @@ def test_optimize_g2o_through_the_cli(tmp_path):
     for key in ("initial_error", "final_error", "iterations", "seconds", "init", "outliers_rejected"):
         assert key in s
     assert s["init"] == "chordal" and s["outliers_rejected"] == 0 and s["final_error"] < s["initial_error"]
-    # The written graph is the optimum: optimising it again changes nothing.
+    # The written graph is the optimum: optimizing it again changes nothing.
     again = json.loads(
         slam(
             "optimize", str(out), "--out", str(tmp_path / "again.g2o"), "--json", "--init", "odometry"
@@ -239,7 +239,7 @@ def test_seed000_landmarks_by_configuration(tmp_path):
     from pathlib import Path
 
     from landmarks.classify import descriptor_distances
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     config = Path(__file__).resolve().parents[1] / "data" / "seed000.toml"
     out = tmp_path / "map.db"
@@ -259,7 +259,7 @@ def test_seed000_landmarks_by_configuration(tmp_path):
 
 @pytest.mark.slow
 def test_switches_turn_loop_closing_and_the_trifocal_check_off(small_run, tmp_path):
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     out, with_all = small_run
     assert with_all["trifocal"] == "poses" and with_all["loop_closing"] is True
@@ -292,17 +292,17 @@ def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
     import gtsam
     from gtsam.symbol_shorthand import X
 
-    from slam.mapstore import load_map
-    from slam.wall_factors import wall_line_factor
+    from slam.map.store import load_map
+    from slam.walls.line_factors import wall_line_factor
 
     data = load_map(tmp_path / "m.db")
     stored = data.wall_line_factors
     assert len(stored) == s["wall_line_factors"]
     assert len({f.keyframe for f in stored}) == s["wall_line_keyframes"]
     chi2 = np.array([f.chi2 for f in stored])
-    assert np.median(chi2) < 1.0  # optimised: most end points within a sigma (1.5 px) of their segment
+    assert np.median(chi2) < 1.0  # optimized: most end points within a sigma (1.5 px) of their segment
     from geometry.wall_lines import model_lines
-    from slam.pipeline import run_doors
+    from slam.walls.stage import run_doors
 
     lines = model_lines(data.walls, run_doors(data.walls, data.metadata))
     assert {(f.sigma_px, f.huber_px) for f in stored} == {(1.5, 3.0)}  # the run's [walls] noise
@@ -322,7 +322,8 @@ def test_wall_lines_alone_cut_the_trajectory_error(tmp_path):
 
 
 def test_trifocal_switch_chooses_the_mode():
-    from slam.cli import _load_config, build_parser
+    from slam.cli import build_parser
+    from slam.cli._common import load_config as _load_config
 
     def mode(value):
         args = build_parser().parse_args(["run", "x", "--out", "m.db", "--trifocal", value])
@@ -332,7 +333,8 @@ def test_trifocal_switch_chooses_the_mode():
 
 
 def test_wall_source_switch_sets_the_walls_source():
-    from slam.cli import _load_config, build_parser
+    from slam.cli import build_parser
+    from slam.cli._common import load_config as _load_config
 
     args = build_parser().parse_args(
         ["run", "x", "--out", "m.db", "--wall-lines", "on", "--wall-source", "depth"]

@@ -22,7 +22,7 @@ from landmarks import (
 )
 from landmarks.gabor import fit_alphas
 from landmarks.index import HnswRows, IndexParams, dct_basis, search_threads
-from slam.mapstore import (
+from slam.map.store import (
     MapData,
     MapFileError,
     MapWriter,
@@ -95,7 +95,7 @@ def corridor():
             for f in sorted((root / side).glob("*.jpg")):
                 image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
                 regions = detect_regions(image, detector)
-                if regions and descriptor == "sift":  # as landmarks.keyframe_recognition describes them
+                if regions and descriptor == "sift":  # as landmarks.recognition.keyframe describes them
                     rows.append(describe_patches([p.pixels for p in extract_patches(image, regions)], "sift"))
                 elif regions:
                     rows.append(describe_regions(image, regions, descriptor))
@@ -466,7 +466,7 @@ def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
 
 
 def test_sift_graph_is_wider_connected_and_finds_the_exact_top_3_of_real_rows(corridor):
-    # the keyframe recogniser's query: every row's top 3 landmarks, no bound; the corridor's
+    # the keyframe recognizer's query: every row's top 3 landmarks, no bound; the corridor's
     # reference rows hidden among 3000 RootSIFT-like landmarks of 3 views
     rng = np.random.default_rng(14)
     stored, batches = corridor["sift"]

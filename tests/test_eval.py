@@ -31,7 +31,7 @@ def euroc_run(tmp_path_factory):
 
 
 def test_slam_run_on_euroc_end_to_end(euroc_run):
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     _, out, s = euroc_run
     assert s["frames"] == 95 and s["keyframes"] >= 5
@@ -58,7 +58,7 @@ def test_eval_ate_equals_evo_ape_on_the_exported_trajectory(euroc_run, tmp_path)
     from evo.core.trajectory import PoseTrajectory3D
     from evo.tools import file_interface
 
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     root, out, _ = euroc_run
     est = tmp_path / "est.tum"
@@ -96,7 +96,7 @@ def test_eval_rpe_equals_evo_rpe(euroc_run, tmp_path):
     from evo.core.trajectory import PoseTrajectory3D
     from evo.main_rpe import rpe
 
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     _, out, _ = euroc_run
     data = load_map(out / "map.db")

@@ -10,9 +10,9 @@ from geometry.camera import PinholeCamera
 from geometry.se3 import planar_pose
 from geometry.walls import WallModel
 from landmarks import Landmark, Patch, Region
-from slam.export import LANDMARK_COLOUR, LOOK_ALIKE_COLOUR, WALL_COLOUR, map_points
 from slam.frontend import Keyframe
-from slam.mapstore import MapData, load_map, save_map
+from slam.map.export import LANDMARK_COLOUR, LOOK_ALIKE_COLOUR, WALL_COLOUR, map_points
+from slam.map.store import MapData, load_map, save_map
 
 
 def slam(*args):
@@ -89,7 +89,7 @@ def test_ply_export_reads_back_with_open3d(small_map, tmp_path):
     assert wall[:, 2].min() == 0 and wall[:, 2].max() == pytest.approx(1.0)
 
 
-def test_export_needs_an_output_and_an_optimised_map(small_map, tmp_path):
+def test_export_needs_an_output_and_an_optimized_map(small_map, tmp_path):
     res = slam("export", str(small_map))
     assert res.returncode == 2 and "--kitti" in res.stderr and "--ply" in res.stderr
     res = slam("export", str(small_map), "--ply", str(tmp_path / "no" / "dir.ply"))
@@ -108,8 +108,8 @@ def _distance_to_walls(points: np.ndarray, walls) -> np.ndarray:
 
 @pytest.mark.slow
 def test_mesh_export_lies_on_the_hallway_surfaces(small_hallway_map, tmp_path):
-    """The TSDF mesh of the rendered hallway's depth along the optimised trajectory lies on its
-    walls, floor and ceiling, up to the optimised trajectory's error (at most 0.15 m here)."""
+    """The TSDF mesh of the rendered hallway's depth along the optimized trajectory lies on its
+    walls, floor and ceiling, up to the optimized trajectory's error (at most 0.15 m here)."""
     import open3d as o3d
 
     out = tmp_path / "mesh.ply"

@@ -55,7 +55,7 @@ def test_wall_model_json_roundtrip_and_errors(tmp_path):
 
 
 def test_revisited_stretches_split_runs_evenly():
-    from slam.evaluate import revisited_stretches
+    from slam.evaluation.trajectory import revisited_stretches
 
     # Two laps of a 20 m circle, keyframes 0.5 m apart.
     n = 40

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from geometry.se3 import body_T_camera, invert, planar_pose, pose_distance, relative
+from slam.backend.graph import make_factors, optimize, optimize_incremental
 from slam.config import GraphConfig
-from slam.graph import make_factors, optimise, optimise_incremental
 
 CAM = body_T_camera(1.2)
 
@@ -50,10 +50,10 @@ def test_odometry_only_graph_reproduces_odometry():
     true = square_loop()
     odo = drifted(true, 0.01)
     factors = make_factors(odo, path_lengths(odo), [], GraphConfig())
-    # Start away from the answer: the optimiser must pull the poses back onto the odometry chain.
+    # Start away from the answer: the optimizer must pull the poses back onto the odometry chain.
     rng = np.random.default_rng(0)
     initial = [T @ planar_pose(*rng.normal(0, 0.05, 2), rng.normal(0, 0.02)) for T in odo]
-    result = optimise(factors, initial, GraphConfig())
+    result = optimize(factors, initial, GraphConfig())
     assert position_rmse(result.poses, odo) < 1e-4
     assert result.final_error < 1e-6
 
@@ -68,7 +68,7 @@ def test_one_correct_loop_closure_removes_injected_drift():
     rel = relative(true[j], true[i])
     cov = np.diag([1e-4] * 3 + [1e-3] * 3)
     factors = make_factors(odo, path_lengths(odo), [(j, i, rel, cov)], GraphConfig())
-    result = optimise(factors, odo, GraphConfig())
+    result = optimize(factors, odo, GraphConfig())
     assert not result.rejected_loops
     end_err, end_ang = pose_distance(result.poses[i], true[i])
     assert end_err < 0.05 and end_ang < 2.0
@@ -82,7 +82,7 @@ def test_outlier_gate_rejects_a_wrong_closure():
     # A closure to the wrong corner: 4 m off (a look-alike door elsewhere).
     wrong = (10, 50, relative(true[20], true[50]), np.diag([1e-4] * 3 + [1e-3] * 3))
     factors = make_factors(odo, path_lengths(odo), [good, wrong], GraphConfig())
-    result = optimise(factors, odo, GraphConfig())
+    result = optimize(factors, odo, GraphConfig())
     loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
     assert result.rejected_loops == [loops[1]]
     assert result.factors[loops[0]].active
@@ -96,7 +96,7 @@ def test_robust_kernels_build(kernel):
     factors = make_factors(
         true, path_lengths(true), [(0, 12, relative(true[0], true[12]), np.eye(6) * 1e-3)], cfg
     )
-    result = optimise(factors, true, cfg)
+    result = optimize(factors, true, cfg)
     assert result.final_error < 1e-6
 
 
@@ -112,11 +112,11 @@ def _hallway_like():
 def test_a_wrong_closure_between_look_alike_doors_leaves_the_map_unchanged(kernel):
     true, odo, good, cov = _hallway_like()
     cfg = GraphConfig(robust_kernel=kernel)
-    clean = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    clean = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
     # Keyframe 62 "recognises" keyframe 25: the same door 1 m further along (a look-alike).
     door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
     wrong = (25, 62, relative(true[25], true[62]) @ door, cov)
-    result = optimise(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
+    result = optimize(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
     loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
     assert result.rejected_loops == [loops[-1]]
     assert position_rmse(result.poses, clean.poses) < 0.01
@@ -125,8 +125,8 @@ def test_a_wrong_closure_between_look_alike_doors_leaves_the_map_unchanged(kerne
 def test_isam2_ends_at_the_batch_solution():
     _, odo, good, _ = _hallway_like()
     cfg = GraphConfig()
-    batch = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
-    incremental = optimise_incremental(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    batch = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    incremental = optimize_incremental(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
     assert incremental.optimizer == "isam2" and incremental.rejected_loops == []
     assert position_rmse(incremental.poses, batch.poses) < 0.01
 
@@ -134,10 +134,10 @@ def test_isam2_ends_at_the_batch_solution():
 def test_isam2_gates_a_wrong_closure_when_it_arrives():
     true, odo, good, cov = _hallway_like()
     cfg = GraphConfig(optimizer="isam2")
-    clean = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    clean = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
     door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
     wrong = (25, 62, relative(true[25], true[62]) @ door, cov)
-    result = optimise(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
+    result = optimize(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)
     loops = [k for k, f in enumerate(result.factors) if f.kind == "loop"]
     assert result.rejected_loops == [loops[-1]] and not result.factors[loops[-1]].active
     assert position_rmse(result.poses, clean.poses) < 0.01
@@ -145,9 +145,9 @@ def test_isam2_gates_a_wrong_closure_when_it_arrives():
 
 def test_chordal_start_is_chosen_and_reaches_the_same_optimum():
     _, odo, good, _ = _hallway_like()
-    auto = optimise(make_factors(odo, path_lengths(odo), good, GraphConfig()), odo, GraphConfig())
+    auto = optimize(make_factors(odo, path_lengths(odo), good, GraphConfig()), odo, GraphConfig())
     cfg = GraphConfig(init="odometry")
-    from_odometry = optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    from_odometry = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
     assert auto.init == "chordal" and from_odometry.init == "odometry"
     # The chordal start already spreads the heading drift over the loop.  Measured: graph error 10.2
     # at the chordal start against 73.7 at odometry, 2 LM iterations against 4, same optimum 7.30.
@@ -156,4 +156,4 @@ def test_chordal_start_is_chosen_and_reaches_the_same_optimum():
     assert auto.final_error == pytest.approx(from_odometry.final_error, rel=1e-3)
     assert position_rmse(auto.poses, from_odometry.poses) < 1e-3
     with pytest.raises(ValueError, match="unknown init 'best'"):
-        optimise(make_factors(odo, path_lengths(odo), good, cfg), odo, GraphConfig(init="best"))
+        optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, GraphConfig(init="best"))

@@ -1,4 +1,5 @@
-"""Keyframe retrieval with affine spatial verification (landmarks.spatial, landmarks.keyframe_recognition)."""
+"""Keyframe retrieval with affine spatial verification (landmarks.recognition.spatial,
+landmarks.recognition.keyframe)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import numpy as np
 import pytest
 from conftest import shared_dataset
 
-from landmarks.keyframe_recognition import KeyframeRecognizer, KeyframeRecognizerConfig
-from landmarks.spatial import affine_consistent, lowe_ratios, mutual_ratio_matches
-from slam.loop_eval import list_images, load_image
+from landmarks.recognition.keyframe import KeyframeRecognizer, KeyframeRecognizerConfig
+from landmarks.recognition.spatial import affine_consistent, lowe_ratios, mutual_ratio_matches
+from slam.evaluation.loops import list_images, load_image
 
 
 def _unit(rows: np.ndarray) -> np.ndarray:
@@ -94,7 +95,7 @@ def test_a_second_model_explains_a_second_plane():
     assert one.sum() == 12 and two.all()
 
 
-def test_recogniser_learns_every_region_or_only_those_seen_twice():
+def test_recognizer_learns_every_region_or_only_those_seen_twice():
     root = shared_dataset("corridor-dev")
     ref = [load_image(p) for p in list_images(root / "ref")[:12]]
     every = KeyframeRecognizer()

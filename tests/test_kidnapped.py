@@ -8,9 +8,9 @@ import pytest
 
 from geometry.se3 import pose_distance
 from geometry.wall_lines import detect_segments, model_lines
-from slam.mapstore import load_map
-from slam.relocalize import Relocalizer, equally_good, fit_lines, relocalize_lines
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.map.store import load_map
+from slam.relocalization.relocalizer import Relocalizer, equally_good, fit_lines, relocalize_lines
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_kidnapped import query_frames, right, yawed

@@ -11,9 +11,9 @@ import pytest
 from conftest import shared_dataset
 
 from geometry.se3 import make_pose
-from landmarks.place import PlaceAnswer
+from landmarks.recognition.place import PlaceAnswer
 from slam.cli import main
-from slam.loop_eval import (
+from slam.evaluation.loops import (
     METHODS,
     LoopDataError,
     MethodResult,
@@ -32,7 +32,7 @@ from slam.loop_eval import (
 
 
 def test_every_method_reports_the_name_it_is_asked_by():
-    # `slam loops --json` keys its methods by the recognisers' names; benchmarks ask by the CLI's
+    # `slam loops --json` keys its methods by the recognizers' names; benchmarks ask by the CLI's
     for name, factory in METHODS.items():
         assert factory().name == name
 
@@ -101,7 +101,7 @@ def test_bootstrap_intervals_bracket_the_figures_and_repeat_with_the_seed():
 
 
 def test_bootstrap_draws_blocks_of_consecutive_queries():
-    from slam.loop_eval import _draws, default_block
+    from slam.evaluation.loops import _draws, default_block
 
     assert [default_block(n) for n in (1, 8, 56, 216)] == [1, 2, 4, 6]
     draws = _draws(10, 50, seed=0, block=4)
@@ -303,7 +303,7 @@ def test_unreadable_image_names_the_file(tiny_traversals):
 def test_a_jpeg_cut_short_is_refused_not_read_half_grey(tmp_path):
     import cv2
 
-    from slam.readers.common import read_image
+    from slam.io.common import read_image
 
     rng = np.random.default_rng(0)
     _, data = cv2.imencode(".jpg", rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
@@ -321,7 +321,7 @@ def test_a_jpeg_cut_short_is_refused_not_read_half_grey(tmp_path):
 def test_a_png_cut_short_is_refused(tmp_path, keep):
     import cv2
 
-    from slam.readers.common import read_image
+    from slam.io.common import read_image
 
     rng = np.random.default_rng(0)
     _, data = cv2.imencode(".png", rng.integers(0, 255, (120, 160), dtype=np.uint8))
@@ -350,13 +350,14 @@ def test_unwritable_answers_file_is_refused_before_any_work(tiny_traversals, cap
 
 
 def test_conflicting_or_impossible_options_are_refused_before_any_work(tiny_traversals, capsys, monkeypatch):
-    import slam.loops_cli
+    import slam.evaluation.loops
 
     def no_images(path):
         raise AssertionError(f"{path} read: the options should have been refused first")
 
-    monkeypatch.setattr(slam.loops_cli, "load_image", no_images)  # the name the command calls
-    monkeypatch.setattr(slam.loops_cli, "list_images", no_images)
+    # the command imports them from slam.evaluation.loops when it runs
+    monkeypatch.setattr(slam.evaluation.loops, "load_image", no_images)
+    monkeypatch.setattr(slam.evaluation.loops, "list_images", no_images)
     ref, query, gt = tiny_traversals / "ref", tiny_traversals / "query", tiny_traversals / "gt.csv"
     two = ("--ref", ref, "--query", query, "--gt", gt)
     for args, message in (
@@ -381,7 +382,7 @@ def test_conflicting_or_impossible_options_are_refused_before_any_work(tiny_trav
 def test_figures_are_printed_before_the_files_and_a_failed_write_keeps_the_old_file(
     tiny_traversals, capsys, monkeypatch
 ):
-    import slam.loops_cli
+    import slam.cli.loops
 
     answers = tiny_traversals / "answers.csv"
     answers.write_text("the previous answers\n")
@@ -390,7 +391,7 @@ def test_figures_are_printed_before_the_files_and_a_failed_write_keeps_the_old_f
         Path(path).write_text("half")
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(slam.loops_cli, "write_answers", full_disk)
+    monkeypatch.setattr(slam.cli.loops, "write_answers", full_disk)
     code, out = _loops(capsys, "--ref", tiny_traversals / "ref", "--query", tiny_traversals / "query",
                        "--gt", tiny_traversals / "gt.csv", "--method", "kadir-brady/sift",
                        "--images-per-location", "1", "--location-size", "2", "--bootstrap", "0",
@@ -415,7 +416,7 @@ def test_no_input_mode_is_a_usage_error(capsys):
 
 
 # -- real data ------------------------------------------------------------------------------------
-def test_recogniser_finds_a_training_image_again():
+def test_recognizer_finds_a_training_image_again():
     from landmarks.recognition import PatchRecognizer, PatchRecognizerConfig
 
     root = shared_dataset("corridor-dev")

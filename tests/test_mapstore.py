@@ -8,10 +8,10 @@ import pytest
 from geometry.camera import PinholeCamera
 from geometry.walls import WallModel
 from landmarks import Landmark, Patch, Region
+from slam.backend.graph import Factor
 from slam.frontend import Keyframe
-from slam.graph import Factor
 from slam.loops import LoopHypothesis
-from slam.mapstore import SCHEMA_VERSION, MapData, MapFileError, MapWriter, load_map, save_map
+from slam.map.store import SCHEMA_VERSION, MapData, MapFileError, MapWriter, load_map, save_map
 
 
 def sample_map(rng: np.random.Generator) -> MapData:

@@ -1,7 +1,7 @@
 """Multi-session mapping: ``slam run SEQUENCE --map old.db --out new.db`` on the small hallway.
 
 The old map is laps 0-1; the new run is lap 2 alone, whose odometry starts at the identity (the
-robot does not know where it was switched on).  Relocalisations against the old map place it.
+robot does not know where it was switched on).  Relocalizations against the old map place it.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from slam.cli import main
-from slam.mapstore import WallLineFactor, WallPlaneFactor, load_map, save_map
+from slam.map.store import WallLineFactor, WallPlaneFactor, load_map, save_map
 from slam.pipeline import run_sequence
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 THIRD_LAP = "synthetic:hallway?size=small&laps=3&first_lap=2&seed=0"
 
@@ -48,18 +48,18 @@ def test_two_sessions_end_in_one_frame(joined, old_map_with_walls, capsys):
     data = load_map(joined)
     old = load_map(old_map_with_walls)
     assert len(old.wall_line_factors) == len(old.wall_planes) == len(old.wall_plane_factors) == 1
-    # the joint graph has no walls: factors the old session's optimisation weighed are not carried
+    # the joint graph has no walls: factors the old session's optimization weighed are not carried
     # over as if they were in this one (their chi-square was of the old poses)
     assert data.wall_line_factors == [] and data.wall_planes == [] and data.wall_plane_factors == []
     s = data.summary
     assert s["joined"] and s["sessions"] == 2
     assert [x["first_keyframe"] for x in data.sessions] == [0, len(old.keyframes)]
     assert len(data.keyframes) == len(old.keyframes) + s["keyframes_new"]
-    # measured: 16 of 27 keyframes relocalised, 15 kept by the gate; joined ATE 0.030 m, the new
-    # run placed by its best relocalisation alone 0.10 m, its odometry alone (own alignment) 0.155 m
-    assert s["relocalisations"] >= 8 and s["relocalisation_factors_kept"] >= 6
+    # measured: 16 of 27 keyframes relocalized, 15 kept by the gate; joined ATE 0.030 m, the new
+    # run placed by its best relocalization alone 0.10 m, its odometry alone (own alignment) 0.155 m
+    assert s["relocalizations"] >= 8 and s["relocalization_factors_kept"] >= 6
     assert s["ate_joined_m"] < 0.06
-    assert s["ate_joined_m"] < 0.7 * s["ate_joined_placed_by_one_relocalisation_m"]
+    assert s["ate_joined_m"] < 0.7 * s["ate_joined_placed_by_one_relocalization_m"]
     assert s["ate_new_session_m"] < 0.5 * s["new_session"]["ate_odometry_m"]
     kinds = {f.kind for f in data.factors}
     assert "relocalization" in kinds
@@ -84,9 +84,9 @@ def test_a_run_from_another_building_stays_a_separate_session(small_hallway_map,
     err = capsys.readouterr().err
     assert code == 0 and "not joined" in err and "separate session" in err
     data = load_map(out)
-    # measured: 2 of 27 keyframes "relocalised" in the other building (its doors and layout are
-    # this one's), 3.7 m apart in what they say: one relocalisation alone would have joined it
-    assert not data.summary["joined"] and data.summary["relocalisations_consistent"] < 2
+    # measured: 2 of 27 keyframes "relocalized" in the other building (its doors and layout are
+    # this one's), 3.7 m apart in what they say: one relocalization alone would have joined it
+    assert not data.summary["joined"] and data.summary["relocalizations_consistent"] < 2
     n_old = data.sessions[1]["first_keyframe"]
     assert sorted(f.keys for f in data.factors if f.kind == "prior") == [(0,), (n_old,)]
 

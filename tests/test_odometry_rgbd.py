@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from slam.readers.tum import DEPTH_SCALE
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.io.tum import DEPTH_SCALE
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 FRAMES = 40  # 4 m along the first straight at 10 Hz
 

@@ -1,4 +1,4 @@
-"""slam.posegraph on the shared g2o benchmarks: counts, the optimum, false loop closures, bad input.
+"""slam.backend.posegraph on the shared g2o benchmarks: counts, the optimum, false loop closures, bad input.
 
 The real graphs come from ``../shared/data/pose-graphs`` (skipped with the reason when absent).
 Figures quoted in comments were measured on a 2-core machine with gtsam 4.3.
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import shared_dataset
 
-from slam import posegraph as P
+from slam.backend import posegraph as P
 
 COUNTS = {  # vertices, edges (shared/data/README.md)
     "intel": (1728, 2512),
@@ -86,7 +86,7 @@ def bare_gtsam(name):
 
 @pytest.mark.parametrize("name", ["smallGrid3D", "intel", "sphere2500", "torus3D"])
 def test_optimum_within_a_thousandth_of_bare_gtsam(loaded, name):
-    result = P.optimise(loaded(name), robust="none", init="auto")
+    result = P.optimize(loaded(name), robust="none", init="auto")
     assert result.init == ("chordal" if IS3D.get(name, True) else "lago")
     assert result.final_error == pytest.approx(bare_gtsam(name), rel=1e-3)
     assert result.final_error_inliers == pytest.approx(result.final_error, rel=1e-9)  # nothing rejected
@@ -95,8 +95,8 @@ def test_optimum_within_a_thousandth_of_bare_gtsam(loaded, name):
 
 def test_torus_from_odometry_ends_in_a_local_minimum(loaded):
     pg = loaded("torus3D")
-    chordal = P.optimise(pg, init="chordal")
-    odometry = P.optimise(pg, init="odometry")
+    chordal = P.optimize(pg, init="chordal")
+    odometry = P.optimize(pg, init="odometry")
     # Measured: 12117.6 from chordal, 29953.9 from odometry (ratio 2.47; LM converged in 64
     # iterations, 13 s; bare gtsam LM from the file's vertices ends at the same 29953.9).
     assert odometry.init == "odometry" and odometry.iterations < 100  # it converged, to the wrong place
@@ -111,14 +111,14 @@ def precision_recall(result, injected):
 @pytest.fixture(scope="module")
 def intel_30(loaded):
     pg = loaded("intel")
-    clean = P.optimise(pg)
+    clean = P.optimize(pg)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0)
     return pg, clean, dirty, injected, P.map_extent(clean.values, False)
 
 
 def test_pcm_on_intel_with_30_percent_false_closures(intel_30):
     _, clean, dirty, injected, extent = intel_30
-    pcm = P.optimise(dirty, robust="pcm")
+    pcm = P.optimize(dirty, robust="pcm")
     # Measured (236 false closures): precision 1.000, recall 1.000, RMSE 0.000 (the clean solution).
     precision, recall = precision_recall(pcm, injected)
     assert precision >= 0.99 and recall >= 0.99
@@ -129,8 +129,8 @@ def test_pcm_on_intel_with_30_percent_false_closures(intel_30):
 
 def test_gnc_on_intel_with_30_percent_false_closures(intel_30):
     _, clean, dirty, injected, extent = intel_30
-    gnc = P.optimise(dirty, robust="gnc")
-    plain = P.optimise(dirty, robust="none")
+    gnc = P.optimize(dirty, robust="gnc")
+    plain = P.optimize(dirty, robust="none")
     damage = P.position_rmse(gnc.values, clean.values, False)
     # Measured: GNC precision 1.000, recall 0.987 (3 false closures kept: they lie 1-4 m from the
     # truth, and intel's loose covariances make bending the map for them cheaper than TLS's
@@ -145,13 +145,13 @@ def test_gnc_on_intel_with_30_percent_false_closures(intel_30):
 @pytest.mark.parametrize("name", ["sphere2500", "parking-garage"])
 def test_pcm_on_3d_graphs_with_30_percent_false_closures(loaded, name):
     pg = loaded(name)
-    clean = P.optimise(pg)
+    clean = P.optimize(pg)
     extent = P.map_extent(clean.values, True)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0)
-    pcm = P.optimise(dirty, robust="pcm")
+    pcm = P.optimize(dirty, robust="pcm")
     # Plain LM, capped at 1 iteration: with 735 / 1384 false closures between random poses every
     # linear solve is nearly dense (1.3 s instead of 0.03 s); one is enough to show the damage.
-    plain = P.optimise(dirty, robust="none", max_iterations=1)
+    plain = P.optimize(dirty, robust="none", max_iterations=1)
     # Measured (seeds 0-2): precision and recall 1.000, RMSE below 1e-6 of the extent; plain LM
     # 29-30 % of it.
     precision, recall = precision_recall(pcm, injected)
@@ -165,21 +165,21 @@ def test_pcm_grows_past_the_clique_and_prunes_what_the_clique_let_in(loaded):
     sphere = loaded("sphere2500")
     clique = sphere.loop_closures[P.max_clique(P.pcm_consistency(sphere))]
     assert len(clique) < 0.5 * len(sphere.loop_closures)  # measured: 1008 of 2450
-    assert len(P.optimise(sphere, robust="pcm").outliers) == 0  # the growth brings back the rest
+    assert len(P.optimize(sphere, robust="pcm").outliers) == 0  # the growth brings back the rest
     garage = loaded("parking-garage")
     dirty, injected = P.inject_outliers(garage, 0.3, seed=2)
     clique = dirty.loop_closures[P.max_clique(P.pcm_consistency(dirty))]
     let_in = np.intersect1d(clique, injected)
     assert len(let_in) == 1  # residual 12.9 at the true optimum, within the bound 16.8
-    pcm = P.optimise(dirty, robust="pcm")
+    pcm = P.optimize(dirty, robust="pcm")
     assert let_in[0] in pcm.outliers and precision_recall(pcm, injected) == (1.0, 1.0)
 
 
 def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
     pg = loaded("smallGrid3D")
     clique = pg.loop_closures[P.max_clique(P.pcm_consistency(pg))]
-    clean = P.optimise(pg)
-    by_residual, admitting = P.optimise(pg, robust="pcm"), P.optimise(pg, robust="pcm", pcm_admit=True)
+    clean = P.optimize(pg)
+    by_residual, admitting = P.optimize(pg, robust="pcm"), P.optimize(pg, robust="pcm", pcm_admit=True)
     extent = P.map_extent(clean.values, True)
     # Measured: the clique keeps 22 of 173 closures; by residual alone the set stays small (149
     # rejected, 35.7 % of the extent off); admitting by innovation keeps 170, 0.58 % off.
@@ -195,9 +195,9 @@ def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
 )
 def test_gnc_on_parking_garage_with_30_percent_false_closures(loaded):
     pg = loaded("parking-garage")
-    clean = P.optimise(pg)
+    clean = P.optimize(pg)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0)
-    gnc = P.optimise(dirty, robust="gnc")
+    gnc = P.optimize(dirty, robust="gnc")
     # Measured (435 s): precision 1.00, recall 0.97; the ~40 false closures kept bend the map by
     # 10.2 % of its extent, so GNC does *not* meet 1 % here (PCM does, see above).
     precision, recall = precision_recall(gnc, injected)
@@ -223,7 +223,7 @@ def test_pcm_keeps_every_closure_of_a_clean_graph(loaded):
     for name in ("intel", "CSAIL", "parking-garage"):
         pg = loaded(name)
         assert P.pcm_consistency(pg).sum(axis=1).min() == len(pg.loop_closures) - 1  # all pairs consistent
-        assert len(P.optimise(pg, robust="pcm").outliers) == 0
+        assert len(P.optimize(pg, robust="pcm").outliers) == 0
 
 
 def test_max_clique_on_a_small_graph():
@@ -235,14 +235,14 @@ def test_max_clique_on_a_small_graph():
 
 def test_save_and_load_round_trip(loaded, tmp_path):
     pg = loaded("intel")
-    result = P.optimise(pg)
-    out = tmp_path / "intel-optimised.g2o"
+    result = P.optimize(pg)
+    out = tmp_path / "intel-optimized.g2o"
     P.save_g2o(out, P.build_graph(pg), result.values)  # the prior is not written
     back = P.load_g2o(out)
     assert (back.edges == pg.edges).all() and back.is3d == pg.is3d
     assert np.allclose(back.measurements, pg.measurements) and np.allclose(back.information, pg.information)
     assert np.allclose(P.poses(back.initial, False), P.poses(result.values, False), atol=1e-5)
-    again = P.optimise(back, init="odometry")
+    again = P.optimize(back, init="odometry")
     assert again.initial_error == pytest.approx(result.final_error, rel=1e-4)
     assert again.final_error == pytest.approx(result.final_error, rel=1e-6)
 
@@ -287,7 +287,7 @@ def test_comments_blank_and_fix_lines_are_ignored(tmp_path):
     ok.write_text("# header\n\n" + V2 + "FIX 0\n" + E2)
     pg = P.load_g2o(ok)
     assert len(pg.edges) == 1 and pg.odometry.all() and not pg.is3d
-    assert P.optimise(pg).final_error == pytest.approx(0.0, abs=1e-12)
+    assert P.optimize(pg).final_error == pytest.approx(0.0, abs=1e-12)
 
 
 def test_empty_or_missing_files(tmp_path):
@@ -301,14 +301,14 @@ def test_empty_or_missing_files(tmp_path):
 
 def test_pcm_rejects_injected_false_closures_on_intel_and_gnc_limits_the_damage():
     pg = P.load_g2o(g2o("intel"))
-    clean = P.optimise(pg)
+    clean = P.optimize(pg)
     extent = P.map_extent(clean.values, pg.is3d)
     dirty, injected = P.inject_outliers(pg, 0.1, seed=0)
 
     def damage(result):
         return P.position_rmse(result.values, clean.values, pg.is3d)
 
-    pcm, gnc, plain = (P.optimise(dirty, robust=r) for r in ("pcm", "gnc", "none"))
+    pcm, gnc, plain = (P.optimize(dirty, robust=r) for r in ("pcm", "gnc", "none"))
     found, true = set(pcm.outliers.tolist()), set(injected.tolist())
     # Measured (10 % = 79 false closures): PCM precision 1.00, recall 1.00, RMSE 0.000 m; GNC
     # 0.90 m (2.5 % of the 36 m extent); plain LM 9.1 m (25 %).

@@ -77,7 +77,7 @@ def test_sequence_without_odometry_lists_the_choices(euroc):
 def test_gt_noisy_odometry_is_seeded_and_drifts_per_the_model(euroc):
     from geometry.se3 import invert
     from slam.io import open_sequence
-    from slam.odometry import DriftModel, noisy_trajectory
+    from slam.io.odometry import DriftModel, noisy_trajectory
 
     a = list(open_sequence(str(euroc), odometry="gt-noisy:3"))
     b = list(open_sequence(str(euroc), odometry="gt-noisy:3"))
@@ -177,7 +177,7 @@ def test_tum_rgbd_layout_with_depth_association(reference, tmp_path):
 
 
 def test_tum_association_takes_closest_pairs_first():
-    from slam.readers.common import associate
+    from slam.io.common import associate
 
     # 1.00 is closest to 1.005, so 1.011 must not take it even though it comes later
     assert associate([1.011, 1.0, 2.0], [1.005, 1.03, 5.0]) == {1: 0, 0: 1}

@@ -134,7 +134,7 @@ def _committed(db) -> dict:
 def test_sigkill_leaves_a_map_that_opens_with_the_committed_stages(tmp_path):
     """Killed in the front end, after the run info was committed: the map opens, holds the run
     info and says it is incomplete; inspect reads it."""
-    from slam.mapstore import load_map
+    from slam.map.store import load_map
 
     root = shared_dataset("euroc-v1-01-start")
     (tmp_path / "kf.toml").write_text(KEYFRAMES)

@@ -1,4 +1,4 @@
-"""Global relocalisation against a saved map: third-lap frames of the small hallway, never seen by
+"""Global relocalization against a saved map: third-lap frames of the small hallway, never seen by
 the map, and the ``slam relocalize`` command's answers and errors."""
 
 import argparse
@@ -11,10 +11,10 @@ import pytest
 
 from geometry.se3 import pose_distance
 from slam.cli import UsageError
-from slam.mapstore import load_map, save_map
-from slam.relocalize import RelocalizeConfig, Relocalizer, camera_yaw_deg, relocalize
-from slam.relocalize_cli import add_relocalize_parser
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.cli.relocalize import add_parser as add_relocalize_parser
+from slam.map.store import load_map, save_map
+from slam.relocalization.relocalizer import RelocalizeConfig, Relocalizer, camera_yaw_deg, relocalize
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +40,7 @@ def cli(*argv: str) -> int:
 
 
 @pytest.mark.slow
-def test_third_lap_frames_are_relocalised_at_the_right_place_and_never_wrongly(small_map):
+def test_third_lap_frames_are_relocalized_at_the_right_place_and_never_wrongly(small_map):
     _, data, frames = small_map
     reloc = Relocalizer(data)
     gt_kf = [k.gt_pose for k in data.keyframes]

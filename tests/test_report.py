@@ -85,8 +85,8 @@ def _open_in_chromium(page: Path) -> tuple[dict, str]:
 def test_hallway_report_opens_in_headless_chromium_with_valid_pngs(small_hallway_map, tmp_path):
     import cv2
 
-    from slam.mapstore import load_map
-    from slam.report_html import loop_pr_curve
+    from slam.map.report_html import loop_pr_curve
+    from slam.map.store import load_map
 
     report = tmp_path / "report"
     res = subprocess.run(
@@ -128,7 +128,7 @@ def test_hallway_report_opens_in_headless_chromium_with_valid_pngs(small_hallway
 
 
 def test_a_hung_3d_renderer_is_killed_and_started_again(tmp_path, monkeypatch):
-    from slam.report_html import render_map_3d_isolated
+    from slam.map.report_html import render_map_3d_isolated
 
     out = tmp_path / "map_3d.png"
     calls = []

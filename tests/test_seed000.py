@@ -14,8 +14,9 @@ import pytest
 from conftest import shared_dataset
 
 import landmarks
-from landmarks import classify, distinctiveness, gabor, kadir_brady, reliability
-from landmarks import region_metrics as rm
+from landmarks import classify, gabor, kadir_brady
+from landmarks.analysis import distinctiveness, reliability
+from landmarks.analysis import region_metrics as rm
 from landmarks.types import Region
 
 # --------------------------------------------------------------------------- entropy, detector

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from geometry.se3 import invert
-from slam.synthetic import (
+from slam.sim.hallway import (
     HallwayConfig,
     build_hallway_scene,
     hallway_layout,

@@ -8,7 +8,7 @@ from geometry.camera import PinholeCamera
 from slam.config import RunConfig
 from slam.frontend import Frontend
 from slam.io import open_sequence
-from slam.mapstore import load_map
+from slam.map.store import load_map
 from slam.pipeline import run_sequence
 
 SMALL = "synthetic:hallway?size=small&laps=2&seed=0"

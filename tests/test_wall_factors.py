@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from geometry.se3 import BODY_R_CAMERA, make_pose
-from slam.wall_factors import image_line, line_residuals, wall_line_factor
+from slam.walls.line_factors import image_line, line_residuals, wall_line_factor
 
 K = np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])
 # A corridor seen from its axis: the end wall at x = 6 with door edges, floor and ceiling lines.

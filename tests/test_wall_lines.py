@@ -19,7 +19,7 @@ from geometry.wall_lines import (
     segment_residuals,
 )
 from geometry.walls import Wall, WallModel
-from slam.synthetic import HallwayConfig, make_hallway
+from slam.sim.hallway import HallwayConfig, make_hallway
 
 CAM = PinholeCamera.from_fov(320, 240, 70)
 
@@ -256,7 +256,7 @@ def test_the_shipped_floorplan_gives_the_hallways_model_lines(tmp_path):
     from pathlib import Path
 
     from geometry.walls import WallModel
-    from slam.synthetic import HallwayConfig, hallway_layout
+    from slam.sim.hallway import HallwayConfig, hallway_layout
 
     shipped = WallModel.load(Path(__file__).resolve().parents[1] / "data" / "hallway_small_floorplan.json")
     model, doors, _ = hallway_layout(HallwayConfig(size="small"))

@@ -20,9 +20,9 @@ from geometry.wall_planes import (
 from slam.config import RunConfig, WallConfig
 from slam.frontend import Frontend
 from slam.io import open_sequence
+from slam.io.sequence import Frame, with_depth_noise
 from slam.pipeline import run_sequence
-from slam.sequence import Frame, with_depth_noise
-from slam.wall_planes import (
+from slam.walls.planes import (
     PlaneObservation,
     _refine,
     plane_factor,
@@ -192,8 +192,8 @@ def planes_run(planes_map):
 
 @pytest.mark.slow
 def test_map_file_keeps_the_walls_and_every_plane_factor(planes_map):
-    from slam.mapstore import load_map
-    from slam.report import text_summary
+    from slam.map.report import text_summary
+    from slam.map.store import load_map
 
     run, path = planes_map
     s, data = run.summary, load_map(path)
@@ -202,7 +202,7 @@ def test_map_file_keeps_the_walls_and_every_plane_factor(planes_map):
     np.testing.assert_allclose(data.wall_planes, s["wall_planes_estimated"], atol=1e-5)
     counts = np.bincount([f.wall for f in data.wall_plane_factors], minlength=len(data.wall_planes))
     assert counts.tolist() == s["wall_plane_observations"]
-    # chi-square at the optimum: the factors agree with the optimised poses and walls (3 dof each)
+    # chi-square at the optimum: the factors agree with the optimized poses and walls (3 dof each)
     chi2 = np.array([f.chi2 for f in data.wall_plane_factors])
     assert np.isfinite(chi2).all() and np.median(chi2) < 3.0
     assert f"wall_plane {len(chi2)}" in text_summary(data, path)
@@ -266,12 +266,12 @@ def test_tracked_walls_from_exact_planes_fix_the_drift(smoothing):
     """The factor-graph part alone: planes of the visible true walls (plus 1 cm / 0.3 deg noise) at
     the small hallway's keyframes, its drifting odometry; no rendering, no Open3D."""
     from geometry.wall_planes import Plane
+    from slam.backend.graph import make_factors
     from slam.config import KeyframeConfig
-    from slam.evaluate import ate_rmse
+    from slam.evaluation.trajectory import ate_rmse
     from slam.frontend import select_keyframe
-    from slam.graph import make_factors
-    from slam.synthetic import HallwayConfig, corridor_walls, hallway_trajectory
-    from slam.wall_planes import optimise_with_walls, track_planes, wall_plane_graph, wall_values
+    from slam.sim.hallway import HallwayConfig, corridor_walls, hallway_trajectory
+    from slam.walls.planes import optimize_with_walls, track_planes, wall_plane_graph, wall_values
 
     hc = HallwayConfig(size="small")
     traj, model = hallway_trajectory(hc), corridor_walls(hc)
@@ -297,7 +297,7 @@ def test_tracked_walls_from_exact_planes_fix_the_drift(smoothing):
     factors = make_factors(odo, list(path[keep]), [], cfg.graph)
     steps = [np.eye(6)] + [f.covariance for f in factors if f.kind == "odometry"]
     obs, walls, tracked = track_planes(planes, odo, steps, cfg.walls, smoothing=smoothing)
-    be, estimated = optimise_with_walls(
+    be, estimated = optimize_with_walls(
         factors, cfg.graph, wall_plane_graph(obs), tracked, wall_values(walls)
     )
     ts = list(range(len(gt)))

@@ -1,0 +1,238 @@
+"""g2o pose-graph files (2D ``SE2`` and 3D ``SE3:QUAT``): validated reading, writing, the graph type.
+
+:func:`load_g2o` checks the whole file and names the line of every problem before
+``gtsam.readG2o`` reads it; :class:`PoseGraph` holds the gtsam graph and the same edges as plain
+arrays for the vectorised parts (consistency tests, outlier injection).  Optimization is in
+:mod:`slam.backend.posegraph`.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+
+from geometry.se3 import invert_rigid
+from slam.errors import PoseGraphError
+
+#: tag -> (3D, kind, number of fields after the tag)
+_TAGS = {
+    "VERTEX_SE2": (False, "vertex", 4),
+    "EDGE_SE2": (False, "edge", 11),
+    "VERTEX_SE3:QUAT": (True, "vertex", 8),
+    "EDGE_SE3:QUAT": (True, "edge", 30),
+}
+
+
+@dataclass
+class PoseGraph:
+    """A g2o pose graph: the gtsam objects and the same edges as plain arrays.
+
+    Attributes
+    ----------
+    path : the file it was read from.
+    is3d : ``Pose3`` (``*_SE3:QUAT`` tags) or ``Pose2`` (``*_SE2``) variables.
+    graph : the between factors; factor ``k`` is edge ``k`` (file order).  No prior.
+    initial : the file's vertex estimates (composed edges if the file has no vertex lines).
+    keys : sorted vertex ids.
+    edges : ``(m, 2)`` vertex ids ``(a, b)``; the measurement is ``a_T_b``.
+    odometry : ``(m,)`` bool, ``|b - a| == 1``; the other edges are loop closures.
+    measurements : ``(m, n, n)`` homogeneous ``a_T_b`` (``n`` = 3 in 2D, 4 in 3D).
+    information : ``(m, d, d)`` in gtsam's tangent order (2D ``x, y, theta``; 3D rotation, then
+        translation), as in the factors' noise models.
+    """
+
+    path: Path
+    is3d: bool
+    graph: gtsam.NonlinearFactorGraph
+    initial: gtsam.Values
+    keys: np.ndarray
+    edges: np.ndarray
+    odometry: np.ndarray
+    measurements: np.ndarray
+    information: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return 6 if self.is3d else 3
+
+    @property
+    def loop_closures(self) -> np.ndarray:
+        """Indices (into ``graph`` and ``edges``) of the loop closures."""
+        return np.flatnonzero(~self.odometry)
+
+
+# ------------------------------------------------------------------------------------ g2o files
+def load_g2o(path: str | Path) -> PoseGraph:
+    """Read a g2o file (``VERTEX_SE2``/``EDGE_SE2`` or ``VERTEX_SE3:QUAT``/``EDGE_SE3:QUAT``).
+
+    The whole file is checked before ``gtsam.readG2o`` reads it.  Blank lines, ``#`` comments and
+    ``FIX`` lines are ignored (a prior on the first vertex fixes the gauge instead); gtsam then reads
+    a copy without them, because it silently drops every edge after such a line.  A file without
+    vertex lines is accepted: its vertices are the edges' ends, and ``initial`` composes the edges
+    along a spanning tree that prefers odometry.
+
+    Raises
+    ------
+    PoseGraphError
+        An unknown tag, a wrong number of fields, a non-numeric or non-finite value, a negative or
+        duplicate vertex id, a self-loop, an edge to an undefined vertex, a zero quaternion, an
+        information matrix that is not positive definite, 2D and 3D mixed, no edges, a graph in
+        more than one piece.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise PoseGraphError(f"{path}: cannot read ({e})") from e
+
+    def fail(line: int, problem: str) -> PoseGraphError:
+        return PoseGraphError(f"{path}:{line}: {problem}")
+
+    rows: dict[str, list[list[str]]] = {"vertex": [], "edge": []}
+    where: dict[str, list[int]] = {"vertex": [], "edge": []}
+    is3d, ignored = None, False
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        tok = raw.split()
+        if not tok or tok[0].startswith("#") or tok[0] == "FIX":
+            ignored = ignored or bool(tok)
+            continue
+        if tok[0] not in _TAGS:
+            raise fail(lineno, f"unknown tag {tok[0]!r} (known: {', '.join(_TAGS)}, FIX)")
+        tag3d, kind, n = _TAGS[tok[0]]
+        if len(tok) != n + 1:
+            raise fail(lineno, f"{tok[0]} needs {n} fields after the tag, found {len(tok) - 1}")
+        if is3d is None:
+            is3d = tag3d
+        elif tag3d != is3d:
+            raise fail(lineno, f"{tok[0]} mixes 2D and 3D elements in one file")
+        rows[kind].append(tok)
+        where[kind].append(lineno)
+    if not rows["edge"]:
+        raise PoseGraphError(f"{path}: no edges (EDGE_SE2 or EDGE_SE3:QUAT lines)")
+    vid, vval = _numbers(rows["vertex"], where["vertex"], 1, 7 if is3d else 3, fail)
+    eid, evals = _numbers(rows["edge"], where["edge"], 2, 28 if is3d else 9, fail)
+    vline, eline, vid = np.array(where["vertex"], int), np.array(where["edge"], int), vid[:, 0]
+    for val, lines in ((vval, vline), (evals, eline)) if is3d else ():
+        zero = np.linalg.norm(val[:, 3:7], axis=1) < 1e-9
+        if zero.any():
+            raise fail(lines[np.argmax(zero)], "zero quaternion")
+    keys, first, count = np.unique(vid, return_index=True, return_counts=True)
+    if (count > 1).any():
+        dup = int(keys[np.argmax(count > 1)])
+        raise fail(vline[np.flatnonzero(vid == dup)[1]], f"vertex {dup} is defined twice")
+    if (eid[:, 0] == eid[:, 1]).any():
+        k = int(np.argmax(eid[:, 0] == eid[:, 1]))
+        raise fail(eline[k], f"edge from vertex {eid[k, 0]} to itself")
+    if len(vid):
+        undefined = ~np.isin(eid, vid)
+        if undefined.any():
+            k = int(np.argmax(undefined.any(axis=1)))
+            raise fail(eline[k], f"edge to undefined vertex {eid[k][undefined[k]][0]}")
+    else:
+        keys = np.unique(eid)
+    information = _information(evals[:, 7:] if is3d else evals[:, 3:], 6 if is3d else 3)
+    bad = np.linalg.eigvalsh(information)[:, 0] <= 0
+    if bad.any():
+        raise fail(eline[np.argmax(bad)], "information matrix is not positive definite")
+    ia, ib = np.searchsorted(keys, eid[:, 0]), np.searchsorted(keys, eid[:, 1])
+    adjacency = coo_matrix((np.ones(len(eid)), (ia, ib)), shape=(len(keys), len(keys)))
+    pieces, piece = connected_components(adjacency, directed=False)
+    if pieces > 1:
+        v = int(np.argmax(piece != piece[0]))
+        line = vline[first[v]] if len(vid) else eline[np.argmax((ia == v) | (ib == v))]
+        raise fail(line, f"vertex {keys[v]} is not connected to vertex {keys[0]} ({pieces} pieces)")
+
+    if ignored:  # gtsam.readG2o drops every edge after a comment or FIX: it reads a clean copy
+        with tempfile.TemporaryDirectory() as tmp:
+            source = Path(tmp) / "clean.g2o"
+            source.write_text("".join(" ".join(r) + "\n" for r in rows["vertex"] + rows["edge"]))
+            graph, values = gtsam.readG2o(str(source), is3d)
+    else:
+        graph, values = gtsam.readG2o(str(path), is3d)
+    if graph.size() != len(eid):
+        raise PoseGraphError(f"{path}: gtsam read {graph.size()} edges, the file has {len(eid)}")
+    odometry = np.abs(eid[:, 1] - eid[:, 0]) == 1
+    Z = se3_matrices(evals[:, :3], evals[:, 3:7]) if is3d else se2_matrices(evals[:, :3])
+    pg = PoseGraph(path, is3d, graph, values, keys, eid, odometry, Z, information)
+    if not len(vid):
+        tree = minimum_spanning_tree(coo_matrix((np.where(odometry, 1.0, 2.0), (ia, ib)), adjacency.shape))
+        order, parent = breadth_first_order(tree, 0, directed=False)
+        edge_of = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(ia, ib, strict=True))}
+        T = np.empty((len(keys), *Z.shape[1:]))
+        T[0] = np.eye(Z.shape[-1])
+        for v in order[1:].tolist():
+            p = int(parent[v])
+            T[v] = T[p] @ (Z[edge_of[p, v]] if (p, v) in edge_of else invert_rigid(Z[edge_of[v, p]]))
+        pg.initial = gtsam.Values()
+        if is3d:
+            for k, M in zip(keys.tolist(), T, strict=True):
+                pg.initial.insert(k, gtsam.Pose3(M))
+        else:
+            theta = np.arctan2(T[:, 1, 0], T[:, 0, 0])
+            for k, x, y, t in zip(keys.tolist(), T[:, 0, 2], T[:, 1, 2], theta, strict=True):
+                pg.initial.insert(k, gtsam.Pose2(x, y, t))
+    return pg
+
+
+def _numbers(rows: list[list[str]], lines: list[int], n_ids: int, width: int, fail) -> tuple:
+    """Integer ids and ``width`` floats per row of tokens; a bad token raises naming its line."""
+    try:
+        ids = np.array([r[1 : 1 + n_ids] for r in rows], dtype=np.int64).reshape(len(rows), n_ids)
+        vals = np.array([r[1 + n_ids :] for r in rows], dtype=np.float64).reshape(len(rows), width)
+    except ValueError:
+        for r, line in zip(rows, lines, strict=True):
+            try:
+                np.array(r[1 : 1 + n_ids], dtype=np.int64), np.array(r[1 + n_ids :], dtype=np.float64)
+            except ValueError as e:
+                raise fail(line, f"not a number: {e}") from None
+        raise
+    for bad, problem in ((~np.isfinite(vals).all(1), "non-finite value"), ((ids < 0).any(1), "negative id")):
+        if bad.any():
+            raise fail(lines[int(np.argmax(bad))], problem)
+    return ids, vals
+
+
+def _information(upper: np.ndarray, d: int) -> np.ndarray:
+    """Symmetric matrices from g2o's row-wise upper triangles; 3D reordered from (t, q) to (R, t)."""
+    iu = np.triu_indices(d)
+    info = np.zeros((len(upper), d, d))
+    info[:, iu[0], iu[1]] = upper
+    info[:, iu[1], iu[0]] = upper
+    order = [3, 4, 5, 0, 1, 2] if d == 6 else [0, 1, 2]  # as gtsam.readG2o: no rescaling
+    return info[:, order][:, :, order]
+
+
+def save_g2o(path: str | Path, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    """Write ``values`` and the between factors of ``graph`` (priors are skipped) with gtsam.writeG2o."""
+    gtsam.writeG2o(graph, values, str(path))
+
+
+# ---------------------------------------------------------------------------- poses as matrices
+def se2_matrices(xyt: np.ndarray) -> np.ndarray:
+    c, s = np.cos(xyt[:, 2]), np.sin(xyt[:, 2])
+    T = np.zeros((len(xyt), 3, 3))
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, :2, 2], T[:, 2, 2] = xyt[:, :2], 1.0
+    return T
+
+
+def se3_matrices(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Homogeneous matrices from translations and quaternions ``(qx, qy, qz, qw)``, normalised."""
+    x, y, z, w = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    T = np.zeros((len(t), 4, 4))
+    T[:, 0] = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), t[:, 0]], 1)
+    T[:, 1] = np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), t[:, 1]], 1)
+    T[:, 2] = np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), t[:, 2]], 1)
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def gtsam_pose(is3d: bool, M: np.ndarray) -> gtsam.Pose2 | gtsam.Pose3:
+    """The gtsam pose of a homogeneous matrix (3x3 in 2D, 4x4 in 3D)."""
+    return gtsam.Pose3(M) if is3d else gtsam.Pose2(M[0, 2], M[1, 2], np.arctan2(M[1, 0], M[0, 0]))

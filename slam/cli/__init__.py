@@ -1,0 +1,87 @@
+"""The ``slam`` command line: thin tools over the pipeline, one module per command.
+
+Every command module has ``add_parser(sub)``, which imports nothing heavy, and a ``cmd_*`` function
+that imports what its work needs, so that ``slam --help`` and ``slam optimize`` start fast.
+
+Exit status: 0 success, 2 bad input (unknown format, missing path, unreadable or unwritable file,
+bad config: :class:`slam.errors.UsageError` and the other errors of :mod:`slam.errors`), 1 an
+unexpected failure, 130 interrupted (stages already written stay in the map file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from slam.cli._common import configure_logging
+from slam.errors import UsageError
+
+# The commands in the order `slam --help` lists them, and the module that holds each.
+COMMANDS = {
+    "demo": "slam.cli.run",
+    "run": "slam.cli.run",
+    "inspect": "slam.cli.inspect",
+    "export": "slam.cli.export",
+    "optimize": "slam.cli.optimize",
+    "eval": "slam.cli.eval",
+    "relocalize": "slam.cli.relocalize",
+    "loops": "slam.cli.loops",
+}
+
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main", "version"]
+
+
+def version() -> str:
+    """The installed package's version (its metadata), or the source tree's when not installed."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as metadata_version
+
+    try:
+        return metadata_version("salient-slam")
+    except PackageNotFoundError:
+        from slam import __version__
+
+        return __version__
+
+
+class _Version(argparse.Action):
+    """``--version``: the version is read only when asked for."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"slam {version()}")
+        parser.exit()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="slam", description="Offline visual SLAM with salient-patch landmarks.")
+    p.add_argument("--version", action=_Version, help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True)
+    for module in dict.fromkeys(COMMANDS.values()):
+        mod = importlib.import_module(module)
+        (getattr(mod, "add_parsers", None) or mod.add_parser)(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    configure_logging(args)
+    from threadpoolctl import threadpool_limits
+
+    try:
+        # The work is many small matrix products (descriptor matching, patch verification):
+        # threaded BLAS gains nothing on them and, when the cores are busy, its spinning
+        # threads made them up to 100x slower (docs/benchmarks.md).
+        with threadpool_limits(limits=1, user_api="blas"):
+            return args.func(args)
+    except UsageError as exc:
+        print(f"slam {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr
+        )
+        return 130

@@ -1,0 +1,96 @@
+"""KITTI odometry: a sequence folder ``sequences/XX`` with ``image_0/NNNNNN.png`` (rectified
+left grey camera), ``calib.txt`` (``P0: `` 3x4 projection matrix), ``times.txt`` (seconds, one line
+per image) and the ground truth ``poses/XX.txt`` of the dataset (12 numbers per line: the 3x4
+``world_T_camera0`` row-major, world = the first camera).
+
+Ground truth is looked for at ``?gt=FILE``, ``../../poses/XX.txt``, ``poses/XX.txt`` and
+``poses.txt`` in the folder; odometry at ``?odometry=FILE`` (TUM) or ``odometry.txt``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from slam.io.common import (
+    Calibration,
+    FrameRecord,
+    SequenceError,
+    check_increasing,
+    image_sequence,
+    parse_options,
+    poses_at,
+    read_numeric_table,
+    read_tum_trajectory,
+    spec_source,
+)
+from slam.io.sequence import Sequence
+
+OPTIONS = {"gt": "KITTI pose file", "odometry": "odometry TUM file", "camera": "image folder (image_0)"}
+
+
+def read_kitti_calibration(path: Path, camera: str = "P0") -> Calibration:
+    """Intrinsics of ``camera`` from a KITTI ``calib.txt`` (rectified images: no distortion)."""
+    if not path.is_file():
+        raise SequenceError(f"{path}: missing calibration (KITTI calib.txt with a {camera}: line)")
+    for n, line in enumerate(path.read_text().splitlines(), start=1):
+        key, _, rest = line.partition(":")
+        if key.strip() == camera:
+            try:
+                P = np.array([float(v) for v in rest.split()]).reshape(3, 4)
+            except ValueError:
+                raise SequenceError(f"{path}:{n}: expected 12 numbers after '{camera}:'") from None
+            return Calibration(P[0, 0], P[1, 1], P[0, 2], P[1, 2], 0, 0, (), str(path))
+    raise SequenceError(f"{path}: no '{camera}:' line")
+
+
+def read_kitti_poses(path: Path) -> list[np.ndarray]:
+    rows = read_numeric_table(path, 12)
+    out = []
+    for r in rows:
+        T = np.eye(4)
+        T[:3] = r.reshape(3, 4)
+        out.append(T)
+    return out
+
+
+def open_kitti(spec: str) -> Sequence:
+    path_text, options = parse_options(spec, OPTIONS)
+    root = Path(path_text)
+    image_dir = root / options.get("camera", "image_0")
+    times_path = root / "times.txt"
+    if not times_path.is_file():
+        raise SequenceError(f"{times_path}: missing (KITTI timestamps, one line per image)")
+    stamps = read_numeric_table(times_path, 1)[:, 0]
+    if not len(stamps):
+        raise SequenceError(f"{times_path}: empty sequence (no timestamps)")
+    check_increasing(stamps, times_path)
+    calibration = read_kitti_calibration(root / "calib.txt", "P" + image_dir.name.split("_")[-1])
+    records = [FrameRecord(i, float(t), image_dir / f"{i:06d}.png") for i, t in enumerate(stamps)]
+    extra = sorted(p.name for p in image_dir.glob("*.png"))[len(stamps) :]
+    if extra:
+        raise SequenceError(
+            f"{times_path}: {len(stamps)} timestamps but more images in {image_dir} ({extra[0]}...)"
+        )
+    name = root.resolve().name
+    candidates = [
+        root.parent.parent / "poses" / f"{name}.txt",
+        root / "poses" / f"{name}.txt",
+        root / "poses.txt",
+    ]
+    gt_path = Path(options["gt"]) if "gt" in options else next((p for p in candidates if p.is_file()), None)
+    if gt_path is not None:
+        gt = read_kitti_poses(gt_path)
+        if len(gt) != len(stamps):
+            raise SequenceError(f"{gt_path}: {len(gt)} poses for {len(stamps)} timestamps in {times_path}")
+        for r, T in zip(records, gt, strict=True):
+            r.gt_pose = T
+    odo_path = Path(options["odometry"]) if "odometry" in options else root / "odometry.txt"
+    if odo_path.is_file():
+        for r, T in zip(records, poses_at(stamps, read_tum_trajectory(odo_path)), strict=True):
+            r.odometry_pose = T
+    return image_sequence(
+        name, spec_source("kitti", root, spec), records, calibration, times_path,
+        {"format": "kitti", "groundtruth": str(gt_path) if gt_path else None},
+    )  # fmt: skip
