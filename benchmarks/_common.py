@@ -1,7 +1,10 @@
-"""Shared helpers of the benchmark scripts: environment header, timing, tables.
+"""Shared helpers of the benchmark scripts: environment header, timing, tables, where things are.
 
-Not a benchmark itself; the scripts import it as ``from _common import ...`` (they are run as
-``python benchmarks/NAME.py``, which puts this folder on ``sys.path``).
+Not a benchmark itself.  The scripts live one level down (``benchmarks/speed/``,
+``benchmarks/studies/``); each puts this folder on ``sys.path`` before ``from _common import ...``,
+so it imports whatever the working directory and however the script is started
+(``python benchmarks/speed/bench_mst.py``, ``python -m benchmarks.speed.bench_mst``, or imported
+by a test with its own folder on ``sys.path``).
 """
 
 from __future__ import annotations
@@ -13,6 +16,12 @@ import subprocess
 import time
 from collections.abc import Callable, Sequence
 from importlib import metadata
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+"""The checkout (``benchmarks/..``)."""
+SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+"""The shared real data beside the checkout (``../shared/data``), as the tests look for it."""
 
 
 def environment() -> str:
@@ -36,7 +45,7 @@ def environment() -> str:
 
 def _git_state() -> str:
     """Commit of the work tree and the package files changed since it (timings depend on them)."""
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = str(REPO_ROOT)
     try:
         head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, check=True

@@ -268,7 +268,7 @@ def render(
     world_T_camera : np.ndarray
         4x4 camera pose (OpenCV camera axes); the camera y axis must be world -z.
     gain : float
-        Brightness multiplier (lighting), applied before quantisation.
+        Brightness multiplier (lighting), applied before quantization.
     gradient : float or (float, float)
         Illumination ramp: brightness is multiplied by ``1 + gx * (u / (W-1) - 1/2) + gy *
         (v / (H-1) - 1/2)``; a single number is used for both ``gx`` and ``gy``.

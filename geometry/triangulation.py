@@ -1,4 +1,4 @@
-"""Multi-view triangulation (linear DLT, Hartley & Zisserman Sec. 12.2), vectorised over points."""
+"""Multi-view triangulation (linear DLT, Hartley & Zisserman Sec. 12.2), vectorized over points."""
 
 from __future__ import annotations
 

@@ -14,9 +14,9 @@ are the epipoles of camera 1's centre.  The tensor is defined up to scale; funct
 return it with unit Frobenius norm.  Pixel coordinates are arrays of shape (n, 2).
 
 Here: :func:`tensor_from_cameras` (eq. 15.1); :func:`epipoles`, :func:`fundamental_matrices`,
-:func:`cameras_from_tensor` (Alg. 15.1); :func:`linear_trifocal` (Alg. 16.1 -- normalisation,
+:func:`cameras_from_tensor` (Alg. 15.1); :func:`linear_trifocal` (Alg. 16.1 -- normalization,
 4 trilinearities per triplet, SVD -- made geometrically valid by Alg. 16.2's algebraic
-minimisation through the epipoles); :func:`estimate_trifocal` (it inside RANSAC, Alg. 16.4 /
+minimization through the epipoles); :func:`estimate_trifocal` (it inside RANSAC, Alg. 16.4 /
 Alg. 4.5, with local optimization); :func:`transfer_point`, :func:`transfer_error`,
 :func:`triplet_errors` (transfer through the line in view 2 perpendicular to the epipolar line,
 H&Z Sec. 15.3).  Not here: the Gold Standard (maximum-likelihood) estimate of Alg. 16.3 and
@@ -347,10 +347,10 @@ def _design(h1: np.ndarray, h2: np.ndarray, h3: np.ndarray) -> np.ndarray:
 
 
 def _valid_from_epipoles(A: np.ndarray, e2: np.ndarray, e3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise ``|A t|`` over tensors ``T_i = a_i e3^T - e2 b_i^T`` with ``|t| = 1`` (H&Z Alg. 16.2).
+    """Minimize ``|A t|`` over tensors ``T_i = a_i e3^T - e2 b_i^T`` with ``|t| = 1`` (H&Z Alg. 16.2).
 
     ``t = E p`` for the 18 entries ``p`` of the camera matrices; with ``E = U D V^T`` of rank 15
-    (``a_i -> a_i + w_i e2``, ``b_i -> b_i + w_i e3`` leave ``T`` unchanged), the minimiser is
+    (``a_i -> a_i + w_i e2``, ``b_i -> b_i + w_i e3`` leave ``T`` unchanged), the minimizer is
     ``t = U' y`` with ``y`` the smallest right singular vector of ``A U'`` (Alg. A5.6).
     Returns the tensor (unit norm) and the residual vector ``A t``.
     """
@@ -377,7 +377,7 @@ def _algebraic(A: np.ndarray, refine: bool) -> np.ndarray:
     e2, e3 = epipoles(T0)
     T, _ = _valid_from_epipoles(A, e2, e3)
     if refine:
-        # Alg. 16.2 (iii): vary the epipoles to minimise the algebraic error; the residual is
+        # Alg. 16.2 (iii): vary the epipoles to minimize the algebraic error; the residual is
         # invariant to their scale, which Levenberg-Marquardt's damping copes with.
         def residual(p: np.ndarray) -> np.ndarray:
             return _valid_from_epipoles(A, p[:3] / np.linalg.norm(p[:3]), p[3:] / np.linalg.norm(p[3:]))[1]
@@ -390,7 +390,7 @@ def _algebraic(A: np.ndarray, refine: bool) -> np.ndarray:
 
 
 def _denormalise(That: np.ndarray, N1: np.ndarray, N2: np.ndarray, N3: np.ndarray) -> np.ndarray:
-    """Undo the normalisation (Alg. 16.1 (iv)): ``T_i^{jk} = N1^r_i (N2^-1)^j_s (N3^-1)^k_t T^_r^{st}``."""
+    """Undo the normalization (Alg. 16.1 (iv)): ``T_i^{jk} = N1^r_i (N2^-1)^j_s (N3^-1)^k_t T^_r^{st}``."""
     T = np.einsum("ri,js,kt,rst->ijk", N1, np.linalg.inv(N2), np.linalg.inv(N3), That)
     return _unit(T)
 
@@ -398,22 +398,22 @@ def _denormalise(That: np.ndarray, N1: np.ndarray, N2: np.ndarray, N3: np.ndarra
 def linear_trifocal(
     x1: np.ndarray, x2: np.ndarray, x3: np.ndarray, refine_epipoles: bool = True
 ) -> np.ndarray:
-    """Normalised linear estimate of the tensor from >= 7 triplets (H&Z Alg. 16.1 with Alg. 16.2).
+    """Normalized linear estimate of the tensor from >= 7 triplets (H&Z Alg. 16.1 with Alg. 16.2).
 
-    (i) each view's points are normalised (centroid 0, mean distance sqrt(2)); (ii) the 4
+    (i) each view's points are normalized (centroid 0, mean distance sqrt(2)); (ii) the 4
     independent point-point-point trilinearities of each triplet are stacked into ``A t = 0``
     and solved by SVD;
     (iii) the epipoles are retrieved from that tensor and the tensor re-solved linearly with them
     fixed, which makes it geometrically valid (it comes from three cameras), optionally with the
     epipoles refined by Levenberg-Marquardt on the algebraic error ``|A t|`` (Alg. 16.2);
-    (iv) denormalisation.
+    (iv) denormalization.
 
     Parameters
     ----------
     x1, x2, x3 : ndarray, shape (n, 2)
         Corresponding pixels in the three views, n >= 7.
     refine_epipoles : bool
-        Iterate over the epipoles (the full algebraic minimisation); otherwise one re-solve.
+        Iterate over the epipoles (the full algebraic minimization); otherwise one re-solve.
 
     Returns
     -------
@@ -467,7 +467,7 @@ def estimate_trifocal(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robust tensor from point triplets: Alg. 16.1 inside RANSAC (H&Z Alg. 16.4, Sec. 4.7).
 
-    Each hypothesis is the normalised linear, epipole-re-solved tensor of 7 random triplets
+    Each hypothesis is the normalized linear, epipole-re-solved tensor of 7 random triplets
     (Alg. 16.1 needs 7; H&Z's minimal 6-point solver is not used).  A triplet is an inlier when
     both its transfer error in view 3 and its Sampson distance to ``F21`` are within
     ``threshold`` pixels (:func:`triplet_errors`, uncorrected for speed).  The number of samples
@@ -481,19 +481,20 @@ def estimate_trifocal(
     x1, x2, x3 : ndarray, shape (n, 2)
         Corresponding pixels in the three views, n >= 7.
     threshold : float
-        Inlier distance in pixels.  1.5 px suits Lucas-Kanade tracks (on EuRoC true triplets
-        err by 0.06 px, on the fisheye corridor by 0.8 px, median); with 0.5 px noise in every
-        view true triplets err by about 1 px (median, docs/trifocal.md), so use 2.5 px there.
+        Inlier distance in pixels.  The default suits Lucas-Kanade tracks, whose true triplets
+        err by well under a pixel.  Points with noise of their own in every view need a wider
+        threshold: their true triplets err by about twice that noise (e.g. 2.5 px for 0.5 px
+        noise; docs/results/trifocal.md).
     confidence : float
         Probability that at least one sample is outlier-free.
     max_iterations : int
         Cap on the number of samples.
     seed : int
         Seed of the numpy generator drawing the samples.  The result is reproducible up to
-        floating-point rounding, which OpenBLAS may vary with memory alignment (seen on an AMD
-        EPYC: a re-run swapped 2 of 200 inlier flags).
+        floating-point rounding, which OpenBLAS may vary with memory alignment: a re-run can
+        flip the flag of a triplet that lies right at the threshold.
     refine_epipoles : bool
-        Final fit by the iterative algebraic minimisation (Alg. 16.2) rather than one re-solve.
+        Final fit by the iterative algebraic minimization (Alg. 16.2) rather than one re-solve.
 
     Returns
     -------
@@ -514,7 +515,7 @@ def estimate_trifocal(
     n = len(a)
     N = [_normaliser(x) for x in (a, b, c)]
     hn = [_h(x) @ m.T for x, m in zip((a, b, c), N, strict=True)]
-    rows = _design(*hn)  # (n, 4, 27), normalised coordinates
+    rows = _design(*hn)  # (n, 4, 27), normalized coordinates
     h1 = _h(a)
     rng = np.random.default_rng(seed)
     best = np.zeros(n, bool)

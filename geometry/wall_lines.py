@@ -340,8 +340,8 @@ def detect_segments(image: np.ndarray, min_length_px: float = 15.0, refine: bool
     found = cv2.createLineSegmentDetector(mode).detect(np.ascontiguousarray(img))[0]
     if found is None:
         return np.zeros((0, 2, 2))
-    # LSD's coordinates already put pixel centres at integers (measured on the rendered hallway:
-    # shifting them by half a pixel triples the median residual of true matches).
+    # LSD's coordinates already put pixel centres at integers: shifting them by half a pixel
+    # moves true matches off their model lines (docs/results/wall_lines.md).
     seg = found.reshape(-1, 2, 2).astype(float)
     return seg[np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1) >= min_length_px]
 

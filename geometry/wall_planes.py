@@ -33,8 +33,9 @@ class PlaneParams:
     Attributes
     ----------
     stride : int
-        Every ``stride``-th pixel in both directions is back-projected (4: one in 16; on the
-        hallway's 320x240 frames as accurate as 2 and 3x faster).
+        Every ``stride``-th pixel in both directions is back-projected (4: one in 16).  A wall
+        holds thousands of pixels, so thinning them costs the fit little accuracy and the
+        segmentation much time (docs/results/wall_planes.md).
     min_depth_m, max_depth_m : float
         Depths outside this range are ignored (0 or NaN are "no measurement" anyway).
     distance_threshold_m : float
@@ -276,7 +277,7 @@ def merge_planes(
         ``(n, d)`` in one (world) frame.
     weights : ndarray, shape (k,), optional
         E.g. inlier counts; the heaviest plane seeds each wall, and the wall is the weighted
-        mean of its members (normal renormalised).
+        mean of its members (normal renormalized).
     max_angle_deg, max_offset_m : float
         A plane joins a wall within both bounds of it.
 

@@ -1,14 +1,15 @@
 """Salient-patch landmarks: detection, description, verification and the location database.
 
-Public entry points (see DESIGN.md): :func:`detect_regions`, :func:`describe_regions`,
-:func:`extract_patches` and :class:`LocationDatabase`.
+Public entry points (see docs/architecture.md): :func:`detect_regions`,
+:func:`describe_regions`, :func:`extract_patches` and :class:`LocationDatabase`.
 
-Two methods of each kind: seed 001's ``"mst-laf"`` regions with the ``"patch"`` descriptor (unit
-norm, dot products are NCC), and seed 000's ``"kadir-brady"`` regions with the ``"gabor"``
-descriptor (48 Gabor texture features, compared by :func:`landmarks.gabor.gabor_distance` with
-the alphas of a reference set; :mod:`landmarks.analysis.distinctiveness`,
-:mod:`landmarks.analysis.reliability` and :mod:`landmarks.classify` hold the rest of seed 000's
-method).
+Two methods of each kind, one from each of the two papers this toolkit starts from: seed 001's
+(Fraundorfer, Bischof and Ober's natural salient patches) ``"mst-laf"`` regions with the ``"patch"``
+descriptor (unit norm, dot products are NCC), and seed 000's (Kadir–Brady salient regions with Gabor
+descriptors) ``"kadir-brady"`` regions with the ``"gabor"`` descriptor (48 Gabor texture features,
+compared by :func:`landmarks.gabor.gabor_distance` with the alphas of a reference set;
+:mod:`landmarks.analysis.distinctiveness`, :mod:`landmarks.analysis.reliability` and
+:mod:`landmarks.classify` hold the rest of seed 000's method).
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
 
 
 def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 60) -> list[Patch]:
-    """Normalise each region's local affine frame into an upright ``patch_size`` square."""
+    """Normalize each region's local affine frame into an upright ``patch_size`` square."""
     g = grey(image)
     return [normalise(g, r, patch_size) for r in regions]
 
@@ -92,11 +93,11 @@ def describe_regions(
         Grey or BGR image, the one the regions' coordinates refer to (full resolution).
     regions : list of Region
     method : {"patch", "gabor", "sift"}
-        ``"patch"``: seed 001's 15x15 level of the 60x60 normalised patch, zero-mean and unit
+        ``"patch"``: seed 001's 15x15 level of the 60x60 normalized patch, zero-mean and unit
         norm (225 values; dot products are NCC similarities).  ``"gabor"``: seed 000's 48
         Manjunath–Ma features (:mod:`landmarks.gabor`); compare them with
         :func:`landmarks.gabor.gabor_distance` (smaller is more alike), never by dot products.
-        ``"sift"``: not from the seeds: a RootSIFT histogram of the normalised patch
+        ``"sift"``: not from the seeds: a RootSIFT histogram of the normalized patch
         (:func:`landmarks.patch_descriptor.describe_patch_sift`, 128 values, dot products are
         similarities), robust to the lighting changes between two walks.
     params : GaborParams, optional

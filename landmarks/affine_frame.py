@@ -1,6 +1,7 @@
-"""Local affine frames: a cluster's ellipse, normalised to a circle in a 60x60 patch (seed 001, Sec. 2.2).
+"""Local affine frames: a cluster's ellipse, normalized to a circle in a 60x60 patch.
 
-The ellipse comes from the covariance of the cluster's points; the affine map taking it to the
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 2.2: the ellipse comes
+from the covariance of the cluster's points; the affine map taking it to the
 unit circle, scaled to the patch, resamples the region into a fixed-size patch in which
 corresponding planar regions of different views can be compared directly.
 
@@ -35,7 +36,7 @@ class AffineFrameParams:
         The region ellipse is the points' covariance ellipse scaled by this factor (2 just covers
         a uniform cluster; more adds context).
     patch_size : int
-        Side of the normalised patch (60 in the paper).
+        Side of the normalized patch (60 in the paper).
     orientation : {"upright", "gradient"}
         How the rotation left free by the circle is fixed.
     """

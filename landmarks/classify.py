@@ -1,14 +1,15 @@
-"""Seed 000's localisation: minimum-distance classification against the learned landmarks.
+"""Minimum-distance classification against the learned landmarks: seed 000's localization.
 
-Seed 000, sec. 3.3: "salient regions are calculated in the actual image.  Then similar regions are
-discarded to gain only distinctive regions.  The resulting regions are then classified using a
-minimum distance algorithm on the learned set of landmarks.  The region with the minimum distance
-to a landmark in feature space will be used to obtain a coarse position of the robot."
+Seed 000 (Kadir–Brady salient regions with Gabor descriptors), sec. 3.3: "salient regions are
+calculated in the actual image.  Then similar regions are discarded to gain only distinctive
+regions.  The resulting regions are then classified using a minimum distance algorithm on the
+learned set of landmarks.  The region with the minimum distance to a landmark in feature space will
+be used to obtain a coarse position of the robot."
 
 A landmark may hold several descriptor rows (one per view it was learned from, as
 :class:`landmarks.LocationDatabase` stores them); its distance to a query is the smallest over its
 rows.  :func:`descriptor_distances` is the descriptor-agnostic distance a pipeline needs to use
-either descriptor ("patch": ``1 - NCC``; "gabor": seed 000's normalised distance), and
+either descriptor ("patch": ``1 - NCC``; "gabor": seed 000's normalized distance), and
 :func:`descriptor_similarities` the same as a similarity on the NCC scale (1 identical, about 0
 unrelated), for code written around dot products of unit-norm descriptors.
 """
@@ -34,9 +35,11 @@ __all__ = [
 
 
 GABOR_UNRELATED_DISTANCE = 55.0
-"""Mean Gabor distance of unrelated regions with alphas fitted on the data's own regions:
-measured 55.1 (churchill), 56.5 (EuRoC); 48 x 2 / sqrt(pi) = 54.2 for independent Gaussian
-components (docs/seed000.md)."""
+"""Mean Gabor distance of unrelated regions with alphas fitted on the data's own regions.
+
+With each component scaled by its standard deviation, two unrelated regions differ by about
+``2 / sqrt(pi)`` per component (independent Gaussian components), ``48 x 2 / sqrt(pi) = 54.2`` in
+all; real data sets come out close to that (docs/results/seed000.md)."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,7 @@ class ClassifyParams:
     max_distance : float or None
         A query region farther than this from every landmark is left unclassified.  Seed 000
         classifies every distinctive region (None); a bound such as its smallest non-match
-        distance (sec. 4.3: 78.2) or the twin threshold keeps unknown places unrecognised.
+        distance (sec. 4.3: 78.2) or the twin threshold keeps unknown places unrecognized.
     """
 
     max_distance: float | None = None
@@ -80,7 +83,7 @@ def descriptor_distances(
 ) -> np.ndarray:
     """Distance (n, m) between descriptor rows of either method; smaller is more alike.
 
-    ``"gabor"``: seed 000's normalised L1 distance (needs ``alphas``); ``"patch"``: ``1 - a . b``,
+    ``"gabor"``: seed 000's normalized L1 distance (needs ``alphas``); ``"patch"``: ``1 - a . b``,
     one minus the NCC of the unit-norm low-resolution patches (0 identical, 2 opposite);
     ``"sift"``: ``1 - a . b`` of RootSIFT vectors (0 identical, 1 disjoint histograms).
     """

@@ -1,23 +1,24 @@
 """The location database: learned landmarks and a vector index over their descriptors.
 
 Similarity is on the NCC scale (1 identical, about 0 unrelated): for the unit-norm "patch"
-descriptor a dot product, the normalised cross-correlation of the low-resolution patches (seed
-001); for seed 000's 48-D "gabor" descriptor ``1 - d / 55`` of its normalised distance ``d``, with
-the database's per-component scales ``alphas`` (:func:`landmarks.classify.descriptor_similarities`).
+descriptor a dot product, the normalized cross-correlation of the low-resolution patches of seed
+001 (Fraundorfer, Bischof and Ober's natural salient patches); for the 48-D "gabor" descriptor of
+seed 000 (Kadir–Brady salient regions with Gabor descriptors) ``1 - d / 55``
+(:data:`landmarks.classify.GABOR_UNRELATED_DISTANCE`) of its normalized distance ``d``, with the
+database's per-component scales ``alphas`` (:func:`landmarks.classify.descriptor_similarities`).
 
 Two ways to search the descriptor rows (:class:`landmarks.index.IndexParams`):
 
-- exact: one float64 matrix product over every row, reduced to the best row per landmark; about
-  2 ms for a keyframe's 30 query regions against one building's map (1000 landmarks, 3000 rows),
-  but linear in the rows: 0.4 s at 1e5 landmarks (docs/database.md);
+- exact: one float64 matrix product over every row, reduced to the best row per landmark: cheap
+  for the map of one building, but its cost grows linearly with the rows;
 - HNSW: a faiss graph proposes candidate rows for each query row, and their landmarks are
   re-ranked exactly over all of their rows, so every similarity is the exact value and only a
-  match the graph did not propose can be missing (recall 0.99-1.00 measured on real
-  descriptors).  A few milliseconds at 1e5 landmarks.
+  match the graph did not propose can be missing (rare on real descriptors).  Its cost grows far
+  more slowly than the rows.
 
-The default ``"auto"`` searches exactly below 5000 rows (about 1500 landmarks: the maps of one
-building, 600 rows on the demo hallway) and with the graph from there on, where the graph is the
-faster one (measured: exact 1.2 ms against 1.5 ms at 3000 rows, 3.7 ms against 1.8 ms at 9000).
+The default ``"auto"`` searches exactly below ``auto_min_rows`` = 5000 rows (about 1500
+landmarks: the maps of one building) and with the graph from there on, where the graph is the
+faster one (timings and recall: docs/results/database.md).
 :meth:`LocationDatabase.similarities` (the dense landmark-by-query matrix) is always exact.
 """
 
@@ -31,7 +32,7 @@ from landmarks.classify import GABOR_UNRELATED_DISTANCE, descriptor_similarities
 from landmarks.index import HnswRows, IndexParams, dct_basis
 from landmarks.types import Landmark
 
-# "gabor" rows are compared by seed 000's normalised distance, the others by dot products
+# "gabor" rows are compared by seed 000's normalized distance, the others by dot products
 DESCRIPTOR_KINDS = ("patch", "gabor", "sift")
 
 
@@ -206,7 +207,7 @@ class LocationDatabase:
         allowed_rows = self._allowed_rows(allowed)
         if isinstance(allowed_rows, int) and allowed_rows == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        # L2 proposals for an L1 ranking ("gabor") need a wider net: twice as many (docs/database.md)
+        # L2 proposals for an L1 ranking ("gabor") need a wider net: twice as many (docs/results/database.md)
         k = min(self.index.candidates * (2 if self.descriptor == "gabor" else 1), self._rows)
         ids = self._graph.search(self._graph_rows(q), k, allowed_rows).ravel()
         found = ids >= 0
@@ -228,7 +229,7 @@ class LocationDatabase:
         return np.einsum("ij,ij->i", a, b)  # unit-norm descriptors: the dot product
 
     def graph_bytes(self) -> bytes | None:
-        """The HNSW graph in faiss's serialisation once a query has built it (None before)."""
+        """The HNSW graph in faiss's serialization once a query has built it (None before)."""
         return None if self._graph is None else self._graph.to_bytes()
 
     def query(
@@ -303,7 +304,7 @@ class LocationDatabase:
         chosen = order[(np.arange(len(order)) - group < top_k) & (sim[order] >= min_similarity)]
         if not len(chosen):
             return []
-        # the best view of each chosen pair (the first among equal rows, as np.argmax), vectorised
+        # the best view of each chosen pair (the first among equal rows, as np.argmax), vectorized
         width = int(counts[chosen].max())
         offsets = np.arange(width)
         inside = offsets[None, :] < counts[chosen, None]

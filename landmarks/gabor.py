@@ -1,10 +1,10 @@
-"""The "gabor" descriptor of seed 000: Manjunath and Ma's Gabor texture features, 48 numbers.
+"""The "gabor" descriptor: Manjunath and Ma's Gabor texture features, 48 numbers.
 
-Seed 000, sec. 3.2: the salient regions are matched by the Gabor wavelet features of Manjunath
-and Ma ("Texture features for browsing and retrieval of image data", IEEE PAMI 18(8), 1996): a
-bank of 4 scales x 6 orientations, and for every filter the mean ``mu_mn`` and the standard
-deviation ``sigma_mn`` of the magnitude of its response over the region, 48 numbers.  Two regions
-are compared by
+Seed 000 (Kadir–Brady salient regions with Gabor descriptors), sec. 3.2: the salient regions are
+matched by the Gabor wavelet features of Manjunath and Ma ("Texture features for browsing and
+retrieval of image data", IEEE PAMI 18(8), 1996): a bank of 4 scales x 6 orientations, and for every
+filter the mean ``mu_mn`` and the standard deviation ``sigma_mn`` of the magnitude of its response
+over the region, 48 numbers.  Two regions are compared by
 
 ``d(i, j) = sum_mn |(mu_mn(i) - mu_mn(j)) / alpha(mu_mn)| + |(sigma_mn(i) - sigma_mn(j)) / alpha(sigma_mn)|``
 
@@ -292,7 +292,7 @@ def _check_alphas(alphas: np.ndarray, d: int) -> np.ndarray:
 
 
 def gabor_distance(a: np.ndarray, b: np.ndarray, alphas: np.ndarray) -> np.ndarray:
-    """Seed 000's normalised distance between every row of ``a`` (n, d) and of ``b`` (m, d): (n, m).
+    """Seed 000's normalized distance between every row of ``a`` (n, d) and of ``b`` (m, d): (n, m).
 
     A 1-D ``a`` or ``b`` is one row; the result keeps two dimensions.
     """

@@ -9,19 +9,20 @@ the exact value and only the candidate set is approximate.
   product metric, the same ranking.
 - ``"patch"`` rows (15x15 low-resolution patches, 225 values) enter the graph projected onto their
   ``graph_dims`` = 64 lowest 2D DCT-II frequencies (:func:`dct_basis`, a fixed orthonormal basis):
-  smooth patches keep >= 99 % of their energy there, and the graph then reads 128 bytes a row
-  instead of 450, which is what a search over 300 000 rows spends its time on (docs/database.md).
+  smooth patches keep nearly all of their energy there, and the graph then reads 128 bytes a row
+  instead of 450, which is what a search over many rows spends its time on
+  (docs/results/database.md).
   The basis depends on nothing but the patch size, so it needs no training and a rebuilt graph is
   the same graph.
 - ``"sift"`` rows (128-D RootSIFT, dot product) enter the graph whole.  Graphs wider than
   ``WIDE_ROWS`` = 64 values get ``m_wide`` = 24 neighbours per node instead of ``m`` = 16: real
-  RootSIFT rows need 32 dimensions for 90 % of their variance (patch rows about 13), and at M 16
-  the graph found only 0.944 of exact search's top 3 for real rows hidden among 1e5 synthetic
-  ones, at M 24 0.976 (docs/database.md).
-- ``"gabor"`` rows are compared by seed 000's alpha-normalised L1 distance, which HNSW cannot
-  index; the graph holds the alpha-scaled rows under L2, whose neighbours are a superset of the
-  L1 neighbours often enough (recall measured in docs/database.md), and the exact re-ranking
-  restores the L1 order.
+  RootSIFT rows spread their variance over many more dimensions than patch rows do, and a graph
+  over them needs more neighbours per node to find exact search's best rows as reliably
+  (docs/results/database.md).
+- ``"gabor"`` rows are compared by the alpha-normalized L1 distance of seed 000 (Kadir–Brady
+  salient regions with Gabor descriptors), which HNSW cannot index; the graph holds the
+  alpha-scaled rows under L2, whose neighbours are a superset of the L1 neighbours often enough
+  (docs/results/database.md), and the exact re-ranking restores the L1 order.
 
 Rows are added one at a time, in order.  faiss inserts a batch level by level (highest level
 first), so a graph built in batches depends on where the batches were cut; one row per call makes
@@ -50,7 +51,7 @@ LEGACY_PARAMS = {"graph_dims": 0, "m_wide": 0}
 # graphs whose rows have more values than this get ``IndexParams.m_wide`` neighbours per node
 WIDE_ROWS = 64
 # a search splits its query rows over at most this many threads, with at least MIN_ROWS_PER_THREAD
-# rows each: a row's walk takes 30-180 us, handing rows to another thread and back about 30 us
+# rows each: handing rows to another thread and back costs about as much as a row's walk
 MAX_SEARCH_THREADS = 4
 MIN_ROWS_PER_THREAD = 8
 
@@ -64,7 +65,7 @@ class IndexParams:
     kind : {"auto", "exact", "hnsw"}
         ``"exact"``: one float64 matrix product over all rows; ``"hnsw"``: an HNSW graph proposes
         candidates which are re-ranked exactly; ``"auto"``: exact below ``auto_min_rows`` rows,
-        HNSW from there on (below it exact search is the faster one, docs/database.md).
+        HNSW from there on (below it exact search is the faster one, docs/results/database.md).
     auto_min_rows : int
         Rows from which ``"auto"`` uses the graph.
     m : int
@@ -72,17 +73,17 @@ class IndexParams:
         64 values: "patch" (64 DCT coefficients) and "gabor" (48).
     m_wide : int
         ``M`` of graphs with wider rows: "sift" (128-D RootSIFT; and "patch" at ``graph_dims`` 0).
-        24 (added 2026-12-13): real sift rows need 32 dimensions for 90 % of their variance (real
-        patch rows about 13), and at M 16 the graph found 0.944 of exact search's top 3 for real
-        sift rows hidden among 1e5 synthetic ones, at 24 0.976 (docs/database.md).  0:
-        ``m`` for every graph, which maps written before this parameter existed had; :meth:`from_dict`
-        reads them as 0.
+        24: real sift rows spread their variance over many more dimensions than patch rows, and
+        a graph over them needs more neighbours per node to find exact search's best rows as
+        reliably (docs/results/database.md).  0: ``m`` for every graph, which maps written
+        before this parameter existed had; :meth:`from_dict` reads them as 0.
     ef_construction : int
         Candidate list while inserting a row.
     ef_search : int
-        Candidate list while searching (at least ``candidates``).  56 (was 48 before 2026-12-13,
-        recorded in those maps): the smallest tried with recall >= 0.99 for real patch landmarks
-        hidden among 1e5 synthetic ones (docs/database.md).
+        Candidate list while searching (at least ``candidates``).  56: the smallest value tried
+        at which the graph finds nearly every exact match of real patch landmarks hidden among
+        many synthetic ones (docs/results/database.md).  A map records the value its graph was
+        searched with, so maps written under an older default keep theirs.
     candidates : int
         Rows fetched from the graph per query row; their landmarks are re-ranked exactly for that
         row, over all of their rows.  Several rows of one landmark may be among them, so this is
@@ -162,8 +163,8 @@ class HnswRows:
         self.projection = projection
         width = dim if projection is None else projection.shape[1]
         # rows in float16: half the memory of float32, and the re-ranking is exact anyway.  fp16 has
-        # no trained parameters, so rows can come one by one.  (A distance costs the same at 1e3 and
-        # 1e5 rows, 0.06 us: what grows is how many the search computes; docs/database.md.)
+        # no trained parameters, so rows can come one by one.  (A distance costs the same however
+        # many rows there are: what grows is how many the search computes; docs/results/database.md.)
         self.index = faiss.IndexHNSWSQ(width, faiss.ScalarQuantizer.QT_fp16, params.graph_m(width), kind)
         self.index.hnsw.efConstruction = params.ef_construction
         self.params = params
@@ -242,7 +243,7 @@ class HnswRows:
                 wait(others)
 
     def to_bytes(self) -> bytes:
-        """The graph as faiss's own serialisation (no pickle)."""
+        """The graph as faiss's own serialization (no pickle)."""
         return self._faiss.serialize_index(self.index).tobytes()
 
 
@@ -309,20 +310,20 @@ def _search_pool() -> ThreadPoolExecutor:
 def _one_thread_fixed_kernels(faiss) -> Iterator[None]:
     """faiss on one OpenMP thread and at one SIMD level for the duration.
 
-    One OpenMP thread: a query's 30 rows take about a millisecond on one core at 1e3 landmarks;
-    split over OpenMP threads they wait for each other whenever the machine is busy (measured 15
-    ms instead of 0.9 ms on the 2-core test machine under load), and the spinning workers then
-    slow the next numpy product too.  :meth:`HnswRows.search` splits the rows over Python threads
-    instead, which block rather than spin while they wait (docs/database.md, "Search threads").
+    One OpenMP thread: a query's rows are a short search on one core; split over OpenMP threads
+    they wait for each other whenever the machine is busy, many times longer than one thread
+    takes alone, and the spinning workers then slow the next numpy product too.
+    :meth:`HnswRows.search` splits the rows over Python threads instead, which block rather than
+    spin while they wait (docs/results/database.md, "Search threads").
 
     One SIMD level: faiss picks its distance kernels at run time, and its AVX-512 kernels sum the
     float16 rows in 16 lanes where the AVX2 ones use 8, so the last bits of a distance, and with
     them the graph's neighbour choices, differ between CPUs: the same rows made different graphs
     (and different ``slam loops`` answers) on AVX2 and AVX-512 machines.  The graph is built and
-    searched with the AVX2 kernels wherever the CPU has them (every x86-64 CPU of the last
-    decade), so a map file rebuilds the same graph on any of them.  faiss builds without run-time
-    dispatch (``SIMDConfig``, faiss-cpu 1.16.1 tested) keep their own kernels.  The level is one
-    setting for the whole process, so callers on several threads take turns (a lock).
+    searched with the AVX2 kernels wherever the CPU has them (every x86-64 CPU of the last decade),
+    so a map file rebuilds the same graph on any of them.  faiss builds without run-time dispatch
+    (no ``SIMDConfig``) keep their own kernels.  The level is one setting for the whole process, so
+    callers on several threads take turns (a lock).
     """
     with _FAISS_LOCK:  # one caller at a time: the level is the whole process's
         before = faiss.omp_get_max_threads()

@@ -1,10 +1,11 @@
-"""Interest points from the variation of the Harris cornerness (seed 001, Sec. 2.3).
+"""Interest points from the variation of the Harris cornerness.
 
-For every pixel the structure tensor gives the Harris and Stephens cornerness R; values R <= 1 are
-set to zero and the rest replaced by log R; the standard deviation of that log cornerness over a
-3x3 mask is the interest value, and the N highest pixels are the interest points.  Pixels whose
-cornerness varies over several orders of magnitude in a small neighbourhood are selected without
-any global threshold on the cornerness itself.
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 2.3: for every pixel the
+structure tensor gives the Harris and Stephens cornerness R; values R <= 1 are set to zero and the
+rest replaced by log R; the standard deviation of that log cornerness over a 3x3 mask is the
+interest value, and the N highest pixels are the interest points.  Pixels whose cornerness varies
+over several orders of magnitude in a small neighbourhood are selected without any global threshold
+on the cornerness itself.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
-"""The "kadir-brady" detector of seed 000: scale saliency over circular windows.
+"""The "kadir-brady" detector: scale saliency over circular windows.
 
 Kadir and Brady, "Saliency, scale and image description" (IJCV 2001), as used by seed 000
-(sec. 3.1 and 4.1): for every pixel and every window diameter, the entropy ``H`` of the grey-level
-histogram of the circular window; a scale is salient where ``H`` peaks over scale, and its
-saliency is ``Y = H * W``, ``W`` being the inter-scale dissimilarity of the histograms,
-``W(s) = s^2 / (2s - 1) * sum_d |p(d, s) - p(d, s - 1)| / ds``.  Only scale-space peaks supported by
-enough surrounding peaks become regions (seed 000: 30), and those are clustered into one region
-each (the mean position and scale of the supporting peaks, as in Kadir, Zisserman and Brady,
-ECCV 2004), strongest first, one per neighbourhood.
+(Kadir–Brady salient regions with Gabor descriptors; sec. 3.1 and 4.1): for every pixel and every
+window diameter, the entropy ``H`` of the grey-level histogram of the circular window; a scale is
+salient where ``H`` peaks over scale, and its saliency is ``Y = H * W``, ``W`` being the inter-scale
+dissimilarity of the histograms, ``W(s) = s^2 / (2s - 1) * sum_d |p(d, s) - p(d, s - 1)| / ds``.
+Only scale-space peaks supported by enough surrounding peaks become regions (seed 000: 30), and
+those are clustered into one region each (the mean position and scale of the supporting peaks, as in
+Kadir, Zisserman and Brady, ECCV 2004), strongest first, one per neighbourhood.
 
 Speed: the histograms of all windows are counted at once from one integral histogram (one
 integral image per grey-level bin): a circular window is a staircase of ``disc_steps`` centred

@@ -1,12 +1,12 @@
-"""The location decision of seed 001 (Sec. 4): which place a query image shows, if any.
+"""The location decision: which place a query image shows, if any.
 
-The paper decides "by the number of corresponding regions and the achieved average
-cross-correlation value of the interest points within the matched regions".  Places are ranked
-by the number of verified region matches, ties broken by the mean NCC of the verified points
-(weighted by point count).  A place is recognised when it has at least ``min_regions`` verified
-regions with a mean NCC of at least ``min_mean_ncc``, and beats the runner-up clearly: more
-regions, or as many with a mean NCC higher by ``ncc_margin``.  Otherwise the answer is "not
-recognised".
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 4, decides "by the number
+of corresponding regions and the achieved average cross-correlation value of the interest points
+within the matched regions".  Places are ranked by the number of verified region matches, ties
+broken by the mean NCC of the verified points (weighted by point count).  A place is recognised when
+it has at least ``min_regions`` verified regions with a mean NCC of at least ``min_mean_ncc``, and
+beats the runner-up clearly: more regions, or as many with a mean NCC higher by ``ncc_margin``.
+Otherwise the answer is "not recognised".
 """
 
 from __future__ import annotations

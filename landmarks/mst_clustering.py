@@ -1,13 +1,12 @@
 """Zahn's minimum-spanning-tree clustering with a local, self-adaptive inconsistency rule.
 
-Seed 001, Sec. 2.1: the interest points are the nodes of a graph weighted by their distances;
-its minimum spanning tree mostly joins near points, and removing its *inconsistent* edges splits
-it into clusters.  The threshold is local: for a node, T is the mean distance to its k nearest
-neighbours, and tree edges at the node longer than T are cut.  An edge here is cut when it is
-longer than ``inconsistency_factor * T`` at both of its end nodes, so that a dense cluster next
-to a sparse one keeps its own scale on each side.  (The paper's sentence also reads as "at
-either node"; on the 3000 interest points of a 240x320 HPatches image the two readings give 92
-and 103 clusters of at least 8 points.)
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 2.1: the interest points
+are the nodes of a graph weighted by their distances; its minimum spanning tree mostly joins near
+points, and removing its *inconsistent* edges splits it into clusters.  The threshold is local: for
+a node, T is the mean distance to its k nearest neighbours, and tree edges at the node longer than T
+are cut.  An edge here is cut when it is longer than ``inconsistency_factor * T`` at both of its end
+nodes, so that a dense cluster next to a sparse one keeps its own scale on each side.  (The paper's
+sentence also reads as "at either node", which cuts more edges and gives more, smaller clusters.)
 """
 
 from __future__ import annotations
@@ -45,9 +44,9 @@ def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[n
     The tree is built on the k-nearest-neighbour graph (a sparse matrix), which keeps the cost
     O(n log n) for thousands of points.  On real interest points, which come in tight groups,
     that graph is not connected, so the result is a spanning forest that lacks the long bridging
-    edges of the exact MST; those would be cut by the rule anyway.  Measured
-    (docs/benchmarks.md, 2026-12-22): clusters identical to those of the exact MST with the same
-    tie rule at 3000 points of a 240x320 image, 1 of 688 clusters (19 points) different at 30 720.
+    edges of the exact MST; those would be cut by the rule anyway, so the clusters are those of
+    the exact MST with the same tie rule, but for rare differences on very dense point sets
+    (docs/benchmarks.md).
     """
     params = params or ZahnParams()
     n = len(points)

@@ -1,6 +1,6 @@
-"""The "mst-laf" detector of seed 001: clusters of interest points, normalised by local affine frames.
+"""The "mst-laf" detector: clusters of interest points, normalized by local affine frames.
 
-Fraundorfer, Bischof and Ober, "Natural, Salient Image Patches for Robot Localization":
+Seed 001, Fraundorfer, Bischof and Ober, "Natural, Salient Image Patches for Robot Localization":
 
 1. interest points from the variation of the log Harris cornerness (:mod:`landmarks.interest_points`);
 2. Zahn minimum-spanning-tree clustering (:mod:`landmarks.mst_clustering`);

@@ -1,8 +1,9 @@
-"""The "patch" descriptor: a low-resolution pyramid level of the normalised patch.
+"""The "patch" descriptor: a low-resolution pyramid level of the normalized patch.
 
-Seed 001 finds tentative matches by normalised cross-correlation of a low-resolution level of the
-Gaussian pyramid of the 60x60 patches.  Zero-mean, unit-norm pixels of that level turn the NCC of
-two patches into the dot product of their descriptors, so a vector index can search them.
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches) finds tentative matches by
+normalized cross-correlation of a low-resolution level of the Gaussian pyramid of the 60x60 patches.
+Zero-mean, unit-norm pixels of that level turn the NCC of two patches into the dot product of their
+descriptors, so a vector index can search them.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class PatchDescriptorParams:
 
 
 def describe_patch(pixels: np.ndarray, params: PatchDescriptorParams = PatchDescriptorParams()) -> np.ndarray:
-    """Unit-norm, zero-mean descriptor of one normalised patch; dot products are NCC values."""
+    """Unit-norm, zero-mean descriptor of one normalized patch; dot products are NCC values."""
     p = pixels.astype(np.float32)
     for _ in range(params.pyramid_levels):
         p = cv2.pyrDown(p)
@@ -47,16 +48,16 @@ _SIFT = None
 
 
 def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
-    """Gradient-orientation histogram (SIFT, Lowe, IJCV 2004) of one normalised patch, unit norm.
+    """Gradient-orientation histogram (SIFT, Lowe, IJCV 2004) of one normalized patch, unit norm.
 
     One 128-D SIFT descriptor (OpenCV's) at the centre of the patch, covering it, in the patch's
-    own upright frame: the region's normalisation (its local affine frame, seed 001) has already
+    own upright frame: the region's normalization (its local affine frame, seed 001) has already
     removed scale, shear and rotation, as for affine-covariant regions described by SIFT
-    (Mikolajczyk & Schmid, IJCV 2004).  The square root of the L1-normalised histogram
+    (Mikolajczyk & Schmid, IJCV 2004).  The square root of the L1-normalized histogram
     ("RootSIFT", Arandjelovic & Zisserman, CVPR 2012) is returned, so that the dot product of two
     descriptors is the Hellinger kernel of their histograms, 1 for identical patches.  Gradients
     tolerate the illumination and exposure changes between two walks far better than raw grey
-    values do (docs/loops.md measures it on the corridor).
+    values do (docs/results/loops.md).
     """
     global _SIFT
     if _SIFT is None:
@@ -64,8 +65,8 @@ def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
     n = pixels.shape[0]
     img = np.clip(pixels, 0, 255).astype(np.uint8)
     # OpenCV's 4x4 grid has cells of 3 * size / 2 pixels (SIFT_DESCR_SCL_FCTR times the
-    # keypoint's scale, size / 2): size = n / 6 spreads the grid over the n-pixel patch.  (Until
-    # 2026-12-13 the size was 2n/3, a grid four times the patch: 12 of the 16 cells were empty.)
+    # keypoint's scale, size / 2): size = n / 6 spreads the grid over the n-pixel patch.  (A size
+    # of 2n/3 would make the grid four times the patch and leave 12 of its 16 cells empty.)
     _, d = _SIFT.compute(img, [cv2.KeyPoint((n - 1) / 2.0, (n - 1) / 2.0, n / 6.0, 0.0)])
     if d is None:
         return np.zeros(128)
@@ -78,7 +79,7 @@ _PATCH_DESCRIPTORS = {"patch": (describe_patch, 225), "sift": (describe_patch_si
 
 
 def describe_patches(pixels: Sequence[np.ndarray], method: str = "patch") -> np.ndarray:
-    """One row per normalised patch: ``"patch"`` (:func:`describe_patch`) or ``"sift"``
+    """One row per normalized patch: ``"patch"`` (:func:`describe_patch`) or ``"sift"``
     (:func:`describe_patch_sift`); an empty (0, d) array for no patches."""
     try:
         describe, width = _PATCH_DESCRIPTORS[method]

@@ -1,11 +1,13 @@
-"""Trifocal check of landmark candidates seen in three consecutive keyframes (seed 000, future work).
+"""Trifocal check of landmark candidates seen in three consecutive keyframes.
 
-A candidate followed through keyframes k, k+1, k+2 has, in each of them, the positions of its
-verified interior points (NaN where a point was lost).  If it is one physical surface patch and
-the tracking is right, every point seen in all three keyframes satisfies the trifocal transfer
-(H&Z Sec. 15.3): transferred from views 1 and 2, it lands where it was found in view 3; and its
-views 1 and 2 satisfy the epipolar constraint of the tensor's ``F21``.  A candidate whose track
-jumped to another region (a look-alike door panel, a region on a moving person, the flow
+The future work of seed 000 (Kadir–Brady salient regions with Gabor descriptors): "estimate the
+trifocal geometry of three subsequent views and check if landmark candidates fulfill the trifocal
+constraints".  A candidate followed through keyframes k, k+1, k+2 has, in each of them, the
+positions of its verified interior points (NaN where a point was lost).  If it is one physical
+surface patch and the tracking is right, every point seen in all three keyframes satisfies the
+trifocal transfer (H&Z Sec. 15.3): transferred from views 1 and 2, it lands where it was found in
+view 3; and its views 1 and 2 satisfy the epipolar constraint of the tensor's ``F21``.  A candidate
+whose track jumped to another region (a look-alike door panel, a region on a moving person, the flow
 slipping along an edge) fails that test and is not learned.
 
 The tensor comes either from the keyframes' current pose estimates and the intrinsics (mode
@@ -48,13 +50,12 @@ class TrifocalCheckParams:
         Where the tensor comes from: the keyframes' pose estimates with the intrinsics, or
         RANSAC over the frames' point tracks.
     threshold_px : float
-        Largest median per-point error (pixels) of an accepted candidate.  3 px, from
-        docs/trifocal.md: correct tracks err by a median 0.06 px on EuRoC with ground-truth poses
-        and 0.3-0.9 px for the hallway's candidates (odometry poses) and the corridor's (tensor
-        from tracks), while the removed candidates missed by 4-230 px and swapped tracks by
-        tens to hundreds; a 0.3 deg error of one pose costs about 3 px at f = 458 px, so 3 px
-        tolerates the relative rotation error of odometry over two keyframe steps (about 0.2 deg
-        on the hallway).
+        Largest median per-point error (pixels) of an accepted candidate.  3 px: correct tracks
+        err by well under a pixel, with ground-truth or odometry poses or a tensor from tracks,
+        while candidates whose track jumped to another region miss by several pixels to
+        hundreds (docs/results/trifocal.md); and a 0.3 deg error of one pose moves a point by
+        about 3 px at f = 458 px, so 3 px tolerates odometry's relative rotation error over two
+        keyframe steps.
     min_points : int
         Points (centre included) seen in all three views needed to judge a candidate; with
         fewer the candidate is rejected (there is nothing to vouch for it).
@@ -376,8 +377,8 @@ def check_views(
         lost).
     keyframes, cache : optional
         The n keyframe ids and a dict kept by the caller: the tensor of each keyframe triple is
-        then computed once and reused for every candidate through it (a RANSAC in mode
-        ``"tracks"`` costs tens of milliseconds).  Clear the cache if the poses change.
+        then computed once and reused for every candidate through it (in mode ``"tracks"``
+        each tensor is a RANSAC).  Clear the cache if the poses change.
     """
     n = len(views)
     if n < 3:

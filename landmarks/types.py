@@ -1,4 +1,4 @@
-"""Core landmark types: detected regions, normalised patches, learned landmarks."""
+"""Core landmark types: detected regions, normalized patches, learned landmarks."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ class Patch:
     Attributes
     ----------
     pixels : ndarray, shape (n, n), float32
-        The normalised patch (60x60 by default, seed 001).
+        The normalized patch (60x60 by default, seed 001).
     image_T_patch : ndarray, shape (3, 3)
         Affine map from patch pixel coordinates to image pixel coordinates.
     """
@@ -67,7 +67,7 @@ class Landmark:
     region : Region
         The region in the anchor keyframe.
     patch : Patch
-        Normalised patch in the anchor keyframe.
+        Normalized patch in the anchor keyframe.
     descriptors : ndarray, shape (k, d)
         Unit-norm descriptors for the location database, one per view in which a detected
         region matched (row 0: the anchor view).

@@ -1,15 +1,16 @@
-"""Verification of a tentative region match by iterative homography refinement (seed 001, Sec. 3).
+"""Verification of a tentative region match by iterative homography refinement.
 
-Harris corners are detected in the normalised patch of one region.  The other image is resampled
-into the same canonical frame through the current patch-to-image homography ``G``; if the
-normalisation were exact, every corner would sit at the same patch coordinate in both.  Each
-round searches, for every corner, the position of highest normalised cross-correlation of its
-window within a small search window, refined to sub-pixel by a parabola through the correlation
-peak; a homography re-estimated (RANSAC) from the moved points is composed into ``G``.  The
-accumulated displacement ``D`` (sum over corners) must shrink; iteration stops when it no longer
-improves.  A match is verified when enough corners end with a high correlation and a small
-residual displacement.  Before the first round the whole patch is correlated over a wider range
-of shifts, because interest-point clusters are not exactly repeatable and their centres move.
+Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 3: Harris corners are
+detected in the normalized patch of one region.  The other image is resampled into the same
+canonical frame through the current patch-to-image homography ``G``; if the normalization were
+exact, every corner would sit at the same patch coordinate in both.  Each round searches, for every
+corner, the position of highest normalized cross-correlation of its window within a small search
+window, refined to sub-pixel by a parabola through the correlation peak; a homography re-estimated
+(RANSAC) from the moved points is composed into ``G``.  The accumulated displacement ``D`` (sum over
+corners) must shrink; iteration stops when it no longer improves.  A match is verified when enough
+corners end with a high correlation and a small residual displacement.  Before the first round the
+whole patch is correlated over a wider range of shifts, because interest-point clusters are not
+exactly repeatable and their centres move.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ class MatchResult:
     num_points : int
         Number of verified corners.
     mean_ncc : float
-        Their mean normalised cross-correlation.
+        Their mean normalized cross-correlation.
     points_patch : ndarray, shape (m, 2)
         Verified corners in reference-patch coordinates.
     points_image : ndarray, shape (m, 2)
@@ -98,7 +99,7 @@ class MatchResult:
 
 
 def patch_corners(pixels: np.ndarray, params: VerifyParams = VerifyParams()) -> np.ndarray:
-    """Harris corners (m, 2) of a normalised patch, away from its border."""
+    """Harris corners (m, 2) of a normalized patch, away from its border."""
     margin = params.window + 2
     mask = np.zeros(pixels.shape, np.uint8)
     mask[margin:-margin, margin:-margin] = 1
@@ -195,11 +196,11 @@ def verify_match(
     Parameters
     ----------
     reference_patch : ndarray, shape (n, n), float32
-        Normalised patch of the reference region (e.g. a landmark).
+        Normalized patch of the reference region (e.g. a landmark).
     image : ndarray, shape (H, W)
         The other image (float32 or uint8).
     patch_to_image : ndarray, shape (3, 3)
-        Initial map from patch coordinates into ``image``: the other region's normalisation.
+        Initial map from patch coordinates into ``image``: the other region's normalization.
     params : VerifyParams, optional
     corners : ndarray, shape (m, 2), optional
         Corners of ``reference_patch``, if already known.

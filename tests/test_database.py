@@ -52,7 +52,8 @@ def unit(x: np.ndarray) -> np.ndarray:
 
 
 def smooth_patches(rng: np.random.Generator, n: int, sigma: float = 2.0) -> np.ndarray:
-    """Patch-like distractors: blurred white noise, zero mean, unit norm (as benchmarks/bench_database.py)."""
+    """Patch-like distractors: blurred white noise, zero mean, unit norm (as
+    benchmarks/speed/bench_database.py)."""
     noise = rng.standard_normal((n, 15, 15)).astype(np.float32)
     return unit(np.array([cv2.GaussianBlur(p, (0, 0), sigma).ravel() for p in noise], np.float64))
 
@@ -456,7 +457,7 @@ def test_a_split_search_waits_for_its_threads_and_searches_alone_at_shutdown(mon
 
 
 def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
-    """RootSIFT-like rows from a Gaussian fitted to ``real`` ones (benchmarks/bench_database.py)."""
+    """RootSIFT-like rows from a Gaussian fitted to ``real`` ones (benchmarks/speed/bench_database.py)."""
     w, v = np.linalg.eigh(np.cov(real.T))
     z = real.mean(axis=0) + rng.standard_normal((n, real.shape[1])) @ (v * np.sqrt(np.clip(w, 0, None))).T
     h = np.maximum(z, 0.0) ** 2  # the histogram, then OpenCV's normalisation and the square root

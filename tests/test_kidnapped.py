@@ -1,5 +1,5 @@
 """The seeds' premise, shown: in front of a look-alike door the wall lines alone fit several places
-equally well, and the salient patches pick the right one (benchmarks/bench_kidnapped.py)."""
+equally well, and the salient patches pick the right one (benchmarks/studies/bench_kidnapped.py)."""
 
 import sys
 from pathlib import Path
@@ -12,7 +12,7 @@ from slam.map.store import load_map
 from slam.relocalization.relocalizer import Relocalizer, equally_good, fit_lines, relocalize_lines
 from slam.sim.hallway import HallwayConfig, make_hallway
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "studies"))
 from bench_kidnapped import query_frames, right, yawed
 
 

@@ -534,10 +534,10 @@ def test_posed_real_sequence_needs_no_odometry_and_takes_gt(tmp_path, capsys):
 
 
 def test_hallway_laps_are_written_in_the_two_traversal_layout(tmp_path):
-    """benchmarks/bench_loops_hallway.py's data: lap 0 as ref/, lap 1 as query/, truth from poses."""
+    """benchmarks/studies/bench_loops_hallway.py's data: lap 0 as ref/, lap 1 as query/, truth from poses."""
     import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "studies"))
     from bench_loops_hallway import write_two_laps
 
     counts = write_two_laps("synthetic:hallway?size=small&laps=2&seed=0", 10, tmp_path, downsample=2)

@@ -250,10 +250,10 @@ def test_tracking_follows_a_shifted_texture():
 
 
 # --------------------------------------------------------------------------- real images
-# The protocols live in benchmarks/bench_seed000.py, which prints the full tables of
+# The protocols live in benchmarks/studies/bench_seed000.py, which prints the full tables of
 # docs/seed000.md; the tests run the same functions on the same data and assert floors.
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "studies"))
 import bench_seed000  # noqa: E402
 
 

@@ -1,19 +1,20 @@
-"""Seed 000's distinctiveness filter: drop the regions of an image that have a near twin in it.
+"""The distinctiveness filter: drop the regions of an image that have a near twin in it.
 
-Seed 000, sec. 3.3: "the regions found in the image have to be matched against themselves and the
-ones which show only a small distance in feature space are discarded.  This step will remove all
-salient regions with similar texture properties" (look-alike doors, repeated tiles, a row of
-identical lamps).  Both members of a twin pair are dropped: neither can be told from the other.
+Seed 000 (Kadir–Brady salient regions with Gabor descriptors), sec. 3.3: "the regions found in the
+image have to be matched against themselves and the ones which show only a small distance in feature
+space are discarded.  This step will remove all salient regions with similar texture properties"
+(look-alike doors, repeated tiles, a row of identical lamps).  Both members of a twin pair are
+dropped: neither can be told from the other.
 
-How the threshold is set.  Seed 000 reports (sec. 4.2-4.3), in its normalised Gabor distance:
+How the threshold is set.  Seed 000 reports (sec. 4.2-4.3), in its normalized Gabor distance:
 look-alike regions of one image average 17.0 apart, distinctive ones 58.3; true matches between
 views average 12.5 (max 19.98) and non-matches 135.2 (min 78.2).  A twin closer than the farthest
 true re-observation of a region cannot be told from that re-observation, so the threshold is the
 largest distance of true matches: the paper's 19.98 rounded, 20.  In our units (alphas fitted on
-each data set's own regions, :func:`landmarks.gabor.fit_alphas`) random region pairs average 55,
-as the paper's distinctive set does (58.3), so the paper's scale carries over; the measured
-distributions and the corridor counts behind this choice are in ``docs/seed000.md``, and
-:func:`threshold_from_matches` sets it from a sequence's own true matches instead.
+each data set's own regions, :func:`landmarks.gabor.fit_alphas`) unrelated regions lie about as
+far apart as the paper's distinctive set, so the paper's scale carries over (the distributions
+behind this choice: ``docs/results/seed000.md``); :func:`threshold_from_matches` sets the
+threshold from a sequence's own true matches instead.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class DistinctivenessParams:
     ----------
     twin_distance : float
         A region whose nearest other region of the same image is closer than this (seed 000's
-        normalised Gabor distance) is a look-alike and dropped: the largest true-match distance
+        normalized Gabor distance) is a look-alike and dropped: the largest true-match distance
         of seed 000, sec. 4.3 (19.98), rounded.
     """
 

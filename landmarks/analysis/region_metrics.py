@@ -1,7 +1,7 @@
 """Measures of detectors and descriptors against ground truth: repeatability and ROC AUC.
 
 Pure functions over regions and arrays, shared by the tests and the benchmarks so that the
-figures of ``docs/seed000.md`` and the floors the tests assert come from one definition.
+figures of ``docs/results/seed000.md`` and the floors the tests assert come from one definition.
 """
 
 from __future__ import annotations

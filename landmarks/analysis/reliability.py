@@ -1,9 +1,10 @@
-"""Seed 000's reliability test: a landmark is learned only once re-found in subsequent views.
+"""The reliability test: a landmark is learned only once re-found in subsequent views.
 
-Seed 000, sec. 3.3 and 4.3: "a landmark is learned only if it is visible in three subsequent
-images of the image sequences of the moving robot" -- ``min_views = 3`` consecutive views, the
-first included.  Regions are linked between consecutive views by the minimum Gabor distance
-(mutual nearest neighbours closer than ``max_distance``), and chains of links are the tracks.
+Seed 000 (Kadir–Brady salient regions with Gabor descriptors), sec. 3.3 and 4.3: "a landmark is
+learned only if it is visible in three subsequent images of the image sequences of the moving
+robot" -- ``min_views = 3`` consecutive views, the first included.  Regions are linked between
+consecutive views by the minimum Gabor distance (mutual nearest neighbours closer than
+``max_distance``), and chains of links are the tracks.
 
 Seed 000's conclusion announces a geometric check on top of the texture match: "estimate the
 trifocal geometry of three subsequent views and check if landmark candidates fulfill the
@@ -141,7 +142,7 @@ def reliable_tracks(
     descriptors : sequence of ndarray, shape (n_v, 48)
         Gabor features of the (distinctive) regions of each view, in order.
     alphas : ndarray, shape (48,)
-        Normalisation of the distance (:func:`landmarks.gabor.fit_alphas`).
+        Normalization of the distance (:func:`landmarks.gabor.fit_alphas`).
     params : ReliabilityParams, optional
     trifocal_check : TrifocalCheck, optional
         Called once per triple of consecutive views with the regions of every track through it;

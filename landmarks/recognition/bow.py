@@ -37,29 +37,30 @@ __all__ = ["OrbBowConfig", "OrbBowRecognizer", "OrbFeatures", "Verification", "e
 @dataclass
 class OrbBowConfig:
     """Parameters of the ORB bag-of-words baseline; defaults are ORB-SLAM's / DBoW2's where they
-    give one, and measured on the corridor otherwise (docs/orb_bow.md).
+    give one, and chosen on the real corridor otherwise (docs/results/orb_bow.md).
 
     Attributes
     ----------
     n_features : int
-        ORB features per image (1000 in ORB-SLAM at 640x480; 160x120 frames upsampled to 320x240
-        carry about 500 FAST corners at threshold 20, docs/orb_bow.md).
+        ORB features per image at most (ORB-SLAM's 1000 at 640x480; small, upsampled frames
+        hold fewer corners than that).
     scale_factor, n_levels : float, int
         ORB-SLAM's image pyramid: 1.2 and 8 levels.
     fast_threshold : int
         FAST threshold: ORB-SLAM's fallback ``minThFAST`` 7, which it uses in low-contrast cells;
-        OpenCV's ORB has no per-cell fallback, and at ``iniThFAST`` 20 the blurred, upsampled
-        corridor frames give about 380 features and less than half the recognitions.
+        OpenCV's ORB has no per-cell fallback, and at ``iniThFAST`` 20 blurred, upsampled
+        low-contrast frames give few features and far fewer recognitions
+        (docs/results/orb_bow.md).
     dark_level, dark_margin : int
         Optional mask: no features where the image (box-blurred over 9x9 pixels) is darker than
         ``dark_level`` nor within ``dark_margin`` pixels of such places, e.g. a fisheye's black
-        rim.  Off by default (``dark_level = 0``): on the corridor the rim's corners, the same in
-        every frame, did not produce false answers, while the mask cost features of the walls
-        next to the rim (top-1 0.61 without, 0.55 with ``40, 10``; docs/orb_bow.md).
+        rim.  Off by default (``dark_level = 0``): on the fisheye corridor the rim's corners, the
+        same in every frame, did not produce false answers, while the mask cost features of the
+        walls next to the rim, and recognitions with them (docs/results/orb_bow.md).
     branching, levels : int
         Vocabulary tree ``k`` (DBoW2: 10) and ``L``.  ORB-SLAM's L = 6 assumes a vocabulary
         trained on ~10^7 descriptors; on the ~10^4-10^5 descriptors of a few hundred frames L = 4
-        gives up to 10^4 words (docs/orb_bow.md).
+        gives up to 10^4 words (docs/results/orb_bow.md).
     seed : int
         Seed of the vocabulary's k-means++ draws.
     direct_level : int
@@ -69,33 +70,33 @@ class OrbBowConfig:
         Stored images verified per query, the best by BoW score.
     max_hamming : int
         Largest Hamming distance of a match.  ORB-SLAM's ``TH_LOW`` is 50 of 256 bits; between
-        the two corridor traversals (blur, 2x upsampling) true matches are further apart, and 64
-        doubles the inliers of true pairs while unrelated pairs stay below 14 (docs/orb_bow.md).
+        two traversals of blurred, upsampled frames true matches are further apart, and 64 keeps
+        many more of them while unrelated pairs still stay below ``min_inliers``
+        (docs/results/orb_bow.md).
     fixed_margin : int
         Optional mask: no features within this many pixels of the camera's fixed pixels
         (:func:`landmarks.recognition.camera_mask.fixed_pixels` of the images given to
         :meth:`OrbBowRecognizer.fit`, at its default ``relative_std``, as the salient-region
-        recognizer's default; call ``fit`` before adding images).  Off by
-        default (0): on corridor-dev 8 px raised recall at 100 % precision at T = 5 from 0.14 to
-        0.59 but lowered it at T = 3 from 0.73 to 0.41, and the corridor walk's AP from 0.33 to
-        0.31 (docs/loops.md).
+        recognizer's default; call ``fit`` before adding images).  Off by default (0): on the
+        fisheye corridor a margin helped in some settings and hurt in others, so it is no default
+        (docs/results/loops.md).
     ratio : float
         Nearest/second-nearest distance ratio (ORB-SLAM's loop-closing matcher 0.75; 0.8 is
         Lowe's value, chosen for the same reason as ``max_hamming``).
     check_orientation : bool
         Keep only matches in the three main bins of the 30-bin histogram of keypoint angle
         differences (ORB-SLAM).  Off by default: under strong fisheye distortion the rotation
-        between views is not one angle across the image, and the check halved the true matches
-        (corridor top-1 0.34 with it, 0.55 without, docs/orb_bow.md).
+        between views is not one angle across the image, and the check drops many true matches,
+        and recognitions with them (docs/results/orb_bow.md).
     ransac_threshold : float
         Epipolar distance (pixels) of a fundamental-matrix inlier (DLoopDetector: 2 px).
     ransac_confidence, ransac_iterations : float, int
         RANSAC's confidence and iteration cap.
     min_inliers : int
         Inliers for a candidate to be accepted.  ORB-SLAM asks 20 BoW matches and 20 Sim3
-        inliers of a loop candidate, DLoopDetector 12 fundamental-matrix points; between
-        unrelated corridor frames (more than 8 frames apart) RANSAC found at most 13 inliers, so
-        15 sits just above chance while keeping the weaker true pairs (docs/orb_bow.md).
+        inliers of a loop candidate, DLoopDetector 12 fundamental-matrix points; 15 sits just
+        above what RANSAC finds between unrelated frames, while keeping the weaker true pairs
+        (docs/results/orb_bow.md).
     """
 
     n_features: int = 1000
@@ -131,7 +132,7 @@ class OrbFeatures:
         Keypoint orientations, degrees.
     descriptors : ndarray, shape (n, 32), uint8
     words, nodes : ndarray, shape (n,), int
-        Vocabulary word and direct-index node of each feature (empty until quantised).
+        Vocabulary word and direct-index node of each feature (empty until quantized).
     bow : BowVector or None
     """
 
@@ -201,7 +202,7 @@ def _disc(radius: int) -> np.ndarray:
 
 def extract_orb(image: np.ndarray, config: OrbBowConfig | None = None, scene: np.ndarray | None = None
                 ) -> OrbFeatures:  # fmt: skip
-    """ORB keypoints and descriptors (OpenCV), not yet quantised; ``scene``: where features may
+    """ORB keypoints and descriptors (OpenCV), not yet quantized; ``scene``: where features may
     be (:func:`scene_mask`; default everywhere but where ``config``'s dark mask says)."""
     c = config or OrbBowConfig()
     orb = cv2.ORB_create(
@@ -334,7 +335,7 @@ class OrbBowRecognizer:
         return len(self.features)
 
     def describe(self, image: np.ndarray) -> OrbFeatures:
-        """ORB features of an image, quantised in the vocabulary, with their bag of words."""
+        """ORB features of an image, quantized in the vocabulary, with their bag of words."""
         if self.vocabulary is None:
             raise RuntimeError("no vocabulary: call fit() with training images first")
         f = extract_orb(image, self.config, self._scene)
@@ -348,7 +349,7 @@ class OrbBowRecognizer:
 
     def fit(self, images: Sequence[np.ndarray]) -> None:
         """Train the vocabulary on these images' ORB descriptors (unsupervised); images stored
-        before are re-quantised in the new vocabulary."""
+        before are re-quantized in the new vocabulary."""
         c = self.config
         # dilated once here, not for every image described
         self._scene = scene_mask(camera_pixels(images), c.fixed_margin) if c.fixed_margin > 0 else None

@@ -8,7 +8,7 @@ IEEE T-RO 28(5), 2012 (sec. III-IV), as ORB-SLAM uses it (Mur-Artal, Montiel and
   per node, ``L`` levels, k-means++ seeding, Hamming distance, each centroid the bitwise majority
   of its cluster; the leaves are the words;
 * each word is weighted by its inverse document frequency over the training images,
-  ``idf_i = log(N / n_i)``; an image's bag of words is the tf-idf vector, L1-normalised;
+  ``idf_i = log(N / n_i)``; an image's bag of words is the tf-idf vector, L1-normalized;
 * two vectors are compared by the L1 score ``s(v, w) = 1 - 0.5 * |v/|v| - w/|w||_1`` (eq. 2), in
   [0, 1], 1 for identical bags;
 * the database keeps an inverted index (word -> images holding it, with the weight), so a query
@@ -52,7 +52,7 @@ def majority_bits(descriptors: np.ndarray) -> np.ndarray:
     """The binary centroid of a cluster: each bit set when at least half the members set it.
 
     DBoW2's ``FORB::meanValue`` rule (a bit is 1 when its count is >= ceil(n / 2)); under the
-    Hamming distance it minimises the sum of distances to the members bit by bit (a k-medians
+    Hamming distance it minimizes the sum of distances to the members bit by bit (a k-medians
     step).
     """
     bits = np.unpackbits(descriptors, axis=1)
@@ -116,7 +116,7 @@ class BowVector:
 
 
 def l1_score(v: BowVector, w: BowVector) -> float:
-    """DBoW2's L1 score ``1 - 0.5 * |v - w|_1`` of two L1-normalised bags (eq. 2).
+    """DBoW2's L1 score ``1 - 0.5 * |v - w|_1`` of two L1-normalized bags (eq. 2).
 
     For non-negative unit-L1 vectors ``|v - w|_1 = 2 - 2 * sum_i min(v_i, w_i)``, so the score is
     the sum of the minima over the shared words.  An empty bag (an image without features)
@@ -227,7 +227,7 @@ class Vocabulary:
         for n, ch in enumerate(children):
             child_arr[n, : len(ch)] = ch
         vocab = cls(np.stack(centroids), child_arr, np.array(depth))
-        # idf as DBoW2's setNodeWeights: each training image's features quantised by the tree
+        # idf as DBoW2's setNodeWeights: each training image's features quantized by the tree
         # (not by their clustering labels), n_i the images holding word i.
         holding = np.zeros(vocab.size)
         for d in sets:
@@ -276,10 +276,10 @@ class Vocabulary:
         return self.word_of_node[node], direct
 
     def bow(self, words: np.ndarray) -> BowVector:
-        """tf-idf bag of words of one image's words, L1-normalised (DBoW2's TF_IDF, L1_NORM).
+        """tf-idf bag of words of one image's words, L1-normalized (DBoW2's TF_IDF, L1_NORM).
 
         Each occurrence adds the word's idf, so a word's weight is ``(n_id / n_d) * idf_i`` after
-        normalisation.
+        normalization.
         """
         ids, counts = np.unique(np.asarray(words, dtype=np.int64), return_counts=True)
         w = counts * self.idf[ids]

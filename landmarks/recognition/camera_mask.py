@@ -1,12 +1,12 @@
 """Pixels that belong to the camera, not the scene: the parts of the image that never change.
 
-A fisheye lens's black rim, a robot's own body in view, a timestamp burnt into the frames: they
-sit at the same image position in every frame, so regions detected on them match themselves at
-that position in every other frame, in one perfect arrangement at scale 1 -- evidence for every
-place at once.  On corridor-dev (160x120 fisheye frames) most of the verified matches between
-two unrelated frames of one walk lie on the lens rim (docs/loops.md).  Such pixels are found
-without labels from the images a recognizer is given to learn from: over a moving camera's frames
-a scene pixel changes, a camera pixel does not.
+A fisheye lens's black rim, a robot's own body in view, a timestamp burnt into the frames: they sit
+at the same image position in every frame, so regions detected on them match themselves at that
+position in every other frame, in one perfect arrangement at scale 1 -- evidence for every place at
+once: with a fisheye lens, verified matches between two unrelated frames of one walk lie mostly on
+the lens rim (docs/results/loops.md).  Such pixels are found without labels from the images a
+recognizer is given to learn from: over a moving camera's frames a scene pixel changes, a camera
+pixel does not.
 """
 
 from __future__ import annotations
@@ -33,10 +33,9 @@ def fixed_pixels(images: Sequence[np.ndarray], relative_std: float = 0.25) -> np
     relative_std : float
         A pixel is fixed when its grey level's standard deviation over the frames is below this
         fraction of the median pixel's.  Scene pixels of a moving camera vary by tens of grey
-        levels; the lens rim of corridor-dev by a few (median pixel 39, rim 1-10).  The median
-        pixel must be a scene pixel: the camera's pixels must be fewer than half of the frame
-        (otherwise the threshold falls to a camera pixel's own small variation, and few or none are
-        found).
+        levels, a lens rim by a few.  The median pixel must be a scene pixel: the camera's pixels
+        must be fewer than half of the frame (otherwise the threshold falls to a camera pixel's own
+        small variation, and few or none are found).
 
     Returns
     -------

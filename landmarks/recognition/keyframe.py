@@ -1,13 +1,15 @@
 """Place recognition by keyframe retrieval and spatial verification of salient regions.
 
-The second salient-patch recognizer (beside :class:`landmarks.recognition.PatchRecognizer`,
-which votes landmark by landmark and verifies each vote with seed 001's patch matcher).  Where
-each region alone proves little -- look-alike doors, low resolution, two walks under different
-light -- the evidence for a place is how many of its regions match *in the same arrangement*:
+The second salient-patch recognizer (beside :class:`landmarks.recognition.PatchRecognizer`, which
+votes landmark by landmark and verifies each vote with the patch matcher of seed 001, Fraundorfer,
+Bischof and Ober's natural salient patches).  Where each region alone proves little -- look-alike
+doors, low resolution, two walks under different light -- the evidence for a place is how many of
+its regions match *in the same arrangement*:
 
-1. Regions: seed 000's scale-saliency regions and seed 001's interest-point clusters, the latter
-   also on the image upsampled one octave (at 160x120 a single scale finds 20 clusters); each
-   normalised through its local affine frame and described by RootSIFT of the normalised patch.
+1. Regions: the scale-saliency regions of seed 000 (Kadir–Brady salient regions with Gabor
+   descriptors) and seed 001's interest-point clusters, the latter also on the image upsampled
+   one octave (a small image holds too few clusters at a single scale); each
+   normalized through its local affine frame and described by RootSIFT of the normalized patch.
 2. Learning: the regions of every added image go into the
    :class:`~landmarks.database.LocationDatabase` with their keyframe and place, once found in
    ``min_views`` consecutive images (1: every region).
@@ -28,7 +30,7 @@ light -- the evidence for a place is how many of its regions match *in the same 
    map holds no such place.  With ``distinct_places``, a match counts only when no learned
    region of a non-adjacent other place is as close to its query region (look-alike buildings).
 
-Measured against ORB with a bag of words on the real corridor in docs/loops.md.
+How it compares with ORB and a bag of words on the real corridor: docs/results/loops.md.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ class KeyframeRecognizerConfig:
     descriptor : {"sift", "patch"}
         Unit-norm patch descriptor (:func:`landmarks.patch_descriptor.describe_patches`).
     min_patch_contrast : float
-        Regions whose normalised patch is flatter than this (grey-level std) are dropped.
+        Regions whose normalized patch is flatter than this (grey-level std) are dropped.
     min_views : int
         Consecutive images a region must be found in before it is learned (1: every region).
     top_k : int
@@ -99,10 +101,10 @@ class KeyframeRecognizerConfig:
     min_support : float
         Support (verified matches weighted as ``ratio_weight``, ``split_shared_regions`` and
         ``scale_sigma`` say) the best place needs to be recognised.  1.0 and ``min_margin`` 0.25:
-        the 4 and 1 verified matches of the unweighted count, times 0.23, the median weight
-        ``ln(1 / r)`` of a verified match on corridor-dev (the tuning set), rounded.  So one
-        match far closer than any rival (``r <= 0.37``) can reach it alone; the margin over the
-        independent rival still has to follow.
+        the 4 and 1 verified matches an unweighted count would ask, times the typical weight
+        ``ln(1 / r)`` of a verified match on the tuning set (corridor-dev), rounded.  So one
+        match far closer than any rival (``r <= 1/e``, weight >= 1) can reach it alone; the
+        margin over the independent rival still has to follow.
     min_margin : float
         ... and its lead over the best independent rival (the score; see :meth:`query`).
     neighbour_keyframes : int
@@ -150,13 +152,13 @@ class KeyframeRecognizerConfig:
         ``min_views`` counts); costs one verification per added image.  No effect on a query
         without ``allowed`` (the Table-1 protocol's).
     max_fixed_fraction : float
-        Regions whose normalised patch has more than this fraction of its pixels on the camera's
+        Regions whose normalized patch has more than this fraction of its pixels on the camera's
         fixed pixels are dropped (:func:`landmarks.recognition.camera_mask.fixed_pixels` of the images given
         to :meth:`KeyframeRecognizer.fit`): a fisheye's rim, the robot's own body, an overlay sit
         at the same image position in every frame, and a region on them matches itself there, at
         scale 1, in every other frame -- evidence for every place at once.  0.2, a fifth of the
-        patch, set before measuring; 1.0 keeps every region.  On corridor-dev's fisheye frames it
-        drops about 4 % of the regions, on the rendered hallway none (docs/loops.md).
+        patch, set before measuring; 1.0 keeps every region.  It drops a few regions of fisheye
+        frames and none of a camera without fixed pixels (docs/results/loops.md).
     fixed_relative_std : float
         A pixel is the camera's when its grey level's standard deviation over the frames is below
         this fraction of the median pixel's (:func:`landmarks.recognition.camera_mask.fixed_pixels`).
@@ -265,7 +267,7 @@ class KeyframeRecognizer:
 
     # -- the image side ------------------------------------------------------------------------
     def describe(self, image: np.ndarray) -> RegionSet:
-        """Regions of every configured detector, normalised patches and unit descriptors."""
+        """Regions of every configured detector, normalized patches and unit descriptors."""
         from landmarks import detect_regions, extract_patches
 
         grey = to_grey(image)
@@ -354,7 +356,7 @@ class KeyframeRecognizer:
         """Record which regions keyframe ``k`` shares, verified, with other places' keyframes.
 
         Only keyframes of other segments count: within one stretch of walk a match to a place
-        seen earlier may be a revisit, the very thing to be recognised, not a look-alike.
+        seen earlier may be a revisit, the very thing to be recognized, not a look-alike.
         """
         kf = self.keyframes[k]
         elsewhere = np.array([o.place != kf.place and o.segment != kf.segment for o in self.keyframes])
@@ -551,9 +553,9 @@ class KeyframeRecognizer:
         The best place independent of the winner (none of its keyframes among the winners'
         neighbours in the walk: adjacent views share what they see).  When the (allowed) map
         holds no independent place, as early in a walk, a lead over no alternative would be the
-        whole support -- the corridor walk's most confident false answers were such
-        (docs/loops.md) -- so the runner-up counts, neighbour or not; a map of one place gives
-        no lead.
+        whole support -- a real walk's most confident false answers were such
+        (docs/results/loops.md) -- so the runner-up counts, neighbour or not; a map of one
+        place gives no lead.
         """
         place = ranked[0][0]
         reach = self.config.neighbour_keyframes

@@ -1,7 +1,8 @@
 """Place recognition with salient-patch landmarks: learn from a walk, answer "which place is this?".
 
-The location database of seed 001 (Sec. 4) and seed 000 (Sec. 3.3-4.4), as a recognizer that an
-evaluation (``slam loops``) or a user can feed images:
+The location database of seed 001 (Fraundorfer, Bischof and Ober's natural salient patches,
+Sec. 4) and seed 000 (Kadir–Brady salient regions with Gabor descriptors, Sec. 3.3-4.4), as a
+recognizer that an evaluation (``slam loops``) or a user can feed images:
 
 - :meth:`PatchRecognizer.add` takes the images of a walk in order, each labelled with its place.
   A region becomes a landmark once it is found again in ``min_views`` consecutive images (seed
@@ -61,7 +62,7 @@ class PatchRecognizerConfig:
     max_places : int
         Candidate places verified per query, best tentative evidence first.
     min_patch_contrast : float
-        Regions whose normalised patch is flatter than this are dropped (nothing to correlate).
+        Regions whose normalized patch is flatter than this are dropped (nothing to correlate).
     verify : VerifyParams
         The patch matcher's settings.
     min_evidence : float
@@ -133,7 +134,7 @@ class PatchRecognizer:
 
     # -- the image side ------------------------------------------------------------------------
     def describe(self, image: np.ndarray) -> tuple[list[Region], list[Patch], np.ndarray]:
-        """Regions, normalised patches and descriptors of an image (flat patches dropped)."""
+        """Regions, normalized patches and descriptors of an image (flat patches dropped)."""
         from landmarks import describe_regions, detect_regions, extract_patches
 
         grey = to_grey(image)

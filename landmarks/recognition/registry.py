@@ -7,7 +7,8 @@ Which recognizer does what, in one place:
   keyframes and triangulated, and :mod:`slam.loops.detection` verifies a candidate place patch by
   patch and solves its pose by PnP.  A SLAM run needs a relative pose, not only a place label,
   so it cannot use a recognizer that only names places.
-- ``slam loops`` (place recognition scored as seed 001's Table 1) runs every method below, or
+- ``slam loops`` (place recognition scored as Table 1 of seed 001, Fraundorfer, Bischof and
+  Ober's natural salient patches) runs every method below, or
   those named by ``--method``, on the same images, and compares each with the ``"orb-bow"``
   baseline by a paired bootstrap.  Its default set is all of them; the recommended one for
   two traversals is ``"kadir-brady+mst-laf/sift-affine"`` (the studies in ``docs/results/``
@@ -73,7 +74,7 @@ METHODS: dict[str, Factory] = {
     "kadir-brady/gabor": _patch_method(
         detector="kadir-brady", descriptor="gabor", min_similarity=0.636, link_similarity=0.636
     ),
-    # seed 000's regions, described by gradient histograms of the normalised patch
+    # seed 000's regions, described by gradient histograms of the normalized patch
     "kadir-brady/sift": _patch_method(
         detector="kadir-brady", descriptor="sift", min_similarity=0.0, link_similarity=0.7
     ),

@@ -1,11 +1,12 @@
 """Spatial verification of region matches between two images through their local affine frames.
 
-Every region carries a local affine frame (seed 001, Sec. 2.3): the map ``image_T_patch`` from
-its normalised patch into the image.  One correspondence of two frames therefore fixes a whole
-affine map between the images, ``b.image_T_patch @ inv(a.image_T_patch)``, and the matches that
-this map carries onto their partners (within a tolerance) support it.  Trying every
-correspondence as the hypothesis and keeping the best supported one is the "fast spatial
-matching" of Philbin et al. (CVPR 2007): no sampling, K hypotheses for K matches, exact.
+Every region carries a local affine frame (seed 001, Fraundorfer, Bischof and Ober's natural salient
+patches, Sec. 2.3): the map ``image_T_patch`` from its normalized patch into the image.  One
+correspondence of two frames therefore fixes a whole affine map between the images,
+``b.image_T_patch @ inv(a.image_T_patch)``, and the matches that this map carries onto their
+partners (within a tolerance) support it.  Trying every correspondence as the hypothesis and keeping
+the best supported one is the "fast spatial matching" of Philbin et al. (CVPR 2007): no sampling, K
+hypotheses for K matches, exact.
 
 A single affine map is only locally right between two views of a corridor (perspective, a
 fisheye lens); the tolerance is set wide for that (5 % of the image diagonal), and the supported

@@ -3,7 +3,8 @@
 :func:`load_g2o` checks the whole file and names the line of every problem before
 ``gtsam.readG2o`` reads it; :class:`PoseGraph` holds the gtsam graph and the same edges as plain
 arrays for the vectorised parts (consistency tests, outlier injection).  Optimization is in
-:mod:`slam.backend.posegraph`.
+:mod:`slam.backend.posegraph`.  Only numpy and gtsam are imported (scipy's graph routines only for
+a file without vertex lines), so that ``slam optimize`` starts about as fast as a bare gtsam script.
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ from pathlib import Path
 
 import gtsam
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 
 from geometry.se3 import invert_rigid
 from slam.errors import PoseGraphError
@@ -94,30 +93,15 @@ def load_g2o(path: str | Path) -> PoseGraph:
     def fail(line: int, problem: str) -> PoseGraphError:
         return PoseGraphError(f"{path}:{line}: {problem}")
 
-    rows: dict[str, list[list[str]]] = {"vertex": [], "edge": []}
-    where: dict[str, list[int]] = {"vertex": [], "edge": []}
-    is3d, ignored = None, False
-    for lineno, raw in enumerate(text.splitlines(), 1):
-        tok = raw.split()
-        if not tok or tok[0].startswith("#") or tok[0] == "FIX":
-            ignored = ignored or bool(tok)
-            continue
-        if tok[0] not in _TAGS:
-            raise fail(lineno, f"unknown tag {tok[0]!r} (known: {', '.join(_TAGS)}, FIX)")
-        tag3d, kind, n = _TAGS[tok[0]]
-        if len(tok) != n + 1:
-            raise fail(lineno, f"{tok[0]} needs {n} fields after the tag, found {len(tok) - 1}")
-        if is3d is None:
-            is3d = tag3d
-        elif tag3d != is3d:
-            raise fail(lineno, f"{tok[0]} mixes 2D and 3D elements in one file")
-        rows[kind].append(tok)
-        where[kind].append(lineno)
-    if not rows["edge"]:
-        raise PoseGraphError(f"{path}: no edges (EDGE_SE2 or EDGE_SE3:QUAT lines)")
-    vid, vval = _numbers(rows["vertex"], where["vertex"], 1, 7 if is3d else 3, fail)
-    eid, evals = _numbers(rows["edge"], where["edge"], 2, 28 if is3d else 9, fail)
-    vline, eline, vid = np.array(where["vertex"], int), np.array(where["edge"], int), vid[:, 0]
+    text_lines = text.splitlines()
+    scanned = _scan_plain(text, text_lines)
+    if scanned is not None:
+        for ids, vals, where in scanned[2:]:
+            _check_values(ids, vals, where, fail)
+    else:  # comments, blank or FIX lines, or a problem: line by line, naming the line
+        scanned = _scan(text_lines, path, fail)
+    is3d, clean, (vid, vval, vline), (eid, evals, eline) = scanned
+    vid = vid[:, 0]
     for val, lines in ((vval, vline), (evals, eline)) if is3d else ():
         zero = np.linalg.norm(val[:, 3:7], axis=1) < 1e-9
         if zero.any():
@@ -141,17 +125,17 @@ def load_g2o(path: str | Path) -> PoseGraph:
     if bad.any():
         raise fail(eline[np.argmax(bad)], "information matrix is not positive definite")
     ia, ib = np.searchsorted(keys, eid[:, 0]), np.searchsorted(keys, eid[:, 1])
-    adjacency = coo_matrix((np.ones(len(eid)), (ia, ib)), shape=(len(keys), len(keys)))
-    pieces, piece = connected_components(adjacency, directed=False)
+    piece = _components(len(keys), ia, ib)
+    pieces = int((piece == np.arange(len(keys))).sum())
     if pieces > 1:
         v = int(np.argmax(piece != piece[0]))
         line = vline[first[v]] if len(vid) else eline[np.argmax((ia == v) | (ib == v))]
         raise fail(line, f"vertex {keys[v]} is not connected to vertex {keys[0]} ({pieces} pieces)")
 
-    if ignored:  # gtsam.readG2o drops every edge after a comment or FIX: it reads a clean copy
+    if clean is not None:  # gtsam.readG2o drops every edge after a comment or FIX: it reads a clean copy
         with tempfile.TemporaryDirectory() as tmp:
             source = Path(tmp) / "clean.g2o"
-            source.write_text("".join(" ".join(r) + "\n" for r in rows["vertex"] + rows["edge"]))
+            source.write_text(clean)
             graph, values = gtsam.readG2o(str(source), is3d)
     else:
         graph, values = gtsam.readG2o(str(path), is3d)
@@ -161,7 +145,11 @@ def load_g2o(path: str | Path) -> PoseGraph:
     Z = se3_matrices(evals[:, :3], evals[:, 3:7]) if is3d else se2_matrices(evals[:, :3])
     pg = PoseGraph(path, is3d, graph, values, keys, eid, odometry, Z, information)
     if not len(vid):
-        tree = minimum_spanning_tree(coo_matrix((np.where(odometry, 1.0, 2.0), (ia, ib)), adjacency.shape))
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+
+        shape = (len(keys), len(keys))
+        tree = minimum_spanning_tree(coo_matrix((np.where(odometry, 1.0, 2.0), (ia, ib)), shape))
         order, parent = breadth_first_order(tree, 0, directed=False)
         edge_of = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(ia, ib, strict=True))}
         T = np.empty((len(keys), *Z.shape[1:]))
@@ -180,6 +168,90 @@ def load_g2o(path: str | Path) -> PoseGraph:
     return pg
 
 
+_Rows = tuple[np.ndarray, np.ndarray, np.ndarray]  # integer ids, floats, line numbers (from 1)
+
+
+def _scan_plain(text: str, lines: list[str]) -> tuple[bool, None, _Rows, _Rows] | None:
+    """The vertex and edge rows of a file of tag lines only, one dimension, every line well formed:
+    the common case, read a column at a time.  ``None`` for any other file (:func:`_scan` reads it
+    and names the line of the problem)."""
+    if not lines:
+        return None
+    is3d = lines[0].startswith(("VERTEX_SE3:QUAT ", "EDGE_SE3:QUAT "))
+    vtag, etag = ("VERTEX_SE3:QUAT", "EDGE_SE3:QUAT") if is3d else ("VERTEX_SE2", "EDGE_SE2")
+    # Most files list the vertices, then the edges: that split first (_rows verifies it), then by tag.
+    if lines[0].startswith(etag + " "):
+        split = 0
+    else:
+        split = text.count("\n", 0, max(0, text.find("\n" + etag + " "))) + 1
+    numbers = [np.arange(1, split + 1), np.arange(split + 1, len(lines) + 1)]
+    vertices, edges = _rows(lines[:split], vtag, 1), _rows(lines[split:], etag, 2)
+    if vertices is None or edges is None:
+        numbers = [
+            [i for i, line in enumerate(lines, 1) if line.startswith(tag + " ")] for tag in (vtag, etag)
+        ]
+        if len(numbers[0]) + len(numbers[1]) != len(lines):
+            return None
+        vertices = _rows([lines[i - 1] for i in numbers[0]], vtag, 1)
+        edges = _rows([lines[i - 1] for i in numbers[1]], etag, 2)
+    if vertices is None or edges is None or not len(numbers[1]):
+        return None
+    return is3d, None, (*vertices, np.asarray(numbers[0], int)), (*edges, np.asarray(numbers[1], int))
+
+
+def _rows(lines: list[str], tag: str, n_ids: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Integer ids and floats of ``lines`` if every one is ``tag`` and its right number of numbers."""
+    width = _TAGS[tag][2] + 1
+    block = "\n".join(lines)
+    tokens = block.split()
+    # Every line starts with the tag, every ``width``-th token is one and no other token is (it
+    # would fail as a number): then every line has ``width`` tokens.
+    if (
+        ("\n" + block).count("\n" + tag + " ") != len(lines)
+        or len(tokens) != len(lines) * width
+        or tokens[::width].count(tag) != len(lines)
+    ):
+        return None
+    try:
+        ids = np.array([list(map(int, tokens[c::width])) for c in range(1, 1 + n_ids)], np.int64)
+        vals = np.array([list(map(float, tokens[c::width])) for c in range(1 + n_ids, width)], np.float64)
+    except (ValueError, OverflowError):
+        return None
+    return (np.ascontiguousarray(ids.reshape(n_ids, len(lines)).T),
+            np.ascontiguousarray(vals.reshape(width - 1 - n_ids, len(lines)).T))  # fmt: skip
+
+
+def _scan(lines: list[str], path: Path, fail) -> tuple[bool, str | None, _Rows, _Rows]:
+    """The vertex and edge rows, line by line; the first problem raises naming its line.  The text
+    without comments, blank and ``FIX`` lines if there were any, else ``None``."""
+    rows: dict[str, list[list[str]]] = {"vertex": [], "edge": []}
+    where: dict[str, list[int]] = {"vertex": [], "edge": []}
+    is3d, ignored = None, False
+    for lineno, raw in enumerate(lines, 1):
+        tok = raw.split()
+        if not tok or tok[0].startswith("#") or tok[0] == "FIX":
+            ignored = ignored or bool(tok)
+            continue
+        if tok[0] not in _TAGS:
+            raise fail(lineno, f"unknown tag {tok[0]!r} (known: {', '.join(_TAGS)}, FIX)")
+        tag3d, kind, n = _TAGS[tok[0]]
+        if len(tok) != n + 1:
+            raise fail(lineno, f"{tok[0]} needs {n} fields after the tag, found {len(tok) - 1}")
+        if is3d is None:
+            is3d = tag3d
+        elif tag3d != is3d:
+            raise fail(lineno, f"{tok[0]} mixes 2D and 3D elements in one file")
+        rows[kind].append(tok)
+        where[kind].append(lineno)
+    if not rows["edge"]:
+        raise PoseGraphError(f"{path}: no edges (EDGE_SE2 or EDGE_SE3:QUAT lines)")
+    clean = "".join(" ".join(r) + "\n" for r in rows["vertex"] + rows["edge"]) if ignored else None
+    vid, vval = _numbers(rows["vertex"], where["vertex"], 1, 7 if is3d else 3, fail)
+    eid, evals = _numbers(rows["edge"], where["edge"], 2, 28 if is3d else 9, fail)
+    vline, eline = np.array(where["vertex"], int), np.array(where["edge"], int)
+    return bool(is3d), clean, (vid, vval, vline), (eid, evals, eline)
+
+
 def _numbers(rows: list[list[str]], lines: list[int], n_ids: int, width: int, fail) -> tuple:
     """Integer ids and ``width`` floats per row of tokens; a bad token raises naming its line."""
     try:
@@ -192,10 +264,35 @@ def _numbers(rows: list[list[str]], lines: list[int], n_ids: int, width: int, fa
             except ValueError as e:
                 raise fail(line, f"not a number: {e}") from None
         raise
+    _check_values(ids, vals, lines, fail)
+    return ids, vals
+
+
+def _check_values(ids: np.ndarray, vals: np.ndarray, lines, fail) -> None:
     for bad, problem in ((~np.isfinite(vals).all(1), "non-finite value"), ((ids < 0).any(1), "negative id")):
         if bad.any():
             raise fail(lines[int(np.argmax(bad))], problem)
-    return ids, vals
+
+
+def _components(n: int, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+    """Connected components of the undirected graph on ``n`` vertices with edges ``(ia, ib)``: each
+    vertex's label is the smallest vertex of its component.
+
+    Hook and compress: every edge whose ends have different roots hooks the larger root under the
+    smaller one, then every vertex jumps to its root; repeated until no edge joins two roots.
+    """
+    parent = np.arange(n)
+    while True:
+        ra, rb = parent[ia], parent[ib]
+        join = ra != rb
+        if not join.any():
+            return parent
+        np.minimum.at(parent, np.maximum(ra, rb)[join], np.minimum(ra, rb)[join])
+        while True:
+            up = parent[parent]
+            if (up == parent).all():
+                break
+            parent = up
 
 
 def _information(upper: np.ndarray, d: int) -> np.ndarray:

@@ -1,6 +1,7 @@
 """The factor graph: keyframe poses, a prior, odometry and loop-closure factors, and the optimizer.
 
-Everything gtsam is in this module and visible on one page, as in GTSAM's examples:
+Everything gtsam is in this module and visible on one page, as in GTSAM's examples (the robust
+treatment of loop closures in :mod:`slam.backend.robust`, which ``slam optimize`` shares):
 
 - variables ``x_i`` (``Pose3``, ``world_T_camera``) for every keyframe;
 - a ``PriorFactorPose3`` on ``x_0``;
@@ -12,7 +13,9 @@ Everything gtsam is in this module and visible on one page, as in GTSAM's exampl
 - batch Levenberg-Marquardt, then an outlier gate: the closure with the largest Mahalanobis
   error above a chi-square bound is dropped and the graph re-optimized, until none is left;
 - with ``robust_kernel = "gnc"``, graduated non-convexity (``gtsam.GncLMOptimizer``, truncated
-  least squares, prior and odometry known inliers) decides the closures first;
+  least squares, prior and odometry known inliers) decides the closures first; with ``"pcm"``,
+  pairwise consistency maximisation (:func:`slam.backend.pcm.consistent_closures`) does, and the
+  closures it left out that fit the optimum come back;
 - :func:`optimize_incremental` feeds the same factors to iSAM2 keyframe by keyframe, gating each
   loop closure with the same bound when it arrives.
 """
@@ -26,6 +29,8 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 
 from geometry.se3 import relative
+from slam.backend.pcm import consistent_closures
+from slam.backend.robust import KERNELS, gnc_optimizer, linearised_with_marginal, noise_model
 from slam.config import GraphConfig
 from slam.types import Factor
 
@@ -67,25 +72,15 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
     return np.diag(np.square(sig_rot + sig_t))
 
 
-ROBUST_KERNELS = ("none", "huber", "cauchy", "gnc")
+ROBUST_KERNELS = KERNELS  # slam.backend.robust: "none", "huber", "cauchy", "gnc", "pcm"
 INITIALISATIONS = ("auto", "chordal", "odometry")
 OPTIMIZERS = ("batch", "isam2")
 
 
 def _noise(f: Factor, cfg: GraphConfig, robust: bool = True) -> gtsam.noiseModel.Base:
-    # "gnc" weights the factors itself: its closures keep their Gaussian model.
+    # "gnc" and "pcm" decide the closures themselves: their closures keep their Gaussian model.
     gaussian = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
-    if not robust:
-        return gaussian
-    if f.robust == "huber":
-        return gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(cfg.robust_parameter), gaussian
-        )
-    if f.robust == "cauchy":
-        return gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Cauchy.Create(cfg.robust_parameter), gaussian
-        )
-    return gaussian
+    return noise_model(f.robust, cfg.robust_parameter, gaussian) if robust else gaussian
 
 
 def build_graph(factors: list[Factor], cfg: GraphConfig, robust: bool = True) -> gtsam.NonlinearFactorGraph:
@@ -135,15 +130,19 @@ def _gnc_outliers(factors: list[Factor], values: gtsam.Values, cfg: GraphConfig)
     """Indices (into ``factors``) of the active loop closures GNC gives a weight below 0.5."""
     active = [k for k, f in enumerate(factors) if f.active]
     graph = build_graph(factors, cfg)  # the graph's factor order is that of ``active``
-    params = gtsam.GncLMParams()
-    params.setLossType(gtsam.GncLossType.TLS)
-    params.setKnownInliers([n for n, k in enumerate(active) if factors[k].kind not in LOOP_KINDS])
-    optimizer = gtsam.GncLMOptimizer(graph, values, params)
+    known = [n for n, k in enumerate(active) if factors[k].kind not in LOOP_KINDS]
     # A closure is an inlier while its whitened error is within the chi-square bound.
-    optimizer.setInlierCostThresholds(cfg.outlier_chi2 / 2.0)
+    optimizer = gnc_optimizer(graph, values, known, cost_threshold=cfg.outlier_chi2 / 2.0)
     optimizer.optimize()
     weights = np.asarray(optimizer.getWeights())
     return [k for n, k in enumerate(active) if factors[k].kind in LOOP_KINDS and weights[n] < 0.5]
+
+
+def _pcm_outliers(factors: list[Factor], cfg: GraphConfig) -> list[int]:
+    """Indices (into ``factors``) of the active loop closures outside PCM's largest consistent set,
+    pairs tested with the gate's bound ``cfg.outlier_chi2``."""
+    kept = set(consistent_closures(factors, cfg.outlier_chi2, LOOP_KINDS))
+    return [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS and f.active and k not in kept]
 
 
 def initial_estimate(
@@ -198,7 +197,14 @@ def optimize(
     start: list[np.ndarray] | None = None,
     extra_values: gtsam.Values | None = None,
 ) -> OptimizationResult:
-    """Optimize with the loop-closure outlier gate (and GNC first if asked); ``initial`` is odometry.
+    """Optimize with the loop-closure outlier gate (and GNC or PCM first if asked); ``initial`` is
+    odometry.
+
+    ``cfg.robust_kernel``: ``huber``, ``cauchy``, ``none``: the closures' noise model; ``gnc``: GNC
+    from odometry drops the closures it weighs below 0.5; ``pcm``: the closures outside PCM's
+    largest consistent set leave, and each time the gated optimum is reached those of them whose
+    ``chi2`` there is within ``cfg.outlier_chi2`` come back (PCM's pairwise test refuses some true
+    pairs where drift is large) and the graph is re-optimized from it.  The gate runs in every case.
 
     ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
     ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);
@@ -217,9 +223,15 @@ def optimize(
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     rejected: list[int] = []
+    left_out: list[int] = []  # by PCM, until they fit the optimum
     if cfg.robust_kernel == "gnc" and any(f.kind in LOOP_KINDS and f.active for f in factors):
         # From odometry, GNC's known inliers: a chordal start through unvetted closures is bent.
         for k in _gnc_outliers(factors, _values(initial), cfg):
+            factors[k].active = False
+            rejected.append(k)
+    if cfg.robust_kernel == "pcm":
+        left_out = _pcm_outliers(factors, cfg)
+        for k in left_out:
             factors[k].active = False
             rejected.append(k)
     if start is not None:
@@ -245,7 +257,15 @@ def optimize(
         iterations += optimizer.iterations()
         worst = _gate(factors, result, loops, cfg)
         if worst is None:
-            break
+            back = [k for k in left_out if factors[k].chi2 <= cfg.outlier_chi2]  # PCM's, fitting now
+            if not back:
+                break
+            for k in back:
+                factors[k].active = True
+                rejected.remove(k)
+                left_out.remove(k)
+            values = result
+            continue
         factors[worst].active = False
         rejected.append(worst)
         if used == "chordal":  # the rejected closure bent the chordal start too
@@ -271,8 +291,10 @@ def optimize_incremental(
     drift alone and is judged too harshly.)  At the end the batch gate runs on the iSAM2 estimate,
     removing closures from iSAM2, so that the result is the batch one.  GNC is batch-only.
     """
-    if cfg.robust_kernel == "gnc":
-        raise ValueError("robust_kernel 'gnc' is batch-only: use huber, cauchy or none with isam2")
+    if cfg.robust_kernel in ("gnc", "pcm"):
+        raise ValueError(
+            f"robust_kernel {cfg.robust_kernel!r} is batch-only: use huber, cauchy or none with isam2"
+        )
     # gtsam's defaults (relinearise every 10th step, variables whose step exceeds 0.01, wildfire
     # 0.001) stall on the small hallway at graph error 82.4 against the batch optimum 76.11, 7 cm
     # apart; a threshold of 1e-3 stalls at 76.25 (1.7 cm); 1e-4 reaches 76.11 (0.1 mm).
@@ -322,22 +344,6 @@ def optimize_incremental(
     poses = [estimate.atPose3(X(i)).matrix() for i in range(len(initial))]
     final_error = build_graph(factors, cfg).error(estimate)
     return OptimizationResult(poses, factors, initial_error, final_error, 0, rejected, "odometry", "isam2")
-
-
-def linearised_with_marginal(
-    factor: gtsam.NonlinearFactor, values: gtsam.Values, marginals: gtsam.Marginals
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A two-pose factor's whitened Jacobian ``A`` (d, 2d) and residual ``e`` (d,) at ``values``,
-    and the joint marginal covariance ``S`` (2d, 2d) of its poses, blocks in the factor's key order.
-
-    ``e^T (I + A S A^T)^-1 e`` is then the factor's innovation (its measurement against the
-    prediction of a graph without it), ``e^T (I - A S A^T)^-1 e`` its linearised deleted residual
-    (for a factor inside the graph).
-    """
-    A, e = factor.linearize(values).jacobian()
-    a, b = factor.keys()
-    joint = marginals.jointMarginalCovariance(gtsam.KeyVector([a, b]))
-    return A, e, np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
 
 
 def _innovation(f: Factor, values: gtsam.Values, marginals: gtsam.Marginals) -> float:

@@ -1,30 +1,33 @@
-"""Pairwise consistency maximisation (PCM) of loop closures, and the consensus around it.
+"""Pairwise consistency maximisation (PCM) of loop closures, for g2o graphs and for runs.
 
 PCM (Mangelson et al., "Pairwise Consistent Measurement Set Maximization for Robust Multi-robot
 Map Merging", ICRA 2018): two loop closures are consistent when the cycle they close with the
 odometry between their ends is the identity within its uncertainty; true closures agree with one
 another, false ones with almost nothing, so a large clique of the consistency graph holds the true
-ones.  :func:`pcm_consistency` is the pairwise test, :func:`max_clique` the clique.
+ones.  :func:`pcm_consistency` is the pairwise test on a g2o :class:`~slam.backend.g2o.PoseGraph`,
+:func:`max_clique` the clique, :func:`consistent_closures` both on a run's factors
+(``GraphConfig.robust_kernel = "pcm"``).
 
-The clique is only the seed: a test with 99 % bounds refuses some true pairs, and a clique must
-drop one closure of every refused pair, so on graphs with large rotation drift it loses most true
-closures (sphere2500: 1008 of 2450 kept, 10.5 % of the map's extent off).  :func:`consensus`
-therefore grows the set from the optimum of the seed (every closure whose residual is within the
-chi-square bound there joins; repeated to a fixed point) and prunes what joined wrongly by a
-leave-one-out test.  Pure numpy here; the optimizer is passed in.
+The clique is only a seed where rotation drift is large: a test with 99 % bounds refuses some true
+pairs, and a clique must drop one closure of every refused pair (sphere2500: 1008 of 2450 kept).
+``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
+what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures that fit
+its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure numpy here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.stats import chi2
 
 from geometry.se3 import invert_rigid
+from slam.backend.robust import chi2_bound
 
 if TYPE_CHECKING:
     from slam.backend.g2o import PoseGraph
+    from slam.types import Factor
 
 
 def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000_000) -> np.ndarray:
@@ -35,23 +38,21 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     composed from the odometry steps, ``D = P_a Z P_b^-1`` for each closure and ``E = D_i D_j^-1``,
     the cycle seen from ``a_i`` is ``P_ai^-1 E P_ai``, with rotation angle ``theta`` and translation
     ``t``.  The pair is consistent when ``theta^2 / var_r + |t|^2 / var_t`` is below the chi-square
-    bound, seen from either closure.
+    bound (``probability``, ``pg.dim`` degrees of freedom), seen from either closure.
 
     Covariance approximation: each covariance (odometry step, closure) is reduced to its per-axis
     mean rotation and translation variances (trace of the block / its size); the cycle's variances
     ``var_r``, ``var_t`` are the sums over its two closures and the odometry steps between their
     ends, without transport between frames: rotation uncertainty is *not* carried into translation
-    along the chain.  Measured on the shared files: every true pair of intel, CSAIL and
-    parking-garage passes, and random false closures fail against nearly every true one.  But where
-    the real rotation drift is large the test refuses true pairs, and the clique then drops true
-    closures (clean graphs: sphere2500 keeps 1008 of 2450, torus3D 3090 of 4049, smallGrid3D 22 of
-    173); the growth in :func:`slam.backend.posegraph.optimize` recovers them.  The full first-order
-    propagation (adjoints) was tried and is worse: it lets random closures through (22 % on intel,
-    90 % on parking-garage) since those files' stated covariances are far looser than their errors,
-    and long chains' lever arms inflate them more.
+    along the chain.  On the shared files every true pair of intel, CSAIL and parking-garage
+    passes, and random false closures fail against nearly every true one; where the real rotation
+    drift is large the test refuses true pairs (clean sphere2500, torus3D, smallGrid3D), which the
+    growth in :func:`slam.backend.posegraph.optimize` recovers.  The full first-order propagation
+    (adjoints) lets random closures through on files whose stated covariances are far looser than
+    their errors, and long chains' lever arms inflate it more.
     Vectorised per block of rows, about 1 s per 10^7 pairs.
     """
-    keys, n = pg.keys, pg.measurements.shape[-1] - 1
+    keys = pg.keys
     odo = np.flatnonzero(pg.odometry)
     step = np.full(len(keys) - 1, -1)
     step[np.minimum(pg.edges[odo, 0], pg.edges[odo, 1])[::-1] - keys[0]] = odo[::-1]
@@ -60,24 +61,92 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     steps = pg.measurements[step]
     back = pg.edges[step, 0] > pg.edges[step, 1]
     steps[back] = invert_rigid(steps[back])
-    P = np.empty((len(keys), n + 1, n + 1))
-    P[0] = np.eye(n + 1)
-    for i, Z in enumerate(steps):
-        P[i + 1] = P[i] @ Z
-
-    def variances(information: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cov = np.linalg.inv(information)
-        rot, tra = (slice(0, 3), slice(3, 6)) if pg.is3d else (slice(2, 3), slice(0, 2))
-        return (np.trace(cov[:, rot, rot], axis1=1, axis2=2) / (rot.stop - rot.start),
-                np.trace(cov[:, tra, tra], axis1=1, axis2=2) / n)  # fmt: skip
-
-    cum_r, cum_t = (np.concatenate([[0.0], np.cumsum(v)]) for v in variances(pg.information[step]))
     loops = pg.loop_closures
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
-    Z = pg.measurements[loops].copy()
+    return _pairwise(
+        _compose(steps), _variances(np.linalg.inv(pg.information[step])), a, b, pg.measurements[loops],
+        _variances(np.linalg.inv(pg.information[loops])), chi2_bound(probability, pg.dim), block,
+    )  # fmt: skip
+
+
+def consistent_closures(
+    factors: Sequence[Factor],
+    bound: float,
+    kinds: tuple[str, ...] = ("loop", "relocalization"),
+    block: int = 2_000_000,
+) -> list[int]:
+    """PCM on a run's factors: the indices (into ``factors``) of the active closures (``kinds``) in
+    the largest consistent set (:func:`max_clique` of the pairwise test of :func:`pcm_consistency`
+    with the chi-square ``bound``).
+
+    ``Factor.keys`` are keyframe indices; the odometry factors between consecutive keys make the
+    chains (one per session: a joined session has no odometry to the previous one).  A pair whose
+    cycle would cross between chains differently (a closure inside one session and a
+    relocalization, two closures between different pairs of sessions) cannot be tested and counts
+    as consistent.  Measurements are ``a_T_b`` (4x4), covariances 6x6 in gtsam's Pose3 tangent
+    order, as :class:`slam.types.Factor` holds them.
+    """
+    closures = [k for k, f in enumerate(factors) if f.active and f.kind in kinds]
+    if len(closures) < 2:
+        return closures
+    n = 1 + max(key for f in factors for key in f.keys)
+    steps, step_cov = np.tile(np.eye(4), (n - 1, 1, 1)), np.zeros((n - 1, 6, 6))
+    linked = np.zeros(n - 1, bool)
+    for f in factors:
+        if f.kind == "odometry" and f.active and abs(f.keys[1] - f.keys[0]) == 1:
+            lo = min(f.keys)
+            steps[lo] = f.measurement if f.keys[0] < f.keys[1] else invert_rigid(f.measurement)
+            step_cov[lo], linked[lo] = f.covariance, True
+    chain = np.concatenate([[0], np.cumsum(~linked)])
+    a = np.array([factors[k].keys[0] for k in closures])
+    b = np.array([factors[k].keys[1] for k in closures])
+    Z = np.stack([factors[k].measurement for k in closures])
+    cov = np.stack([factors[k].covariance for k in closures])
+    ok = _pairwise(
+        _compose(steps), _variances(step_cov), a, b, Z, _variances(cov), bound, block,
+        None if linked.all() else chain,
+    )  # fmt: skip
+    return [closures[i] for i in max_clique(ok).tolist()]
+
+
+def _compose(steps: np.ndarray) -> np.ndarray:
+    """Poses ``P`` (n, k, k) from ``n - 1`` odometry steps: ``P_0 = I``, ``P_i+1 = P_i steps_i``."""
+    P = np.empty((len(steps) + 1, *steps.shape[1:]))
+    P[0] = np.eye(steps.shape[-1])
+    for i, Z in enumerate(steps):
+        P[i + 1] = P[i] @ Z
+    return P
+
+
+def _variances(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis mean rotation and translation variances of covariances in gtsam's tangent order
+    (3D ``(d, 6, 6)``: rotation, translation; 2D ``(d, 3, 3)``: x, y, theta)."""
+    rot, tra = (slice(0, 3), slice(3, 6)) if cov.shape[-1] == 6 else (slice(2, 3), slice(0, 2))
+    return (np.trace(cov[:, rot, rot], axis1=1, axis2=2) / (rot.stop - rot.start),
+            np.trace(cov[:, tra, tra], axis1=1, axis2=2) / (tra.stop - tra.start))  # fmt: skip
+
+
+def _pairwise(
+    P: np.ndarray,
+    step_var: tuple[np.ndarray, np.ndarray],
+    a: np.ndarray,
+    b: np.ndarray,
+    Z: np.ndarray,
+    loop_var: tuple[np.ndarray, np.ndarray],
+    bound: float,
+    block: int,
+    chain: np.ndarray | None = None,
+) -> np.ndarray:
+    """The pairwise test of :func:`pcm_consistency` over closures ``a -> b`` (indices into the
+    odometry poses ``P``) measuring ``Z``; ``step_var``, ``loop_var``: the rotation and translation
+    variances of the odometry steps and of the closures.  ``chain``: the odometry chain of every
+    pose, when there are several (a pair not closing one cycle over two chains passes)."""
+    n = P.shape[-1] - 1
+    cum_r, cum_t = (np.concatenate([[0.0], np.cumsum(v)]) for v in step_var)
+    a, b, Z = a.copy(), b.copy(), Z.copy()
     flip = a > b
     Z[flip], a[flip], b[flip] = invert_rigid(Z[flip]), b[flip], a[flip]
-    var_r, var_t = variances(pg.information[loops])
+    var_r, var_t = loop_var
     D = P[a] @ Z @ invert_rigid(P[b])
     R, tD, p = D[:, :n, :n], D[:, :n, n], P[a][:, :n, n]
     # |t|^2 = |R_i R_j^T (p_i - t_j) + c_i|^2, expanded into products of per-closure terms
@@ -85,13 +154,12 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     h = np.einsum("kji,kj->ki", R, c)
     Rf, ph = R.reshape(len(R), -1), np.einsum("ki,kj->kij", p, h).reshape(len(R), -1)
     v = np.einsum("kji,kj->ki", R, tD)
-    bound = chi2.ppf(probability, pg.dim)
-    m = len(loops)
+    m = len(a)
     ok = np.zeros((m, m), bool)
     rows = max(1, block // max(m, 1))
     for s in range(0, m, rows):
         i = slice(s, s + rows)
-        theta2 = np.arccos(np.clip((Rf[i] @ Rf.T - (1 if pg.is3d else 0)) / 2, -1.0, 1.0)) ** 2
+        theta2 = np.arccos(np.clip((Rf[i] @ Rf.T - (1 if n == 3 else 0)) / 2, -1.0, 1.0)) ** 2
         t2 = ((p[i] ** 2).sum(1) + (c[i] ** 2).sum(1))[:, None] + (tD**2).sum(1)[None] - 2 * p[i] @ tD.T
         t2 += 2 * (ph[i] @ Rf.T - h[i] @ v.T)
         vr = var_r[i, None] + var_r[None] + np.abs(cum_r[b[i], None] - cum_r[b][None])
@@ -99,6 +167,9 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
         vt = var_t[i, None] + var_t[None] + np.abs(cum_t[b[i], None] - cum_t[b][None])
         vt += np.abs(cum_t[a[i], None] - cum_t[a][None])
         ok[i] = theta2 / vr + np.maximum(t2, 0.0) / vt < bound
+        if chain is not None:
+            ca, cb = chain[a], chain[b]
+            ok[i] |= (ca[i, None] != ca[None]) | (cb[i, None] != cb[None])
     ok &= ok.T
     np.fill_diagonal(ok, False)
     return ok

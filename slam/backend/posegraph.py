@@ -3,7 +3,8 @@
 The factor graph is the file's: one ``BetweenFactorPose2``/``BetweenFactorPose3`` per edge, in file
 order, plus a prior on the first (smallest) vertex that fixes the gauge.  An edge between consecutive
 vertex ids is *odometry*, any other edge a *loop closure*.  Robust methods act on loop closures only;
-the prior and odometry are always trusted:
+the prior and odometry are always trusted.  The noise models, GNC's parameters and the chi-square
+bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
 
 - ``none``: Levenberg-Marquardt (LM) on the plain graph;
 - ``huber`` / ``cauchy``: LM with that M-estimator around every loop closure's Gaussian noise model;
@@ -27,7 +28,6 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
 
 from slam.backend.g2o import (
     PoseGraph,
@@ -38,8 +38,15 @@ from slam.backend.g2o import (
     se2_matrices,
     se3_matrices,
 )
-from slam.backend.graph import linearised_with_marginal
 from slam.backend.pcm import max_clique, pcm_consistency
+from slam.backend.robust import (
+    KERNELS,
+    M_ESTIMATORS,
+    chi2_bound,
+    gnc_optimizer,
+    linearised_with_marginal,
+    noise_model,
+)
 
 __all__ = [
     "ROBUST",
@@ -60,7 +67,7 @@ __all__ = [
     "save_g2o",
 ]  # fmt: skip
 
-ROBUST = ("none", "huber", "cauchy", "gnc", "pcm")
+ROBUST = KERNELS  # slam.backend.robust: the names runs use too
 _PRIOR_SIGMA = 1e-3
 
 
@@ -115,14 +122,13 @@ def build_graph(
     if edges is None and kernel == "none":
         graph.push_back(pg.graph)
         return graph
-    estimator = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
     between = gtsam.BetweenFactorPose3 if pg.is3d else gtsam.BetweenFactorPose2
     for k in range(len(pg.edges)) if edges is None else np.asarray(edges).tolist():
         if kernel == "none" or pg.odometry[k]:
             graph.add(pg.graph.at(k))
         else:
             gaussian = gtsam.noiseModel.Gaussian.Information(pg.information[k])
-            robust = gtsam.noiseModel.Robust.Create(estimator[kernel].Create(kernel_parameter), gaussian)
+            robust = noise_model(kernel, kernel_parameter, gaussian)
             a, b = pg.edges[k].tolist()
             graph.add(between(a, b, gtsam_pose(pg.is3d, pg.measurements[k]), robust))
     return graph
@@ -223,7 +229,7 @@ def optimize(
     if robust not in ROBUST:
         raise ValueError(f"unknown robust method {robust!r} ({', '.join(ROBUST)})")
     t0 = time.perf_counter()
-    bound = float(chi2.ppf(probability, pg.dim))
+    bound = chi2_bound(probability, pg.dim)
     odometry = np.flatnonzero(pg.odometry)
     kept = pg.loop_closures
     edges = None
@@ -235,13 +241,10 @@ def optimize(
     else:
         initial, used = initialise(pg, init, edges)
     if robust == "gnc":
-        lm_params = gtsam.LevenbergMarquardtParams()
-        lm_params.setMaxIterations(gnc_lm_iterations)
-        params = gtsam.GncLMParams(lm_params)
-        params.setLossType(gtsam.GncLossType.TLS)
-        params.setKnownInliers([0, *(1 + odometry).tolist()])  # factor 0 is the prior
-        gnc = gtsam.GncLMOptimizer(build_graph(pg), initial, params)
-        gnc.setInlierCostThresholdsAtProbability(probability)
+        known = [0, *(1 + odometry).tolist()]  # factor 0 is the prior
+        gnc = gnc_optimizer(
+            build_graph(pg), initial, known, probability=probability, lm_iterations=gnc_lm_iterations
+        )
         estimate = gnc.optimize()
         kept = np.flatnonzero((np.asarray(gnc.getWeights())[1:] >= 0.5) & ~pg.odometry)
         values, iterations = _lm(
@@ -252,7 +255,7 @@ def optimize(
             pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit
         )
     else:
-        kernel = robust if robust in ("huber", "cauchy") else "none"
+        kernel = robust if robust in M_ESTIMATORS else "none"
         k = np.sqrt(bound) if kernel_parameter is None else kernel_parameter
         values, iterations = _lm(build_graph(pg, edges, kernel, k), initial, max_iterations)
     r2 = residual_chi2(pg, values)

@@ -15,7 +15,7 @@ import importlib
 import sys
 
 from slam.cli._common import configure_logging
-from slam.errors import UsageError
+from slam.errors import LoopDataError, MapFileError, PoseGraphError, SequenceError, UsageError
 
 # The commands in the order `slam --help` lists them, and the module that holds each.
 COMMANDS = {
@@ -69,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging(args)
+    # numpy (and its BLAS) is loaded first: threadpoolctl limits only the libraries already loaded
+    import numpy  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     try:
@@ -77,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         # threads made them up to 100x slower (docs/benchmarks.md).
         with threadpool_limits(limits=1, user_api="blas"):
             return args.func(args)
-    except UsageError as exc:
+    except (UsageError, SequenceError, MapFileError, PoseGraphError, LoopDataError) as exc:
+        # bad input, whichever stage found it: the message names the file and the problem
         print(f"slam {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -2,7 +2,8 @@
 
 Three ways in:
 
-- ``slam loops --ref DIR --query DIR --gt CSV``: two traversals, seed 001's Table-1 protocol;
+- ``slam loops --ref DIR --query DIR --gt CSV``: two traversals, the Table-1 protocol of seed 001
+  (Fraundorfer, Bischof and Ober's natural salient patches);
 - ``slam loops --sequence DIR [DIR ...] --gt CSV``: one walk (the folders' images in order, one
   after the other), every frame a query against the earlier part;
 - ``slam loops SEQUENCE``: one walk from a sequence with ground-truth poses (the rendered hallway),

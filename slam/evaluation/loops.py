@@ -1,6 +1,7 @@
-"""Loop-closing evaluation: place recognition scored as seed 001's Table 1, with precision-recall.
+"""Loop-closing evaluation: place recognition scored as a paper's Table 1 and by precision-recall.
 
-Two layouts of data, both documented in README.md:
+The paper is seed 001 (Fraundorfer, Bischof and Ober's natural salient patches).  Two layouts of
+data, both read by ``slam loops`` (:mod:`slam.cli.loops`):
 
 **Two traversals** (``slam loops --ref DIR --query DIR --gt CSV``): ``ref/`` and ``query/`` hold
 the images of two walks through the same building, read in file-name order; ``ground_truth.csv``
@@ -9,7 +10,7 @@ indices of the reference frames showing the same place (empty: a place the refer
 saw).  The protocol of seed 001 (Sec. 4, Table 1): places are blocks of ``B`` consecutive
 reference frames; a method is trained on ``T`` consecutive frames of each place (taken from the
 block's middle, so that landmarks can be found in consecutive views); every query frame is then
-localised.  A query is *correct* when the predicted place's block holds one of its ground-truth
+localized.  A query is *correct* when the predicted place's block holds one of its ground-truth
 frames, *false* otherwise, *not recognised* when the method abstains.  As in the paper, the
 not-recognised rate is over all queries, the correct and false rates over the recognised ones.
 
@@ -258,10 +259,10 @@ def bootstrap_intervals(
     """95 % percentile-bootstrap intervals of recall at 100 % precision and of AP.
 
     The queries are resampled with replacement (Efron & Tibshirani, *An Introduction to the
-    Bootstrap*, 1993, ch. 13): on 56 queries one confident false answer moves recall at 100 %
-    precision by tenths, and the interval says how far.  Consecutive frames of a walk see the
-    same place and fail together, so they are drawn in circular blocks of ``block`` queries
-    (default :func:`default_block`, 4 for 56 queries; 1: single queries, which treats them as
+    Bootstrap*, 1993, ch. 13): on a few dozen queries one confident false answer moves recall at
+    100 % precision by tenths, and the interval says how far.  Consecutive frames of a walk see the
+    same place and fail together, so they are drawn in circular blocks of ``block`` queries (default
+    :func:`default_block`, the cube root of the query count; 1: single queries, which treats them as
     independent and gives narrower intervals).  Deterministic for a given ``seed``.
     """
     figures = _resampled_figures(result, _draws(len(result.answers), resamples, seed, block))

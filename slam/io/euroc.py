@@ -47,7 +47,7 @@ def read_body_T_sensor(path: Path) -> np.ndarray:
     T = yaml_matrix(d["T_BS"], path, "T_BS").reshape(4, 4)
     if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) or not np.allclose(T[3], [0, 0, 0, 1]):
         raise SequenceError(f"{path}: T_BS is not a rigid transform")
-    # Re-orthonormalise: the file's 12 printed digits leave 1e-9 of shear, which evo rejects as
+    # Re-orthonormalize: the file's 12 printed digits leave 1e-9 of shear, which evo rejects as
     # not a valid SE(3) at its default tolerance after composition.
     U, _, Vt = np.linalg.svd(T[:3, :3])
     T[:3, :3] = U @ Vt

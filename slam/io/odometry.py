@@ -99,9 +99,9 @@ class RgbdOdometry:
     (photometric and geometric) Jacobian, each frame registered to the previous one.
 
     The steps are chained from the first frame's ground-truth pose when the sequence has one (so
-    that the odometry is in the ground truth's frame, as ``gt-noisy`` is), else from the
-    identity.  Each registration starts from the previous step (constant velocity), which
-    halves the drift on the rendered hallway against starting from no motion.  A registration
+    that the odometry is in the ground truth's frame, as ``gt-noisy`` is), else from the identity.
+    Each registration starts from the previous step (constant velocity): the steps of a moving
+    camera are alike, so that start lies closer to the answer than no motion does.  A registration
     Open3D reports as failed is replaced by the previous step, with a warning.
 
     Attributes

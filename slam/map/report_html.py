@@ -82,7 +82,7 @@ def plot_residuals(data: MapData, out: Path) -> Path:
 
 
 def plot_patch_gallery(data: MapData, out: Path, places: int = 10, per_place: int = 8) -> Path:
-    """The landmarks' normalised patches, one row per place (the places with most landmarks)."""
+    """The landmarks' normalized patches, one row per place (the places with most landmarks)."""
     plt = _figure()
     by_place: dict[str, list] = {}
     for lm in data.landmarks:
@@ -424,10 +424,10 @@ def render_map_3d_isolated(
 
     A child process because Filament (Open3D's renderer) writes its diagnostics to the standard
     output, which would break ``slam inspect --json``, and a machine without a usable Vulkan or
-    EGL driver may abort the whole process instead of raising.  A render takes about 3 s on the
-    2-core test machine, but now and then the child hangs after Filament has picked its Vulkan
-    device (1 of 6 runs with Mesa's llvmpipe, 2026-12-17) and never finishes: a child that does not
-    finish in ``timeout_s`` is killed and started again, up to ``attempts`` times.
+    EGL driver may abort the whole process instead of raising.  Now and then the child hangs
+    after Filament has picked its Vulkan device (seen with Mesa's software renderer, llvmpipe)
+    and never finishes: a child that does not finish in ``timeout_s`` is killed and started
+    again, up to ``attempts`` times.
     """
     import subprocess
     import sys

@@ -4,7 +4,8 @@ The kidnapped robot: no odometry, no prior pose, every landmark of the map is a 
 one image:
 
 1. its regions are detected and described exactly as the map's front end did (the map's stored
-   configuration, and for seed 000's "gabor" descriptor the map's stored alphas);
+   configuration, and for the "gabor" descriptor of seed 000 (Kadir–Brady salient regions with
+   Gabor descriptors) the map's stored alphas);
 2. the location database of the map's landmarks is queried; places (runs of anchor keyframes)
    are ranked by the summed similarity of their unambiguous tentative matches, as loop closing
    ranks them (:func:`slam.loops.ranked_places`);
@@ -55,9 +56,10 @@ class RelocalizeConfig:
         Largest inlier reprojection RMSE of a recognised place.
     min_distinctive_points : int
         Interior points (as stored) of the verified landmarks not known to repeat that a
-        recognised place needs.  Set from the one false answer of the default hallway (a door
-        handle patch of 9 points never found as a look-alike, plus guided door landmarks, at a
-        place 19 m away); right answers had 15 or more.
+        recognised place needs.  Guided verification also finds repeated structure (door
+        panels, handles) wherever the first pose puts it, so only landmarks not known to repeat
+        single out a place; a false answer rests on a few such points, a right one on many.
+        Set from the one false answer seen without it (docs/results/relocalization.md).
     max_sigma_m, max_sigma_deg : float
         A pose whose PnP covariance (at ``max(rmse, 0.3)`` px) is less certain than this in its
         worst direction is degenerate (nearly collinear or distant points): not recognised.

@@ -6,7 +6,7 @@ Each keyframe carries the vertical planes segmented in its depth image (camera f
 the odometry step, each plane is moved into the world frame by it and associated with the
 nearest wall of the same orientation (normal angle and offset gates), the pose is refined alone
 against the associated walls, and the planes associated again; a plane that matches no wall
-starts a new one, initialised from this first observation.  The batch graph is then, in the
+starts a new one, initialized from this first observation.  The batch graph is then, in the
 spirit of Kaess's *Simultaneous localization and mapping with infinite planes* (ICRA 2015)::
 
     X(i) --- odometry --- X(i+1)          poses (the usual pose graph, with loop closures)
@@ -75,8 +75,8 @@ def track_planes(
     so far are kept in ``gtsam.ISAM2`` (odometry and plane factors), so each keyframe is
     predicted from, and associated with, the current smoothed estimate, and every wall improves
     as it is seen again; without it, each wall stays at its first observation and each pose at
-    its pose-only refinement (a chain that drifts with the plane errors: with 2 % depth noise on
-    the small hallway it duplicates walls, docs/wall_planes.md).
+    its pose-only refinement (a chain that drifts with the plane errors, until noisy depth makes
+    it duplicate walls: docs/results/wall_planes.md).
 
     Returns
     -------

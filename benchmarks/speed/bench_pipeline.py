@@ -7,14 +7,15 @@ here only, and restored afterwards), where the pipeline modules look them up:
 
 - scene textures   ``slam.sim.hallway.build_hallway_scene``
 - rendering        ``slam.sim.hallway.render`` (``geometry.raycast.render``)
-- detection        ``slam.frontend.detect_regions``, and inside it ``landmarks.mst_laf``'s
+- detection        ``slam.frontend.tracker.detect_regions``, and inside it ``landmarks.mst_laf``'s
                    ``interest_points`` and ``mst_clusters``
-- patches          ``slam.frontend.extract_patches``
-- description      ``slam.frontend.describe_patch``
-- loop detection   ``slam.frontend.detect_loop``
-- verification     ``slam.loops.verify_match`` (loop places) and ``slam.frontend.verify_match``
-                   (landmark tracking and the look-alike test)
-- optimization     ``slam.pipeline.optimize``
+- patches          ``slam.frontend.tracker.extract_patches``
+- description      ``slam.frontend.tracker.describe_patches`` (one call per keyframe, all its
+                   patches at once)
+- loop detection   ``slam.loops.closing.detect_loop`` (the loop-closing stage, ``LoopCloser``)
+- verification     ``slam.loops.detection.verify_match`` (loop places) and
+                   ``slam.frontend.tracker.verify_match`` (landmark tracking and the look-alike test)
+- optimization     ``slam.pipeline.optimize`` (``slam.backend.graph.optimize``)
 
 Verification inside loop detection, and interest points and clustering inside detection, are
 nested: the "own s" column gives each stage's own (exclusive) time, so that the rows add up to
@@ -22,7 +23,7 @@ the run; "incl. s" includes the stages called from it.
 "other" is the rest of the run (tracking by optical flow, triangulation, the database,
 map writing, evaluation).
 
-    python benchmarks/bench_pipeline.py [--sequence synthetic:hallway] [--repeats 1] [--plain]
+    python benchmarks/speed/bench_pipeline.py [--sequence synthetic:hallway] [--repeats 1] [--plain]
 """
 
 from __future__ import annotations
@@ -30,11 +31,14 @@ from __future__ import annotations
 import argparse
 import functools
 import importlib
+import sys
 import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 from _common import environment, median, table
 
@@ -45,16 +49,17 @@ from slam.pipeline import run_sequence
 STAGES = [
     ("slam.sim.hallway", "build_hallway_scene", "scene textures"),
     ("slam.sim.hallway", "render", "rendering"),
-    ("slam.frontend", "detect_regions", "region detection (own time)"),
+    ("slam.frontend.tracker", "detect_regions", "region detection (own time)"),
     ("landmarks.mst_laf", "interest_points", "detection: interest points"),
     ("landmarks.mst_laf", "mst_clusters", "detection: MST clustering"),
-    ("slam.frontend", "extract_patches", "patch extraction"),
-    ("slam.frontend", "describe_patch", "description"),
-    ("slam.frontend", "detect_loop", "loop detection (own time)"),
-    ("slam.loops", "verify_match", "verification: loop places"),
-    ("slam.frontend", "verify_match", "verification: tracking, look-alikes"),
+    ("slam.frontend.tracker", "extract_patches", "patch extraction"),
+    ("slam.frontend.tracker", "describe_patches", "description"),
+    ("slam.loops.closing", "detect_loop", "loop detection (own time)"),
+    ("slam.loops.detection", "verify_match", "verification: loop places"),
+    ("slam.frontend.tracker", "verify_match", "verification: tracking, look-alikes"),
     ("slam.pipeline", "optimize", "optimization"),
 ]
+
 QUALITY = [
     "frames",
     "keyframes",
@@ -173,6 +178,9 @@ def main() -> None:
             total, timer, summary, missing = slam_run(args.sequence, Path(tmp) / f"run{r}.db", True)
             if missing:
                 print(f"not timed (not found in this version of the code): {', '.join(missing)}")
+            idle = [label for _, _, label in STAGES if not timer.calls.get(label)]
+            if r == 0 and idle:
+                print(f"timed but never called in this run: {', '.join(idle)}")
             runs.append(total)
             summaries.append(summary)
             for _, _, label in STAGES:

@@ -7,13 +7,17 @@ here, is the straightforward renderer: every pixel's ray is intersected with eve
 neighbour.  Both renderers see the same poses in the same run; the depth maps are compared on
 the pixels where the baseline hits a wall, so that the baseline is known to do the same work.
 
-    python benchmarks/bench_render.py [--frames 40] [--repeats 3] [--resolutions 320x240 640x480]
+    python benchmarks/speed/bench_render.py [--frames 40] [--repeats 3] [--resolutions 320x240 640x480]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 import numpy as np
 from _common import environment, median, table

@@ -13,7 +13,7 @@ the Gabor FFTs run with ``workers=1``:
 Images: EuRoC V1_01 cam0 (752x480) centre-cropped to 640x480 and that crop halved to 320x240;
 corridor ``ref`` frames (160x120 colour) in grey, upsampled to 320x240.
 
-Accuracy (``--accuracy``, the figures of docs/seed000.md):
+Accuracy (``--accuracy``, the figures of docs/results/seed000.md):
 
 - HPatches ``v_churchill`` resized to 480x640 (the paper's patch resolution; H_1_k rescaled):
   repeatability of image 1's regions in image k (mapped centre within N px of a region of image
@@ -24,11 +24,11 @@ Accuracy (``--accuracy``, the figures of docs/seed000.md):
   homography ``K R K^-1`` on undistorted points: over this clip the camera moves < 5 mm);
   and seed 001's ``verify_match`` on kadir-brady regions with seed 001's EuRoC protocol;
 - corridor: the distinctiveness filter on all 112 frames, counted by what the regions lie on
-  (look-alike green doors, the fisheye rim, the rest), the figure docs/seed000_corridor.png, and
+  (look-alike green doors, the fisheye rim, the rest), the figure docs/results/seed000_corridor.png, and
   seed 000's localisation of the query frames by minimum-distance classification against
   landmarks learned from the reference frames, for a sweep of the twin threshold.
 
-    python benchmarks/bench_seed000.py [--repeats 3] [--frames 30] [--accuracy] [--figure PATH]
+    python benchmarks/studies/bench_seed000.py [--repeats 3] [--frames 30] [--accuracy] [--figure PATH]
 """
 
 from __future__ import annotations
@@ -37,13 +37,17 @@ import argparse
 import csv
 import gc
 import re
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_seed001, its neighbour
+
 import cv2
 import numpy as np
-from _common import environment, table
+from _common import REPO_ROOT, environment, table
 from bench_seed001 import limit_threads, load_datasets, restore_threads, thread_counts
 from scipy.spatial.transform import Rotation
 
@@ -56,7 +60,7 @@ DATA = Path("/work/shared/data")
 TARGET_MS = 20.0
 TOLERANCES = (4.0, 6.0, 8.0)  # churchill centre tolerance, px at 480x640
 EUROC_STEP = 4
-FIGURE = Path(__file__).resolve().parents[1] / "docs" / "seed000_corridor.png"
+FIGURE = REPO_ROOT / "docs" / "results" / "seed000_corridor.png"
 
 
 @dataclass

@@ -29,7 +29,7 @@ Images: EuRoC V1_01 cam0 (752x480 grey) centre-cropped to 640x480, and that crop
 (INTER_AREA); corridor ``ref`` frames (160x120 colour) in grey, upsampled to 320x240 (INTER_LINEAR).
 A dataset whose folder is absent is skipped with a message.
 
-    python benchmarks/bench_seed001.py [--repeats 3] [--frames 30] [--match-repeats 1]
+    python benchmarks/studies/bench_seed001.py [--repeats 3] [--frames 30] [--match-repeats 1]
 """
 
 from __future__ import annotations
@@ -37,9 +37,12 @@ from __future__ import annotations
 import argparse
 import ctypes
 import gc
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 import cv2
 import numpy as np

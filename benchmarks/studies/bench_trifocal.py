@@ -23,13 +23,14 @@ Three parts (all by default; pick with the flags):
                 EuRoC V1_01 (undistorted with sensor.yaml, half resolution) with the ground-truth
                 poses (mode "poses") and with the candidates' own tracks (mode "tracks"); the
                 corridor (fisheye, no calibration, no poses; ref frames upsampled to 320x240)
-                in mode "tracks".  Prints the counts and writes ``docs/trifocal_<dataset>.png``
+                in mode "tracks".  Prints the counts and writes ``docs/results/trifocal_<dataset>.png``
                 (every removed candidate in its three views, some kept ones beside them).
 
 ``--hallway``   the check inside the seed-001 front end on the rendered hallway (``run_hallway``),
-                writes ``docs/trifocal_hallway.png``.
+                writes ``docs/results/trifocal_hallway.png``.
 
-    python benchmarks/bench_trifocal.py [--timings] [--candidates] [--hallway] [--repeats 5] [--no-figures]
+    python benchmarks/studies/bench_trifocal.py [--timings] [--candidates] [--hallway] [--repeats 5]
+                                                [--no-figures]
 """
 
 from __future__ import annotations
@@ -47,9 +48,11 @@ import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import environment, measure, median, table  # noqa: E402
+from _common import REPO_ROOT, SHARED_DATA, environment, measure, median, table  # noqa: E402
 
 from geometry.trifocal import estimate_trifocal, tensor_from_cameras, transfer_point  # noqa: E402
 from landmarks import detect_regions, extract_patches, verify_match  # noqa: E402
@@ -62,11 +65,10 @@ from landmarks.trifocal_check import (  # noqa: E402
 )
 from landmarks.verify import patch_corners  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parent / "shared" / "data"
+DATA = SHARED_DATA
 EUROC = DATA / "euroc-v1-01-start"
 CORRIDOR = DATA / "corridor-dev"
-DOCS = ROOT / "docs"
+DOCS = REPO_ROOT / "docs" / "results"  # the figures of docs/results/trifocal.md
 
 # The front end's defaults (slam.config.FrontendConfig), repeated so the script needs no slam import.
 TRACK_SIMILARITY = 0.7
@@ -150,7 +152,7 @@ def _describe(image: np.ndarray):
 
 
 def track_candidates(images: list[np.ndarray]) -> list[Candidate]:
-    """Regions of ``images[0]`` followed through ``images[1:]`` as slam/frontend.py follows them."""
+    """Regions of ``images[0]`` followed through ``images[1:]`` as slam/frontend/tracker.py follows them."""
     feats = [_describe(im) for im in images]
     regions, patches, desc = feats[0]
     out = []
@@ -380,15 +382,18 @@ def run_hallway(figures: bool) -> None:
     """The check inside the seed-001 front end (``slam.frontend.Frontend``) on the rendered hallway.
 
     A subclass calls it at the start of ``_learn`` exactly as the front end should (see
-    docs/trifocal.md), on every consecutive keyframe triple of the candidate, in mode "poses"
+    docs/results/trifocal.md), on every consecutive keyframe triple of the candidate, in mode "poses"
     with the odometry poses and with the ground-truth poses, and in mode "tracks" (Lucas-Kanade
     tracks of the three keyframe images pooled with all candidates' points); it then lets the
     front end triangulate as usual, to count the candidates the triangulation gate (reprojection
-    <= 2 px, parallax >= 3 deg) would have refused anyway.  Loop closing is off.
+    <= 2 px, parallax >= 3 deg) would have refused anyway.  The front end runs as the pipeline
+    runs it (``slam.pipeline.map_keyframes``: ``observe`` then ``learn`` per keyframe), with loop
+    closing off.
     """
-    from slam import frontend as fe
     from slam.config import RunConfig
+    from slam.frontend import Frontend
     from slam.io import open_sequence
+    from slam.pipeline import map_keyframes
 
     seq = open_sequence("synthetic:hallway?seed=0&laps=2&size=small")
     K = seq.camera.K
@@ -396,12 +401,17 @@ def run_hallway(figures: bool) -> None:
     counts = {v: {"checked": 0, "removed": 0, "removed_learnable": 0, "errors": []} for v in variants}
     items: list = []
 
-    class Checked(fe.Frontend):
-        def process(self, frame):
-            # _learn runs inside process: store the image under the id the keyframe would get.
-            self.images = getattr(self, "images", {})
-            self.images[len(self.keyframes)] = frame.image
-            return super().process(frame)
+    class Checked(Frontend):
+        def __init__(self, camera, config):
+            super().__init__(camera, config)
+            self.images: dict[int, np.ndarray] = {}  # keyframe id -> image, for the checks in _learn
+
+        def observe(self, frame):
+            # _learn runs inside learn, after observe: keep the keyframe's image under its id.
+            obs = super().observe(frame)
+            if obs is not None:
+                self.images[obs.keyframe.id] = obs.image
+            return obs
 
         def _learn(self, track):
             views = sorted(track.views)
@@ -458,9 +468,7 @@ def run_hallway(figures: bool) -> None:
     cfg.loops.enabled = False
     f = Checked(seq.camera, cfg)
     t0 = time.perf_counter()
-    for frame in seq:
-        f.process(frame)
-    f.finish()
+    map_keyframes(seq, cfg, frontend=f)  # no hypotheses: loop closing is off
     rows = []
     for v in variants:
         c = counts[v]

@@ -14,7 +14,7 @@ graphs with more than ``--large`` loop closures plain LM and Huber are capped at
 none by default: it takes 3 (sphere2500) to 8 (parking-garage) minutes per run there.  The default
 run takes 5-10 minutes on 2 cores.
 
-    python benchmarks/bench_posegraph.py [--graphs intel ...] [--outlier-graphs intel ...]
+    python benchmarks/studies/bench_posegraph.py [--graphs intel ...] [--outlier-graphs intel ...]
         [--fractions 0.1 0.3 0.5] [--methods none huber gnc pcm] [--repeats 3]
         [--gnc-large-fractions 0.3]
 """
@@ -26,13 +26,15 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+
 import gtsam
 import numpy as np
-from _common import environment, measure, median, table
+from _common import SHARED_DATA, environment, measure, median, table
 
 from slam.backend import posegraph as P
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pose-graphs"
+DATA = SHARED_DATA / "pose-graphs"
 GRAPHS = ["smallGrid3D", "intel", "CSAIL", "sphere2500", "parking-garage", "torus3D"]
 IS3D = {"intel": False, "CSAIL": False}
 

@@ -15,15 +15,18 @@ without a poster (a look-alike: every door is the same texture) at 1-6 m.  For e
   location database, then the equally good line answer nearest to it is the choice, and the
   patch pose refined by the lines (:func:`slam.relocalization.relocalizer.fit_lines`) is the final pose.
 
-    python benchmarks/bench_kidnapped.py [--seed 0] [--size small] [--every 3] [--yaw -10 0 10]
+    python benchmarks/studies/bench_kidnapped.py [--seed 0] [--size small] [--every 3] [--yaw -10 0 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 import numpy as np
 from _common import environment

@@ -56,20 +56,23 @@ asked; 320 px wide); one landmark per region.  The real landmarks are searched a
 appended to the largest synthetic database (the real queries then have to find them among N
 distractors; no landmark excluded there: the real ones come last and the 2 % mask would hide them).
 
-    python benchmarks/bench_database.py [--sizes 1000 10000 100000] [--views 3] [--repeats 5]
+    python benchmarks/speed/bench_database.py [--sizes 1000 10000 100000] [--views 3] [--repeats 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+
 import cv2
 import numpy as np
-from _common import environment, median, table
+from _common import SHARED_DATA, environment, median, table
 
 from landmarks import (
     Landmark,
@@ -363,7 +366,7 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=30, help="descriptor rows per query")
     ap.add_argument("--batches", type=int, default=10, help="different queries per size")
     ap.add_argument("--repeats", type=int, default=5, help="timed repeats of each query (median reported)")
-    ap.add_argument("--real", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
+    ap.add_argument("--real", type=Path, default=SHARED_DATA)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     hnsw = IndexParams(kind="hnsw")

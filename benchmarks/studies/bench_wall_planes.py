@@ -1,6 +1,7 @@
 """Walls from depth on the rendered hallway: odometry only vs + depth planes (vs + loop closures).
 
-    .venv/bin/python benchmarks/bench_wall_planes.py [--size small|default] [--seeds 0 1] [--noise 0.01]
+    .venv/bin/python benchmarks/studies/bench_wall_planes.py [--size small|default] [--seeds 0 1]
+        [--noise 0.01]
 
 Prints one JSON line per run: ATE (evo-style SE(3) alignment, ``slam.evaluation.trajectory.ate_rmse``), walls,
 plane factors, closures, run time.

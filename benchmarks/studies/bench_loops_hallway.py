@@ -2,7 +2,7 @@
 
 Every setting of the salient-patch recognizers was chosen on the real corridor (corridor-dev, the
 only place-recognition data here), whose held-out part is not available.  This script makes
-two-traversal data sets of the layout ``slam loops --ref/--query/--gt`` reads (docs/loops.md)
+two-traversal data sets of the layout ``slam loops --ref/--query/--gt`` reads (docs/formats.md)
 from the rendered hallway -- 18 identical doors, 10 distinct posters, the repetitive building of
 the seeds -- one per building (``seed``: other poster designs, path offsets and lighting):
 
@@ -16,7 +16,8 @@ printing per building and ``T`` both methods' Table-1 rates, recall at 100 % pre
 and the paired differences; then how many (building, T) rows each method leads and how many
 differences the bootstrap resolves.
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_hallway.py [--seeds 0 1 2] [--keep DIR] [--ours NAME]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/studies/bench_loops_hallway.py [--seeds 0 1 2] [--keep DIR]
+        [--ours NAME]
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 import cv2
 import numpy as np

@@ -25,7 +25,7 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
 analysis; ``--from FILE.json`` prints the same analysis from such a file without evaluating
 again.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_loops_variants.py [--jobs 2] [--out v.json]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/studies/bench_loops_variants.py [--jobs 2] [--out v.json]
 """
 
 from __future__ import annotations
@@ -41,8 +41,10 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+
 import numpy as np
-from _common import environment, paired_difference, table
+from _common import SHARED_DATA, environment, paired_difference, table
 
 from landmarks.recognition.keyframe import KeyframeRecognizer, KeyframeRecognizerConfig
 from landmarks.recognition.place import PlaceAnswer
@@ -57,7 +59,7 @@ from slam.evaluation.loops import (
     read_ground_truth,
 )
 
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "corridor-dev"
+DEFAULT_DATA = SHARED_DATA / "corridor-dev"
 LOCATION_SIZES = (4, 6, 8, 10)
 IMAGES_PER_LOCATION = (2, 3, 5)
 # min_margin in steps of the default (0.25 since the ratio weight; 1 in runs recorded before it)
@@ -209,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"(no decision thresholds recorded: the min_margin table uses today's, {decision})\n")
     else:
         if not (args.data / "ground_truth.csv").is_file():
-            print(f"{args.data}: no ground_truth.csv (the layout of docs/loops.md)", file=sys.stderr)
+            print(f"{args.data}: no ground_truth.csv (the layout of docs/formats.md)", file=sys.stderr)
             return 2
         print(f"data: {args.data}; methods: {args.method[0]} against {args.method[1]}; {args.jobs} workers")
         tasks = [(m, d, b, t) for d, b, t in variants() for m in args.method]

@@ -21,13 +21,16 @@ Points: uniform random 2D points in a 320x240 image, N = 1000, 3000, 10000; and 
 points (``landmarks.mst_laf.interest_points``) of ``/work/shared/data/hpatches-v-churchill/1.png``
 in grey, at full size and resized to the area of 320x240 (skipped with a message if absent).
 
-    python benchmarks/bench_mst.py [--sizes 1000 3000 10000] [--dense-max 3000] [--repeats 3]
+    python benchmarks/speed/bench_mst.py [--sizes 1000 3000 10000] [--dense-max 3000] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 
 import cv2
 import numpy as np

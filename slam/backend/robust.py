@@ -1,0 +1,111 @@
+"""The robust treatment of loop closures, one module for a run's graph and ``slam optimize``.
+
+A loop closure may be wrong (a look-alike place, a bad match); the prior and odometry are trusted.
+The methods, by the names both :attr:`slam.config.GraphConfig.robust_kernel` and
+``slam optimize --robust`` take (:data:`KERNELS`):
+
+- ``none``: every closure keeps its Gaussian noise model;
+- ``huber`` / ``cauchy``: that M-estimator around every closure's Gaussian model
+  (:func:`noise_model`);
+- ``gnc``: graduated non-convexity, ``gtsam.GncLMOptimizer`` with truncated least squares, the
+  prior and odometry known inliers (:func:`gnc_optimizer`); a closure with a final weight below
+  0.5 is an outlier;
+- ``pcm``: pairwise consistency maximisation, the largest set of closures that agree pairwise
+  with the odometry between them (:mod:`slam.backend.pcm`: :func:`~slam.backend.pcm.pcm_consistency`
+  for a g2o graph, :func:`~slam.backend.pcm.consistent_closures` for a run's factors).
+
+Also here: chi-square bounds (:func:`chi2_bound`) and the linearised two-pose factor with the
+joint marginal of its poses (:func:`linearised_with_marginal`) that innovation tests use.
+
+Only numpy and gtsam are imported: ``slam optimize`` loads this module, and a process should cost
+little more than a bare gtsam script.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import gtsam
+import numpy as np
+
+#: the robust methods for loop closures, for runs and for ``slam optimize``
+KERNELS = ("none", "huber", "cauchy", "gnc", "pcm")
+#: the methods that wrap each closure's Gaussian noise model in an M-estimator
+M_ESTIMATORS = ("huber", "cauchy")
+
+# scipy.stats.chi2.ppf(probability, dof) of the probabilities the code uses by default; importing
+# scipy.stats costs about a second, more than optimizing a 2500-pose graph.  Any other quantile
+# comes from scipy (tests/test_posegraph.py checks these against it).
+_CHI2_PPF = {(0.99, 3): 11.344866730144373, (0.99, 6): 16.811893829770927}
+
+
+def chi2_bound(probability: float, dof: int) -> float:
+    """The ``probability`` quantile of the chi-square distribution with ``dof`` degrees of freedom."""
+    bound = _CHI2_PPF.get((probability, dof))
+    if bound is None:
+        from scipy.stats import chi2
+
+        bound = float(chi2.ppf(probability, dof))
+    return bound
+
+
+def noise_model(kernel: str, parameter: float, gaussian: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
+    """A closure's noise model: ``gaussian`` wrapped in the M-estimator ``kernel`` (``huber`` or
+    ``cauchy``, threshold ``parameter`` on the whitened residual norm), else ``gaussian`` itself
+    (``gnc`` and ``pcm`` decide the closures and leave them Gaussian)."""
+    if kernel == "huber":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(parameter), gaussian)
+    if kernel == "cauchy":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(parameter), gaussian)
+    return gaussian
+
+
+def gnc_optimizer(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    known_inliers: Iterable[int],
+    *,
+    cost_threshold: float | None = None,
+    probability: float | None = None,
+    lm_iterations: int | None = None,
+) -> gtsam.GncLMOptimizer:
+    """GNC over ``graph`` from ``values``: truncated least squares, ``known_inliers`` (indices into
+    ``graph``: the prior and odometry) never down-weighted.
+
+    A factor is an inlier while its error (gtsam's, half the squared whitened residual) is within
+    ``cost_threshold``, or within the chi-square bound at ``probability`` of its dimension;
+    ``lm_iterations``: of each GNC step's Levenberg-Marquardt (gtsam's default if ``None``).
+    Call ``optimize()``, then ``getWeights()``: an outlier's weight ends below 0.5.
+    """
+    if (cost_threshold is None) == (probability is None):
+        raise ValueError("give either cost_threshold or probability")
+    if lm_iterations is None:
+        params = gtsam.GncLMParams()
+    else:
+        lm_params = gtsam.LevenbergMarquardtParams()
+        lm_params.setMaxIterations(lm_iterations)
+        params = gtsam.GncLMParams(lm_params)
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers(list(known_inliers))
+    optimizer = gtsam.GncLMOptimizer(graph, values, params)
+    if probability is None:
+        optimizer.setInlierCostThresholds(cost_threshold)
+    else:
+        optimizer.setInlierCostThresholdsAtProbability(probability)
+    return optimizer
+
+
+def linearised_with_marginal(
+    factor: gtsam.NonlinearFactor, values: gtsam.Values, marginals: gtsam.Marginals
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A two-pose factor's whitened Jacobian ``A`` (d, 2d) and residual ``e`` (d,) at ``values``,
+    and the joint marginal covariance ``S`` (2d, 2d) of its poses, blocks in the factor's key order.
+
+    ``e^T (I + A S A^T)^-1 e`` is then the factor's innovation (its measurement against the
+    prediction of a graph without it), ``e^T (I - A S A^T)^-1 e`` its linearised deleted residual
+    (for a factor inside the graph).
+    """
+    A, e = factor.linearize(values).jacobian()
+    a, b = factor.keys()
+    joint = marginals.jointMarginalCovariance(gtsam.KeyVector([a, b]))
+    return A, e, np.block([[joint.at(a, a), joint.at(a, b)], [joint.at(b, a), joint.at(b, b)]])
