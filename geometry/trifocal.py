@@ -319,7 +319,7 @@ def triplet_errors(
 # ------------------------------------------------------------------------------ Alg. 16.1
 
 
-def _normaliser(x: np.ndarray) -> np.ndarray:
+def _normalizer(x: np.ndarray) -> np.ndarray:
     """Isotropic scaling (H&Z Sec. 4.4.4): centroid to the origin, mean distance sqrt(2)."""
     c = x.mean(axis=0)
     d = np.linalg.norm(x - c, axis=1).mean()
@@ -389,7 +389,7 @@ def _algebraic(A: np.ndarray, refine: bool) -> np.ndarray:
     return T
 
 
-def _denormalise(That: np.ndarray, N1: np.ndarray, N2: np.ndarray, N3: np.ndarray) -> np.ndarray:
+def _denormalize(That: np.ndarray, N1: np.ndarray, N2: np.ndarray, N3: np.ndarray) -> np.ndarray:
     """Undo the normalization (Alg. 16.1 (iv)): ``T_i^{jk} = N1^r_i (N2^-1)^j_s (N3^-1)^k_t T^_r^{st}``."""
     T = np.einsum("ri,js,kt,rst->ijk", N1, np.linalg.inv(N2), np.linalg.inv(N3), That)
     return _unit(T)
@@ -426,10 +426,10 @@ def linear_trifocal(
         Fewer than 7 triplets, shapes other than (n, 2), different counts, non-finite points.
     """
     a, b, c = _triplets(x1, x2, x3, MIN_TRIPLETS)
-    N = [_normaliser(x) for x in (a, b, c)]
+    N = [_normalizer(x) for x in (a, b, c)]
     h = [_h(x) @ n.T for x, n in zip((a, b, c), N, strict=True)]
     A = _design(*h).reshape(-1, 27)
-    return _denormalise(_algebraic(A, refine_epipoles), *N)
+    return _denormalize(_algebraic(A, refine_epipoles), *N)
 
 
 # ------------------------------------------------------------------------------ RANSAC
@@ -513,7 +513,7 @@ def estimate_trifocal(
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
     n = len(a)
-    N = [_normaliser(x) for x in (a, b, c)]
+    N = [_normalizer(x) for x in (a, b, c)]
     hn = [_h(x) @ m.T for x, m in zip((a, b, c), N, strict=True)]
     rows = _design(*hn)  # (n, 4, 27), normalized coordinates
     h1 = _h(a)
@@ -525,7 +525,7 @@ def estimate_trifocal(
         it += 1
         sample = rng.choice(n, MIN_TRIPLETS, replace=False)
         try:
-            T = _denormalise(_algebraic(rows[sample].reshape(-1, 27), refine=False), *N)
+            T = _denormalize(_algebraic(rows[sample].reshape(-1, 27), refine=False), *N)
         except np.linalg.LinAlgError:
             continue
         inliers = _ransac_errors(T, h1, b, c) <= threshold
@@ -536,7 +536,7 @@ def estimate_trifocal(
             for _ in range(3):
                 if inliers.sum() <= MIN_TRIPLETS:
                     break
-                T_lo = _denormalise(_algebraic(rows[inliers].reshape(-1, 27), refine=False), *N)
+                T_lo = _denormalize(_algebraic(rows[inliers].reshape(-1, 27), refine=False), *N)
                 inl_lo = _ransac_errors(T_lo, h1, b, c) <= threshold
                 if inl_lo.sum() <= inliers.sum():
                     break
@@ -551,7 +551,7 @@ def estimate_trifocal(
         )
     T = best_T
     for _ in range(5):
-        T_new = _denormalise(_algebraic(rows[best].reshape(-1, 27), refine=refine_epipoles), *N)
+        T_new = _denormalize(_algebraic(rows[best].reshape(-1, 27), refine=refine_epipoles), *N)
         inliers = _ransac_errors(T_new, h1, b, c) <= threshold
         if inliers.sum() < best.sum():
             break

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from landmarks import gabor, kadir_brady, mst_laf
-from landmarks.affine_frame import normalise
+from landmarks.affine_frame import normalize
 from landmarks.database import LocationDatabase, TentativeMatch
 from landmarks.image import grey
 from landmarks.location import LocationDecision, LocationDecisionParams, decide_location
@@ -79,7 +79,7 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
 def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 60) -> list[Patch]:
     """Normalize each region's local affine frame into an upright ``patch_size`` square."""
     g = grey(image)
-    return [normalise(g, r, patch_size) for r in regions]
+    return [normalize(g, r, patch_size) for r in regions]
 
 
 def describe_regions(

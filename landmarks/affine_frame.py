@@ -103,7 +103,7 @@ def resample(image: np.ndarray, image_T_patch: np.ndarray, patch_size: int = 60)
     )
 
 
-def normalise(image: np.ndarray, region: Region, patch_size: int = 60, orientation: str = "upright") -> Patch:
+def normalize(image: np.ndarray, region: Region, patch_size: int = 60, orientation: str = "upright") -> Patch:
     """Resample ``region`` into a ``patch_size`` square in which its ellipse is the inscribed circle."""
     if orientation not in ORIENTATIONS:
         raise ValueError(f"unknown orientation {orientation!r}; choose one of {ORIENTATIONS}")

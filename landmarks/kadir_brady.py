@@ -153,7 +153,7 @@ def _staircase_area(rects) -> int:
     return area
 
 
-def _quantise(image: np.ndarray, n_bins: int) -> np.ndarray:
+def _quantize(image: np.ndarray, n_bins: int) -> np.ndarray:
     if image.dtype != np.uint8:
         raise ValueError(f"expected a uint8 grey image, got dtype {image.dtype}")
     if image.ndim != 2:
@@ -187,7 +187,7 @@ def window_histograms(
     offset : int
         Image coordinate (x and y) of grid position 0.
     """
-    q = _quantise(image, n_bins)
+    q = _quantize(image, n_bins)
     rects = [disc_rectangles(d, steps) for d in diameters]
     margin = max(max(max(a, b) for a, b in r) for r in rects)
     H, W = q.shape

@@ -22,7 +22,6 @@ still import, as aliases of their new homes, with a :class:`DeprecationWarning`.
 from __future__ import annotations
 
 import importlib
-import importlib.abc
 import importlib.machinery
 import sys
 import warnings
@@ -65,9 +64,10 @@ MOVED_MODULES = {
 }
 
 
-class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+class _MovedModules:
     """Imports an old module name as the module at its new home (the same object, so that
-    ``slam.mapstore.load_map is slam.map.store.load_map``)."""
+    ``slam.mapstore.load_map is slam.map.store.load_map``): a meta path finder and its loader
+    (no ``importlib.abc`` base classes: importing them costs every process ~20 ms)."""
 
     def find_spec(self, name, path=None, target=None):
         if name not in MOVED_MODULES:
@@ -88,4 +88,5 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 
 if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
-    sys.meta_path.append(_MovedModules())
+    # first: the path finder would otherwise load a second copy of slam.readers.<name> from slam/io/
+    sys.meta_path.insert(0, _MovedModules())

@@ -68,8 +68,9 @@ class FrontendConfig:
         tracks of Shi-Tomasi corners pooled with the verified corners of every candidate through
         the triple), independent of the poses; "off": no check.
     trifocal_threshold_px : float
-        Largest median transfer error of an accepted candidate (docs/trifocal.md: correct ones
-        0.06-0.85 px, wrong ones 3.9-232 px; a 0.3 deg pose error costs about 3 px).
+        Largest median transfer error of an accepted candidate: correct tracks stay well under
+        a pixel, wrong ones (a slide along an edge, a jump to a look-alike) err by pixels to
+        hundreds of pixels (docs/results/trifocal.md); a 0.3 deg pose error costs about 3 px.
 
     With ``detector = "kadir-brady"`` and ``descriptor = "gabor"`` (seed 000) similarities are
     ``1 - d / 55`` of the Gabor distance ``d``: seed 000's match bound ``d <= 20`` is 0.636, the
@@ -170,8 +171,13 @@ class GraphConfig:
     prior_sigma : float
         Sigma of the prior that anchors the first pose.
     robust_kernel : str
-        "huber", "cauchy" or "none" on loop-closure factors, or "gnc": graduated non-convexity
-        (truncated least squares) decides which closures are inliers before the gate.
+        The treatment of loop closures (:mod:`slam.backend.robust`, shared with ``slam optimize
+        --robust``): "huber", "cauchy" or "none" on loop-closure factors; "gnc": graduated
+        non-convexity (truncated least squares) decides which closures are inliers before the
+        gate; "pcm": pairwise consistency maximization keeps the largest set of closures that
+        agree pairwise with the odometry between them, before the gate, and those it left out
+        come back when their innovation at the optimum is within ``outlier_chi2``.  "gnc" and
+        "pcm" need the batch optimizer.
     robust_parameter : float
         Kernel width, in whitened units.
     loop_covariance_scale : float

@@ -95,7 +95,7 @@ def run_sequence(
         writer.write_backend(be.factors, be.poses, in_graph, stored_lines, *planes)
 
         # 5. the run's figures, against ground truth when the sequence has it
-        summary = summarise(fe, be, in_graph, config)
+        summary = summarize(fe, be, in_graph, config)
         summary.update(wall_figures)
         summary["seconds"] = time.perf_counter() - start
         summary["frontend_seconds"] = fe.seconds
@@ -158,7 +158,7 @@ def loops_in_graph(hypotheses: list[LoopHypothesis], factors: list[Factor], firs
     return [first + i in kept for i in range(len(hypotheses))]
 
 
-def summarise(
+def summarize(
     frontend: FrontendResult, backend: OptimizationResult, loops_in_graph: list[bool], config: RunConfig
 ) -> dict:
     """The figures of a run; ground-truth figures only when the sequence has ground truth."""

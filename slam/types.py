@@ -57,7 +57,7 @@ class Keyframe:
 
 @dataclass
 class KeyframeObservation:
-    """What the front end saw in a keyframe: its salient regions, normalised patches and their
+    """What the front end saw in a keyframe: its salient regions, normalized patches and their
     descriptors (flat patches and in-image twins dropped), with the image they were found in."""
 
     keyframe: Keyframe

@@ -181,7 +181,7 @@ def test_recognizer_answers_the_warped_place_and_respects_allowed():
     refused = rec.query(warp(scenes["C"]), allowed=lambda p: p != "C")
     assert refused.place is None and refused.score == 0.0
     assert all(p != "C" for p, _ in refused.ranking)
-    # Re-fitting keeps the stored images, re-quantised in the new vocabulary.
+    # Re-fitting keeps the stored images, re-quantized in the new vocabulary.
     rec.fit([textured_image(s) for s in range(10, 14)])
     assert rec.query(warp(scenes["A"])).place == "A"
 
@@ -271,7 +271,7 @@ def corridor_measurement(config: OrbBowConfig | None = None) -> dict:
 
 def test_corridor_place_recognition_measurement():
     fig = corridor_measurement()
-    # Measured with the defaults (docs/orb_bow.md): 52 of 56 queries recognised, top-1 34/56 =
+    # Measured with the defaults (docs/results/orb_bow.md): 52 of 56 queries recognised, top-1 34/56 =
     # 0.61 (BoW alone 34/56), all 52 answers within 3 frames of the true window; recall at 100 %
     # precision 2/56: near misses (a frame 3-4 ahead) carry up to 42 inliers.
     assert fig["queries"] == 56

@@ -114,7 +114,7 @@ def test_hnsw_finds_the_exact_matches_of_real_patch_descriptors(corridor):
     rows = [unit(f + 0.3 * smooth_patches(rng, 3, 1.0)) for f in fill] + list(stored)
     rec, total = recall(database(rows, IndexParams(kind="exact")), database(rows, HNSW), batches, 0.8)
     assert total >= 100  # the query frames do revisit the reference frames' places
-    assert rec >= 0.98  # measured 1.000 (also over fill seeds 0-5; docs/database.md)
+    assert rec >= 0.98  # measured 1.000 (also over fill seeds 0-5; docs/results/database.md)
 
 
 def test_hnsw_on_alpha_scaled_l2_finds_the_exact_gabor_matches(corridor):
@@ -460,7 +460,7 @@ def sift_like(rng: np.random.Generator, real: np.ndarray, n: int) -> np.ndarray:
     """RootSIFT-like rows from a Gaussian fitted to ``real`` ones (benchmarks/speed/bench_database.py)."""
     w, v = np.linalg.eigh(np.cov(real.T))
     z = real.mean(axis=0) + rng.standard_normal((n, real.shape[1])) @ (v * np.sqrt(np.clip(w, 0, None))).T
-    h = np.maximum(z, 0.0) ** 2  # the histogram, then OpenCV's normalisation and the square root
+    h = np.maximum(z, 0.0) ** 2  # the histogram, then OpenCV's normalization and the square root
     h = np.minimum(h / np.linalg.norm(h, axis=1, keepdims=True), 0.2)
     h = np.floor(np.minimum(512 * h / np.linalg.norm(h, axis=1, keepdims=True), 255))
     return np.sqrt(h / h.sum(axis=1, keepdims=True))

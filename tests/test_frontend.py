@@ -106,7 +106,7 @@ def test_observe_answers_none_between_keyframes_and_counts_the_path():
     assert [a.keyframe.timestamp for a in kept] == pytest.approx([0.0, 0.3, 0.6, 0.7])
     # the path counts every frame's odometry step, not only the keyframes'
     assert [a.keyframe.path_length for a in kept] == pytest.approx([0.0, 0.375, 0.75, 0.75])
-    assert fe.keyframes == [a.keyframe for a in kept]
+    assert [id(k) for k in fe.keyframes] == [id(a.keyframe) for a in kept]
     np.testing.assert_array_equal(kept[-1].keyframe.gt_pose, poses[-1])
     # nothing to see in a flat image: empty, but consistent, observations
     assert kept[0].regions == [] and kept[0].patches == [] and kept[0].descriptors.shape[0] == 0
@@ -153,9 +153,8 @@ def test_keyframe_observations_are_consistent(learned, hallway):
         assert kf.num_regions == n
         assert obs.image is frames[kf.frame_index].image
         assert fe.keyframes[kf.id] is kf
-        # the descriptors are those of the patches kept (flat ones and in-image twins dropped)
         assert obs.descriptors.ndim == 2 and np.isfinite(obs.descriptors).all()
-        assert len({p.pixels.shape for p in obs.patches}) <= 1  # normalised: one size
+        assert len({p.pixels.shape for p in obs.patches}) <= 1  # normalized: one size
 
 
 def test_observe_alone_learns_nothing(learned):
@@ -213,7 +212,7 @@ def test_process_is_observe_then_learn(learned, hallway):
     returned = [fe.process(f) for f in frames]
     fe.finish()
     ref, steps, _ = learned[3]
-    assert [r for r in returned if r is not None] == fe.keyframes
+    assert [id(r) for r in returned if r is not None] == [id(k) for k in fe.keyframes]
     assert [r is not None for r in returned] == [f.index in {o.keyframe.frame_index for o, *_ in steps}
                                                  for f in frames]  # fmt: skip
     assert [(k.id, k.frame_index, k.path_length, k.num_regions) for k in fe.keyframes] == [

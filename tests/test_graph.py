@@ -157,3 +157,81 @@ def test_chordal_start_is_chosen_and_reaches_the_same_optimum():
     assert position_rmse(auto.poses, from_odometry.poses) < 1e-3
     with pytest.raises(ValueError, match="unknown init 'best'"):
         optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, GraphConfig(init="best"))
+
+
+def _wrong_closures(true, cov):
+    """Closures a look-alike place would give: the same door 1 m further along, the wrong corner
+    (4 m off), and a match to a keyframe half a lap away measured as if it were the same place."""
+    door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
+    return [
+        (25, 62, relative(true[25], true[62]) @ door, cov),
+        (10, 50, relative(true[20], true[50]), cov),
+        (5, 66, relative(true[5], true[45]), cov),
+    ]
+
+
+def test_pcm_rejects_injected_wrong_closures_in_a_run():
+    from slam.backend.pcm import consistent_closures
+
+    true, odo, good, cov = _hallway_like()
+    cfg = GraphConfig(robust_kernel="pcm")
+    clean = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
+    assert clean.rejected_loops == []  # PCM keeps every true closure of a clean run
+    factors = make_factors(odo, path_lengths(odo), [*good, *_wrong_closures(true, cov)], cfg)
+    loops = [k for k, f in enumerate(factors) if f.kind == "loop"]
+    # PCM alone (before any optimization) keeps exactly the true closures ...
+    assert consistent_closures(factors, cfg.outlier_chi2) == loops[: len(good)]
+    result = optimize(factors, odo, cfg)
+    # ... and the run's graph drops the wrong ones for good (none fits the optimum to come back)
+    assert sorted(result.rejected_loops) == loops[len(good) :]
+    assert all(result.factors[k].active for k in loops[: len(good)])
+    assert position_rmse(result.poses, clean.poses) < 1e-3
+    assert position_rmse(result.poses, true) < position_rmse(odo, true)
+    with pytest.raises(ValueError, match="batch-only"):
+        optimize(factors, odo, GraphConfig(robust_kernel="pcm", optimizer="isam2"))
+
+
+def _two_sessions(second_yaw_bias: float, cfg: GraphConfig):
+    """A run over the square, then a second one with its own drift and no odometry to the first:
+    five relocalizations join them, the last one wrong (the same door 1 m further along).  The
+    factors as a joined multi-session map holds them, and the odometry of both, the second
+    placed by the first relocalization."""
+    from slam.types import Factor
+
+    true, odo, good, cov = _hallway_like()
+    n = len(true)
+    second_odo = drifted(true, second_yaw_bias)
+    factors = make_factors(odo, path_lengths(odo), good, cfg)
+    for f in make_factors(second_odo, path_lengths(second_odo), [], cfg)[1:]:  # no prior: joined
+        factors.append(Factor(f.kind, tuple(k + n for k in f.keys), f.measurement, f.covariance, f.robust))
+    door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
+    links = [(i, i, np.eye(4)) for i in (0, 20, 40, 60)] + [(30, 70, relative(true[30], true[70]) @ door)]
+    for old, new, rel in links:
+        factors.append(Factor("relocalization", (old, n + new), rel, cov * cfg.loop_covariance_scale, "pcm"))
+    start = [*odo, *(odo[0] @ invert(second_odo[0]) @ T for T in second_odo)]
+    return true, second_odo, factors, start
+
+
+@pytest.mark.parametrize("second_yaw_bias", [0.001, -0.002])
+def test_pcm_over_two_sessions_tests_the_relocalizations_against_each_other(second_yaw_bias):
+    from slam.backend.pcm import consistent_closures
+
+    cfg = GraphConfig(robust_kernel="pcm")
+    true, second_odo, factors, start = _two_sessions(second_yaw_bias, cfg)
+    n = len(true)
+    closures = [k for k, f in enumerate(factors) if f.kind in ("loop", "relocalization")]
+    relocalizations = closures[-5:]
+    kept = consistent_closures(factors, cfg.outlier_chi2)
+    assert relocalizations[-1] not in kept and set(closures[:-5]) <= set(kept)
+    if second_yaw_bias < 0:
+        # Drifts in opposite directions (0.2 rad apart after 40 keyframes), beyond the odometry
+        # noise model: the pairwise test refuses the true pairs 40 or more keyframes apart
+        # (measured: 0-40, 0-60, 20-60), and the clique drops two true ones (at 0 and 20) ...
+        assert len(set(relocalizations[:-1]) - set(kept)) == 2
+    else:
+        assert kept == closures[:-1]
+    # ... which come back once they fit the optimum; the wrong one stays out.
+    result = optimize(factors, start, cfg)
+    assert result.rejected_loops == [relocalizations[-1]]
+    # measured: 0.05 m against the second odometry's 0.11 m (bias 0.001) and 0.22 m (-0.002)
+    assert position_rmse(result.poses[n:], true) < 0.6 * position_rmse(second_odo, true)

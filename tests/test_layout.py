@@ -7,7 +7,6 @@ Everything here reads the source with :mod:`ast`; nothing heavy is imported exce
 from __future__ import annotations
 
 import ast
-import importlib
 import json
 import subprocess
 import sys

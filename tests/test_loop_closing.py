@@ -28,6 +28,7 @@ class LiveRun:
     config: RunConfig
     frontend: Frontend
     closer: LoopCloser
+    disabled: LoopCloser  # the same config with enabled = False, asked the same queries
     answers: dict[int, LoopHypothesis | None] = field(default_factory=dict)  # keyframe -> query's answer
     disabled_answers: list = field(default_factory=list)
     # keyframe -> (anchor keyframe, keyframes seen) of every landmark in the database at its query
@@ -41,8 +42,12 @@ def live() -> LiveRun:
     seq = make_hallway(SMALL)
     config = RunConfig()
     fe = Frontend(seq.camera, config)
-    run = LiveRun(config, fe, LoopCloser(seq.camera, config.loops))
-    disabled = LoopCloser(seq.camera, replace(config.loops, enabled=False))
+    run = LiveRun(
+        config,
+        fe,
+        LoopCloser(seq.camera, config.loops),
+        LoopCloser(seq.camera, replace(config.loops, enabled=False)),
+    )
     unseparated = LoopCloser(seq.camera, replace(config.loops, min_separation_m=0.0))
     for frame in seq:
         obs = fe.observe(frame)
@@ -50,18 +55,15 @@ def live() -> LiveRun:
             continue
         k = obs.keyframe.id
         run.database_at_query[k] = [(lm.keyframe, sorted(lm.observations)) for lm in fe.database.landmarks]
-        run.disabled_answers.append(disabled.query(obs, fe.database, fe.keyframes))
+        run.disabled_answers.append(run.disabled.query(obs, fe.database, fe.keyframes))
         hyp = run.closer.query(obs, fe.database, fe.keyframes)
         run.answers[k] = hyp
-        if hyp is not None:
-            assert hyp is run.closer.hypotheses[-1]  # kept as it is answered, in order
         if obs.keyframe.path_length < config.loops.min_separation_m:
             run.unseparated[k] = unseparated.query(obs, fe.database, fe.keyframes)
         if hyp is not None and hyp.look_alike:
             fe.mark_look_alike_place(hyp.landmark_ids)
         fe.learn(obs)
     fe.finish()
-    run.disabled = disabled
     return run
 
 
@@ -75,7 +77,7 @@ def test_a_disabled_stage_answers_nothing_and_keeps_nothing(live):
 
 def test_every_hypothesis_made_is_kept_once_in_query_order(live):
     made = [h for h in live.answers.values() if h is not None]
-    assert live.closer.hypotheses == made
+    assert [id(h) for h in live.closer.hypotheses] == [id(h) for h in made]  # the objects answered
     queries = [h.query for h in live.closer.hypotheses]
     assert queries == sorted(set(queries))  # at most one per keyframe, in keyframe order
     assert all(live.answers[h.query] is h for h in live.closer.hypotheses)

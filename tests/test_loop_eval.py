@@ -456,7 +456,7 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
             assert key in m
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
-    # measured (docs/loops.md, 2026-12-22), T = 5: ours 0.963 correct (0.037 false), 3.6 % not
+    # measured (docs/results/loops.md, 2026-12-22), T = 5: ours 0.963 correct (0.037 false), 3.6 % not
     # recognised, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim is
     # >= 0.95 correct, <= 0.05 false: 52 of 54.  The answers have been the same on every x86 CPU
     # tried since dc3aed6; one answer of slack (51 of 54, 0.944) for a CPU not tried.
@@ -469,7 +469,7 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
         for key in ("recall_at_100_precision", "auc_pr"):
             lo, hi = m[f"{key}_ci"]
             assert lo <= m[key] <= hi
-    # the paired comparison, measured (docs/loops.md): AP +0.125 [+0.02, +0.24], higher in 98 % of
+    # the paired comparison, measured (docs/results/loops.md): AP +0.125 [+0.02, +0.24], higher in 98 % of
     # the resamples; R@100%P +0.79 [+0.02, +0.89], higher in 98 %
     (c,) = result["comparisons"]
     assert c["method"] == ours and c["baseline"] == "orb-bow" and c["images_per_location"] == 5
@@ -507,7 +507,7 @@ def test_corridor_as_one_walk(tmp_path, capsys):
     assert code == 0, out.err
     m = json.loads(out.out)["methods"]["kadir-brady/sift"]
     assert m["queries"] == 2 * n_ref and m["positives"] == n_ref
-    # measured (docs/loops.md): AP 0.034 -- frame-level answers across the two walks are rare
+    # measured (docs/results/loops.md): AP 0.034 -- frame-level answers across the two walks are rare
     assert 0.01 < m["auc_pr"] < 1.0
     assert (tmp_path / "pr.png").stat().st_size > 1000
 

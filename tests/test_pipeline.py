@@ -42,8 +42,7 @@ def _failing_after(seq: Sequence, n: int) -> Sequence:
     """``seq`` whose reader fails on frame ``n`` (as a real reader does on a corrupt file)."""
 
     def frames():
-        for frame in itertools.islice(iter(seq), n):
-            yield frame
+        yield from itertools.islice(iter(seq), n)
         raise SequenceError(f"frame {n}: cannot decode image")
 
     return dataclasses.replace(seq, frames=frames)
@@ -99,7 +98,7 @@ def test_a_failed_summary_leaves_the_back_end(short_hallway, tmp_path, monkeypat
     def broken(*args, **kwargs):
         raise RuntimeError("no figures")
 
-    monkeypatch.setattr(pipeline, "summarise", broken)
+    monkeypatch.setattr(pipeline, "summarize", broken)
     out = tmp_path / "map.db"
     with pytest.raises(RuntimeError, match="no figures"):
         run_sequence(short_hallway, out)
@@ -136,7 +135,7 @@ def test_map_keyframes_uses_the_frontend_given_and_hands_every_keyframe_on(short
 
     fe = map_keyframes(short_hallway, config, frontend=frontend, each_keyframe=each_keyframe)
     assert fe.keyframes is frontend.keyframes and fe.landmarks is frontend.database.landmarks
-    assert [k for k, _ in seen] == fe.keyframes
+    assert [id(k) for k, _ in seen] == [id(k) for k in fe.keyframes]
     assert all(n == k.id + 1 for k, n in seen)
     assert fe.num_frames == SHORT and fe.hypotheses == []
 
@@ -225,7 +224,11 @@ def test_loops_in_graph_follows_the_hypothesis_ids_not_the_order(small_map):
 
 
 def test_loops_in_graph_by_hand():
-    hyps = [LoopHypothesis(5, 0, 3, accepted=True), LoopHypothesis(6, 1, 3), LoopHypothesis(7, 2, 3, accepted=True)]
+    hyps = [
+        LoopHypothesis(5, 0, 3, accepted=True),
+        LoopHypothesis(6, 1, 3),
+        LoopHypothesis(7, 2, 3, accepted=True),
+    ]
     T, C = np.eye(4), np.eye(6)
     # listed against the hypotheses' order, the later one gated: pairing by order would say the opposite
     factors = [
@@ -245,7 +248,9 @@ def test_loops_in_graph_by_hand():
 
 
 @pytest.mark.parametrize("drop_column", [False, True])
-def test_a_version_2_map_reads_back_with_the_same_pairing(small_hallway_map, small_map, tmp_path, drop_column):
+def test_a_version_2_map_reads_back_with_the_same_pairing(
+    small_hallway_map, small_map, tmp_path, drop_column
+):
     old = tmp_path / "v2.db"
     shutil.copy(small_hallway_map, old)
     with sqlite3.connect(old) as conn:

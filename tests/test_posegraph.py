@@ -315,3 +315,55 @@ def test_pcm_rejects_injected_false_closures_on_intel_and_gnc_limits_the_damage(
     assert len(found & true) >= 0.9 * len(true) and len(found & true) >= 0.9 * len(found)
     assert damage(pcm) <= 0.01 * extent
     assert damage(gnc) < damage(plain) / 5
+
+
+def test_interleaved_lines_read_and_merged_lines_are_named(tmp_path):
+    mixed = tmp_path / "mixed.g2o"  # vertices and edges interleaved: read by tag
+    mixed.write_text(V2 + E2 + "VERTEX_SE2 2 2 0 0\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n")
+    pg = P.load_g2o(mixed)
+    assert pg.keys.tolist() == [0, 1, 2] and pg.edges.tolist() == [[0, 1], [1, 2]]
+    merged = tmp_path / "merged.g2o"  # two vertices on one line, then a blank line: still named
+    merged.write_text("VERTEX_SE2 0 0 0 0 VERTEX_SE2 1 1 0 0\n\n" + E2)
+    with pytest.raises(P.PoseGraphError, match=r"merged.g2o:1: VERTEX_SE2 needs 4 fields"):
+        P.load_g2o(merged)
+
+
+def test_chi2_bounds_are_scipys():
+    from scipy.stats import chi2
+
+    from slam.backend.robust import _CHI2_PPF, chi2_bound
+
+    for (probability, dof), bound in _CHI2_PPF.items():  # the defaults, without importing scipy.stats
+        assert chi2_bound(probability, dof) == bound == float(chi2.ppf(probability, dof))
+    assert chi2_bound(0.95, 2) == float(chi2.ppf(0.95, 2))
+
+
+def test_slam_optimize_imports_only_numpy_and_gtsam():
+    """The modules of ``slam optimize`` leave out scipy.stats, the run's graph and types, landmarks
+    and OpenCV (together about 2 s of imports): the process is within 1.2x of a bare gtsam script
+    (benchmarks/speed/bench_cli.py)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, slam.cli.optimize, slam.backend.posegraph\n"
+        "heavy = ('scipy', 'cv2', 'landmarks', 'matplotlib', 'open3d', 'evo', 'faiss', 'slam.types',"
+        " 'slam.backend.graph', 'slam.config')\n"
+        "print(sorted(m for m in sys.modules if m.startswith(heavy)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_slam_optimize_offers_the_robust_methods_runs_have():
+    import argparse
+
+    from slam.backend.graph import ROBUST_KERNELS
+    from slam.backend.robust import KERNELS
+    from slam.cli import optimize
+
+    # the parser names them itself: building it must not import gtsam (slam --help)
+    sub = argparse.ArgumentParser().add_subparsers()
+    optimize.add_parser(sub)
+    (robust,) = [a for a in sub.choices["optimize"]._actions if a.dest == "robust"]
+    assert tuple(robust.choices) == KERNELS == P.ROBUST == ROBUST_KERNELS

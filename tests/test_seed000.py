@@ -1,7 +1,7 @@
 """Seed 000's landmarks (Kadir–Brady regions, Gabor features, distinctiveness, reliability,
 minimum-distance classification): unit behaviour, and measured on real images with ground truth.
 
-The figures quoted in the comments are those of docs/seed000.md (measured 2026-12-13); the
+The figures quoted in the comments are those of docs/results/seed000.md (measured 2026-12-13); the
 floors sit below them with the margin explained next to each.
 """
 
@@ -251,7 +251,7 @@ def test_tracking_follows_a_shifted_texture():
 
 # --------------------------------------------------------------------------- real images
 # The protocols live in benchmarks/studies/bench_seed000.py, which prints the full tables of
-# docs/seed000.md; the tests run the same functions on the same data and assert floors.
+# docs/results/seed000.md; the tests run the same functions on the same data and assert floors.
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "studies"))
 import bench_seed000  # noqa: E402

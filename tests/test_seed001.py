@@ -19,7 +19,7 @@ from landmarks import (
     extract_patches,
     verify_match,
 )
-from landmarks.affine_frame import normalise
+from landmarks.affine_frame import normalize
 from landmarks.interest_points import InterestPointParams, cornerness_variation, interest_points
 from landmarks.mst_clustering import ZahnParams, mst_clusters
 from landmarks.patch_descriptor import describe_patch
@@ -28,13 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
 PATCH_CORNERS = np.array([[0, 0], [59, 0], [59, 59], [0, 59]], float)
 
 
-def test_ellipse_of_known_axes_normalises_to_a_circle():
+def test_ellipse_of_known_axes_normalizes_to_a_circle():
     img = np.zeros((200, 200), np.uint8)
     cv2.ellipse(img, (100, 90), (40, 16), 30, 0, 360, 255, -1)
     a, b, t = 40.0, 16.0, np.radians(30)
     R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
     shape = R @ np.diag([a**2, b**2]) @ R.T
-    patch = normalise(img, Region(np.array([100.0, 90.0]), shape, np.sqrt(a * b), 1.0, "test")).pixels
+    patch = normalize(img, Region(np.array([100.0, 90.0]), shape, np.sqrt(a * b), 1.0, "test")).pixels
     mask = (patch > 127).astype(np.float64)
     ys, xs = np.nonzero(mask)
     cov = np.cov(np.stack([xs, ys]))
@@ -52,12 +52,12 @@ def test_gradient_orientation_frame_is_rotation_invariant():
     rot = cv2.getRotationMatrix2D((100, 100), 40, 1.0)
     turned = cv2.warpAffine(img, rot, (200, 200), flags=cv2.INTER_LINEAR)
     region = Region(centre, np.eye(2) * 40.0**2, 40.0, 1.0, "test")
-    a = normalise(img, region, orientation="gradient").pixels
-    b = normalise(turned, region, orientation="gradient").pixels
+    a = normalize(img, region, orientation="gradient").pixels
+    b = normalize(turned, region, orientation="gradient").pixels
     ncc = np.corrcoef(a[10:50, 10:50].ravel(), b[10:50, 10:50].ravel())[0, 1]
     assert ncc > 0.9
     with pytest.raises(ValueError, match="orientation"):
-        normalise(img, region, orientation="north")
+        normalize(img, region, orientation="north")
 
 
 def test_affine_warp_is_matched_and_its_map_recovered():

@@ -1,7 +1,7 @@
 """Trifocal tensor (geometry.trifocal) and the trifocal landmark check (landmarks.trifocal_check):
 exact synthetic geometry, noise, outliers, bad input; and measured on real EuRoC and corridor frames.
 
-The measured numbers quoted in the floors are in docs/trifocal.md (``python tests/test_trifocal.py``
+The measured numbers quoted in the floors are in docs/results/trifocal.md (``python tests/test_trifocal.py``
 prints them again)."""
 
 from __future__ import annotations

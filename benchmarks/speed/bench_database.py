@@ -24,7 +24,7 @@ Synthetic fill, since no real map has 1e5 landmarks:
   (90 % of the alpha-scaled variance) where the real rows need 9; the fitted Gaussian needs 10;
 - "sift": draws of a multivariate Gaussian fitted to the real RootSIFT rows (mean and covariance of
   the stored rows), put through SIFT's steps as the histogram they are the square root of:
-  negative values 0, squared, L2 norm, clamp at 0.2, renormalise, x512 to integers, L1 norm,
+  negative values 0, squared, L2 norm, clamp at 0.2, renormalize, x512 to integers, L1 norm,
   square root (non-negative, unit norm).  A landmark's views are draws correlated with its base
   draw (``tau`` 0.3: similarity about 0.98 between views), a revisit less (0.8: about 0.93 to a
   view; the corridor's real revisits have about 0.92); half the query rows revisits, half new
@@ -151,7 +151,7 @@ def synthetic_gabor(
 
 
 def root_sift(h: np.ndarray) -> np.ndarray:
-    """RootSIFT rows of gradient histograms ``h`` (n, 128), OpenCV's normalisation steps."""
+    """RootSIFT rows of gradient histograms ``h`` (n, 128), OpenCV's normalization steps."""
     h = h / np.linalg.norm(h, axis=-1, keepdims=True)
     h = np.minimum(h, 0.2)
     h = np.floor(np.minimum(512.0 * h / np.linalg.norm(h, axis=-1, keepdims=True), 255.0))

@@ -1,7 +1,7 @@
 """``slam.backend.posegraph`` on the shared g2o benchmarks, against bare gtsam and under false loop closures.
 
 Part 1, for every graph: the bare gtsam script (``readG2o``, a prior, chordal (3D) or lago (2D)
-initialisation, ``LevenbergMarquardtOptimizer``) against ``load_g2o`` + ``optimize(robust="none")``:
+initialization, ``LevenbergMarquardtOptimizer``) against ``load_g2o`` + ``optimize(robust="none")``:
 final errors, their relative difference, seconds (median of ``--repeats``) and the time ratio; also
 plain LM from the file's odometry on torus3D, the known trap.
 

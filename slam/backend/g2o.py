@@ -2,7 +2,7 @@
 
 :func:`load_g2o` checks the whole file and names the line of every problem before
 ``gtsam.readG2o`` reads it; :class:`PoseGraph` holds the gtsam graph and the same edges as plain
-arrays for the vectorised parts (consistency tests, outlier injection).  Optimization is in
+arrays for the vectorized parts (consistency tests, outlier injection).  Optimization is in
 :mod:`slam.backend.posegraph`.  Only numpy and gtsam are imported (scipy's graph routines only for
 a file without vertex lines), so that ``slam optimize`` starts about as fast as a bare gtsam script.
 """
@@ -320,7 +320,7 @@ def se2_matrices(xyt: np.ndarray) -> np.ndarray:
 
 
 def se3_matrices(t: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Homogeneous matrices from translations and quaternions ``(qx, qy, qz, qw)``, normalised."""
+    """Homogeneous matrices from translations and quaternions ``(qx, qy, qz, qw)``, normalized."""
     x, y, z, w = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
     T = np.zeros((len(t), 4, 4))
     T[:, 0] = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), t[:, 0]], 1)

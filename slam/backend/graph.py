@@ -14,8 +14,8 @@ treatment of loop closures in :mod:`slam.backend.robust`, which ``slam optimize`
   error above a chi-square bound is dropped and the graph re-optimized, until none is left;
 - with ``robust_kernel = "gnc"``, graduated non-convexity (``gtsam.GncLMOptimizer``, truncated
   least squares, prior and odometry known inliers) decides the closures first; with ``"pcm"``,
-  pairwise consistency maximisation (:func:`slam.backend.pcm.consistent_closures`) does, and the
-  closures it left out that fit the optimum come back;
+  pairwise consistency maximization (:func:`slam.backend.pcm.consistent_closures`) does, and the
+  closures it left out whose innovation fits the optimum come back;
 - :func:`optimize_incremental` feeds the same factors to iSAM2 keyframe by keyframe, gating each
   loop closure with the same bound when it arrives.
 """
@@ -30,7 +30,7 @@ from gtsam.symbol_shorthand import X
 
 from geometry.se3 import relative
 from slam.backend.pcm import consistent_closures
-from slam.backend.robust import KERNELS, gnc_optimizer, linearised_with_marginal, noise_model
+from slam.backend.robust import KERNELS, gnc_optimizer, linearized_with_marginal, noise_model
 from slam.config import GraphConfig
 from slam.types import Factor
 
@@ -145,6 +145,24 @@ def _pcm_outliers(factors: list[Factor], cfg: GraphConfig) -> list[int]:
     return [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS and f.active and k not in kept]
 
 
+def _fitting(
+    factors: list[Factor],
+    candidates: list[int],
+    values: gtsam.Values,
+    cfg: GraphConfig,
+    extra: gtsam.NonlinearFactorGraph | None,
+) -> list[int]:
+    """The ``candidates`` (closures outside the graph) whose innovation at ``values``, the optimum
+    of the active factors and ``extra``, is within ``cfg.outlier_chi2`` (see :func:`_innovation`)."""
+    if not candidates:
+        return []
+    graph = build_graph(factors, cfg, robust=False)
+    if extra is not None:
+        graph.push_back(extra)
+    marginals = gtsam.Marginals(graph, values)
+    return [k for k in candidates if _innovation(factors[k], values, marginals) <= cfg.outlier_chi2]
+
+
 def initial_estimate(
     factors: list[Factor], odometry_poses: list[np.ndarray], cfg: GraphConfig
 ) -> tuple[gtsam.Values, str]:
@@ -203,8 +221,10 @@ def optimize(
     ``cfg.robust_kernel``: ``huber``, ``cauchy``, ``none``: the closures' noise model; ``gnc``: GNC
     from odometry drops the closures it weighs below 0.5; ``pcm``: the closures outside PCM's
     largest consistent set leave, and each time the gated optimum is reached those of them whose
-    ``chi2`` there is within ``cfg.outlier_chi2`` come back (PCM's pairwise test refuses some true
-    pairs where drift is large) and the graph is re-optimized from it.  The gate runs in every case.
+    innovation there is within ``cfg.outlier_chi2`` come back (PCM's pairwise test refuses true
+    pairs where drift exceeds the odometry noise model) and the graph is re-optimized from it.  The
+    gate runs in every case.  On the hallway (``slam demo``) PCM leaves out 16 of the 53 true
+    closures, which all come back, and the false one for good: the closures of the default (Huber).
 
     ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
     ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);
@@ -257,7 +277,7 @@ def optimize(
         iterations += optimizer.iterations()
         worst = _gate(factors, result, loops, cfg)
         if worst is None:
-            back = [k for k in left_out if factors[k].chi2 <= cfg.outlier_chi2]  # PCM's, fitting now
+            back = _fitting(factors, left_out, result, cfg, extra)  # PCM's, fitting the optimum now
             if not back:
                 break
             for k in back:
@@ -283,21 +303,21 @@ def optimize_incremental(
 ) -> OptimizationResult:
     """iSAM2 over the active factors, adding keyframe ``i`` with every factor whose newest key is ``i``.
 
-    Each new pose is initialised from the previous estimate composed with the odometry.  A loop
+    Each new pose is initialized from the previous estimate composed with the odometry.  A loop
     closure is gated when it arrives by its *innovation*: its Mahalanobis distance from the current
     estimate under its covariance plus that of the prediction (the joint marginal of its two poses),
     as an EKF gates a measurement; one whose innovation exceeds ``cfg.outlier_chi2`` never enters.
     (The residual after adding it would not do: the first closure of a lap must absorb the lap's
     drift alone and is judged too harshly.)  At the end the batch gate runs on the iSAM2 estimate,
-    removing closures from iSAM2, so that the result is the batch one.  GNC is batch-only.
+    removing closures from iSAM2, so that the result is the batch one.  GNC and PCM are batch-only.
     """
     if cfg.robust_kernel in ("gnc", "pcm"):
         raise ValueError(
             f"robust_kernel {cfg.robust_kernel!r} is batch-only: use huber, cauchy or none with isam2"
         )
-    # gtsam's defaults (relinearise every 10th step, variables whose step exceeds 0.01, wildfire
-    # 0.001) stall on the small hallway at graph error 82.4 against the batch optimum 76.11, 7 cm
-    # apart; a threshold of 1e-3 stalls at 76.25 (1.7 cm); 1e-4 reaches 76.11 (0.1 mm).
+    # gtsam's defaults (relinearize every 10th step, variables whose step exceeds 0.01, wildfire
+    # 0.001) stall short of the batch optimum on a loop-closing run; relinearizing every step at
+    # a threshold of 1e-4 reaches it (the batch and iSAM2 tests compare the two).
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(1e-4)
     params.relinearizeSkip = 1
@@ -350,7 +370,7 @@ def _innovation(f: Factor, values: gtsam.Values, marginals: gtsam.Marginals) -> 
     """Squared Mahalanobis distance of between factor ``f``'s measurement from its prediction."""
     noise = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
     factor = gtsam.BetweenFactorPose3(X(f.keys[0]), X(f.keys[1]), gtsam.Pose3(f.measurement), noise)
-    A, e, S = linearised_with_marginal(factor, values, marginals)
+    A, e, S = linearized_with_marginal(factor, values, marginals)
     return float(e @ np.linalg.solve(np.eye(len(e)) + A @ S @ A.T, e))
 
 

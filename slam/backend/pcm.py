@@ -1,4 +1,4 @@
-"""Pairwise consistency maximisation (PCM) of loop closures, for g2o graphs and for runs.
+"""Pairwise consistency maximization (PCM) of loop closures, for g2o graphs and for runs.
 
 PCM (Mangelson et al., "Pairwise Consistent Measurement Set Maximization for Robust Multi-robot
 Map Merging", ICRA 2018): two loop closures are consistent when the cycle they close with the
@@ -11,8 +11,9 @@ ones.  :func:`pcm_consistency` is the pairwise test on a g2o :class:`~slam.backe
 The clique is only a seed where rotation drift is large: a test with 99 % bounds refuses some true
 pairs, and a clique must drop one closure of every refused pair (sphere2500: 1008 of 2450 kept).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
-what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures that fit
-its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure numpy here.
+what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
+innovation fits its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure
+numpy here.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     growth in :func:`slam.backend.posegraph.optimize` recovers.  The full first-order propagation
     (adjoints) lets random closures through on files whose stated covariances are far looser than
     their errors, and long chains' lever arms inflate it more.
-    Vectorised per block of rows, about 1 s per 10^7 pairs.
+    Vectorized per block of rows, about 1 s per 10^7 pairs.
     """
     keys = pg.keys
     odo = np.flatnonzero(pg.odometry)

@@ -10,7 +10,7 @@ bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
 - ``huber`` / ``cauchy``: LM with that M-estimator around every loop closure's Gaussian noise model;
 - ``gnc``: ``gtsam.GncLMOptimizer`` (truncated least squares), prior and odometry known inliers,
   then LM on odometry and the closures it kept;
-- ``pcm``: pairwise consistency maximisation seeds the closures (:func:`pcm_consistency`,
+- ``pcm``: pairwise consistency maximization seeds the closures (:func:`pcm_consistency`,
   :func:`max_clique`); the set then grows to every closure that fits the optimum and loses those
   whose leave-one-out residual is too large (:func:`_consensus`); LM on odometry and the set.
 
@@ -44,7 +44,7 @@ from slam.backend.robust import (
     M_ESTIMATORS,
     chi2_bound,
     gnc_optimizer,
-    linearised_with_marginal,
+    linearized_with_marginal,
     noise_model,
 )
 
@@ -54,7 +54,7 @@ __all__ = [
     "PoseGraphError",
     "Result",
     "build_graph",
-    "initialise",
+    "initialize",
     "inject_outliers",
     "load_g2o",
     "map_extent",
@@ -78,7 +78,7 @@ class Result:
     ``outliers``: indices into ``PoseGraph.graph`` of the loop closures judged outliers: final GNC
     weight < 0.5 (``gnc``), outside the consistent set (``pcm``), squared Mahalanobis residual at the
     solution above the chi-square bound (``none``, ``huber``, ``cauchy``: a diagnostic only).
-    ``iterations``: of the (final) LM run.  ``init``: the initialisation used.
+    ``iterations``: of the (final) LM run.  ``init``: the initialization used.
     """
 
     values: gtsam.Values
@@ -134,7 +134,7 @@ def build_graph(
     return graph
 
 
-def initialise(
+def initialize(
     pg: PoseGraph, method: str = "auto", edges: np.ndarray | None = None
 ) -> tuple[gtsam.Values, str]:
     """Initial estimate from the prior and the edges ``edges`` (default all); and the method used.
@@ -146,7 +146,7 @@ def initialise(
     ``used`` is ``chordal`` (3D), ``lago`` (2D) or ``odometry``.
     """
     if method not in ("auto", "chordal", "odometry"):
-        raise ValueError(f"unknown initialisation {method!r} (auto, chordal, odometry)")
+        raise ValueError(f"unknown initialization {method!r} (auto, chordal, odometry)")
     if method == "odometry":
         return pg.initial, "odometry"
     edges = np.arange(len(pg.edges)) if edges is None else np.asarray(edges)
@@ -171,7 +171,7 @@ def initialise(
     except RuntimeError as e:
         if method == "chordal":
             raise
-        warnings.warn(f"{pg.path}: chordal initialisation failed ({e}); using odometry", stacklevel=2)
+        warnings.warn(f"{pg.path}: chordal initialization failed ({e}); using odometry", stacklevel=2)
         return pg.initial, "odometry"
     return values, "chordal" if pg.is3d else "lago"
 
@@ -206,7 +206,7 @@ def optimize(
     Parameters
     ----------
     robust : ``none``, ``huber``, ``cauchy``, ``gnc`` or ``pcm`` (see the module docstring).
-    init : for :func:`initialise` over all edges; ``pcm``: over odometry and the clique's closures;
+    init : for :func:`initialize` over all edges; ``pcm``: over odometry and the clique's closures;
         ``gnc`` with ``auto``: odometry, its known inliers.  A chordal estimate through unvetted
         closures is bent by the false ones and GNC then keeps a wrong set: with 30 % false closures,
         the precision of the rejected set is 0.29 on intel and 0.23 on parking-garage from chordal
@@ -239,7 +239,7 @@ def optimize(
     if robust == "gnc" and init == "auto":
         initial, used = pg.initial, "odometry"
     else:
-        initial, used = initialise(pg, init, edges)
+        initial, used = initialize(pg, init, edges)
     if robust == "gnc":
         known = [0, *(1 + odometry).tolist()]  # factor 0 is the prior
         gnc = gnc_optimizer(
@@ -298,7 +298,7 @@ def _consensus(
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
     covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
-    measurement.  The ``suspects`` kept closures of largest linearised deleted residual (see
+    measurement.  The ``suspects`` kept closures of largest linearized deleted residual (see
     :func:`_suspects`) get this exact test, a re-optimization without each; a suspect is dropped for
     good when its innovation exceeds ``bound``, or ``outlier_ratio`` times the largest residual of
     the other kept closures at that optimum (with at least 10 of them).  The second test is for
@@ -369,7 +369,7 @@ def _admissible(
     return np.sort(candidates[_innovations(pg, graph, values, candidates, +1.0) < bound])
 
 
-def _linearised(
+def _linearized(
     pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened Jacobians ``A`` (k, d, 2d), residuals ``e`` (k, d) of ``edges`` at ``values``, and
@@ -385,21 +385,21 @@ def _linearised(
     e = np.empty((len(edges), d))
     S = np.empty((len(edges), 2 * d, 2 * d))
     for i, k in enumerate(edges.tolist()):
-        A[i], e[i], S[i] = linearised_with_marginal(pg.graph.at(k), values, marginals)
+        A[i], e[i], S[i] = linearized_with_marginal(pg.graph.at(k), values, marginals)
     return A, e, S
 
 
 def _innovations(
     pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray, sign: float
 ) -> np.ndarray:
-    """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearised`).
+    """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearized`).
 
-    ``sign`` +1: the innovation of an edge that is not in ``graph``; -1: the linearised deleted
+    ``sign`` +1: the innovation of an edge that is not in ``graph``; -1: the linearized deleted
     residual of an edge that is.
     """
     if not len(edges):
         return np.zeros(0)
-    A, e, S = _linearised(pg, graph, values, edges)
+    A, e, S = _linearized(pg, graph, values, edges)
     M = np.eye(pg.dim) + sign * A @ S @ np.swapaxes(A, 1, 2)
     return np.einsum("ki,ki->k", e, np.linalg.solve(M, e[..., None])[..., 0])
 
@@ -414,7 +414,7 @@ def _suspects(
     screen: int = 100,
 ) -> np.ndarray:
     """Of the ``screen`` closures of ``kept`` with the largest residual (``r2``: every edge's
-    squared residual at ``values``), the ``count`` with the largest linearised deleted residual.
+    squared residual at ``values``), the ``count`` with the largest linearized deleted residual.
 
     For a closure with whitened residual ``e`` and whitened Jacobian ``A`` on its two poses, whose
     joint marginal covariance is ``S``, the residual it would have at the optimum without it is, to

@@ -10,12 +10,12 @@ The methods, by the names both :attr:`slam.config.GraphConfig.robust_kernel` and
 - ``gnc``: graduated non-convexity, ``gtsam.GncLMOptimizer`` with truncated least squares, the
   prior and odometry known inliers (:func:`gnc_optimizer`); a closure with a final weight below
   0.5 is an outlier;
-- ``pcm``: pairwise consistency maximisation, the largest set of closures that agree pairwise
+- ``pcm``: pairwise consistency maximization, the largest set of closures that agree pairwise
   with the odometry between them (:mod:`slam.backend.pcm`: :func:`~slam.backend.pcm.pcm_consistency`
   for a g2o graph, :func:`~slam.backend.pcm.consistent_closures` for a run's factors).
 
-Also here: chi-square bounds (:func:`chi2_bound`) and the linearised two-pose factor with the
-joint marginal of its poses (:func:`linearised_with_marginal`) that innovation tests use.
+Also here: chi-square bounds (:func:`chi2_bound`) and the linearized two-pose factor with the
+joint marginal of its poses (:func:`linearized_with_marginal`) that innovation tests use.
 
 Only numpy and gtsam are imported: ``slam optimize`` loads this module, and a process should cost
 little more than a bare gtsam script.
@@ -95,14 +95,14 @@ def gnc_optimizer(
     return optimizer
 
 
-def linearised_with_marginal(
+def linearized_with_marginal(
     factor: gtsam.NonlinearFactor, values: gtsam.Values, marginals: gtsam.Marginals
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A two-pose factor's whitened Jacobian ``A`` (d, 2d) and residual ``e`` (d,) at ``values``,
     and the joint marginal covariance ``S`` (2d, 2d) of its poses, blocks in the factor's key order.
 
     ``e^T (I + A S A^T)^-1 e`` is then the factor's innovation (its measurement against the
-    prediction of a graph without it), ``e^T (I - A S A^T)^-1 e`` its linearised deleted residual
+    prediction of a graph without it), ``e^T (I - A S A^T)^-1 e`` its linearized deleted residual
     (for a factor inside the graph).
     """
     A, e = factor.linearize(values).jacobian()

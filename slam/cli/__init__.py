@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from slam.cli._common import configure_logging
@@ -83,6 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         # bad input, whichever stage found it: the message names the file and the problem
         print(f"slam {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # the reader went away (`slam loops --json | head`): nothing more to say, and nowhere to say it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except KeyboardInterrupt:
         print(
             f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr

@@ -11,7 +11,7 @@ from slam.errors import UsageError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    ins = sub.add_parser("inspect", help="summarise a map file, optionally write plots")
+    ins = sub.add_parser("inspect", help="summarize a map file, optionally write plots")
     ins.add_argument("map", help="map file (map.db)")
     ins.add_argument(
         "--report", help="directory for an HTML report (index.html) with PNG figures, the top view among them"

@@ -1,6 +1,8 @@
 """``slam optimize IN.g2o --out OUT.g2o``: any 2D or 3D g2o pose graph, robustly if asked.
 
-Only gtsam and numpy are imported, so that the process costs little more than a bare gtsam script."""
+Only gtsam and numpy are imported (slam.backend.posegraph, .g2o, .pcm and .robust need no more), so
+that the process costs little more than a bare gtsam script: benchmarks/speed/bench_cli.py measures
+both."""
 
 from __future__ import annotations
 
@@ -43,8 +45,8 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from exc
     out = writable_file(Path(args.out))
     result = posegraph.optimize(pg, robust=args.robust, init=args.init)
-    kept = np.setdiff1d(np.arange(len(pg.edges)), result.outliers)
-    graph = posegraph.build_graph(pg, kept)
+    kept = np.setdiff1d(np.arange(len(pg.edges)), result.outliers) if len(result.outliers) else None
+    graph = posegraph.build_graph(pg, kept)  # None: every edge, the gtsam graph as it was read
     posegraph.save_g2o(out, graph, result.values)
     summary = {
         "input": args.input,

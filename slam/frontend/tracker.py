@@ -1,6 +1,6 @@
 """The front end: keyframes and salient-patch landmarks, one keyframe at a time.
 
-For each keyframe (:meth:`Frontend.observe`): detect and normalise regions, drop flat and twin
+For each keyframe (:meth:`Frontend.observe`): detect and normalize regions, drop flat and twin
 (ambiguous) ones.  Then, after loop closing has queried the database (:mod:`slam.loops`),
 :meth:`Frontend.learn` extends the tracks of landmark candidates from the previous keyframe and
 learns the candidates seen in ``min_views`` consecutive keyframes: their verified interior points
@@ -94,7 +94,9 @@ WALL_SOURCES = ("floorplan", "depth")
 
 
 class Frontend:
-    """Stateful front end; feed it frames in order with :meth:`process`."""
+    """Stateful front end; feed it frames in order: :meth:`observe` each, and :meth:`learn` each
+    keyframe observation after loop closing has queried :attr:`database`
+    (:func:`slam.pipeline.map_keyframes`), or :meth:`process` for the front end alone."""
 
     def __init__(self, camera: PinholeCamera, config: RunConfig) -> None:
         if config.frontend.detector not in DETECTORS:
@@ -214,7 +216,7 @@ class Frontend:
         )  # fmt: skip
 
     def describe(self, image: np.ndarray) -> tuple[list[Region], list[Patch], np.ndarray]:
-        """Regions, normalised patches and descriptors of an image as this front end learns them:
+        """Regions, normalized patches and descriptors of an image as this front end learns them:
         flat patches and in-image twins dropped (relocalization describes its queries with it)."""
         cfg = self.cfg.frontend
         regions = detect_regions(image, cfg.detector)

@@ -95,7 +95,8 @@ def open_sequence(
         Force a format; one of :data:`FORMATS` (``--format``).
     odometry : str, optional
         Where odometry comes from (``--odometry``, :func:`slam.io.odometry.with_odometry`):
-        ``sequence`` (default), a TUM file, ``gt`` or ``gt-noisy:SEED``.
+        ``sequence`` (default), a TUM file, ``gt``, ``gt-noisy:SEED`` or ``rgbd`` (Open3D RGB-D
+        odometry, where the sequence has depth).
     need_odometry : bool
         False for users of the images and ground truth alone (``slam loops``): a sequence without
         odometry is then opened as it is instead of refused.

@@ -56,12 +56,11 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     lines.append(
         f"    accepted      {kept}  (verified {verified}, dropped by the outlier gate {verified - kept})"
     )
-    # The gate's verdicts: accepted hypotheses and loop factors are in the same order.
-    loop_factors = [f for f in data.factors if f.kind == "loop"]
+    # The gate's verdicts: each loop factor names the hypothesis it comes from.
     bound = data.config.get("graph", {}).get("outlier_chi2", float("nan"))
-    accepted = [h for h in data.hypotheses if h.accepted]
-    for h, f in zip(accepted, loop_factors, strict=False):
-        if not f.active:
+    for f in data.factors:
+        if f.kind == "loop" and not f.active and f.hypothesis is not None:
+            h = data.hypotheses[f.hypothesis]
             lines.append(
                 f"    gated         keyframe {h.query} -> {h.match}: chi-square {f.chi2:.1f} > {bound:g}"
             )

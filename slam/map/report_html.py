@@ -153,7 +153,7 @@ FIGURES = {
     ),
     "patches.png": (
         "Landmark patches per place",
-        "The normalised 60x60 patches the location database learned, one row per place; red frame: "
+        "The normalized 60x60 patches the location database learned, one row per place; red frame: "
         "distinctive, orange: a look-alike exists elsewhere.",
     ),
 }

@@ -13,7 +13,7 @@
    - the new run's odometry and loop closures, without its prior: where the new run is, only the
      relocalizations say;
    - one ``BetweenFactorPose3`` per relocalization (kind ``"relocalization"``) from the old
-     keyframe nearest to the solved pose to the new keyframe, with the PnP covariance and the
+     keyframe whose landmarks the PnP used to the new keyframe, with the PnP covariance and the
      loop closures' robust kernel; the same outlier gate as loop closures applies to them;
    - initial estimate: the old optimum, and the new odometry moved by the best relocalization;
    - Levenberg-Marquardt (:func:`slam.backend.graph.optimize`);
@@ -43,7 +43,7 @@ from slam.evaluation.trajectory import ate_rmse
 from slam.frontend import Frontend, FrontendResult
 from slam.io.sequence import Sequence
 from slam.map.store import MapData, MapWriter, load_map
-from slam.pipeline import graph_factors, loops_in_graph, map_keyframes, summarise
+from slam.pipeline import graph_factors, loops_in_graph, map_keyframes, summarize
 from slam.relocalization.relocalizer import RelocalizeConfig, Relocalizer
 from slam.types import Factor, KeyframeObservation
 
@@ -223,7 +223,7 @@ def _summary(old, fe, be, candidates, links, initial, config, join) -> dict:
     n_old = len(old.keyframes)
     kept = [f for f in be.factors if f.kind == "relocalization"]
     rejected = [k for k in be.rejected_loops if be.factors[k].kind == "loop"]
-    session = summarise(
+    session = summarize(
         fe, dataclasses.replace(be, poses=be.poses[n_old:], rejected_loops=rejected),
         loops_in_graph(fe.hypotheses, be.factors, len(old.hypotheses)), config,
     )  # fmt: skip

@@ -30,8 +30,9 @@ from gtsam.symbol_shorthand import L, X
 
 from geometry.se3 import relative
 from geometry.wall_planes import Plane, plane_difference, plane_to_world
-from slam.backend.graph import Factor, OptimizationResult, optimize
+from slam.backend.graph import OptimizationResult, optimize
 from slam.config import GraphConfig, WallConfig
+from slam.types import Factor
 
 
 @dataclass
