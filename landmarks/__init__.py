@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from geometry.compat import alias_modules, renamed_attributes
 from landmarks import gabor, kadir_brady, mst_laf
 from landmarks.affine_frame import normalize
 from landmarks.database import LocationDatabase, TentativeMatch
@@ -28,6 +29,21 @@ from landmarks.verify import MatchResult, VerifyParams, verify_match
 
 DETECTORS = {"mst-laf": mst_laf.detect, "kadir-brady": kadir_brady.detect}
 DESCRIPTORS = ("patch", "gabor", "sift")
+
+# old module -> new module, for outside scripts written against the flat layout
+MOVED_MODULES = {
+    "landmarks.keyframe_recognition": "landmarks.recognition.keyframe",
+    "landmarks.spatial": "landmarks.recognition.spatial",
+    "landmarks.camera_mask": "landmarks.recognition.camera_mask",
+    "landmarks.bow": "landmarks.recognition.bow",
+    "landmarks.bow_vocabulary": "landmarks.recognition.bow_vocabulary",
+    "landmarks.place": "landmarks.recognition.place",
+    "landmarks.distinctiveness": "landmarks.analysis.distinctiveness",
+    "landmarks.reliability": "landmarks.analysis.reliability",
+    "landmarks.region_metrics": "landmarks.analysis.region_metrics",
+}
+alias_modules(MOVED_MODULES)
+__getattr__ = renamed_attributes(__name__, {"normalise": "normalize"})
 
 __all__ = [
     "DESCRIPTORS",

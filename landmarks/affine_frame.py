@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from geometry.compat import renamed_attributes
 from landmarks.types import Patch, Region
 
 ORIENTATIONS = ("upright", "gradient")
@@ -113,3 +114,6 @@ def normalize(image: np.ndarray, region: Region, patch_size: int = 60, orientati
         image_T_patch = patch_frame(region, patch_size, dominant_orientation(pixels))
         pixels = resample(image, image_T_patch, patch_size)
     return Patch(pixels=pixels, image_T_patch=image_T_patch)
+
+
+__getattr__ = renamed_attributes(__name__, {"normalise": "normalize"})

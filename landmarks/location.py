@@ -3,10 +3,10 @@
 Seed 001 (Fraundorfer, Bischof and Ober's natural salient patches), Sec. 4, decides "by the number
 of corresponding regions and the achieved average cross-correlation value of the interest points
 within the matched regions".  Places are ranked by the number of verified region matches, ties
-broken by the mean NCC of the verified points (weighted by point count).  A place is recognised when
+broken by the mean NCC of the verified points (weighted by point count).  A place is recognized when
 it has at least ``min_regions`` verified regions with a mean NCC of at least ``min_mean_ncc``, and
 beats the runner-up clearly: more regions, or as many with a mean NCC higher by ``ncc_margin``.
-Otherwise the answer is "not recognised".
+Otherwise the answer is "not recognized".
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ class LocationDecisionParams:
     Attributes
     ----------
     min_regions : int
-        Verified corresponding regions a recognised place needs.
+        Verified corresponding regions a recognized place needs.
     min_mean_ncc : float
-        Mean correlation of their verified points a recognised place needs.
+        Mean correlation of their verified points a recognized place needs.
     ncc_margin : float
         With as many regions as the runner-up, the mean NCC must be higher by this much.
     """
@@ -47,7 +47,7 @@ class LocationDecision:
     """
 
     place: Hashable | None
-    recognised: bool
+    recognized: bool
     num_regions: int
     mean_ncc: float
     score: float
@@ -72,5 +72,5 @@ def decide_location(
         return LocationDecision(None, False, 0, 0.0, 0.0, [])
     place, n, ncc = ranking[0]
     clear = len(ranking) == 1 or n > ranking[1][1] or ncc >= ranking[1][2] + params.ncc_margin
-    recognised = n >= params.min_regions and ncc >= params.min_mean_ncc and clear
-    return LocationDecision(place, recognised, n, ncc, n * ncc, ranking)
+    recognized = n >= params.min_regions and ncc >= params.min_mean_ncc and clear
+    return LocationDecision(place, recognized, n, ncc, n * ncc, ranking)

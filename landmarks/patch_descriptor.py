@@ -75,14 +75,14 @@ def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
     return np.sqrt(v / total) if total > 0 else v
 
 
-_PATCH_DESCRIPTORS = {"patch": (describe_patch, 225), "sift": (describe_patch_sift, 128)}
+PATCH_DESCRIPTORS = {"patch": (describe_patch, 225), "sift": (describe_patch_sift, 128)}
 
 
 def describe_patches(pixels: Sequence[np.ndarray], method: str = "patch") -> np.ndarray:
     """One row per normalized patch: ``"patch"`` (:func:`describe_patch`) or ``"sift"``
     (:func:`describe_patch_sift`); an empty (0, d) array for no patches."""
     try:
-        describe, width = _PATCH_DESCRIPTORS[method]
+        describe, width = PATCH_DESCRIPTORS[method]
     except KeyError:
         raise ValueError(f"{method!r} is not a patch descriptor; choose 'patch' or 'sift'") from None
     if not len(pixels):

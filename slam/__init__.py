@@ -21,10 +21,7 @@ still import, as aliases of their new homes, with a :class:`DeprecationWarning`.
 
 from __future__ import annotations
 
-import importlib
-import importlib.machinery
-import sys
-import warnings
+from geometry.compat import alias_modules
 
 __version__ = "0.1.0"
 
@@ -63,30 +60,4 @@ MOVED_MODULES = {
     "slam.wall_tracking": "slam.walls.tracking",
 }
 
-
-class _MovedModules:
-    """Imports an old module name as the module at its new home (the same object, so that
-    ``slam.mapstore.load_map is slam.map.store.load_map``): a meta path finder and its loader
-    (no ``importlib.abc`` base classes: importing them costs every process ~20 ms)."""
-
-    def find_spec(self, name, path=None, target=None):
-        if name not in MOVED_MODULES:
-            return None
-        return importlib.machinery.ModuleSpec(name, self, is_package=name == "slam.readers")
-
-    def create_module(self, spec):
-        new = MOVED_MODULES[spec.name]
-        warnings.warn(f"{spec.name} is now {new}", DeprecationWarning, stacklevel=2)
-        module = importlib.import_module(new)
-        self._specs = getattr(self, "_specs", {})
-        self._specs[spec.name] = module.__spec__
-        return module
-
-    def exec_module(self, module):
-        # the import system set the module's __spec__ to the old name's: give it back its own
-        module.__spec__ = self._specs.pop(module.__spec__.name)
-
-
-if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
-    # first: the path finder would otherwise load a second copy of slam.readers.<name> from slam/io/
-    sys.meta_path.insert(0, _MovedModules())
+alias_modules(MOVED_MODULES)

@@ -70,7 +70,8 @@ class FrontendConfig:
     trifocal_threshold_px : float
         Largest median transfer error of an accepted candidate: correct tracks stay well under
         a pixel, wrong ones (a slide along an edge, a jump to a look-alike) err by pixels to
-        hundreds of pixels (docs/results/trifocal.md); a 0.3 deg pose error costs about 3 px.
+        hundreds of pixels; the bound also tolerates a few tenths of a degree of relative rotation
+        error of the poses over two keyframe steps (docs/results/trifocal.md, "Why 3 px").
 
     With ``detector = "kadir-brady"`` and ``descriptor = "gabor"`` (seed 000) similarities are
     ``1 - d / 55`` of the Gabor distance ``d``: seed 000's match bound ``d <= 20`` is 0.636, the
@@ -195,7 +196,8 @@ class GraphConfig:
     optimizer : str
         "batch" (Levenberg-Marquardt over the whole graph) or "isam2": keyframe by keyframe with
         ``gtsam.ISAM2``, each loop closure gated by the same chi-square bound when it arrives, for
-        runs processed in order; it ends within a centimetre of the batch solution on the hallway.
+        runs processed in order; it ends close to the batch solution, which stays the reference
+        (figures: ``docs/benchmarks.md`` section 5).
     """
 
     odometry_sigma_forward: float = 0.02
@@ -249,8 +251,9 @@ class WallConfig:
         by the tracked pose) differ by at most this angle and their offsets by this much;
         otherwise it starts a new wall.
     plane_sigma_scale : float
-        Inflation of the fit's standard deviations (which assume independent points): measured on
-        the hallway with 1 % depth noise the errors are 2-5x the fit's sigmas.
+        Inflation of the fit's standard deviations, which assume independent points: neighbouring
+        depth errors are not independent, and the model errs near corners, so the fits err by
+        several times their sigmas (figures: ``docs/results/wall_planes.md``).
     plane_min_sigma_deg, plane_min_sigma_m : float
         Floors of a plane observation's sigmas (normal, offset).
     """

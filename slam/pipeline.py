@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.compat import renamed_attributes
 from slam.backend.graph import OptimizationResult, make_factors, optimize
 from slam.config import RunConfig
 from slam.evaluation.trajectory import LoopTruth, ate_rmse, revisited_stretches
@@ -203,3 +204,16 @@ def summarize(
             }
         )
     return summary
+
+
+# names of the earlier layout, for outside scripts
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "summarise": "summarize",
+        "run_frontend": "map_keyframes",
+        "run_doors": "slam.walls.stage:run_doors",
+        "stored_wall_lines": "slam.walls.stage:stored_wall_lines",
+        "stored_wall_planes": "slam.walls.stage:stored_wall_planes",
+    },
+)

@@ -252,7 +252,7 @@ def corridor_measurement(config: OrbBowConfig | None = None) -> dict:
     threshold = max(wrong_scores, default=0.0)
     return {
         "queries": len(queries),
-        "recognised": sum(a.place is not None for a in answers),
+        "recognized": sum(a.place is not None for a in answers),
         "top1": sum(correct) / len(queries),
         "recall_at_precision_1": sum(
             ok and a.score > threshold for a, ok in zip(answers, correct, strict=True)
@@ -271,11 +271,11 @@ def corridor_measurement(config: OrbBowConfig | None = None) -> dict:
 
 def test_corridor_place_recognition_measurement():
     fig = corridor_measurement()
-    # Measured with the defaults (docs/results/orb_bow.md): 52 of 56 queries recognised, top-1 34/56 =
+    # Measured with the defaults (docs/results/orb_bow.md): 52 of 56 queries recognized, top-1 34/56 =
     # 0.61 (BoW alone 34/56), all 52 answers within 3 frames of the true window; recall at 100 %
     # precision 2/56: near misses (a frame 3-4 ahead) carry up to 42 inliers.
     assert fig["queries"] == 56
-    assert fig["recognised"] >= 45
+    assert fig["recognized"] >= 45
     assert fig["top1"] >= 0.5
     assert fig["bow_top1"] >= 0.5
-    assert fig["near"] >= 0.9 * fig["recognised"]
+    assert fig["near"] >= 0.9 * fig["recognized"]

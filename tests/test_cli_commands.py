@@ -205,7 +205,7 @@ def test_relocalize(small_hallway_map, tmp_path):
     out = json.loads(res.stdout)
     assert out["map"] == str(small_hallway_map) and [r["image"] for r in out["results"]] == [str(image)]
     r = out["results"][0]
-    assert r["recognised"], r["reason"]
+    assert r["recognized"], r["reason"]
     keyframe = load_map(small_hallway_map).keyframes[r["keyframe"]]
     assert pose_distance(keyframe.gt_pose, frame.gt_pose)[0] < 1.0  # the right place
 

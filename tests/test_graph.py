@@ -113,7 +113,7 @@ def test_a_wrong_closure_between_look_alike_doors_leaves_the_map_unchanged(kerne
     true, odo, good, cov = _hallway_like()
     cfg = GraphConfig(robust_kernel=kernel)
     clean = optimize(make_factors(odo, path_lengths(odo), good, cfg), odo, cfg)
-    # Keyframe 62 "recognises" keyframe 25: the same door 1 m further along (a look-alike).
+    # Keyframe 62 "recognizes" keyframe 25: the same door 1 m further along (a look-alike).
     door = invert(CAM) @ planar_pose(1.0, 0.0, 0.0) @ CAM
     wrong = (25, 62, relative(true[25], true[62]) @ door, cov)
     result = optimize(make_factors(odo, path_lengths(odo), [*good, wrong], cfg), odo, cfg)

@@ -108,7 +108,7 @@ def test_recognizer_learns_every_region_or_only_those_seen_twice():
     assert 0 < len(twice.database) < regions
     for i in (1, 5, 9):
         a = every.query(ref[i])
-        assert a.place == i // 4 and a.recognised, a.evidence
+        assert a.place == i // 4 and a.recognized, a.evidence
         assert a.evidence["frame"] == i
     # a place the caller rules out is never answered
     a = every.query(ref[5], allowed=lambda p: p != 1)
@@ -215,7 +215,7 @@ def test_a_lead_is_taken_over_an_independent_place_or_else_the_runner_up():
     for f in (10, 11, 12, 40):  # one walk: keyframes 0-2 (frames 10-12) neighbour, 40 is far
         walk.add(ref[f], f)
     whole = walk.query(ref[10])
-    assert whole.place == 10 and whole.recognised
+    assert whole.place == 10 and whole.recognized
     independent = dict(whole.ranking).get(40, 0.0)
     assert whole.evidence["rival"] == independent and whole.score == whole.evidence["best"] - independent
     # without frame 40 every other place neighbours the winner: no lead over nothing
@@ -226,7 +226,7 @@ def test_a_lead_is_taken_over_an_independent_place_or_else_the_runner_up():
     assert near_only.score == near_only.evidence["best"] - runner_up < whole.score
     # a map of one place: the answer names it and claims no lead
     alone = walk.query(ref[10], allowed=lambda p: p == 10)
-    assert alone.place == 10 and alone.score == 0.0 and not alone.recognised
+    assert alone.place == 10 and alone.score == 0.0 and not alone.recognized
 
 
 def test_distinct_places_ignore_matches_that_fit_a_look_alike_place_as_well():

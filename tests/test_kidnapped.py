@@ -30,13 +30,13 @@ def test_lines_alone_fit_several_doors_and_patches_pick_the_right_one(kidnapped_
     reloc = Relocalizer(data)
     answers = {f.index: reloc.relocalize(f.image) for f in frames}
     gt_kf = [k.gt_pose for k in data.keyframes]
-    recognised = [f for f in frames if answers[f.index].recognised]
-    # Measured: 80 frames face a look-alike door; the patches recognise 36 of them, 35 at the
+    recognized = [f for f in frames if answers[f.index].recognized]
+    # Measured: 80 frames face a look-alike door; the patches recognize 36 of them, 35 at the
     # right place (frame 646, from one tentative match, 8.7 m off), 20 within 0.3 m / 10 deg.
-    assert len(frames) >= 60 and len(recognised) >= 30
-    wrong = [f for f in recognised if pose_distance(gt_kf[answers[f.index].keyframe], f.gt_pose)[0] > 1.0]
+    assert len(frames) >= 60 and len(recognized) >= 30
+    wrong = [f for f in recognized if pose_distance(gt_kf[answers[f.index].keyframe], f.gt_pose)[0] > 1.0]
     assert len(wrong) <= 1
-    located = [f for f in recognised if right(answers[f.index].pose, f.gt_pose)]
+    located = [f for f in recognized if right(answers[f.index].pose, f.gt_pose)]
     assert len(located) >= 15
 
     lines = model_lines(three.wall_model, three.metadata["doors"])

@@ -186,9 +186,9 @@ def test_lists_kept_in_two_places_agree():
 
 _MOVED_CHECK = """
 import importlib, json, sys, warnings
-import slam
+import landmarks, slam
 report = {}
-for old, new in slam.MOVED_MODULES.items():
+for old, new in {**landmarks.MOVED_MODULES, **slam.MOVED_MODULES}.items():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         module = importlib.import_module(old)
@@ -204,23 +204,62 @@ print(json.dumps(report))
 
 def test_every_moved_module_imports_as_its_new_home_with_a_warning():
     # in a process of its own: importing the old names must not disturb this one's modules
+    import landmarks
     import slam
 
-    for old, new in slam.MOVED_MODULES.items():
+    moved = {**landmarks.MOVED_MODULES, **slam.MOVED_MODULES}
+    for old, new in moved.items():
         assert old not in MODULES, f"{old} is both a moved name and a module of the tree"
         assert new in MODULES, f"{old} moved to {new}, which is not a module of the tree"
     res = subprocess.run([sys.executable, "-c", _MOVED_CHECK], capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     report = json.loads(res.stdout)
-    assert list(report) == list(slam.MOVED_MODULES)
+    assert list(report) == list(moved)
     wrong = {}
-    for old, new in slam.MOVED_MODULES.items():
+    for old, new in moved.items():
         r = report[old]
         expected = {"warnings": [f"{old} is now {new}"], "same_object": True, "in_sys_modules_as_new": True,
                     "spec": new}  # fmt: skip
         if r != expected:
             wrong[old] = r
     assert not wrong, f"old module names that do not import as their new home: {wrong}"
+
+
+RENAMED = {
+    # old module and name -> the object now answering it
+    ("slam.graph", "optimise"): ("slam.backend.graph", "optimize"),
+    ("slam.graph", "optimise_incremental"): ("slam.backend.graph", "optimize_incremental"),
+    ("slam.graph", "OptimisationResult"): ("slam.backend.graph", "OptimizationResult"),
+    ("slam.posegraph", "optimise"): ("slam.backend.posegraph", "optimize"),
+    ("slam.posegraph", "initialise"): ("slam.backend.posegraph", "initialize"),
+    ("slam.pipeline", "summarise"): ("slam.pipeline", "summarize"),
+    ("slam.pipeline", "run_frontend"): ("slam.pipeline", "map_keyframes"),
+    ("slam.pipeline", "run_doors"): ("slam.walls.stage", "run_doors"),
+    ("slam.wall_planes", "optimise_with_walls"): ("slam.walls.planes", "optimize_with_walls"),
+    ("slam.loop_eval", "Recogniser"): ("landmarks.recognition.registry", "Recognizer"),
+    ("slam.cli", "cmd_run"): ("slam.cli.run", "cmd_run"),
+    ("slam.eval_cli", "add_eval_parser"): ("slam.cli.eval", "add_parser"),
+    ("landmarks", "normalise"): ("landmarks.affine_frame", "normalize"),
+    ("landmarks.affine_frame", "normalise"): ("landmarks.affine_frame", "normalize"),
+}
+
+
+def test_renamed_names_answer_from_their_old_modules_with_a_warning():
+    code = f"""
+import importlib, json, warnings
+out = []
+for (old, name), (mod, new) in {sorted(RENAMED.items())!r}:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        value = getattr(importlib.import_module(old), name)
+    out.append([old, name, value is getattr(importlib.import_module(mod), new),
+                any(issubclass(w.category, DeprecationWarning) and name in str(w.message) for w in caught)])
+print(json.dumps(out))
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    wrong = [r for r in json.loads(res.stdout) if not (r[2] and r[3])]
+    assert not wrong, f"old names that do not answer as their new object with a warning: {wrong}"
 
 
 def test_building_the_parser_imports_nothing_heavy():

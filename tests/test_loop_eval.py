@@ -73,7 +73,7 @@ def test_table_rates_follow_seed_001():
     r = MethodResult("m", answers, [True, False, False, True], positives=4, seconds=0.0, setup_seconds=0.0)
     f = r.figures()
     assert f["not_recognized"] == 0.25  # over all queries
-    assert f["correct"] == pytest.approx(2 / 3) and f["false"] == pytest.approx(1 / 3)  # over recognised
+    assert f["correct"] == pytest.approx(2 / 3) and f["false"] == pytest.approx(1 / 3)  # over recognized
     assert f["recall_at_100_precision"] == 0.25
 
 
@@ -429,7 +429,7 @@ def test_recognizer_finds_a_training_image_again():
     assert len(rec.database) > 10
     for i in (1, 5, 9):
         a = rec.query(ref[i])
-        assert a.place == i // 4 and a.evidence["recognised"], a.evidence
+        assert a.place == i // 4 and a.evidence["recognized"], a.evidence
 
 
 def test_corridor_two_traversals_json(tmp_path, capsys):
@@ -457,7 +457,7 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
         assert m["queries"] == 56
         assert m["correct"] + m["false"] == pytest.approx(1.0)
     # measured (docs/results/loops.md, 2026-12-22), T = 5: ours 0.963 correct (0.037 false), 3.6 % not
-    # recognised, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim is
+    # recognized, R@100%P 0.93, AP 0.93; orb-bow 0.96, 12.5 %, 0.14, 0.80.  The aim is
     # >= 0.95 correct, <= 0.05 false: 52 of 54.  The answers have been the same on every x86 CPU
     # tried since dc3aed6; one answer of slack (51 of 54, 0.944) for a CPU not tried.
     mine, orb = result["methods"][ours], result["methods"]["orb-bow"]
@@ -484,8 +484,8 @@ def test_corridor_two_traversals_json(tmp_path, capsys):
     for name, m in ((ours, mine), ("orb-bow", orb)):
         mine_rows = [r for r in rows if r["method"] == name]
         assert [int(r["query"]) for r in mine_rows] == list(range(56))
-        assert sum(r["recognised"] == "1" for r in mine_rows) == m["recognized"]
-        assert sum(r["recognised"] == r["correct"] == "1" for r in mine_rows) == m["correct_count"]
+        assert sum(r["recognized"] == "1" for r in mine_rows) == m["recognized"]
+        assert sum(r["recognized"] == r["correct"] == "1" for r in mine_rows) == m["correct_count"]
         # the threshold printed for 100 % precision keeps only right answers, as many as its recall
         at = m["threshold_at_100_precision"]
         kept = [r for r in mine_rows if r["place"] != "" and float(r["score"]) >= at]

@@ -101,3 +101,33 @@ def test_bad_multisession_input(small_hallway_map, tmp_path, capsys):
     code = main(["run", THIRD_LAP, "--map", str(small_hallway_map), "--out", str(out), "--config", seed000])
     assert code == 2 and "the map's detector is 'mst-laf'" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_joined_map_says_which_closures_the_joint_graph_kept(joined, old_map_with_walls):
+    """Every hypothesis of both sessions is "in the graph" exactly when the joint optimization kept
+    the loop factor that names it (the old session's verdicts are the joint graph's, not copied)."""
+    data, old = load_map(joined), load_map(old_map_with_walls)
+    kept = {f.hypothesis for f in data.factors if f.kind == "loop" and f.active}
+    assert data.loops_in_graph == [i in kept for i in range(len(data.hypotheses))]
+    # the new session's loop factors name its hypotheses, renumbered after the old map's
+    n_old = len(old.hypotheses)
+    new_factors = [f for f in data.factors if f.kind == "loop" and f.keys[0] >= len(old.keyframes)]
+    assert all(f.hypothesis >= n_old for f in new_factors)
+    for f in new_factors:
+        h = data.hypotheses[f.hypothesis]
+        assert (h.match, h.query) == f.keys and h.accepted
+
+
+def test_the_old_map_is_never_the_output(small_hallway_map, tmp_path):
+    import shutil
+
+    from slam.relocalization.multisession import run_joined
+
+    old = tmp_path / "map.db"
+    shutil.copy(small_hallway_map, old)
+    before = old.read_bytes()
+    with pytest.raises(ValueError, match="must differ from the old map"):
+        third_lap = make_hallway(HallwayConfig(size="small", laps=3, first_lap=2))
+        run_joined(third_lap, old, tmp_path / "." / "map.db")
+    assert old.read_bytes() == before

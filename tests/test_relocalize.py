@@ -47,9 +47,9 @@ def test_third_lap_frames_are_relocalized_at_the_right_place_and_never_wrongly(s
     right_place = right_pose = wrong = 0
     for f in frames:
         r = reloc.relocalize(f.image)
-        assert r.candidates or not r.recognised
-        if not r.recognised:
-            assert r.pose is None and r.keyframe is None and r.reason.startswith(("not recognised", "no "))
+        assert r.candidates or not r.recognized
+        if not r.recognized:
+            assert r.pose is None and r.keyframe is None and r.reason.startswith(("not recognized", "no "))
             continue
         kf_dist, _ = pose_distance(gt_kf[r.keyframe], f.gt_pose)
         dist, angle = pose_distance(r.pose, f.gt_pose)
@@ -65,13 +65,13 @@ def test_third_lap_frames_are_relocalized_at_the_right_place_and_never_wrongly(s
 
 
 @pytest.mark.slow
-def test_an_unknown_building_is_not_recognised(small_map):
+def test_an_unknown_building_is_not_recognized(small_map):
     """Frames of another seed's hallway (other posters): the map has never seen them."""
     _, data, _ = small_map
     other = make_hallway(HallwayConfig(seed=5, laps=2, size="small"))
     images = [f.image for f in other if f.index % 20 == 0]
     reloc = Relocalizer(data)
-    assert not any(reloc.relocalize(im).recognised for im in images)
+    assert not any(reloc.relocalize(im).recognized for im in images)
 
 
 @pytest.mark.slow
@@ -79,33 +79,33 @@ def test_blank_image_and_stricter_thresholds(small_map):
     _, data, frames = small_map
     blank = np.full((data.camera.height, data.camera.width), 128, np.uint8)
     r = relocalize(data, blank)
-    assert not r.recognised and r.reason == "no salient regions in the image"
-    # A recognised frame is refused once the inlier threshold exceeds its inliers.
+    assert not r.recognized and r.reason == "no salient regions in the image"
+    # A recognized frame is refused once the inlier threshold exceeds its inliers.
     reloc = Relocalizer(data)
-    hit = next(f for f in frames if reloc.relocalize(f.image).recognised)
+    hit = next(f for f in frames if reloc.relocalize(f.image).recognized)
     inliers = reloc.relocalize(hit.image).num_inliers
     strict = relocalize(data, hit.image, RelocalizeConfig(min_inliers=inliers + 1))
-    assert not strict.recognised and "PnP inliers" in strict.reason
+    assert not strict.recognized and "PnP inliers" in strict.reason
     with pytest.raises(ValueError, match="the map's camera is 320x240"):
         reloc.relocalize(blank[:100])
 
 
 @pytest.mark.slow
-def test_cli_prints_pose_or_not_recognised_and_json(small_map, tmp_path, capsys):
+def test_cli_prints_pose_or_not_recognized_and_json(small_map, tmp_path, capsys):
     path, data, frames = small_map
     reloc = Relocalizer(data)
-    hit = next(f for f in frames if reloc.relocalize(f.image).recognised)
+    hit = next(f for f in frames if reloc.relocalize(f.image).recognized)
     known, blank = tmp_path / "known.png", tmp_path / "blank.jpg"
     cv2.imwrite(str(known), hit.image)
     cv2.imwrite(str(blank), np.full_like(hit.image, 90))
     assert cli(str(path), str(known), str(blank)) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith(f"{known}: keyframe ") and "yaw" in out[0] and "score" in out[0]
-    assert out[1] == f"{blank}: not recognised (no salient regions in the image)"
+    assert out[1] == f"{blank}: not recognized (no salient regions in the image)"
     assert cli(str(path), str(known), str(blank), "--json") == 0
     js = json.loads(capsys.readouterr().out)
     first, second = js["results"]
-    assert first["image"] == str(known) and first["recognised"] and not second["recognised"]
+    assert first["image"] == str(known) and first["recognized"] and not second["recognized"]
     pose = np.array(first["pose"])
     dist, angle = pose_distance(pose, hit.gt_pose)
     assert dist <= 0.3 and angle <= 10.0  # PNG is lossless: the same answer as in memory

@@ -154,12 +154,12 @@ def test_location_decision_counts_regions_then_correlation():
         return MatchResult(ok, np.eye(3), 1.0, n, ncc)
 
     d = decide_location({"A": [m(10, 0.9), m(8, 0.92)], "B": [m(12, 0.95)], "C": [m(9, 0.99, ok=False)]})
-    assert d.place == "A" and d.recognised and d.num_regions == 2
+    assert d.place == "A" and d.recognized and d.num_regions == 2
     assert [r[0] for r in d.ranking] == ["A", "B"]
     tie = decide_location({"A": [m(10, 0.90), m(10, 0.90)], "B": [m(10, 0.905), m(10, 0.905)]})
-    assert not tie.recognised  # as many regions and nearly the same correlation: ambiguous
+    assert not tie.recognized  # as many regions and nearly the same correlation: ambiguous
     weak = decide_location({"A": [m(10, 0.9)]}, LocationDecisionParams(min_regions=2))
-    assert weak.place == "A" and not weak.recognised
+    assert weak.place == "A" and not weak.recognized
     assert decide_location({}).place is None
 
 

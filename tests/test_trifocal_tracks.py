@@ -65,12 +65,12 @@ def test_unknown_trifocal_mode_is_named():
 
 def test_frame_tracks_follow_a_translated_image():
     """Corners of a textured image shifted 1 px a frame come back as exact triplets per keyframe."""
-    from slam.frontend import _FrameTracks
+    from slam.frontend.point_tracks import FrameTracks
 
     rng = np.random.default_rng(0)
     base = (rng.random((60, 80)) * 255).astype(np.uint8)
     base = cv2.resize(base, (320, 240), interpolation=cv2.INTER_CUBIC)
-    flow = _FrameTracks()
+    flow = FrameTracks()
     for t in range(7):  # keyframes at frames 0, 3, 6
         image = np.roll(base, t, axis=1)
         flow.frame(image)

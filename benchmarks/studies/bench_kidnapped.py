@@ -94,15 +94,15 @@ def kidnapped(frame, relocalizer: Relocalizer, guesses, seq, lines) -> dict:
             }
             for a in good
         ],
-        "patch_recognised": patch.recognised,
-        "patch_right": patch.recognised and right(patch.pose, frame.gt_pose),
+        "patch_recognized": patch.recognized,
+        "patch_right": patch.recognized and right(patch.pose, frame.gt_pose),
         "chosen_right": None,
         "refined_right": None,
         "combined_right": None,
         "seconds_lines": t1 - t0,
         "seconds_patches": t2 - t1,
     }
-    if patch.recognised:
+    if patch.recognized:
         row["patch_error_m"] = pose_distance(patch.pose, frame.gt_pose)[0]
         if good:
             chosen = min(good, key=lambda a: np.linalg.norm(a.pose[:3, 3] - patch.pose[:3, 3]))
@@ -167,7 +167,7 @@ def format_row(r: dict) -> str:
         f"{p['matches']}/{p['rms_px']:.2f}px " + ("RIGHT" if p["right"] else f"{p['error_m']:.1f}m")
         for p in r["line_poses"]
     )
-    patches = "right" if r["patch_right"] else "pose off" if r["patch_recognised"] else "not recognised"
+    patches = "right" if r["patch_right"] else "pose off" if r["patch_recognized"] else "not recognized"
     return (
         f"frame {r['frame']}: {len(r['line_poses'])} equally good line poses [{poses}]; patches {patches}; "
         f"choice right {r['chosen_right']}; refined right {r['refined_right']}; "
@@ -179,20 +179,20 @@ def format_row(r: dict) -> str:
 def totals(rows: list[dict]) -> str:
     counts = [len(r["line_poses"]) for r in rows]
     several = [r for r in rows if len(r["line_poses"]) >= 2]
-    found = [r for r in rows if r["patch_recognised"]]
+    found = [r for r in rows if r["patch_recognized"]]
     found_several = [r for r in found if len(r["line_poses"]) >= 2]
     lines = [
         f"lines alone: >= 2 equally good poses in {len(several)} of {len(rows)} (mean {np.mean(counts):.1f}, "
         f"max {max(counts)}); the right pose among them in "
         f"{sum(any(p['right'] for p in r['line_poses']) for r in rows)}; the best-scoring one right in "
         f"{sum(bool(r['line_poses']) and r['line_poses'][0]['right'] for r in rows)}",
-        f"+ patches: recognised in {len(found)} "
+        f"+ patches: recognized in {len(found)} "
         f"({sum(r['patch_right'] for r in found)} within 0.3 m / 10 deg); "
         f"nearest equally good line pose right in {sum(bool(r['chosen_right']) for r in found)}; "
         f"patch pose refined by the lines right in {sum(bool(r['refined_right']) for r in found)}; "
         f"combined (nearest line pose within 1 m of the patch pose, else refined) right in "
         f"{sum(bool(r['combined_right']) for r in found)}",
-        f"  of the frames with >= 2 equally good line poses: patches recognised {len(found_several)}, "
+        f"  of the frames with >= 2 equally good line poses: patches recognized {len(found_several)}, "
         f"choice right {sum(bool(r['chosen_right']) for r in found_several)}, refined right "
         f"{sum(bool(r['refined_right']) for r in found_several)}",
         f"time per frame (median): lines {np.median([r['seconds_lines'] for r in rows]):.1f} s, "

@@ -6,7 +6,7 @@ confident false answer.  This script repeats ``slam loops``'s two-traversal prot
 every ``T <= B`` of 2, 3, 5, and both directions (the query traversal as the map and the
 reference traversal as queries, the truth transposed): 22 evaluations per method.  It prints
 
-- one row per variant: each method's recall at 100 % precision, AP, correct and not recognised;
+- one row per variant: each method's recall at 100 % precision, AP, correct and not recognized;
 - how often the first method beats the second on each figure, and their means;
 - per variant the paired bootstrap of the first method against the second
   (:func:`slam.evaluation.loops.paired_bootstrap`, 1000 resamples of the queries in blocks of
@@ -18,10 +18,10 @@ reference traversal as queries, the truth transposed): 22 evaluations per method
   and recall there), and the median of the variants' thresholds applied to all of them;
 - for ``KeyframeRecognizer`` methods, the trade of a stricter decision margin (``min_margin``)
   at ``T = 5``, pooled over the variants, recomputed from the answers' recorded support and
-  margin (a query is recognised at ``min_margin = m`` when its support is >= ``min_support``
+  margin (a query is recognized at ``min_margin = m`` when its support is >= ``min_support``
   and its margin >= ``m``; PR figures do not depend on it).
 
-``--out FILE.json`` keeps every answer (place, score, support, recognised, correct) for offline
+``--out FILE.json`` keeps every answer (place, score, support, recognized, correct) for offline
 analysis; ``--from FILE.json`` prints the same analysis from such a file without evaluating
 again.  Needs ``../shared/data/corridor-dev`` (or ``--data DIR`` in the same layout).
 
@@ -107,7 +107,7 @@ def run_one(method: str, direction: str, b: int, t: int) -> dict:
             "place": a.place,
             "score": float(a.score),
             "support": float(a.evidence.get("best", 0.0)),
-            "recognised": bool(a.recognised),
+            "recognized": bool(a.recognized),
             "correct": bool(c),
         }
         for a, c in zip(result.answers, result.correct_flags, strict=True)
@@ -124,7 +124,7 @@ def as_result(run: dict) -> MethodResult:
 
 
 def margin_trade(runs: list[dict], min_support: float, step: float) -> list[list[object]]:
-    """Correct and not-recognised rates at each ``min_margin`` (``MARGIN_STEPS`` times ``step``),
+    """Correct and not-recognized rates at each ``min_margin`` (``MARGIN_STEPS`` times ``step``),
     pooled over ``runs``."""
     rows = []
     for m in (k * step for k in MARGIN_STEPS):
@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         return sum(pair[side][key] for pair in pairs) / n
 
     print(f"means: ours R@100%P {mean(r100, 0):.4f}, AP {mean(ap, 0):.4f}, correct {mean('correct', 0):.4f}, "
-          f"not recognised {mean('not_recognized', 0):.4f}; base R@100%P {mean(r100, 1):.4f}, "
+          f"not recognized {mean('not_recognized', 0):.4f}; base R@100%P {mean(r100, 1):.4f}, "
           f"AP {mean(ap, 1):.4f}")  # fmt: skip
 
     print("\nthreshold for 100 % precision taken from one variant and applied to the others:")
@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             sel = [r for r in runs if r["method"] == ours and r["T"] == 5 and pick(r)]
             print(f"\nmin_margin at T = 5, {label} ({len(sel)} evaluations pooled, "
                   f"min_support {min_support}):")  # fmt: skip
-            print(table(["min_margin", "correct", "not recognised", "recognised", "queries"],
+            print(table(["min_margin", "correct", "not recognized", "recognized", "queries"],
                         margin_trade(sel, min_support, decision["min_margin"])))  # fmt: skip
     return 0
 

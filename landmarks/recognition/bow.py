@@ -303,7 +303,7 @@ class OrbBowRecognizer:
     * the ``n_candidates`` best are verified (:func:`verify_pair`); the answer is the place of
       the candidate with the most fundamental-matrix inliers, when it has at least
       ``min_inliers``, else ``None``;
-    * ``score`` is that inlier count (0 when nothing is recognised): the evidence a threshold
+    * ``score`` is that inlier count (0 when nothing is recognized): the evidence a threshold
       sweep should order by, since BoW scores of look-alike places overlap those of true ones;
     * ``ranking``: every verified candidate place with its inlier count (a place's count is
       the best of its verified images), best first, ties by BoW score;

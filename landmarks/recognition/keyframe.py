@@ -100,7 +100,7 @@ class KeyframeRecognizerConfig:
         Affine maps per keyframe (:func:`landmarks.recognition.spatial.affine_consistent`).
     min_support : float
         Support (verified matches weighted as ``ratio_weight``, ``split_shared_regions`` and
-        ``scale_sigma`` say) the best place needs to be recognised.  1.0 and ``min_margin`` 0.25:
+        ``scale_sigma`` say) the best place needs to be recognized.  1.0 and ``min_margin`` 0.25:
         the 4 and 1 verified matches an unweighted count would ask, times the typical weight
         ``ln(1 / r)`` of a verified match on the tuning set (corridor-dev), rounded.  So one
         match far closer than any rival (``r <= 1/e``, weight >= 1) can reach it alone; the
@@ -543,7 +543,7 @@ class KeyframeRecognizer:
         margin = float(best - rival)
         evidence.update(best=best, rival=rival,
                         frame=max(winners, key=lambda k: support[k]))  # fmt: skip
-        evidence["recognised"] = best >= cfg.min_support and margin >= cfg.min_margin
+        evidence["recognized"] = best >= cfg.min_support and margin >= cfg.min_margin
         return PlaceAnswer(place, margin, [(p, float(n)) for p, n in ranked], evidence)
 
     def _rival(self, winners: list[int], ranked: list[tuple[Hashable, float]],

@@ -17,7 +17,7 @@ recognizer that an evaluation (``slam loops``) or a user can feed images:
 
 The answer's ``score`` is the verified evidence of the chosen place beyond the runner-up's
 (``regions * mean NCC`` of the best minus that of the second), so that a threshold on it trades
-recognised queries for precision.
+recognized queries for precision.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ class PatchRecognizerConfig:
     verify : VerifyParams
         The patch matcher's settings.
     min_evidence : float
-        A recognised place needs this much evidence: votes, plus one more for each vote the
+        A recognized place needs this much evidence: votes, plus one more for each vote the
         patch matcher verified.
     min_margin : float
         ... and this much more than the runner-up place; the margin is the answer's score.
@@ -307,7 +307,7 @@ class PatchRecognizer:
         used = {m.landmark_index for m in votes[place]}
         rival = next((p for p in ranked[1:] if used.isdisjoint(m.landmark_index for m in votes[p])), None)
         margin = best_score - (strength(rival)[0] if rival is not None else 0.0)
-        evidence["recognised"] = best_score >= cfg.min_evidence and margin >= cfg.min_margin
+        evidence["recognized"] = best_score >= cfg.min_evidence and margin >= cfg.min_margin
         ranking = [(p, strength(p)[0]) for p in ranked]
         return PlaceAnswer(place, float(margin), ranking, evidence)
 

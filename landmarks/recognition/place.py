@@ -20,7 +20,7 @@ class PlaceAnswer:
     Attributes
     ----------
     place : Hashable or None
-        The predicted place; ``None`` when the query is not recognised (no candidate survived
+        The predicted place; ``None`` when the query is not recognized (no candidate survived
         the method's checks).
     score : float
         Confidence, higher is more confident; ``0.0`` when ``place`` is ``None``.
@@ -29,7 +29,7 @@ class PlaceAnswer:
     evidence : dict
         Method-specific details, e.g. ``{"inliers": 23, "bow_score": 0.12, "frame": 17}``; a
         method that names a place below its own decision threshold (so that precision-recall can
-        go on past it) says so with ``evidence["recognised"] = False``.
+        go on past it) says so with ``evidence["recognized"] = False``.
     """
 
     place: Hashable | None
@@ -38,6 +38,6 @@ class PlaceAnswer:
     evidence: dict = field(default_factory=dict)
 
     @property
-    def recognised(self) -> bool:
+    def recognized(self) -> bool:
         """The method's own decision: a place, not flagged below its decision threshold."""
-        return self.place is not None and bool(self.evidence.get("recognised", True))
+        return self.place is not None and bool(self.evidence.get("recognized", True))

@@ -28,6 +28,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import X
 
+from geometry.compat import renamed_attributes
 from geometry.se3 import relative
 from slam.backend.pcm import consistent_closures
 from slam.backend.robust import KERNELS, gnc_optimizer, linearized_with_marginal, noise_model
@@ -223,8 +224,9 @@ def optimize(
     largest consistent set leave, and each time the gated optimum is reached those of them whose
     innovation there is within ``cfg.outlier_chi2`` come back (PCM's pairwise test refuses true
     pairs where drift exceeds the odometry noise model) and the graph is re-optimized from it.  The
-    gate runs in every case.  On the hallway (``slam demo``) PCM leaves out 16 of the 53 true
-    closures, which all come back, and the false one for good: the closures of the default (Huber).
+    gate runs in every case.  Re-admission is why the clique's refusals cost nothing: a true
+    closure the clique dropped fits the gated optimum and comes back, a false one does not fit it
+    and stays out (figures: ``docs/benchmarks.md`` section 5).
 
     ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
     ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);
@@ -404,3 +406,15 @@ def write_g2o(factors: list[Factor], poses: list[np.ndarray], path: str) -> None
             noise = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
             graph.add(gtsam.BetweenFactorPose3(f.keys[0], f.keys[1], gtsam.Pose3(f.measurement), noise))
     gtsam.writeG2o(graph, values, path)
+
+
+# names before the spellings were unified, for outside scripts
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "optimise": "optimize",
+        "optimise_incremental": "optimize_incremental",
+        "OptimisationResult": "OptimizationResult",
+        "linearised_with_marginal": "slam.backend.robust:linearized_with_marginal",
+    },
+)

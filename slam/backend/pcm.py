@@ -9,7 +9,8 @@ ones.  :func:`pcm_consistency` is the pairwise test on a g2o :class:`~slam.backe
 (``GraphConfig.robust_kernel = "pcm"``).
 
 The clique is only a seed where rotation drift is large: a test with 99 % bounds refuses some true
-pairs, and a clique must drop one closure of every refused pair (sphere2500: 1008 of 2450 kept).
+pairs, and a clique must drop one closure of every refused pair (figures: ``docs/benchmarks.md``
+section 5).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
 what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
 innovation fits its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure
@@ -45,13 +46,14 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     mean rotation and translation variances (trace of the block / its size); the cycle's variances
     ``var_r``, ``var_t`` are the sums over its two closures and the odometry steps between their
     ends, without transport between frames: rotation uncertainty is *not* carried into translation
-    along the chain.  On the shared files every true pair of intel, CSAIL and parking-garage
-    passes, and random false closures fail against nearly every true one; where the real rotation
-    drift is large the test refuses true pairs (clean sphere2500, torus3D, smallGrid3D), which the
-    growth in :func:`slam.backend.posegraph.optimize` recovers.  The full first-order propagation
-    (adjoints) lets random closures through on files whose stated covariances are far looser than
-    their errors, and long chains' lever arms inflate it more.
-    Vectorized per block of rows, about 1 s per 10^7 pairs.
+    along the chain.  Where rotation drift is small, true pairs pass and random false closures fail
+    against nearly every true one; where it is large, the translation the drift induces is not in
+    ``var_t`` and the test refuses true pairs, which the growth in
+    :func:`slam.backend.posegraph.optimize` recovers (figures: ``docs/benchmarks.md`` section 5).
+    The full first-order propagation (adjoints) is not used: it lets random closures through on
+    files whose stated covariances are far looser than their errors, and long chains' lever arms
+    inflate it more.
+    Vectorized per block of rows (about ``block`` pairs at a time), so memory stays bounded.
     """
     keys = pg.keys
     odo = np.flatnonzero(pg.odometry)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from geometry.compat import renamed_attributes
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
@@ -208,9 +209,8 @@ def optimize(
     robust : ``none``, ``huber``, ``cauchy``, ``gnc`` or ``pcm`` (see the module docstring).
     init : for :func:`initialize` over all edges; ``pcm``: over odometry and the clique's closures;
         ``gnc`` with ``auto``: odometry, its known inliers.  A chordal estimate through unvetted
-        closures is bent by the false ones and GNC then keeps a wrong set: with 30 % false closures,
-        the precision of the rejected set is 0.29 on intel and 0.23 on parking-garage from chordal
-        (lago), 1.00 on both from odometry.
+        closures is bent by the false ones, and GNC then keeps a wrong set: started from odometry
+        it does not (figures: ``docs/benchmarks.md`` section 5).
     probability : of the chi-square inlier bounds (``d`` = 3 or 6 degrees of freedom): GNC's inlier
         cost thresholds, PCM's pairwise test, the residual test labelling outliers for LM methods.
     kernel_parameter : Huber/Cauchy threshold on the whitened residual norm; default the square
@@ -218,10 +218,9 @@ def optimize(
     max_iterations : of LM (for ``gnc`` and ``pcm``: the final LM on the kept edges).
     gnc_lm_iterations : LM iterations per GNC step, each starting where the previous one stopped.
         False closures between random poses make every linear solve nearly dense, so GNC costs about
-        (GNC steps, ~20-40) x this x (one dense solve).  With 30 % false closures, 5 gives on
-        sphere2500 precision/recall 1.00/1.00 (3 min), on parking-garage 1.00/0.97 but 10 % of the
-        extent RMSE (7 min); 1 is ~5x faster, rejects true closures on sphere2500 (precision 0.35)
-        and keeps only 2 false ones on parking-garage.  Neither is uniformly better.
+        (GNC steps) x this x (one dense solve): fewer iterations are proportionally faster.  The
+        value also changes which closures GNC keeps, for the better on some graphs and the worse
+        on others; no value is uniformly better (figures: ``docs/benchmarks.md`` section 5).
     pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test per
         pruning round of ``pcm``, the relative rejection rule of that test, and whether closures
         may join by their innovation (see :func:`_consensus`).
@@ -285,15 +284,15 @@ def _consensus(
 
     Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
     the seed's) whose squared Mahalanobis residual is within ``bound`` there; repeat until the set
-    stops changing.  On sphere2500 the clique holds 1008 of 2450 true closures and is 10.5 % of the
-    map's extent off; eleven rounds recover all 2450.  Where the kept closures leave the map loose,
+    stops changing.  Where the pairwise test refused many true pairs the clique leaves many true
+    closures out and the map off; each round brings back those that fit, and the map they
+    straighten lets more fit in the next.  Where the kept closures leave the map loose,
     residuals are large for true closures too; with ``admit``, the closures outside whose
     *innovation* (below) is within the bound, and within ``outlier_ratio`` times the largest kept
     residual, then join (:func:`_admissible`) and the growth goes on.  Off by default: it rescues
-    smallGrid3D (clique 22 of 173 closures; by residual 35.7 % of the extent off, with admission
-    0.58 %), but on intel and parking-garage with 30 % injected it lets in 1-4 false closures
-    whose innovation is small because those files' covariances are loose (intel: 0.97 % off
-    instead of 0.00 %).
+    graphs whose clique is too small to hold the map together, but on files whose covariances are
+    loose a random false closure's innovation is small too, and admission lets some in (figures:
+    ``docs/benchmarks.md`` section 5).
 
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
@@ -302,11 +301,10 @@ def _consensus(
     :func:`_suspects`) get this exact test, a re-optimization without each; a suspect is dropped for
     good when its innovation exceeds ``bound``, or ``outlier_ratio`` times the largest residual of
     the other kept closures at that optimum (with at least 10 of them).  The second test is for
-    files whose covariances are far looser than their errors: with 30 % false closures injected in
-    parking-garage (seed 2), one false closure (squared residual 12.9 at the true optimum) passes
-    the clique and bends the map by 4.5 % of its extent; its innovation is 0.82, far within the
-    bound 16.8, but the 4615 true closures' residuals are at most 0.017 at the optimum without it.
-    Then the growth resumes; it stops when no suspect fails.
+    files whose covariances are far looser than their errors: there a false closure can pass the
+    clique and bend the map while its innovation stays far within the chi-square bound, yet it is
+    still many times the residuals of the true closures at the optimum without it (figures:
+    ``docs/benchmarks.md`` section 5).  Then the growth resumes; it stops when no suspect fails.
     """
     odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
     banned = np.zeros(len(pg.edges), bool)
@@ -323,7 +321,8 @@ def _consensus(
             continue
         outside = loops[~banned[loops] & ~np.isin(loops, kept)]
         # The relative bound of the pruning below: on files with loose covariances a random
-        # closure's innovation is small too (parking-garage: 0.8, bound 16.8, true residuals < 0.02).
+        # closure's innovation is small too, within the chi-square bound, though far above the
+        # true closures' residuals.
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if len(kept) >= 10 else bound
         joining = _admissible(pg, graph, values, outside, r2, ceiling) if admit else outside[:0]
         if len(joining):
@@ -359,9 +358,8 @@ def _admissible(
     at ``values`` (the optimum of ``graph``) is within ``bound``.
 
     Where the kept closures leave part of the map loose, a true closure's residual there is large
-    but so is the uncertainty of its prediction: on smallGrid3D the clique keeps 22 of 173 closures
-    and the others' residuals at its optimum reach 16000 (bound 16.8), above the random false ones'
-    (from 624), while their innovations are within the bound.
+    but so is the uncertainty of its prediction: its residual can be far above the bound, even
+    above those of random false closures, while its innovation is within the bound.
     """
     if not len(outside):
         return outside
@@ -376,8 +374,9 @@ def _linearized(
     the joint marginal covariances ``S`` (k, 2d, 2d) of their two poses under ``graph`` (``values``
     its optimum), blocks in each factor's key order.
 
-    gtsam's Bayes tree answers a joint marginal in about 1 ms on intel, 25 ms on sphere2500; a
-    sparse LU of the information matrix solving for the same columns was 10-20x slower.
+    ``gtsam.Marginals`` answers each joint marginal from the Bayes tree of one factorization of
+    ``graph``, which is why it is used: a sparse LU of the information matrix solving for the
+    same columns was slower.
     """
     d = pg.dim
     marginals = gtsam.Marginals(graph, values)
@@ -419,8 +418,9 @@ def _suspects(
     For a closure with whitened residual ``e`` and whitened Jacobian ``A`` on its two poses, whose
     joint marginal covariance is ``S``, the residual it would have at the optimum without it is, to
     first order, ``e^T (I - A S A^T)^-1 e``: a closure that alone holds two parts of the map
-    together (leverage ``A S A^T`` near 1) absorbs its own error.  The false closure the clique
-    keeps on intel with 50 % injected ranks 21st of 787 by residual, first by deleted residual.
+    together (leverage ``A S A^T`` near 1) absorbs its own error.  A false closure the clique kept
+    can therefore rank low by residual and first by deleted residual: hence a wide screen by
+    residual, then the ranking by deleted residual.
     """
     if count <= 0 or not len(kept):
         return kept[:0]
@@ -485,3 +485,7 @@ def position_rmse(values: gtsam.Values, reference: gtsam.Values, is3d: bool) -> 
     S = np.eye(len(U))
     S[-1, -1] = np.sign(np.linalg.det(U @ Vt))
     return float(np.sqrt(np.mean(np.sum((p @ (U @ S @ Vt) - r) ** 2, axis=1))))
+
+
+# names before the spellings were unified, for outside scripts
+__getattr__ = renamed_attributes(__name__, {"optimise": "optimize", "initialise": "initialize"})

@@ -34,8 +34,8 @@ KERNELS = ("none", "huber", "cauchy", "gnc", "pcm")
 M_ESTIMATORS = ("huber", "cauchy")
 
 # scipy.stats.chi2.ppf(probability, dof) of the probabilities the code uses by default; importing
-# scipy.stats costs about a second, more than optimizing a 2500-pose graph.  Any other quantile
-# comes from scipy (tests/test_posegraph.py checks these against it).
+# scipy.stats costs more than optimizing many graphs does.  Any other quantile comes from scipy
+# (tests/test_posegraph.py checks these against it).
 _CHI2_PPF = {(0.99, 3): 11.344866730144373, (0.99, 6): 16.811893829770927}
 
 

@@ -15,6 +15,7 @@ import importlib
 import os
 import sys
 
+from geometry.compat import renamed_attributes
 from slam.cli._common import configure_logging
 from slam.errors import LoopDataError, MapFileError, PoseGraphError, SequenceError, UsageError
 
@@ -76,8 +77,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         # The work is many small matrix products (descriptor matching, patch verification):
-        # threaded BLAS gains nothing on them and, when the cores are busy, its spinning
-        # threads made them up to 100x slower (docs/benchmarks.md).
+        # threaded BLAS gains nothing on them and, when the cores are busy, its waiting threads
+        # make them far slower (docs/benchmarks.md section 9, "Threaded BLAS on a busy 2-core
+        # machine").
         with threadpool_limits(limits=1, user_api="blas"):
             return args.func(args)
     except (UsageError, SequenceError, MapFileError, PoseGraphError, LoopDataError) as exc:
@@ -93,3 +95,17 @@ def main(argv: list[str] | None = None) -> int:
             f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr
         )
         return 130
+
+
+# the names the single-module CLI had, for outside scripts
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "DEFAULT_DEMO": "slam.cli.run:DEFAULT_DEMO",
+        "cmd_demo": "slam.cli.run:cmd_demo",
+        "cmd_run": "slam.cli.run:cmd_run",
+        "cmd_inspect": "slam.cli.inspect:cmd_inspect",
+        "cmd_export": "slam.cli.export:cmd_export",
+        "cmd_optimize": "slam.cli.optimize:cmd_optimize",
+    },
+)

@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from geometry.compat import renamed_attributes
 from slam.errors import UsageError
 
 # slam.evaluation.trajectory.ALIGNMENTS (a test checks they agree), without importing evo for --help
@@ -117,3 +118,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
             f"median {stats['median']:.4f}  max {stats['max']:.4f} {unit}"
         )
     return 0
+
+
+__getattr__ = renamed_attributes(__name__, {"add_eval_parser": "add_parser"})

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from geometry.compat import renamed_attributes
 from slam.errors import UsageError
 
 if TYPE_CHECKING:
@@ -89,7 +90,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     p.add_argument(
         "--answers",
-        help="write every answer to this CSV: method, T, query, place, score, recognised, correct, "
+        help="write every answer to this CSV: method, T, query, place, score, recognized, correct, "
         "has_truth (one row per method, T and query)",
     )
     p.add_argument("--plot", help="write the precision-recall curves to this image (PNG, SVG, PDF, ...)")
@@ -153,14 +154,15 @@ def write_answers(results: list[MethodResult], path: str | Path) -> None:
 
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "images_per_location", "query", "place", "score", "recognised", "correct",
-                    "has_truth"])  # fmt: skip
+        # "recognised": the column's name before the spellings were unified, kept for old scripts
+        w.writerow(["method", "images_per_location", "query", "place", "score", "recognized", "correct",
+                    "has_truth", "recognised"])  # fmt: skip
         for r in results:
             t = r.extra.get("images_per_location", "")
             for q, (a, c) in enumerate(zip(r.answers, r.correct_flags, strict=True)):
                 has = "" if r.has_truth is None else int(r.has_truth[q])
                 w.writerow([r.method, t, q, "" if a.place is None else a.place, repr(float(a.score)),
-                            int(a.recognised), int(c), has])  # fmt: skip
+                            int(a.recognized), int(c), has, int(a.recognized)])  # fmt: skip
 
 
 def _rounded_down(x: float) -> str:
@@ -190,7 +192,7 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
         )
     blocks = sorted({f["bootstrap_block"] for _, f in rows if "bootstrap_block" in f})
     note = f"; [95 % bootstrap interval, blocks of {'/'.join(map(str, blocks))} queries]" if blocks else ""
-    print(f"({mode}; correct/false over recognised queries, not recognised over all, as seed 001's Table 1"
+    print(f"({mode}; correct/false over recognized queries, not recognized over all, as seed 001's Table 1"
           f"{note}; 'at score': the lowest score threshold with 100 % precision here)")  # fmt: skip
     if comparisons:
         print(f"\nagainst {BASELINE} (paired bootstrap: difference [95 % interval], resamples where higher)")
@@ -455,3 +457,6 @@ def _run_walk(factories, images: list[np.ndarray], truth, exclude: int) -> list[
 def _progress(text: str) -> None:
     sys.stderr.write(f"slam loops: {text}\n")
     sys.stderr.flush()
+
+
+__getattr__ = renamed_attributes(__name__, {"add_loops_parser": "add_parser"})

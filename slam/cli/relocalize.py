@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from geometry.compat import renamed_attributes
 from slam.errors import UsageError
 
 
@@ -75,8 +76,8 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         print(json.dumps({"map": args.map, "results": results}))
         return 0
     for r in results:
-        if not r["recognised"]:
-            print(f"{r['image']}: not recognised ({r['reason'].removeprefix('not recognised: ')})")
+        if not r["recognized"]:
+            print(f"{r['image']}: not recognized ({r['reason'].removeprefix('not recognized: ')})")
             continue
         x, y, z = r["position"]
         print(
@@ -85,3 +86,6 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
             f"inliers on {r['num_landmarks']} landmarks, RMSE {r['rmse_px']:.2f} px)"
         )
     return 0
+
+
+__getattr__ = renamed_attributes(__name__, {"add_relocalize_parser": "add_parser"})

@@ -11,8 +11,8 @@ saw).  The protocol of seed 001 (Sec. 4, Table 1): places are blocks of ``B`` co
 reference frames; a method is trained on ``T`` consecutive frames of each place (taken from the
 block's middle, so that landmarks can be found in consecutive views); every query frame is then
 localized.  A query is *correct* when the predicted place's block holds one of its ground-truth
-frames, *false* otherwise, *not recognised* when the method abstains.  As in the paper, the
-not-recognised rate is over all queries, the correct and false rates over the recognised ones.
+frames, *false* otherwise, *not recognized* when the method abstains.  As in the paper, the
+not-recognized rate is over all queries, the correct and false rates over the recognized ones.
 
 **One walk** (``slam loops --sequence DIR --gt CSV``): the images of DIR are one walk; every frame
 is a query against the frames before it, except the last ``exclude`` ones, and is then added to
@@ -36,6 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geometry.compat import renamed_attributes
 from landmarks.recognition.place import PlaceAnswer
 from landmarks.recognition.registry import METHODS, Factory, Recognizer
 from slam.errors import LoopDataError
@@ -153,7 +154,7 @@ class MethodResult:
 
     def figures(self) -> dict:
         n = len(self.answers)
-        rec = [a.recognised for a in self.answers]
+        rec = [a.recognized for a in self.answers]
         n_rec = sum(rec)
         n_correct = sum(c and r for c, r in zip(self.correct_flags, rec, strict=True))
         pr = self.precision_recall()
@@ -435,3 +436,6 @@ def write_ground_truth(path: str | Path, truth: dict[int, set[int]]) -> None:
         w.writerow(["query", "matching_refs"])
         for q in sorted(truth):
             w.writerow([q, " ".join(str(r) for r in sorted(truth[q]))])
+
+
+__getattr__ = renamed_attributes(__name__, {"Recogniser": "Recognizer"})

@@ -123,7 +123,6 @@ class Frontend:
         self.database = LocationDatabase(config.frontend.descriptor)
         self.trifocal_rejections: list[dict] = []
         self.keyframes: list[Keyframe] = []
-        self.hypotheses: list[LoopHypothesis] = []
         self._tracks: list[_Track] = []
         self._last_pose: np.ndarray | None = None
         self._path = 0.0

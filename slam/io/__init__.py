@@ -22,10 +22,10 @@ VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpe
 def open_reader(fmt: str, path_spec: str) -> Sequence:
     """The sequence at ``path_spec`` (``PATH[?options]``) read as ``fmt``, as its reader gives it:
     no odometry source applied (:func:`open_sequence` adds that)."""
-    return _reader(fmt)(path_spec)
+    return reader_for(fmt)(path_spec)
 
 
-def _reader(fmt: str) -> Callable[[str], Sequence]:
+def reader_for(fmt: str) -> Callable[[str], Sequence]:
     # imported on use: the bag reader pulls in rosbags, the video reader OpenCV's video I/O
     if fmt == "euroc":
         from slam.io.euroc import open_euroc
@@ -131,7 +131,7 @@ def open_sequence(
                 f"{spec}: unknown sequence format; supported: {', '.join(FORMATS)} "
                 "(e.g. synthetic:hallway; see docs/formats.md for the layouts detected)"
             )
-        sequence = _reader(fmt)(path_spec)
+        sequence = reader_for(fmt)(path_spec)
     if odometry is not None or (need_odometry and not sequence.metadata.get("has_odometry", True)):
         from slam.io.odometry import with_odometry
 

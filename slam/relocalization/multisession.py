@@ -126,6 +126,8 @@ def run_joined(
     config = config or RunConfig()
     join = join or JoinConfig()
     old_path = Path(old_map)
+    if old_path.resolve() == Path(out).resolve():
+        raise ValueError(f"{out}: the output must differ from the old map (which is read, never rewritten)")
     start = time.perf_counter()
     old = load_map(old_path)
     check_compatible(old, config, sequence.camera, old_path)
@@ -143,7 +145,7 @@ def run_joined(
             kf = obs.keyframe
             if kf.id % join.relocalize_every == 0:
                 r = relocalizer.relocalize(obs.image)
-                if r.recognised and r.pose is not None and r.covariance is not None:
+                if r.recognized and r.pose is not None and r.covariance is not None:
                     candidates.append(Link(r.reference_keyframe, kf.id, r.pose, r.covariance, r.num_inliers,
                                            r.rmse_px))  # fmt: skip
 

@@ -49,20 +49,20 @@ class RelocalizeConfig:
     min_similarity : float or None
         T_A of the tentative matches; None takes the map's ``[loops] min_similarity``.
     min_landmarks : int
-        Distinct verified landmarks a recognised place needs.
+        Distinct verified landmarks a recognized place needs.
     min_inliers : int
-        PnP inliers a recognised place needs.
+        PnP inliers a recognized place needs.
     max_rmse_px : float
-        Largest inlier reprojection RMSE of a recognised place.
+        Largest inlier reprojection RMSE of a recognized place.
     min_distinctive_points : int
         Interior points (as stored) of the verified landmarks not known to repeat that a
-        recognised place needs.  Guided verification also finds repeated structure (door
+        recognized place needs.  Guided verification also finds repeated structure (door
         panels, handles) wherever the first pose puts it, so only landmarks not known to repeat
         single out a place; a false answer rests on a few such points, a right one on many.
         Set from the one false answer seen without it (docs/results/relocalization.md).
     max_sigma_m, max_sigma_deg : float
         A pose whose PnP covariance (at ``max(rmse, 0.3)`` px) is less certain than this in its
-        worst direction is degenerate (nearly collinear or distant points): not recognised.
+        worst direction is degenerate (nearly collinear or distant points): not recognized.
     canonical_m, canonical_deg : float
         Keyframes of different laps this close (optimized poses) are one place when tentative
         matches are grouped into places: a poster learned on both laps is then evidence for one
@@ -71,7 +71,7 @@ class RelocalizeConfig:
         Two verified places whose poses are closer than this are the same answer (the map
         holds every place once per lap).
     ambiguity_ratio : float
-        Not recognised when a different answer has at least this fraction of the best one's
+        Not recognized when a different answer has at least this fraction of the best one's
         inliers: the image fits two places of the map.
     """
 
@@ -123,7 +123,7 @@ class Relocalization:
 
     Attributes
     ----------
-    recognised : bool
+    recognized : bool
     keyframe : int or None
         The map keyframe nearest to the solved pose (position, among those looking the same
         way within 45 deg when there are any).
@@ -133,11 +133,11 @@ class Relocalization:
     pose : ndarray, shape (4, 4), or None
         ``world_T_camera`` in the map's (optimized) world frame.
     score : float
-        PnP inliers of the answer (0 when not recognised).
+        PnP inliers of the answer (0 when not recognized).
     num_landmarks, num_inliers : int
     rmse_px : float
     reason : str
-        "recognised", or why not.
+        "recognized", or why not.
     candidates : list of Candidate
         The verified places, best tentative evidence first.
     reference_keyframe : int or None
@@ -147,7 +147,7 @@ class Relocalization:
         Covariance of ``pose`` in its local frame (gtsam Pose3 order: rotation, translation).
     """
 
-    recognised: bool
+    recognized: bool
     keyframe: int | None = None
     place: str | int | None = None
     pose: np.ndarray | None = None
@@ -161,9 +161,11 @@ class Relocalization:
     covariance: np.ndarray | None = None
 
     def to_dict(self) -> dict:
-        """JSON-ready: pose as a 4x4 list plus position, yaw (deg) and quaternion (x, y, z, w)."""
+        """JSON-ready: pose as a 4x4 list plus position, yaw (deg) and quaternion (x, y, z, w);
+        ``recognised`` repeats ``recognized`` under its name before the spellings were unified."""
         d = {
-            "recognised": self.recognised,
+            "recognized": self.recognized,
+            "recognised": self.recognized,
             "keyframe": self.keyframe,
             "place": self.place,
             "score": self.score,
@@ -301,7 +303,7 @@ class Relocalizer:
         solved = sorted((c for c in candidates if c.pose is not None), key=lambda c: -c.num_inliers)
         if not solved:
             best = max(candidates, key=lambda c: (c.num_landmarks, c.num_inliers))
-            return Relocalization(False, reason=f"not recognised: {best.reason}", candidates=candidates)
+            return Relocalization(False, reason=f"not recognized: {best.reason}", candidates=candidates)
         best = solved[0]
         for other in solved[1:]:
             apart = float(np.linalg.norm(other.pose[:3, 3] - best.pose[:3, 3]))
@@ -309,7 +311,7 @@ class Relocalizer:
                 return Relocalization(
                     False,
                     reason=(
-                        f"not recognised: ambiguous, places at keyframes {best.keyframe} and "
+                        f"not recognized: ambiguous, places at keyframes {best.keyframe} and "
                         f"{other.keyframe} ({apart:.1f} m apart) fit with {best.num_inliers} and "
                         f"{other.num_inliers} inliers"
                     ),
@@ -325,7 +327,7 @@ class Relocalizer:
             num_landmarks=best.num_landmarks,
             num_inliers=best.num_inliers,
             rmse_px=best.rmse_px,
-            reason="recognised",
+            reason="recognized",
             candidates=candidates,
             reference_keyframe=best.keyframe,
             covariance=best.covariance,

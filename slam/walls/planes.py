@@ -28,6 +28,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import L, X
 
+from geometry.compat import renamed_attributes
 from geometry.se3 import relative
 from geometry.wall_planes import Plane, plane_difference, plane_to_world
 from slam.backend.graph import OptimizationResult, optimize
@@ -241,3 +242,6 @@ def true_wall_errors(
         j = int(np.argmin([a + 10 * o for a, o in diffs]))
         out.append((j, *diffs[j]))
     return out
+
+
+__getattr__ = renamed_attributes(__name__, {"optimise_with_walls": "optimize_with_walls"})
