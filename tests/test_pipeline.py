@@ -78,35 +78,25 @@ def test_a_sequence_that_fails_mid_way_leaves_the_run_info(short_hallway, tmp_pa
     assert _meta(out, "complete") == "false"
 
 
-def test_a_failed_optimization_leaves_the_front_end(short_hallway, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("stage", "written"), [("optimize", "front end"), ("summarize", "back end")])
+def test_a_failed_stage_leaves_the_stages_before_it(short_hallway, tmp_path, monkeypatch, stage, written):
     def broken(*args, **kwargs):
-        raise RuntimeError("optimizer exploded")
+        raise RuntimeError(f"{stage} exploded")
 
-    monkeypatch.setattr(pipeline, "optimize", broken)
+    monkeypatch.setattr(pipeline, stage, broken)
     out = tmp_path / "map.db"
-    with pytest.raises(RuntimeError, match="optimizer exploded"):
+    with pytest.raises(RuntimeError, match=f"{stage} exploded"):
         run_sequence(short_hallway, out)
     data = load_map(out)
-    assert written_stage(data) == "front end"
+    assert written_stage(data) == written
     assert len(data.keyframes) >= 5 and data.landmarks
     assert [k.id for k in data.keyframes] == list(range(len(data.keyframes)))
-    assert data.factors == [] and data.optimized_poses is None and data.summary == {}
-    assert _rows(out, "factors") == 0 and _meta(out, "complete") == "false"
-
-
-def test_a_failed_summary_leaves_the_back_end(short_hallway, tmp_path, monkeypatch):
-    def broken(*args, **kwargs):
-        raise RuntimeError("no figures")
-
-    monkeypatch.setattr(pipeline, "summarize", broken)
-    out = tmp_path / "map.db"
-    with pytest.raises(RuntimeError, match="no figures"):
-        run_sequence(short_hallway, out)
-    data = load_map(out)
-    assert written_stage(data) == "back end"
-    assert len(data.optimized_poses) == len(data.keyframes) >= 5
-    assert [f.kind for f in data.factors][:2] == ["prior", "odometry"]
     assert data.summary == {} and _meta(out, "complete") == "false"
+    if stage == "optimize":
+        assert data.factors == [] and data.optimized_poses is None and _rows(out, "factors") == 0
+    else:
+        assert len(data.optimized_poses) == len(data.keyframes)
+        assert [f.kind for f in data.factors][:2] == ["prior", "odometry"]
 
 
 def test_a_whole_run_writes_every_stage_and_reports_progress(short_hallway, tmp_path):
