@@ -29,6 +29,14 @@ def progress_printer(enabled: bool, label: str = "frames", every: int = 25):
     return show
 
 
+def existing_map(path: str) -> str:
+    """``path`` if it is a file; the same error as the map reader's otherwise, before a command
+    imports the modules its work needs (about a second)."""
+    if not Path(path).is_file():
+        raise UsageError(f"{path}: no such map file")
+    return path
+
+
 def writable_file(path: Path) -> Path:
     parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():

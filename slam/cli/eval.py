@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
+from slam.cli._common import existing_map
 from slam.errors import UsageError
 
 # slam.evaluation.trajectory.ALIGNMENTS (a test checks they agree), without importing evo for --help
@@ -56,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-
+    existing_map(args.map)
     from slam.evaluation.trajectory import evo_trajectory, trajectory_errors
     from slam.io.common import SequenceError
     from slam.io.euroc import read_euroc_groundtruth

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from slam.cli._common import writable_file
+from slam.cli._common import existing_map, writable_file
 from slam.errors import UsageError
 
 
@@ -21,6 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
+    existing_map(args.map)
     from slam.map.report import text_summary
     from slam.map.store import MapFileError, load_map
 

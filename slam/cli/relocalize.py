@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
+from slam.cli._common import existing_map
 from slam.errors import UsageError
 
 
@@ -44,7 +45,7 @@ def _read_image(path: str):
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
     """Relocalize every image; text lines or one JSON object ``{"map", "results": [...]}``."""
-
+    existing_map(args.map)
     from slam.map.store import MapFileError, load_map
     from slam.relocalization.relocalizer import Relocalizer
 
