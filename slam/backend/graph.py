@@ -74,7 +74,7 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
 
 
 ROBUST_KERNELS = KERNELS  # slam.backend.robust: "none", "huber", "cauchy", "gnc", "pcm"
-INITIALISATIONS = ("auto", "chordal", "odometry")
+INITIALIZATIONS = ("auto", "chordal", "odometry")
 OPTIMIZERS = ("batch", "isam2")
 
 
@@ -173,8 +173,8 @@ def initial_estimate(
     translations) on the plain Gaussian graph; ``odometry``: the odometry poses; ``auto``: chordal,
     unless gtsam fails, returns non-finite poses, or a start with a higher graph error than odometry.
     """
-    if cfg.init not in INITIALISATIONS:
-        raise ValueError(f"unknown init {cfg.init!r}; choose one of {INITIALISATIONS}")
+    if cfg.init not in INITIALIZATIONS:
+        raise ValueError(f"unknown init {cfg.init!r}; choose one of {INITIALIZATIONS}")
     odometry = _values(odometry_poses)
     if cfg.init == "odometry":
         return odometry, "odometry"

@@ -13,6 +13,7 @@ from slam.errors import UsageError
 
 if TYPE_CHECKING:
     from slam.config import RunConfig
+    from slam.types import MapData
 
 
 def progress_printer(enabled: bool, label: str = "frames", every: int = 25):
@@ -29,12 +30,20 @@ def progress_printer(enabled: bool, label: str = "frames", every: int = 25):
     return show
 
 
-def existing_map(path: str) -> str:
-    """``path`` if it is a file; the same error as the map reader's otherwise, before a command
-    imports the modules its work needs (about a second)."""
+def read_map(path: str) -> MapData:
+    """The map file ``path`` (:func:`slam.map.store.load_map`), its problems as usage errors.
+
+    A missing file is reported before the map reader and the modules behind it are imported
+    (about a second), so call this before the command's own heavy imports.
+    """
     if not Path(path).is_file():
         raise UsageError(f"{path}: no such map file")
-    return path
+    from slam.map.store import MapFileError, load_map
+
+    try:
+        return load_map(path)
+    except MapFileError as exc:
+        raise UsageError(str(exc)) from exc
 
 
 def writable_file(path: Path) -> Path:

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
-from slam.cli._common import existing_map
+from slam.cli._common import read_map
 from slam.errors import UsageError
 
 # slam.evaluation.trajectory.ALIGNMENTS (a test checks they agree), without importing evo for --help
@@ -57,16 +57,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    existing_map(args.map)
+    data = read_map(args.map)
     from slam.evaluation.trajectory import evo_trajectory, trajectory_errors
     from slam.io.common import SequenceError
     from slam.io.euroc import read_euroc_groundtruth
-    from slam.map.store import MapFileError, load_map
 
-    try:
-        data = load_map(args.map)
-    except MapFileError as exc:
-        raise UsageError(str(exc)) from exc
     if args.trajectory == "optimized" and data.optimized_poses is None:
         raise UsageError(f"{args.map}: the run stopped before optimization; try --trajectory odometry")
     poses = (

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from slam.cli._common import add_logging_options, existing_map, progress_printer, writable_file
+from slam.cli._common import add_logging_options, progress_printer, read_map, writable_file
 from slam.errors import UsageError
 
 
@@ -42,16 +42,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     if not (args.g2o or args.tum or args.tum_gt or args.kitti or args.ply or args.mesh):
         raise UsageError("nothing to export: give --tum, --tum-gt, --kitti, --g2o, --ply and/or --mesh")
-    existing_map(args.map)
+    data = read_map(args.map)
     from slam.backend.graph import write_g2o
     from slam.io.common import SequenceError
     from slam.map.export import TsdfSettings, write_kitti, write_mesh, write_ply, write_tum
-    from slam.map.store import MapFileError, load_map
 
-    try:
-        data = load_map(args.map)
-    except MapFileError as exc:
-        raise UsageError(str(exc)) from exc
     if data.optimized_poses is None:
         raise UsageError(
             f"{args.map}: the run stopped before optimization; no optimized trajectory to export"

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from slam.cli._common import existing_map, writable_file
+from slam.cli._common import read_map, writable_file
 from slam.errors import UsageError
 
 
@@ -21,14 +21,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    existing_map(args.map)
+    data = read_map(args.map)
     from slam.map.report import text_summary
-    from slam.map.store import MapFileError, load_map
 
-    try:
-        data = load_map(args.map)
-    except MapFileError as exc:
-        raise UsageError(str(exc)) from exc
     plot = None
     if args.report:
         report = Path(args.report)

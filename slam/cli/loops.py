@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from geometry.compat import renamed_attributes
-from slam.errors import UsageError
+from slam.errors import LoopDataError, UsageError
 
 if TYPE_CHECKING:
     import numpy as np
@@ -278,7 +278,7 @@ def _replace_atomically(path: str | Path, write: Callable[[Path], None]) -> None
 
 
 def cmd_loops(args: argparse.Namespace) -> int:
-    from slam.evaluation.loops import LoopDataError, method_factory, plot_precision_recall
+    from slam.evaluation.loops import method_factory, plot_precision_recall
 
     names = args.method or list(METHOD_NAMES)
     _check_options(args)
@@ -343,8 +343,6 @@ def _note_if_nothing_to_find(results: list[MethodResult], args: argparse.Namespa
 
 
 def _need_gt(args: argparse.Namespace) -> Path:
-    from slam.evaluation.loops import LoopDataError
-
     if not args.gt:
         raise LoopDataError("--gt CSV is required with --ref/--query and --sequence DIR")
     return Path(args.gt)
@@ -352,7 +350,6 @@ def _need_gt(args: argparse.Namespace) -> Path:
 
 def _two_traversals(args, factories):
     from slam.evaluation.loops import (
-        LoopDataError,
         evaluate_two_traversals,
         list_images,
         load_image,
@@ -384,7 +381,7 @@ def _two_traversals(args, factories):
 
 def _walk_truth(gt: str, frames: int) -> dict[int, set[int]]:
     """The walk's ground truth from ``gt``: every match must be an earlier frame of the walk."""
-    from slam.evaluation.loops import LoopDataError, read_ground_truth
+    from slam.evaluation.loops import read_ground_truth
 
     truth = read_ground_truth(gt, frames, frames)
     later = sorted((q, r) for q, refs in truth.items() for r in refs if r >= q)
@@ -406,7 +403,7 @@ def _walk(args, factories):
 
 
 def _posed_sequence(args, factories):
-    from slam.evaluation.loops import LoopDataError, truth_from_poses
+    from slam.evaluation.loops import truth_from_poses
     from slam.io import SequenceError, open_sequence
 
     try:

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
-from slam.cli._common import existing_map
+from slam.cli._common import read_map
 from slam.errors import UsageError
 
 
@@ -45,14 +45,9 @@ def _read_image(path: str):
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
     """Relocalize every image; text lines or one JSON object ``{"map", "results": [...]}``."""
-    existing_map(args.map)
-    from slam.map.store import MapFileError, load_map
+    data = read_map(args.map)
     from slam.relocalization.relocalizer import Relocalizer
 
-    try:
-        data = load_map(args.map)
-    except MapFileError as exc:
-        raise UsageError(str(exc)) from exc
     if not data.landmarks:
         raise UsageError(f"{args.map}: the map has no landmarks to relocalize against")
     try:
