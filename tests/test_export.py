@@ -25,7 +25,7 @@ def _landmark(i: int, keyframe: int, points: np.ndarray, distinctive: bool) -> L
     )
     patch = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
     return Landmark(
-        id=i, keyframe=keyframe, region=region, patch=patch, descriptors=np.ones((1, 8), np.float32),
+        id=i, keyframe=keyframe, region=region, patch=patch, descriptors=np.full((1, 225), 1 / 15),
         points_3d=points, points_patch=np.zeros((len(points), 2)), distinctive=distinctive,
     )  # fmt: skip
 

@@ -38,8 +38,10 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.walls import WallModel
-from landmarks import Landmark, LocationDatabase, Patch, Region
+from landmarks import Landmark, LocationDatabase
 from landmarks.index import IndexParams
+from slam.map.read import OLDEST_SCHEMA_VERSION, SCHEMA_VERSION, read_tables
+from slam.map.validate import RowChecker
 from slam.types import (
     Factor,
     Keyframe,
@@ -59,7 +61,6 @@ __all__ = [
     "to_npy", "with_old_summary_keys",
 ]  # fmt: skip
 
-SCHEMA_VERSION = 3
 
 # Summary keys spelled "-ise" until the spellings were unified: maps that hold them read with the
 # new names, and the command line's JSON prints the old names too, for scripts that read them.
@@ -82,8 +83,6 @@ def with_old_summary_keys(summary: dict) -> dict:
 def _renamed_summary_keys(summary: dict) -> dict:
     return {RENAMED_SUMMARY_KEYS.get(k, k): v for k, v in summary.items()}
 
-
-OLDEST_SCHEMA_VERSION = 1  # still read: no location_index (exact search), loop factors paired by order
 
 SCHEMA = """
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -325,7 +324,16 @@ def save_map(path: str | Path, data: MapData) -> None:
 
 
 def load_map(path: str | Path) -> MapData:
-    """Read a map file; raises :class:`MapFileError` naming the file and the problem."""
+    """Read a map file, every row checked (:mod:`slam.map.validate`).
+
+    Raises :class:`MapFileError` naming the file and the problem: for a damaged row, its table,
+    row id and column.
+    """
+    return read_checked(path, RowChecker(path))
+
+
+def read_checked(path: str | Path, checker: RowChecker) -> MapData:
+    """The map file ``path`` read through ``checker`` (which raises or collects each problem)."""
     path = Path(path)
     if not path.is_file():
         raise MapFileError(f"{path}: no such map file")
@@ -338,160 +346,16 @@ def load_map(path: str | Path) -> MapData:
         read_only = f"{path.resolve().as_uri()}?mode=ro"
         conn = sqlite3.connect(path) if writable else sqlite3.connect(read_only, uri=True)
         try:
-            return _read(conn, path)
+            data = read_tables(conn, path, checker)
+            version = conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
+            if int(version) < 3:
+                _pair_loop_factors(data)
+            return data
         finally:
             conn.close()
     except sqlite3.DatabaseError as exc:
         hint = " (an interrupted write left a journal this user cannot roll back)" if journal.exists() else ""
         raise MapFileError(f"{path}: not a readable map file ({exc}){hint}") from exc
-
-
-def _read(conn: sqlite3.Connection, path: Path) -> MapData:
-    try:
-        meta = {k: v for k, v in conn.execute("SELECT key, value FROM meta")}
-    except sqlite3.OperationalError as exc:
-        raise MapFileError(f"{path}: not a map file (no meta table)") from exc
-    try:
-        version = int(meta.get("schema_version", "0"))
-    except ValueError:
-        version = 0
-    if not OLDEST_SCHEMA_VERSION <= version <= SCHEMA_VERSION:
-        raise MapFileError(
-            f"{path}: map schema version {meta.get('schema_version')}, this toolkit reads versions "
-            f"{OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION}"
-        )
-    if "camera" not in meta:
-        raise MapFileError(f"{path}: incomplete map file (the run stopped before writing its camera)")
-
-    def j(key: str, default):
-        if key not in meta:
-            return default
-        try:
-            value = json.loads(meta[key])
-        except (TypeError, json.JSONDecodeError) as exc:
-            raise MapFileError(f"{path}: meta '{key}' is not valid JSON ({exc})") from None
-        if not isinstance(value, type(default)):
-            found, expected = type(value).__name__, type(default).__name__
-            raise MapFileError(f"{path}: meta '{key}' is a {found}, expected a {expected}")
-        return value
-
-    try:
-        camera = PinholeCamera.from_dict(j("camera", {}))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise MapFileError(f"{path}: meta 'camera' is not a camera ({exc!r})") from None
-    data = MapData(
-        source=j("source", ""),
-        camera=camera,
-        config=j("config", {}),
-        summary=_renamed_summary_keys(j("summary", {})),
-        metadata=j("metadata", {}),
-        trifocal_rejections=j("trifocal_rejections", []),
-        # version 1 predates the index: its runs searched exactly
-        location_index=j("location_index", IndexParams(kind="exact").to_dict()),
-        sessions=j("sessions", []),
-    )
-    if "descriptor_alphas" in meta:
-        data.descriptor_alphas = np.asarray(j("descriptor_alphas", []), dtype=np.float64)
-    rows = conn.execute(
-        "SELECT id, frame_index, timestamp, path_length, num_regions, odometry_pose, optimized_pose, "
-        "gt_pose FROM keyframes ORDER BY id"
-    ).fetchall()
-    data.keyframes = [
-        Keyframe(
-            id=r[0],
-            frame_index=r[1],
-            timestamp=r[2],
-            path_length=r[3],
-            num_regions=r[4],
-            odometry_pose=from_npy(r[5]),
-            gt_pose=from_npy(r[7]),
-        )
-        for r in rows
-    ]
-    optimized = [from_npy(r[6]) for r in rows]
-    data.optimized_poses = optimized if rows and all(T is not None for T in optimized) else None
-    for r in conn.execute("SELECT * FROM landmarks ORDER BY id"):
-        obs = from_npy(r[13])
-        data.landmarks.append(
-            Landmark(
-                id=r[0],
-                keyframe=r[1],
-                region=Region(
-                    center=from_npy(r[3]), shape=from_npy(r[4]), scale=r[5], saliency=r[6], detector=r[2]
-                ),
-                patch=Patch(pixels=from_npy(r[9]), image_T_patch=from_npy(r[10])),
-                descriptors=from_npy(r[7]),
-                view_transforms=from_npy(r[8]),
-                observations={int(o[0]): o[1:] for o in obs},
-                points_patch=from_npy(r[11]),
-                points_3d=from_npy(r[12]),
-                place=r[14],
-                distinctive=bool(r[15]),
-            )
-        )
-    walls = conn.execute("SELECT x0, y0, x1, y1, height, name FROM walls ORDER BY id").fetchall()
-    if walls:
-        rows = [{"start": w[0:2], "end": w[2:4], "height": w[4], "name": w[5]} for w in walls]
-        try:
-            data.walls = WallModel.from_dict({"walls": rows, "doors": j("wall_doors", [])})
-        except ValueError as exc:
-            raise MapFileError(f"{path}: walls: {exc}") from exc
-    hypothesis = "hypothesis" if version >= 3 else "NULL"
-    for r in conn.execute(
-        f"SELECT kind, key_a, key_b, measurement, covariance, robust, active, chi2, {hypothesis} "
-        "FROM factors ORDER BY id"
-    ):
-        keys = (r[1],) if r[2] is None else (r[1], r[2])
-        data.factors.append(
-            Factor(
-                r[0],
-                keys,
-                from_npy(r[3]),
-                from_npy(r[4]),
-                r[5],
-                bool(r[6]),
-                float("nan") if r[7] is None else r[7],
-                hypothesis=r[8],
-            )
-        )
-    tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-    if "wall_line_factors" in tables:  # files written before it have none
-
-        def nan(v):
-            return float("nan") if v is None else float(v)
-
-        for r in conn.execute("SELECT * FROM wall_line_factors ORDER BY id"):
-            data.wall_line_factors.append(
-                WallLineFactor(r[1], r[2], from_npy(r[3]), from_npy(r[4]), r[5], r[6], nan(r[7]), nan(r[8]))
-            )
-    if "wall_planes" in tables:
-        rows = conn.execute("SELECT coefficients FROM wall_planes ORDER BY id")
-        data.wall_planes = [from_npy(r[0]) for r in rows]
-        for r in conn.execute("SELECT * FROM wall_plane_factors ORDER BY id"):
-            chi2 = float("nan") if r[5] is None else float(r[5])
-            data.wall_plane_factors.append(WallPlaneFactor(r[1], r[2], from_npy(r[3]), from_npy(r[4]), chi2))
-    for r in conn.execute("SELECT * FROM loop_hypotheses ORDER BY id"):
-        data.hypotheses.append(
-            LoopHypothesis(
-                query=r[1],
-                match=r[2],
-                num_tentative=r[3],
-                num_verified_landmarks=r[4],
-                num_points=r[5],
-                num_inliers=r[6],
-                rmse_px=float("nan") if r[7] is None else r[7],
-                score=r[8],
-                accepted=bool(r[9]),
-                reason=r[10],
-                relative_pose=from_npy(r[11]),
-                covariance=from_npy(r[12]),
-                landmark_ids=json.loads(r[13]),
-            )
-        )
-        data.loops_in_graph.append(bool(r[14]))
-    if version < 3:
-        _pair_loop_factors(data)
-    return data
 
 
 def _pair_loop_factors(data: MapData) -> None:
