@@ -3,9 +3,10 @@
 Every command module has ``add_parser(sub)``, which imports nothing heavy, and a ``cmd_*`` function
 that imports what its work needs, so that ``slam --help`` and ``slam optimize`` start fast.
 
-Exit status: 0 success, 2 bad input (unknown format, missing path, unreadable or unwritable file,
-bad config: :class:`slam.errors.UsageError` and the other errors of :mod:`slam.errors`), 1 an
-unexpected failure, 130 interrupted (stages already written stay in the map file).
+Exit status: 0 success, 2 bad input (unknown format, missing path, unreadable, damaged or unwritable
+file, bad config: :class:`slam.errors.UsageError` and the other errors of :mod:`slam.errors`, whose
+message names the file and the problem), 1 an unexpected failure (a bug: one line on stderr, the
+traceback too with ``-v``), 130 interrupted (stages already written stay in the map file).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import argparse
 import importlib
 import os
 import sys
+import traceback
 
 from geometry.compat import renamed_attributes
 from slam.cli._common import configure_logging
@@ -24,6 +26,7 @@ COMMANDS = {
     "demo": "slam.cli.run",
     "run": "slam.cli.run",
     "inspect": "slam.cli.inspect",
+    "check": "slam.cli.check",
     "export": "slam.cli.export",
     "optimize": "slam.cli.optimize",
     "eval": "slam.cli.eval",
@@ -95,6 +98,14 @@ def main(argv: list[str] | None = None) -> int:
             f"slam {args.command}: interrupted; stages already written stay in the map file", file=sys.stderr
         )
         return 130
+    except Exception as exc:  # a bug, not the input: say so in one line, the traceback on request
+        if getattr(args, "verbose", False):
+            traceback.print_exc()
+        first_line = (str(exc).splitlines() or [""])[0]
+        hint = "" if getattr(args, "verbose", False) else "; -v shows the traceback"
+        print(f"slam {args.command}: internal error: {type(exc).__name__}: {first_line} (a bug{hint})",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 # the names the single-module CLI had, for outside scripts

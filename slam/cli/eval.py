@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
-from slam.cli._common import read_map
+from slam.cli._common import add_logging_options, read_map
 from slam.errors import UsageError
 
 # slam.evaluation.trajectory.ALIGNMENTS (a test checks they agree), without importing evo for --help
@@ -53,6 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--max-diff", type=float, default=0.01, help="timestamp association window in s (evo's default 0.01)"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    add_logging_options(p)
     p.set_defaults(func=cmd_eval)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from geometry.compat import renamed_attributes
+from slam.cli._common import add_logging_options
 from slam.errors import LoopDataError, UsageError
 
 if TYPE_CHECKING:
@@ -94,6 +95,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "has_truth (one row per method, T and query)",
     )
     p.add_argument("--plot", help="write the precision-recall curves to this image (PNG, SVG, PDF, ...)")
+    add_logging_options(p)
     p.set_defaults(func=cmd_loops)
 
 

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from geometry.compat import renamed_attributes
-from slam.cli._common import read_map
+from slam.cli._common import add_logging_options, read_map
 from slam.errors import UsageError
 
 
@@ -24,6 +24,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("map", help="map file (map.db)")
     p.add_argument("images", nargs="+", help="images (PNG, JPEG), the map camera's size")
     p.add_argument("--json", action="store_true", help="print one JSON object with a result per image")
+    add_logging_options(p)
     p.set_defaults(func=cmd_relocalize)
     return p
 

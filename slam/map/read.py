@@ -118,9 +118,7 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
 
     data = _meta(meta, path, checker)
     select = _select(conn, path)
-    keyframe_ids: set[int] = set()
     for r in checker.rows("keyframes", select("keyframes", _KEYFRAME_COLUMNS), _KEYFRAME_COLUMNS):
-        keyframe_ids.add(r["id"])
         data.keyframes.append(
             Keyframe(r["id"], r["frame_index"], r["timestamp"], r["odometry_pose"], r["gt_pose"],
                      r["path_length"], r["num_regions"])
@@ -128,9 +126,10 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
         data.optimized_poses = (data.optimized_poses or []) + [r["optimized_pose"]]
     if data.optimized_poses is not None and any(T is None for T in data.optimized_poses):
         data.optimized_poses = None  # the back end had not finished
-    if [k.id for k in data.keyframes] != list(range(len(data.keyframes))) and not checker.problems:
+    if sorted(checker.ids.get("keyframes", ())) != list(range(len(checker.ids.get("keyframes", ())))):
         checker.problem("keyframes", None, "id", "keyframe ids are not 0, 1, 2, ... (the graph's keys)")
 
+    keyframe_ids = checker.ids.get("keyframes", set())
     _landmarks(data, select, checker, keyframe_ids)
     walls = list(checker.rows("walls", select("walls", _WALL_COLUMNS), _WALL_COLUMNS))
     if walls:
@@ -141,7 +140,8 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
         except (KeyError, TypeError, ValueError) as exc:
             checker.problem("walls", None, None, str(exc))
 
-    hypothesis_ids = _hypotheses(data, select, checker, keyframe_ids)
+    _hypotheses(data, select, checker, keyframe_ids)
+    hypothesis_ids = checker.ids.get("loop_hypotheses", set())
     columns = {**_FACTOR_COLUMNS, "hypothesis": nullable(integer)} if version >= 3 else _FACTOR_COLUMNS
     for r in checker.rows("factors", select("factors", columns), columns):
         keys = (r["key_a"],) if r["key_b"] is None else (r["key_a"], r["key_b"])
@@ -170,7 +170,7 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
     if "wall_planes" in tables:
         planes = list(checker.rows("wall_planes", select("wall_planes", {"coefficients": array(4)}),
                                    {"coefficients": array(4)}))  # fmt: skip
-        plane_ids = {p["id"]: i for i, p in enumerate(planes)}
+        plane_ids = {p["id"]: i for i, p in enumerate(planes)}  # factors index the list of walls
         data.wall_planes = [p["coefficients"] for p in planes]
         cols = _WALL_PLANE_FACTOR_COLUMNS
         for r in checker.rows("wall_plane_factors", select("wall_plane_factors", cols), cols):
@@ -314,7 +314,7 @@ def _landmarks(data: MapData, select, checker: RowChecker, keyframe_ids: set[int
                     "landmarks",
                     i,
                     "observations",
-                    f"observed in keyframe {k}, which the map does not have",
+                    f"observed in keyframe {k:g}, which the map does not have",
                 )
                 break
         if ok:
@@ -329,8 +329,7 @@ def _landmarks(data: MapData, select, checker: RowChecker, keyframe_ids: set[int
             )  # fmt: skip
 
 
-def _hypotheses(data: MapData, select, checker: RowChecker, keyframe_ids: set[int]) -> set[int]:
-    ids = set()
+def _hypotheses(data: MapData, select, checker: RowChecker, keyframe_ids: set[int]) -> None:
     cols = _HYPOTHESIS_COLUMNS
     for r in checker.rows("loop_hypotheses", select("loop_hypotheses", cols), cols):
         ok = True
@@ -346,7 +345,6 @@ def _hypotheses(data: MapData, select, checker: RowChecker, keyframe_ids: set[in
             )
         if not ok:
             continue
-        ids.add(r["id"])
         data.hypotheses.append(
             LoopHypothesis(query=r["query"], match=r["match"], num_tentative=r["num_tentative"],
                            num_verified_landmarks=r["num_verified_landmarks"], num_points=r["num_points"],
@@ -355,9 +353,9 @@ def _hypotheses(data: MapData, select, checker: RowChecker, keyframe_ids: set[in
                            covariance=r["covariance"], landmark_ids=r["landmark_ids"])
         )  # fmt: skip
         data.loops_in_graph.append(r["in_graph"])
-    if sorted(ids) != list(range(len(ids))) and not checker.problems:
+    seen = sorted(checker.ids.get("loop_hypotheses", ()))
+    if seen != list(range(len(seen))):
         checker.problem("loop_hypotheses", None, "id", "hypothesis ids are not 0, 1, 2, ...")
-    return ids
 
 
 def _check_sessions(data: MapData, checker: RowChecker) -> None:

@@ -17,6 +17,7 @@ before any data is decoded.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -78,23 +79,40 @@ def decode_npy(blob: object, max_bytes: int = MAX_BLOB_BYTES) -> np.ndarray:
     blob = bytes(blob)
     if len(blob) > max_bytes:
         raise Bad(f"blob of {len(blob)} bytes, more than the {max_bytes} a map's array may have")
-    f = io.BytesIO(blob)
     try:
-        major, _ = np.lib.format.read_magic(f)
-        read_header = {1: np.lib.format.read_array_header_1_0, 2: np.lib.format.read_array_header_2_0}
-        if major not in read_header:
-            raise ValueError(f"unsupported .npy version {major}")
-        shape, fortran, dtype = read_header[major](f)
+        offset = _data_offset(blob)
+        shape, fortran, dtype = _parse_header(blob[:offset])
     except Exception as exc:  # numpy raises ValueError, EOFError, SyntaxError ... for bad headers
         raise Bad(f"not an .npy array ({type(exc).__name__}: {exc})") from None
     if dtype.hasobject or dtype.fields is not None or dtype.kind not in _NUMERIC_KINDS:
         raise Bad(f"array of dtype {dtype}, expected numbers")
     count = math.prod(shape)
-    if count * dtype.itemsize != len(blob) - f.tell():
+    if count * dtype.itemsize != len(blob) - offset:
         raise Bad(f"header declares {shape} {dtype} ({count * dtype.itemsize} bytes), the blob holds "
-                  f"{len(blob) - f.tell()}")  # fmt: skip
-    data = np.frombuffer(blob, dtype=dtype, count=count, offset=f.tell())
+                  f"{len(blob) - offset}")  # fmt: skip
+    data = np.frombuffer(blob, dtype=dtype, count=count, offset=offset)
     return data.reshape(shape, order="F" if fortran else "C").copy()
+
+
+def _data_offset(blob: bytes) -> int:
+    """Where the array's bytes start: after the magic string, the version and the header."""
+    if len(blob) < 10 or blob[:6] != b"\x93NUMPY":
+        raise ValueError("no .npy magic string")
+    if blob[6] == 1:
+        return 10 + int.from_bytes(blob[8:10], "little")
+    if blob[6] == 2:
+        return 12 + int.from_bytes(blob[8:12], "little")
+    raise ValueError(f"unsupported .npy version {blob[6]}")
+
+
+@functools.lru_cache(maxsize=256)
+def _parse_header(header: bytes) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """(shape, fortran order, dtype) of an .npy header; cached, since a map's headers repeat (every
+    pose has the same one) and numpy parses each with ``ast.literal_eval``."""
+    f = io.BytesIO(header)
+    major, _ = np.lib.format.read_magic(f)
+    read = np.lib.format.read_array_header_1_0 if major == 1 else np.lib.format.read_array_header_2_0
+    return read(f)
 
 
 # ---- column checks: each takes the stored value and returns the checked one or raises Bad ----
@@ -209,6 +227,8 @@ class RowChecker:
         self.path = path
         self.collect = collect
         self.problems: list[Problem] = []
+        # every row id read, damaged rows too: a reference to a damaged row is not a second problem
+        self.ids: dict[str, set[int]] = {}
 
     def problem(self, table: str, row: int | None, column: str | None, message: str) -> None:
         found = Problem(table, row, column, message)
@@ -222,12 +242,14 @@ class RowChecker:
         ``columns`` maps each selected column after the id to its check, in the SELECT's order.
         """
         names = list(columns)
+        seen = self.ids.setdefault(table, set())
         for raw in cursor:
             try:
                 row_id = integer(raw[0], low=None)
             except Bad as exc:
                 self.problem(table, None, "id", str(exc))
                 continue
+            seen.add(row_id)
             values, ok = {"id": row_id}, True
             for name, value in zip(names, raw[1:], strict=True):
                 try:
@@ -246,14 +268,16 @@ class RowChecker:
         return False
 
 
-def check_map(path: str | Path) -> list[Problem]:
+def check_map(path: str | Path, with_data: bool = False):
     """Every problem of the map file ``path``, found in one pass (the ``slam check`` command).
 
-    A file that cannot be opened as a map at all (not SQLite, no meta table, an unknown schema
-    version) raises :class:`MapFileError` as :func:`slam.map.store.load_map` does.
+    Returns the list of :class:`Problem` (empty for a sound file) and, with ``with_data``, also
+    the :class:`slam.types.MapData` of the rows that passed.  A file that cannot be opened as a map
+    at all (not SQLite, no meta table, an unknown schema version) raises :class:`MapFileError` as
+    :func:`slam.map.store.load_map` does.
     """
     from slam.map.store import read_checked
 
     checker = RowChecker(path, collect=True)
-    read_checked(path, checker)
-    return checker.problems
+    data = read_checked(path, checker)
+    return (checker.problems, data) if with_data else checker.problems
