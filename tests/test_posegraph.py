@@ -278,7 +278,7 @@ def test_bad_input_names_the_file_the_line_and_the_problem(tmp_path, text, line,
     bad = tmp_path / "bad.g2o"
     bad.write_text(text)
     with pytest.raises(P.PoseGraphError) as err:
-        P.load_g2o(bad)
+        P.load_g2o(bad, strict=True)  # without strict, an indefinite information matrix is repaired
     assert str(err.value).startswith(f"{bad}:{line}: ") and problem in str(err.value)
 
 

@@ -10,7 +10,8 @@ a file without vertex lines), so that ``slam optimize`` starts about as fast as 
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gtsam
@@ -18,6 +19,14 @@ import numpy as np
 
 from geometry.se3 import invert_rigid
 from slam.errors import PoseGraphError
+
+#: A repaired information matrix's eigenvalues are at least this times its largest one.
+REPAIR_FLOOR = 1e-6
+
+
+class RepairedInformationWarning(UserWarning):
+    """Information matrices of a g2o file that were not positive definite were repaired."""
+
 
 #: tag -> (3D, kind, number of fields after the tag)
 _TAGS = {
@@ -43,7 +52,10 @@ class PoseGraph:
     odometry : ``(m,)`` bool, ``|b - a| == 1``; the other edges are loop closures.
     measurements : ``(m, n, n)`` homogeneous ``a_T_b`` (``n`` = 3 in 2D, 4 in 3D).
     information : ``(m, d, d)`` in gtsam's tangent order (2D ``x, y, theta``; 3D rotation, then
-        translation), as in the factors' noise models.
+        translation), as in the factors' noise models (repaired ones as repaired).
+    repaired : indices of the edges whose information matrix was not positive definite and was
+        replaced by the nearest one with eigenvalues of at least ``REPAIR_FLOOR`` times its largest.
+    first_repaired_line : the file's line of the first of them (``None`` if none).
     """
 
     path: Path
@@ -55,6 +67,8 @@ class PoseGraph:
     odometry: np.ndarray
     measurements: np.ndarray
     information: np.ndarray
+    repaired: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    first_repaired_line: int | None = None
 
     @property
     def dim(self) -> int:
@@ -67,7 +81,7 @@ class PoseGraph:
 
 
 # ------------------------------------------------------------------------------------ g2o files
-def load_g2o(path: str | Path) -> PoseGraph:
+def load_g2o(path: str | Path, strict: bool = False) -> PoseGraph:
     """Read a g2o file (``VERTEX_SE2``/``EDGE_SE2`` or ``VERTEX_SE3:QUAT``/``EDGE_SE3:QUAT``).
 
     The whole file is checked before ``gtsam.readG2o`` reads it.  Blank lines, ``#`` comments and
@@ -76,12 +90,18 @@ def load_g2o(path: str | Path) -> PoseGraph:
     vertex lines is accepted: its vertices are the edges' ends, and ``initial`` composes the edges
     along a spanning tree that prefers odometry.
 
+    An information matrix that is symmetric and finite but not positive definite (some published
+    benchmarks have them; gtsam reads them as they are) is repaired: its eigenvalues are clipped to
+    ``REPAIR_FLOOR`` times its largest, the nearest such matrix in the Frobenius norm, and one
+    :class:`RepairedInformationWarning` names the count and the first line.  ``strict`` refuses them.
+
     Raises
     ------
     PoseGraphError
         An unknown tag, a wrong number of fields, a non-numeric or non-finite value, a negative or
         duplicate vertex id, a self-loop, an edge to an undefined vertex, a zero quaternion, an
-        information matrix that is not positive definite, 2D and 3D mixed, no edges, a graph in
+        information matrix that is not positive definite (with ``strict``; without, one with no
+        positive eigenvalue), 2D and 3D mixed, no edges, a graph in
         more than one piece.
     """
     path = Path(path)
@@ -122,8 +142,13 @@ def load_g2o(path: str | Path) -> PoseGraph:
         keys = np.unique(eid)
     information = _information(evals[:, 7:] if is3d else evals[:, 3:], 6 if is3d else 3)
     bad = np.linalg.eigvalsh(information)[:, 0] <= 0
-    if bad.any():
+    if bad.any() and strict:
         raise fail(eline[np.argmax(bad)], "information matrix is not positive definite")
+    repaired = np.flatnonzero(bad)
+    if len(repaired):
+        information[repaired], hopeless = _nearest_positive_definite(information[repaired])
+        if hopeless.any():
+            raise fail(eline[repaired[np.argmax(hopeless)]], "information matrix has no positive eigenvalue")
     ia, ib = np.searchsorted(keys, eid[:, 0]), np.searchsorted(keys, eid[:, 1])
     piece = _components(len(keys), ia, ib)
     pieces = int((piece == np.arange(len(keys))).sum())
@@ -143,7 +168,20 @@ def load_g2o(path: str | Path) -> PoseGraph:
         raise PoseGraphError(f"{path}: gtsam read {graph.size()} edges, the file has {len(eid)}")
     odometry = np.abs(eid[:, 1] - eid[:, 0]) == 1
     Z = se3_matrices(evals[:, :3], evals[:, 3:7]) if is3d else se2_matrices(evals[:, :3])
-    pg = PoseGraph(path, is3d, graph, values, keys, eid, odometry, Z, information)
+    between = gtsam.BetweenFactorPose3 if is3d else gtsam.BetweenFactorPose2
+    for k in repaired.tolist():  # gtsam read the matrix as it was
+        noise = gtsam.noiseModel.Gaussian.Information(information[k])
+        graph.replace(k, between(int(eid[k, 0]), int(eid[k, 1]), graph.at(k).measured(), noise))
+    first = int(eline[repaired[0]]) if len(repaired) else None
+    pg = PoseGraph(path, is3d, graph, values, keys, eid, odometry, Z, information, repaired, first)
+    if len(repaired):
+        warnings.warn(
+            f"{path}:{first}: {len(repaired)} information matri{'x' if len(repaired) == 1 else 'ces'} "
+            f"not positive definite, repaired (eigenvalues clipped to {REPAIR_FLOOR:g} of the largest; "
+            "--strict refuses them)",
+            RepairedInformationWarning,
+            stacklevel=2,
+        )
     if not len(vid):
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
@@ -303,6 +341,16 @@ def _information(upper: np.ndarray, d: int) -> np.ndarray:
     info[:, iu[1], iu[0]] = upper
     order = [3, 4, 5, 0, 1, 2] if d == 6 else [0, 1, 2]  # as gtsam.readG2o: no rescaling
     return info[:, order][:, :, order]
+
+
+def _nearest_positive_definite(info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``info`` (k, d, d) with eigenvalues clipped to ``REPAIR_FLOOR`` times the largest (the
+    nearest such matrix in the Frobenius norm, Higham 1988); and which had no positive eigenvalue."""
+    w, V = np.linalg.eigh(info)
+    top = w[:, -1:]
+    clipped = np.maximum(w, REPAIR_FLOOR * np.maximum(top, 0.0))
+    out = np.einsum("kij,kj,klj->kil", V, clipped, V)
+    return 0.5 * (out + np.swapaxes(out, 1, 2)), top[:, 0] <= 0
 
 
 def save_g2o(path: str | Path, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
