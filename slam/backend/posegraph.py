@@ -61,6 +61,7 @@ __all__ = [
     "map_extent",
     "max_clique",
     "optimize",
+    "optimize_from",
     "pcm_consistency",
     "poses",
     "position_rmse",
@@ -267,6 +268,28 @@ def optimize(
     return Result(
         values, pg.graph.error(initial), pg.graph.error(values), 0.5 * float(r2[inlier].sum()),
         iterations, time.perf_counter() - t0, used, outliers, robust,
+    )  # fmt: skip
+
+
+def optimize_from(
+    pg: PoseGraph,
+    initial: gtsam.Values,
+    edges: np.ndarray | None = None,
+    init: str = "given",
+    max_iterations: int = 100,
+) -> Result:
+    """Levenberg-Marquardt on the gauge prior and edges ``edges`` (default all) from ``initial``,
+    e.g. an escape's start (:func:`slam.backend.certify.escape`); the loop closures left out are
+    the outliers, as the robust method that chose ``edges`` judged them.  ``init`` names the start."""
+    t0 = time.perf_counter()
+    values, iterations = _lm(build_graph(pg, edges), initial, max_iterations)
+    r2 = residual_chi2(pg, values)
+    outliers = pg.loop_closures[:0] if edges is None else np.setdiff1d(pg.loop_closures, edges)
+    inlier = np.ones(len(r2), bool)
+    inlier[outliers] = False
+    return Result(
+        values, pg.graph.error(initial), pg.graph.error(values), 0.5 * float(r2[inlier].sum()),
+        iterations, time.perf_counter() - t0, init, outliers, "none" if edges is None else "given",
     )  # fmt: skip
 
 
