@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+import warnings
 from pathlib import Path
 
 from slam.cli._common import writable_file
@@ -30,6 +32,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         choices=["auto", "chordal", "odometry"],
         help="initial estimate (default: auto = chordal, falling back to odometry)",
     )
+    opt.add_argument(
+        "--certify",
+        action="store_true",
+        help="check global optimality (SE-Sync's certificate: the optimum refined in SE-Sync's cost, "
+        "the smallest eigenvalue of its certificate matrix)",
+    )
+    opt.add_argument(
+        "--escape",
+        default="none",
+        choices=["none", "shonan", "chordal"],
+        help="with --certify, where the optimum is not certified: start again from gtsam's Shonan "
+        "rotation averaging (3D) or chordal relaxation, optimize, certify again (default: none, report)",
+    )
+    opt.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse information matrices that are not positive definite (default: repaired, with a warning)",
+    )
     opt.add_argument("--json", action="store_true", help="print one JSON object with the figures")
     opt.set_defaults(func=cmd_optimize)
 
@@ -38,14 +58,30 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     import numpy as np
 
     from slam.backend import posegraph
+    from slam.backend.g2o import RepairedInformationWarning
 
+    if args.escape != "none" and not args.certify:
+        raise UsageError("--escape needs --certify")
     try:
-        pg = posegraph.load_g2o(args.input)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RepairedInformationWarning)
+            pg = posegraph.load_g2o(args.input, strict=args.strict)
     except posegraph.PoseGraphError as exc:
         raise UsageError(str(exc)) from exc
+    for w in caught:  # once, in the command's own voice, not Python's "file:line: UserWarning:"
+        if issubclass(w.category, RepairedInformationWarning):
+            print(f"slam optimize: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     out = writable_file(Path(args.out))
     result = posegraph.optimize(pg, robust=args.robust, init=args.init)
     kept = np.setdiff1d(np.arange(len(pg.edges)), result.outliers) if len(result.outliers) else None
+    certificate = None
+    if args.certify:
+        # SE-Sync's problem is Gaussian: every edge, except those GNC or PCM left out of the graph
+        # (the residual test of the others is only a diagnostic)
+        certified_edges = kept if args.robust in ("gnc", "pcm") else None
+        certificate, result = _certify(pg, result, certified_edges, args.escape)
     graph = posegraph.build_graph(pg, kept)  # None: every edge, the gtsam graph as it was read
     posegraph.save_g2o(out, graph, result.values)
     summary = {
@@ -64,9 +100,41 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         "seconds": result.seconds,
         "outliers_rejected": len(result.outliers),
     }
+    if len(pg.repaired):
+        summary["information_repaired"] = len(pg.repaired)
+    if certificate is not None:
+        summary.update(certificate)
     if args.json:
         print(json.dumps(summary))
     else:
         for key, value in summary.items():
-            print(f"{key:20s}{value}")
+            print(f"{key:{max(20, len(key) + 1)}s}{value}")
     return 0
+
+
+def _certify(pg, result, kept, escape: str):
+    """The certificate's JSON figures (:mod:`slam.backend.certify`) of ``result``, and the result to
+    write: where not certified and an ``escape`` is given, gtsam's optimum from the escape's start."""
+    from slam.backend import certify
+
+    cert = certify.certify_values(pg, result.values, kept)
+    if cert.certified:
+        return cert.summary(), result
+    # far from a critical point the dual bound is below zero: nothing to say then
+    bound = f", the global optimum at least {cert.lower_bound:.6g}" if cert.lower_bound > 0 else ""
+    again = "; --escape shonan or chordal starts again" if escape == "none" else ""
+    print(
+        f"slam optimize: not certified: lambda_min {cert.lambda_min:.3g} < 0, a local minimum or not "
+        f"converged (SE-Sync's cost {cert.sesync_objective:.6g}{bound}){again}",
+        file=sys.stderr,
+    )
+    if escape == "none":
+        return cert.summary(), result
+    if escape == "shonan" and not pg.is3d:
+        raise UsageError("--escape shonan: 3D graphs only (2D: --escape chordal)")
+    escaped, again = certify.escape(pg, escape, kept)
+    again.outliers, again.robust = result.outliers, result.robust
+    again.initial_error, again.seconds = result.initial_error, result.seconds + again.seconds
+    before = {f"{k}_before_escape": v for k, v in cert.summary().items() if k != "escape"}
+    figures = {**escaped.summary(), **before}
+    return figures, again
