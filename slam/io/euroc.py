@@ -18,10 +18,13 @@ from slam.io.common import (
     SequenceError,
     Trajectory,
     check_increasing,
+    check_quaternions,
     image_sequence,
     poses_at,
+    poses_from_tum,
     read_calibration,
-    read_numeric_table,
+    read_numeric_rows,
+    read_text_file,
     read_tum_trajectory,
     read_yaml,
     yaml_matrix,
@@ -44,7 +47,7 @@ def read_body_T_sensor(path: Path) -> np.ndarray:
     d = read_yaml(path)
     if "T_BS" not in d:
         raise SequenceError(f"{path}: no T_BS (body-to-sensor extrinsics)")
-    T = yaml_matrix(d["T_BS"], path, "T_BS").reshape(4, 4)
+    T = yaml_matrix(d["T_BS"], path, "T_BS", (4, 4))
     if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) or not np.allclose(T[3], [0, 0, 0, 1]):
         raise SequenceError(f"{path}: T_BS is not a rigid transform")
     # Re-orthonormalize: the file's 12 printed digits leave 1e-9 of shear, which evo rejects as
@@ -59,16 +62,15 @@ def read_euroc_groundtruth(path: Path) -> Trajectory:
     or, for any other file, TUM text (``t tx ty tz qx qy qz qw``)."""
     if path.suffix.lower() != ".csv":
         return read_tum_trajectory(path)
-    table = read_numeric_table(path, tuple(range(8, 40)))
+    table, lines = read_numeric_rows(path, tuple(range(8, 40)))
     if not len(table):
         raise SequenceError(f"{path}: empty ground-truth file")
     stamps = table[:, 0] * 1e-9
     check_increasing(stamps, path)
-    from slam.io.common import pose_from_tum
-
     # EuRoC quaternions are scalar first (w x y z); TUM's are scalar last.
     tum = np.column_stack([table[:, 1:4], table[:, 5:8], table[:, 4]])
-    return Trajectory(stamps, [pose_from_tum(r) for r in tum], path)
+    check_quaternions(tum[:, 3:], path, lines)
+    return Trajectory(stamps, list(poses_from_tum(tum)), path)
 
 
 def find_groundtruth(root: Path) -> Path | None:
@@ -125,16 +127,14 @@ def _read_listing(listing: Path, image_dir: Path) -> list[FrameRecord]:
     """``#timestamp [ns],filename`` rows; out-of-order or malformed rows name the line."""
     records = []
     prev = None
-    try:
-        lines = listing.read_text().splitlines()
-    except OSError as exc:
-        raise SequenceError(f"{listing}: cannot read: {exc.strerror}") from exc
+    lines = read_text_file(listing, "EuRoC image listing").splitlines()
     for n, line in enumerate(lines, start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         stamp, sep, name = (s.strip() for s in line.partition(","))
-        if not sep or not stamp.isdigit() or not name:
+        # ASCII digits only (str.isdigit takes superscripts int() refuses), at most 20 (uint64 ns)
+        if not sep or not (stamp.isascii() and stamp.isdigit() and len(stamp) <= 20) or not name:
             raise SequenceError(f"{listing}:{n}: expected 'timestamp_ns,filename', got {line[:60]!r}")
         t = int(stamp)
         if prev is not None and t <= prev:

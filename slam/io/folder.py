@@ -59,6 +59,8 @@ def image_timestamps(folder: Path, images: list[Path], fps: float) -> tuple[np.n
         stamps = np.array([int(s) * 1e-9 if s.isdigit() and len(s) >= 19 else float(s) for s in stems])
     except ValueError:
         return np.arange(len(images)) / fps, f"index / {fps:g} fps"
+    if not np.isfinite(stamps).all():  # "nan.png", "inf.png": names, not times
+        return np.arange(len(images)) / fps, f"index / {fps:g} fps"
     order = np.argsort(stamps, kind="stable")
     if np.any(np.diff(stamps[order]) <= 0):
         i = int(np.flatnonzero(np.diff(stamps[order]) <= 0)[0])
@@ -75,7 +77,9 @@ def open_folder(spec: str) -> Sequence:
     try:
         fps = float(options.get("fps", 10))
     except ValueError:
-        raise SequenceError(f"{spec}: fps must be a number") from None
+        fps = float("nan")
+    if not 0 < fps < float("inf"):
+        raise SequenceError(f"{spec}: fps must be a positive number")
     stamps, stamp_source = image_timestamps(folder, images, fps)
     order = np.argsort(stamps, kind="stable")  # numeric names: time order, not name order
     images, stamps = [images[i] for i in order], stamps[order]

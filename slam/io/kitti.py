@@ -18,10 +18,13 @@ from slam.io.common import (
     FrameRecord,
     SequenceError,
     check_increasing,
+    checked_calibration,
     image_sequence,
     parse_options,
     poses_at,
+    read_numeric_rows,
     read_numeric_table,
+    read_text_file,
     read_tum_trajectory,
     spec_source,
 )
@@ -31,28 +34,56 @@ OPTIONS = {"gt": "KITTI pose file", "odometry": "odometry TUM file", "camera": "
 
 
 def read_kitti_calibration(path: Path, camera: str = "P0") -> Calibration:
-    """Intrinsics of ``camera`` from a KITTI ``calib.txt`` (rectified images: no distortion)."""
+    """Intrinsics of ``camera`` from a KITTI ``calib.txt`` (rectified images: no distortion).
+
+    Raises
+    ------
+    SequenceError
+        Naming the file (and line): missing, not text, no ``camera:`` line, not 12 finite
+        numbers after it, or focal lengths that are not positive.
+    """
     if not path.is_file():
         raise SequenceError(f"{path}: missing calibration (KITTI calib.txt with a {camera}: line)")
-    for n, line in enumerate(path.read_text().splitlines(), start=1):
+    for n, line in enumerate(read_text_file(path, "KITTI calib.txt").splitlines(), start=1):
         key, _, rest = line.partition(":")
         if key.strip() == camera:
+            fields = rest.split()
             try:
-                P = np.array([float(v) for v in rest.split()]).reshape(3, 4)
+                P = np.array([float(v) for v in fields[:13]], dtype=float)
             except ValueError:
-                raise SequenceError(f"{path}:{n}: expected 12 numbers after '{camera}:'") from None
-            return Calibration(P[0, 0], P[1, 1], P[0, 2], P[1, 2], 0, 0, (), str(path))
+                P = np.zeros(0)
+            if P.size != 12 or len(fields) != 12 or not np.isfinite(P).all():
+                raise SequenceError(f"{path}:{n}: expected 12 finite numbers after '{camera}:'")
+            P = P.reshape(3, 4)
+            return checked_calibration(path, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
     raise SequenceError(f"{path}: no '{camera}:' line")
 
 
+#: A KITTI pose's rotation may depart from orthonormal by this much (the files print 6-7 digits).
+ROTATION_TOLERANCE = 1e-3
+
+
 def read_kitti_poses(path: Path) -> list[np.ndarray]:
-    rows = read_numeric_table(path, 12)
-    out = []
-    for r in rows:
-        T = np.eye(4)
-        T[:3] = r.reshape(3, 4)
-        out.append(T)
-    return out
+    """The 3x4 row-major ``world_T_camera0`` poses of a KITTI pose file, as 4x4 arrays.
+
+    Raises
+    ------
+    SequenceError
+        Naming the file and line: as :func:`slam.io.common.read_numeric_table`, or a rotation
+        that is not one (``R^T R`` off the identity by more than ``ROTATION_TOLERANCE``, or a
+        reflection).
+    """
+    rows, lines = read_numeric_rows(path, 12)
+    T = np.zeros((len(rows), 4, 4))
+    T[:, :3] = rows.reshape(-1, 3, 4)
+    T[:, 3, 3] = 1.0
+    R = T[:, :3, :3]
+    with np.errstate(over="ignore", invalid="ignore"):  # entries near the float limit: inf, refused
+        off = np.abs(R.transpose(0, 2, 1) @ R - np.eye(3)).max(axis=(1, 2), initial=0.0)
+    bad = ~(off <= ROTATION_TOLERANCE) | ~(np.linalg.det(R) > 0) if len(rows) else np.zeros(0, bool)
+    if bad.any():
+        raise SequenceError(f"{path}:{lines[np.argmax(bad)]}: the 3x3 part is not a rotation matrix")
+    return list(T)
 
 
 def open_kitti(spec: str) -> Sequence:

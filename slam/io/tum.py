@@ -23,6 +23,7 @@ from slam.io.common import (
     image_sequence,
     parse_options,
     poses_at,
+    read_text_file,
     read_tum_trajectory,
     spec_source,
 )
@@ -45,10 +46,7 @@ DEPTH_SCALE = 5000.0
 
 def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
     """``timestamp filename`` lines of ``rgb.txt`` / ``depth.txt`` (``#`` comments), in time order."""
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise SequenceError(f"{path}: cannot read: {exc.strerror}") from exc
+    lines = read_text_file(path, "TUM file list").splitlines()
     stamps, names = [], []
     for n, line in enumerate(lines, start=1):
         line = line.strip()
@@ -59,6 +57,8 @@ def read_file_list(path: Path) -> tuple[np.ndarray, list[str]]:
             t = float(parts[0])
         except ValueError:
             raise SequenceError(f"{path}:{n}: expected 'timestamp filename', got {line[:60]!r}") from None
+        if not np.isfinite(t):
+            raise SequenceError(f"{path}:{n}: timestamp {parts[0][:40]!r} is not a finite number")
         if len(parts) < 2:
             raise SequenceError(f"{path}:{n}: no file name after the timestamp")
         if stamps and t <= stamps[-1]:
