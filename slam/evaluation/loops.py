@@ -39,7 +39,7 @@ import numpy as np
 from geometry.compat import renamed_attributes
 from landmarks.recognition.place import PlaceAnswer
 from landmarks.recognition.registry import METHODS, Factory, Recognizer
-from slam.errors import LoopDataError
+from slam.errors import LoopDataError, SequenceError
 from slam.io.common import CUT_SHORT, IMAGE_SUFFIXES, decode_image
 
 _INDEX = re.compile(r"[0-9]+", re.ASCII)  # int() would also take "+1", "0_1" and other scripts' digits
@@ -122,7 +122,10 @@ def read_ground_truth(path: str | Path, num_queries: int, num_refs: int) -> dict
 
 def load_image(path: Path) -> np.ndarray:
     """A colour image, upsampled by an integer factor when narrower than ``MIN_WIDTH``."""
-    image, cut_short = decode_image(path, cv2.IMREAD_COLOR)
+    try:
+        image, cut_short = decode_image(path, cv2.IMREAD_COLOR)
+    except SequenceError as exc:  # an absurd declared size
+        raise LoopDataError(str(exc)) from None
     if cut_short:
         raise LoopDataError(f"{path}: {CUT_SHORT}")
     if image is None:

@@ -23,6 +23,7 @@ from slam.io.common import (
     SequenceError,
     Trajectory,
     Undistorter,
+    check_image_header,
     pose_from_tum,
     poses_at,
     read_calibration,
@@ -52,17 +53,27 @@ def _stamp(msg, bag_ns: int) -> float:
     return bag_ns * 1e-9
 
 
-def decode_image(msg, msgtype: str) -> np.ndarray | None:
+def decode_image(msg, msgtype: str, where: str = "bag image") -> np.ndarray | None:
     """Grey uint8 image of a ``sensor_msgs`` Image (mono8/16, bgr8, rgb8, bgra8, rgba8) or
-    CompressedImage; ``None`` for other encodings."""
+    CompressedImage; ``None`` for other encodings and for a raw image whose data does not hold
+    the size its fields declare.  A compressed image declaring more pixels than
+    :func:`slam.io.common.check_image_header` allows raises :class:`SequenceError` (``where``
+    names it)."""
     if msgtype.endswith("CompressedImage"):
-        image = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        data = bytes(msg.data)
+        check_image_header(data, where)
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         return None if image is None else to_grey(image)
     channels = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4, "mono16": 1, "16UC1": 1}
     enc = msg.encoding
     if enc not in channels:
         return None
     dtype = np.uint16 if enc in ("mono16", "16UC1") else np.uint8
+    if (
+        msg.step < msg.width * channels[enc] * np.dtype(dtype).itemsize
+        or len(msg.data) != msg.height * msg.step
+    ):
+        return None  # the fields do not describe the data: an undecodable frame
     rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)
     c = channels[enc]
     image = (
@@ -121,7 +132,13 @@ def open_bag(spec: str) -> Sequence:
             stamps.append(_stamp(reader.deserialize(raw, conn.msgtype), ns))
         if calibration.width <= 0:
             conn, ns, raw = next(reader.messages(connections=conns))
-            first = decode_image(reader.deserialize(raw, conn.msgtype), conn.msgtype)
+            first = decode_image(
+                reader.deserialize(raw, conn.msgtype), conn.msgtype, f"{path}: {image_topic}"
+            )
+            if first is None:
+                raise SequenceError(
+                    f"{path}: {image_topic}: first image undecodable (needed for the image size)"
+                )
             calibration = calibration.with_size(first.shape[1], first.shape[0])
     finally:
         reader.close()
@@ -136,7 +153,7 @@ def open_bag(spec: str) -> Sequence:
             conns = [c for c in r.connections if c.topic == image_topic]
             for i, (conn, _ns, raw) in enumerate(r.messages(connections=conns)):
                 msg = r.deserialize(raw, conn.msgtype)
-                image = decode_image(msg, conn.msgtype)
+                image = decode_image(msg, conn.msgtype, f"{path}: {image_topic} message {i}")
                 if image is None or image.shape != (calibration.height, calibration.width):
                     log.warning("%s: %s message %d: undecodable image (encoding %s or size); frame skipped",
                                 path, image_topic, i, getattr(msg, "encoding", "compressed"))  # fmt: skip
