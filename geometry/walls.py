@@ -91,28 +91,45 @@ class WallModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> WallModel:
+        """The model of a floorplan's JSON object.
+
+        Raises
+        ------
+        ValueError
+            Not an object with a ``walls`` list; a wall without finite ``start``/``end`` points,
+            of zero length or without a positive finite ``height``; a door without finite
+            numbers or with a ``wall_index`` that is not one of the walls.
+        """
+        if not isinstance(d, dict) or not isinstance(d.get("walls"), list):
+            raise ValueError("expected a JSON object with a 'walls' list")
+        if not isinstance(d.get("doors", []), list):
+            raise ValueError("'doors' must be a list")
         walls = []
         for i, w in enumerate(d["walls"]):
             try:
-                walls.append(
-                    Wall(
-                        start=(float(w["start"][0]), float(w["start"][1])),
-                        end=(float(w["end"][0]), float(w["end"][1])),
-                        height=float(w["height"]),
-                        name=str(w.get("name", "")),
-                    )
-                )
-            except (KeyError, IndexError, TypeError, ValueError) as exc:
-                raise ValueError(f"wall {i}: expected start [x, y], end [x, y] and height: {exc}") from exc
+                start, end = _point(w["start"]), _point(w["end"])
+                height = _number(w["height"])
+                name = w.get("name", "")
+                if not isinstance(name, str):
+                    raise TypeError(f"name must be text, got {str(name)[:40]!r}")
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+                raise ValueError(f"wall {i}: expected start [x, y], end [x, y] and height: {exc}") from None
+            if start == end:
+                raise ValueError(f"wall {i}: start and end are the same point (no direction)")
+            if not height > 0:
+                raise ValueError(f"wall {i}: height must be positive, got {height}")
+            walls.append(Wall(start=start, end=end, height=height, name=name))
         doors = []
         for i, door in enumerate(d.get("doors", [])):
             try:
-                doors.append({
-                    "wall_index": int(door["wall_index"]), "along": float(door["along"]),
-                    "width": float(door["width"]), "height": float(door["height"]),
-                })  # fmt: skip
-            except (KeyError, TypeError, ValueError) as exc:
-                raise ValueError(f"door {i}: expected wall_index, along, width and height: {exc}") from exc
+                index = door["wall_index"]
+                if isinstance(index, bool) or not isinstance(index, int):
+                    raise TypeError(f"wall_index must be a whole number, got {str(index)[:40]!r}")
+                doors.append(
+                    {"wall_index": index, **{k: _number(door[k]) for k in ("along", "width", "height")}}
+                )
+            except (KeyError, TypeError, ValueError, AttributeError) as exc:
+                raise ValueError(f"door {i}: expected wall_index, along, width and height: {exc}") from None
             if not 0 <= doors[-1]["wall_index"] < len(walls):
                 raise ValueError(
                     f"door {i}: wall_index {doors[-1]['wall_index']} is not one of the {len(walls)} walls"
@@ -124,12 +141,48 @@ class WallModel:
 
     @classmethod
     def load(cls, path: str | Path) -> WallModel:
+        """A floorplan JSON file (format above).
+
+        Raises
+        ------
+        ValueError
+            Naming the file: it cannot be read, is not UTF-8 JSON (or nests too deeply), or
+            :meth:`from_dict` refuses its content.
+        """
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: cannot read floorplan: {exc}") from exc
+            data = json.loads(path.read_bytes().decode("utf-8"))
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read floorplan: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: cannot read floorplan: not UTF-8 text") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: cannot read floorplan: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"{path}: cannot read floorplan: JSON nested too deeply") from None
+        except ValueError as exc:  # an integer of more digits than int() converts
+            raise ValueError(f"{path}: cannot read floorplan: {exc}") from None
         try:
             return cls.from_dict(data)
-        except (KeyError, ValueError) as exc:
-            raise ValueError(f"{path}: {exc}") from exc
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+
+def _number(value) -> float:
+    """A finite JSON number (not a bool, not a string)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise TypeError(f"expected a number, got {str(value)[:40]!r}")
+    try:
+        number = float(value)
+    except OverflowError:  # an integer literal beyond the float range
+        raise ValueError(f"number out of range: {str(value)[:40]}") from None
+    if not np.isfinite(number):
+        raise ValueError(f"not a finite number: {value}")
+    return number
+
+
+def _point(value) -> tuple[float, float]:
+    """A floor point ``[x, y]`` of finite numbers."""
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise TypeError(f"expected [x, y], got {str(value)[:40]!r}")
+    return _number(value[0]), _number(value[1])
