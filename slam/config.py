@@ -12,6 +12,7 @@ A config file (TOML) holds one table per stage, e.g.::
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -293,32 +294,77 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> RunConfig:
+        """The defaults with ``data``'s values set, ``{section: {key: value}}``.
+
+        Raises
+        ------
+        ValueError
+            Naming ``source`` and the key: an unknown section or key, a section that is not a
+            table, a value of another type than the default's (true/false, a whole number, a
+            finite number, text).
+        """
         cfg = cls()
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: expected tables of settings, got {type(data).__name__}")
         for section, values in data.items():
             if section not in {f.name for f in dataclasses.fields(cls)}:
                 raise ValueError(f"{source}: unknown section [{section}]")
+            if not isinstance(values, dict):
+                raise ValueError(f"{source}: {section} must be a table ([{section}]), got {_shown(values)}")
             target = getattr(cfg, section)
             known = {f.name: f for f in dataclasses.fields(target)}
             for key, value in values.items():
                 if key not in known:
                     raise ValueError(f"{source}: unknown key {key!r} in [{section}]")
-                default = getattr(target, key)
-                if isinstance(default, bool) and not isinstance(value, bool):
-                    raise ValueError(f"{source}: [{section}] {key} must be true or false")
-                if isinstance(default, int | float) and not isinstance(default, bool):
-                    if not isinstance(value, int | float) or isinstance(value, bool):
-                        raise ValueError(f"{source}: [{section}] {key} must be a number, got {value!r}")
-                    value = type(default)(value)
-                setattr(target, key, value)
+                setattr(target, key, _checked(value, getattr(target, key), f"{source}: [{section}] {key}"))
         return cfg
 
     @classmethod
     def load(cls, path: str | Path) -> RunConfig:
+        """A TOML config file; :class:`ValueError` naming the file (and key) when it cannot be used."""
         path = Path(path)
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_bytes().decode("utf-8"))
         except OSError as exc:
-            raise ValueError(f"{path}: cannot read config: {exc.strerror}") from exc
+            raise ValueError(f"{path}: cannot read config: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
         except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from exc
+            raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
+        except ValueError as exc:  # an integer of more digits than int() converts
+            raise ValueError(f"{path}: not valid TOML: {exc}") from None
         return cls.from_dict(data, source=str(path))
+
+
+def _shown(value: Any) -> str:
+    """A value as an error message quotes it, cut short."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _checked(value: Any, default: Any, where: str) -> Any:
+    """``value`` as the type of ``default``: bools stay bools, whole numbers whole and below 2^31
+    (an integral float such as ``3.0`` is taken), numbers finite floats, text text."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false, got {_shown(value)}")
+        return value
+    if isinstance(default, int | float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"{where} must be a number, got {_shown(value)}")
+        try:
+            number = float(value)
+        except OverflowError:  # a TOML integer beyond the float range
+            raise ValueError(f"{where} must be a finite number, got {_shown(value)}") from None
+        if not math.isfinite(number):
+            raise ValueError(f"{where} must be a finite number, got {_shown(value)}")
+        if isinstance(default, int):
+            if number != int(number) or abs(number) >= 2**31:  # counts, handed on to C++ as int
+                raise ValueError(f"{where} must be a whole number below 2^31, got {_shown(value)}")
+            return int(value)
+        return number
+    if isinstance(default, str) and not isinstance(value, str):
+        raise ValueError(f"{where} must be text (a quoted string), got {_shown(value)}")
+    return value
