@@ -31,6 +31,7 @@ from slam.map.store import (
     location_database,
     save_map,
 )
+from slam.types import Keyframe
 
 REGION = Region(center=np.zeros(2), shape=np.eye(2), scale=1.0, saliency=1.0, detector="test")
 PATCH = Patch(pixels=np.zeros((60, 60), np.float32), image_T_patch=np.eye(3))
@@ -200,7 +201,13 @@ def write_map(path, db: LocationDatabase, location_index: dict | None) -> None:
     """The map file as slam.pipeline writes it: run info, then the front end's stage."""
     with MapWriter(path) as w:
         w.write_run_info("test", CAMERA, {"frontend": {"descriptor": "patch"}}, None)
-        w.write_frontend("test", [], db.landmarks, [], None, None, location_index)
+        w.write_frontend("test", anchor_keyframes(db.landmarks), db.landmarks, [], None, None, location_index)
+
+
+def anchor_keyframes(landmarks: list[Landmark]) -> list[Keyframe]:
+    """A keyframe for each landmark's anchor: a map's references must hold."""
+    anchors = max((lm.keyframe for lm in landmarks), default=-1) + 1
+    return [Keyframe(k, k, float(k), np.eye(4), None, 0.0) for k in range(anchors)]
 
 
 @pytest.mark.parametrize("kind", ["exact", "hnsw"])
@@ -257,6 +264,7 @@ def test_gabor_map_rebuilds_with_its_alphas(tmp_path):
     data = MapData(
         source="test", camera=CAMERA, config={"frontend": {"descriptor": "gabor"}},
         landmarks=db.landmarks, descriptor_alphas=alphas, location_index=HNSW.to_dict(),
+        keyframes=anchor_keyframes(db.landmarks),
     )  # fmt: skip
     save_map(tmp_path / "map.db", data)
     loaded = load_location_database(tmp_path / "map.db")
@@ -288,7 +296,8 @@ def test_bad_map_files_name_the_file_and_the_problem(tmp_path):
     db = database(list(unit(np.random.default_rng(9).normal(size=(5, 225)))), IndexParams(kind="exact"))
     path = tmp_path / "odd.db"
     write_map(path, db, {"kind": "annoy"})
-    with pytest.raises(MapFileError, match=r"odd\.db: cannot rebuild the location database \(unknown index"):
+    # refused as the map is read, with the meta key named
+    with pytest.raises(MapFileError, match=r"odd\.db: table meta, column location_index: unknown index"):
         load_location_database(path)
     with sqlite3.connect(path) as conn:
         conn.execute("UPDATE meta SET value = '0' WHERE key = 'schema_version'")
@@ -496,7 +505,7 @@ def test_maps_written_before_m_wide_rebuild_their_m_16_sift_graph(tmp_path):
     assert IndexParams.from_dict(legacy) == before
     with MapWriter(tmp_path / "map.db") as w:
         w.write_run_info("test", CAMERA, {"frontend": {"descriptor": "sift"}}, None)
-        w.write_frontend("test", [], db.landmarks, [], None, None, legacy)
+        w.write_frontend("test", anchor_keyframes(db.landmarks), db.landmarks, [], None, None, legacy)
     loaded = load_location_database(tmp_path / "map.db")
     assert loaded.descriptor == "sift" and loaded.index == before
     assert loaded.query(q, min_similarity=-np.inf) == answer

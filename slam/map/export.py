@@ -44,10 +44,15 @@ WALL_COLOUR = (0.6, 0.6, 0.6)
 TRAJECTORY_COLOUR = (0.1, 0.3, 0.9)
 
 
+MAX_WALL_POINTS = 250_000  # a 100 m x 5 m wall at 5 cm; a longer wall is sampled more coarsely
+
+
 def map_points(data, wall_step_m: float = 0.05) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """The 3D map as coloured points: landmarks' triangulated points (world frame, through the
     optimized pose of their anchor keyframe), wall surfaces sampled every ``wall_step_m`` (from
-    the floor, z = 0, to their height) and the optimized keyframe positions.
+    the floor, z = 0, to their height; coarser where a wall would need more than
+    :data:`MAX_WALL_POINTS`, so that a floorplan in the wrong unit cannot exhaust the memory) and
+    the optimized keyframe positions.
 
     Returns points (n, 3), colours (n, 3) and how many points of each kind.
     """
@@ -67,8 +72,10 @@ def map_points(data, wall_step_m: float = 0.05) -> tuple[np.ndarray, np.ndarray,
         counts["landmark_points"] += len(p)
     for w in data.walls.walls if data.walls else []:
         a, b = np.asarray(w.start, float), np.asarray(w.end, float)
-        n_len = max(2, int(np.ceil(np.linalg.norm(b - a) / wall_step_m)) + 1)
-        n_up = max(2, int(np.ceil(w.height / wall_step_m)) + 1)
+        length = float(np.linalg.norm(b - a))
+        step = max(wall_step_m, np.sqrt(length * abs(w.height) / MAX_WALL_POINTS))
+        n_len = max(2, min(int(np.ceil(length / step)) + 1, MAX_WALL_POINTS // 2))
+        n_up = max(2, min(int(np.ceil(abs(w.height) / step)) + 1, MAX_WALL_POINTS // n_len))
         s, z = np.meshgrid(np.linspace(0, 1, n_len), np.linspace(0, w.height, n_up))
         xy = a + s.reshape(-1, 1) * (b - a)
         pts.append(np.column_stack([xy, z.reshape(-1)]))

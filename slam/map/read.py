@@ -53,7 +53,34 @@ FACTOR_KINDS = ("prior", "odometry", "loop", "relocalization")
 GABOR_LENGTH = 48
 _MAX_IMAGE_SIDE = 1 << 16  # a camera's width and height: OpenCV's own limit on an image side
 
-_any_real = nullable(lambda v: real(v, finite=False))  # chi-square and the like: NaN means "not computed"
+_any_real = nullable(lambda v: real(v, finite=False))  # NaN: "not computed"
+
+
+def _chi2(value: object) -> float:
+    x = real(value, finite=False)
+    if x < 0:
+        raise Bad(f"chi-square {x} is negative")
+    return x
+
+
+def _positive(value: object) -> float:
+    x = real(value)
+    if x <= 0:
+        raise Bad(f"{x} is not positive (a noise sigma or scale)")
+    return x
+
+
+def _positive_array(*shape: int) -> object:
+    def checked(value: object) -> np.ndarray:
+        a = array(*shape)(value)
+        if (a <= 0).any():
+            raise Bad(f"{a.tolist()} are not all positive (sigmas)")
+        return a
+
+    return checked
+
+
+_chi2_or_null = nullable(_chi2)
 _KEYFRAME_COLUMNS = {
     "frame_index": integer, "timestamp": real, "path_length": real, "num_regions": integer,
     "odometry_pose": pose, "optimized_pose": nullable(pose), "gt_pose": nullable(pose),
@@ -67,7 +94,7 @@ _LANDMARK_COLUMNS = {
 }  # fmt: skip
 _FACTOR_COLUMNS = {
     "kind": text, "key_a": integer, "key_b": nullable(integer), "measurement": pose,
-    "covariance": covariance, "robust": text, "active": flag, "chi2": _any_real,
+    "covariance": covariance, "robust": text, "active": flag, "chi2": _chi2_or_null,
 }  # fmt: skip
 _HYPOTHESIS_COLUMNS = {
     "query": integer, "match": integer, "num_tentative": nullable(integer),
@@ -79,11 +106,12 @@ _HYPOTHESIS_COLUMNS = {
 _WALL_COLUMNS = {"x0": real, "y0": real, "x1": real, "y1": real, "height": real, "name": nullable(text)}
 _WALL_LINE_COLUMNS = {
     "keyframe": integer, "line": integer, "points3d": array(2, 3), "segment": array(2, 2),
-    "sigma_px": real, "huber_px": nullable(real), "residual_px": _any_real,
-    "chi2": _any_real,
+    "sigma_px": _positive, "huber_px": nullable(_positive), "residual_px": _any_real,
+    "chi2": _chi2_or_null,
 }  # fmt: skip
 _WALL_PLANE_FACTOR_COLUMNS = {
-    "keyframe": integer, "wall": integer, "plane": array(4), "sigmas": array(3), "chi2": _any_real,
+    "keyframe": integer, "wall": integer, "plane": array(4), "sigmas": _positive_array(3),
+    "chi2": _chi2_or_null,
 }  # fmt: skip
 
 
@@ -103,7 +131,7 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
         version = 0
     if not OLDEST_SCHEMA_VERSION <= version <= SCHEMA_VERSION:
         raise MapFileError(
-            f"{path}: map schema version {meta.get('schema_version')}, this toolkit reads versions "
+            f"{path}: map schema version {str(meta.get('schema_version'))[:20]}, this toolkit reads versions "
             f"{OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION}"
         )
     if "camera" not in meta:
@@ -148,6 +176,12 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
         ok = r["kind"] in FACTOR_KINDS or _fail(
             checker, "factors", r["id"], "kind", f"unknown kind {r['kind']!r}"
         )
+        if ok and (len(keys) == 1) != (r["kind"] == "prior"):
+            ok = _fail(checker, "factors", r["id"], "key_b", f"a {r['kind']} factor with {len(keys)} key(s)")
+        elif len(keys) == 2 and keys[0] == keys[1]:
+            ok = _fail(
+                checker, "factors", r["id"], "key_b", f"a factor between keyframe {keys[0]} and itself"
+            )
         for column, key in zip(("key_a", "key_b"), keys, strict=False):
             ok &= checker.reference("factors", r["id"], column, key, keyframe_ids, "keyframe")
         hyp = r.get("hypothesis")
@@ -227,9 +261,11 @@ def _refuse_large_blobs(conn: sqlite3.Connection, path: Path, tables: set[str], 
 def _json(meta: dict, key: str, default, path: Path):
     if key not in meta:
         return default
+    if not isinstance(meta[key], str):
+        raise MapFileError(f"{path}: meta '{key}' is not JSON text but a {type(meta[key]).__name__}")
     try:
         value = json.loads(meta[key])
-    except (TypeError, json.JSONDecodeError) as exc:
+    except (TypeError, ValueError) as exc:
         raise MapFileError(f"{path}: meta '{key}' is not valid JSON ({exc})") from None
     if not isinstance(value, type(default)):
         found, expected = type(value).__name__, type(default).__name__
@@ -365,8 +401,9 @@ def _check_sessions(data: MapData, checker: RowChecker) -> None:
                 raise TypeError(f"a {type(s).__name__}")
             first, count = integer(s["first_keyframe"]), integer(s["keyframes"])
             text(s["source"])
-            if first + count > len(data.keyframes):
-                raise Bad(f"keyframes {first} to {first + count - 1}, the map has {len(data.keyframes)}")
+            have = len(checker.ids.get("keyframes", ()))
+            if first + count > have:
+                raise Bad(f"keyframes {first} to {first + count - 1}, the map has {have}")
         except Bad as exc:
             checker.problem("meta", None, "sessions", f"session {i}: {exc}")
         except (KeyError, TypeError) as exc:

@@ -45,10 +45,13 @@ def text_summary(data: MapData, path: str | Path = "") -> str:
     if data.wall_line_factors:
         chi2 = np.array([f.chi2 for f in data.wall_line_factors])
         px = np.sqrt(chi2 / 2.0) * np.array([f.sigma_px for f in data.wall_line_factors])
+        px = px[np.isfinite(px)]  # NaN: a factor whose chi-square the run did not compute
+        fit = "no end-point distances stored"
+        if len(px):
+            fit = (f"RMS end-point distance after optimization median {np.median(px):.2f} px, 95th "
+                   f"percentile {np.percentile(px, 95):.2f} px")  # fmt: skip
         lines.append(
-            f"    wall lines    on {len({f.keyframe for f in data.wall_line_factors})} keyframes; "
-            f"RMS end-point distance after optimization median {np.nanmedian(px):.2f} px, 95th "
-            f"percentile {np.nanpercentile(px, 95):.2f} px"
+            f"    wall lines    on {len({f.keyframe for f in data.wall_line_factors})} keyframes; {fit}"
         )
     lines.append(f"  loop hypotheses {len(data.hypotheses)}")
     kept = sum(data.loops_in_graph)
