@@ -89,7 +89,8 @@ def test_the_optimum_is_certified_and_a_perturbed_candidate_is_not(tiny):
     result = P.optimize(tiny)
     cert = C.certify_values(tiny, result.values)
     assert cert.certified and abs(cert.lambda_min) < 1e-8 and cert.gradient_norm < 1e-8
-    assert cert.gap_bound == pytest.approx(0.0, abs=1e-8 * cert.sesync_objective)
+    # the bound on f(candidate) - f*: the eigenvalue tolerance's slack, eta d n, and rounding
+    assert cert.gap_bound <= 1e-9 * cert.sesync_objective + 1.01 * cert.tolerance * 3 * 12
     problem = C.sesync_problem(tiny)
     rng = np.random.default_rng(1)
     R = cert.rotations @ C._exp(rng.normal(scale=0.3, size=(tiny.keys.size, 3)), 3)
