@@ -59,8 +59,9 @@ def main() -> None:
                 cert_s.append(cert.seconds - cert.refine_seconds)
             published = PUBLISHED.get(name)
             rel = "" if published is None else f"{(cert.sesync_objective - published) / published:+.2e}"
+            shown = "-" if published is None else f"{published:.4g}"
             o, r, c = median(opt), median(refine), median(cert_s)
-            rows.append([name, len(pg.keys), f"{cert.sesync_objective:.6g}", f"{published:.4g}" if published else "-", rel,
+            rows.append([name, len(pg.keys), f"{cert.sesync_objective:.6g}", shown, rel,
                          f"{cert.lambda_min:.1e}", cert.certified, cert.refine_iterations, f"{o:.3f}",
                          f"{r:.3f}", f"{c:.3f}", f"{c / o:.2f}", f"{(r + c) / o:.2f}"])  # fmt: skip
             print(rows[-1], flush=True)
