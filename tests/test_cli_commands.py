@@ -45,6 +45,7 @@ HELP_OPTIONS = {
         "--loop-closing",
     ],
     "inspect": ["map", "--report", "--json"],
+    "check": ["map", "--json", "-v"],
     "export": ["map", "--tum", "--tum-gt", "--g2o", "--kitti", "--ply", "--mesh"],
     "optimize": ["input", "--out", "--robust", "--init", "--json"],
     "eval": ["map", "--gt", "--align", "--gt-frame", "--trajectory", "--json"],
@@ -142,6 +143,18 @@ def test_inspect(small_hallway_map):
     from slam.map.store import load_map
 
     assert f"keyframes       {len(load_map(small_hallway_map).keyframes)}  (of " in res.stdout
+
+
+def test_check(small_hallway_map):
+    res = slam("check", small_hallway_map)
+    assert res.returncode == 0, res.stderr
+    from slam.map.store import load_map
+
+    data = load_map(small_hallway_map)
+    assert res.stdout == (
+        f"{small_hallway_map}: ok ({len(data.keyframes)} keyframes, {len(data.landmarks)} landmarks, "
+        f"{len(data.factors)} factors, {len(data.hypotheses)} loop hypotheses readable)\n"
+    )
 
 
 def test_export(small_hallway_map, tmp_path):
@@ -246,6 +259,8 @@ BAD_INPUT = [
     ("demo", ["--out", "{file}/sub"], "{file}/sub: cannot create output directory"),
     ("run", ["{missing}", "--out", "{tmp}/m.db"], "{missing}: no such file or directory"),
     ("inspect", ["{missing}"], "{missing}: no such map file"),
+    ("check", ["{missing}"], "{missing}: no such map file"),
+    ("check", ["{file}"], "{file}: not a readable map file"),
     ("export", ["{missing}", "--tum", "{tmp}/x.tum"], "{missing}: no such map file"),
     ("optimize", ["{missing}", "--out", "{tmp}/o.g2o"], "{missing}: cannot read"),
     ("eval", ["{missing}", "--gt", "{file}"], "{missing}: no such map file"),
@@ -274,6 +289,25 @@ def test_a_missing_map_file_exits_2(tmp_path):
     res = slam("inspect", tmp_path / "missing.db")
     assert res.returncode == 2 and res.stdout == ""
     assert res.stderr == f"slam inspect: error: {tmp_path / 'missing.db'}: no such map file\n"
+
+
+def test_a_bug_is_one_line_with_status_1_and_its_traceback_under_v(small_hallway_map, monkeypatch, capsys):
+    from slam.cli import main
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("an invariant broke\nsecond line")
+
+    monkeypatch.setattr("slam.map.validate.check_map", broken)
+    assert main(["check", str(small_hallway_map)]) == 1
+    err = capsys.readouterr().err
+    assert (
+        err
+        == "slam check: internal error: RuntimeError: an invariant broke (a bug; -v shows the traceback)\n"
+    )
+    assert main(["check", str(small_hallway_map), "-v"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback (most recent call last):") and "in broken" in err
+    assert err.endswith("slam check: internal error: RuntimeError: an invariant broke (a bug)\n")
 
 
 def test_every_command_has_a_bad_input_case():
