@@ -52,8 +52,8 @@ if TYPE_CHECKING:
     from slam.backend.posegraph import Result
 
 #: ``S + eta blkdiag(0, I) >= 0`` with ``eta = CERTIFY_TOLERANCE * max diag(S)`` certifies (with the
-#: gap below); on the shared graphs ``lambda_min`` at the optimum is within 3e-14 of 0, so 1e-10
-#: leaves a wide margin for rounding while the lower bound on ``f*`` stays within about 1e-5 of it.
+#: gap below).  On the shared graphs ``lambda_min`` at the optimum is within 3e-14 of 0 and 1e-13
+#: certifies too: 1e-10 leaves a margin for rounding, and the lower bound on ``f*`` within 3.1e-4 of f.
 CERTIFY_TOLERANCE = 1e-10
 #: ... and ``f - tr(Lambda)`` (0 at a critical point) at most this times ``f``, plus ``eta d n``.
 GAP_TOLERANCE = 1e-6
