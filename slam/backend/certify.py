@@ -102,8 +102,8 @@ class Certificate:
     translations: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
 
     def summary(self) -> dict:
-        """The JSON figures of ``slam optimize --certify`` (no arrays)."""
-        return {
+        """The JSON figures of ``slam optimize --certify`` (no arrays; an unknown figure is ``None``)."""
+        figures = {
             "certified": self.certified,
             "lambda_min": self.lambda_min,
             "certify_tolerance": self.tolerance,
@@ -117,6 +117,7 @@ class Certificate:
             "certify_seconds": self.seconds,
             "escape": self.escape,
         }
+        return {k: None if isinstance(v, float) and not np.isfinite(v) else v for k, v in figures.items()}
 
 
 # -------------------------------------------------------------------------------------- problem
@@ -394,13 +395,17 @@ def _negative_pivots(A: sp.spmatrix) -> int:
 def _smallest_eigenvalue(S: sp.csr_matrix, below: float) -> float:
     """The eigenvalue of ``S`` nearest ``below``, which lies at or below every eigenvalue: shift-invert
     Lanczos converges in a few steps there, where plain Lanczos on the clustered small end does not."""
-    value = spla.eigsh(S.tocsc(), k=1, sigma=below, which="LM", return_eigenvectors=False, tol=1e-10)
+    try:
+        value = spla.eigsh(S.tocsc(), k=1, sigma=below, which="LM", return_eigenvectors=False, tol=1e-10)
+    except spla.ArpackNoConvergence:  # the verdict is the inertia's; the figure is then unknown
+        return float("nan")
     return float(value[0])
 
 
 def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix) -> float:
     """Smallest eigenvalue of the Schur complement of ``S`` on the rotations (``Q - Lambda``): the
-    largest ``mu`` with ``S - mu blkdiag(0, I) >= 0``."""
+    largest ``mu`` with ``S - mu blkdiag(0, I) >= 0``.  Lanczos (to 1e-8), so numerical, not a
+    proof; ``-inf`` (no bound) where it does not converge, because a Ritz value lies above it."""
     n = problem.n
     Stt, Str, Srr = S[:n, :n].tocsc(), S[:n, n:].tocsc(), S[n:, n:].tocsc()
     ground = spla.splu(Stt[1:, 1:])  # S_tt is a weighted Laplacian: ground vertex 0
@@ -411,7 +416,10 @@ def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix) -> float:
         return Srr @ x - Str.T @ y
 
     op = spla.LinearOperator(Srr.shape, matvec=matvec, dtype=float)
-    return float(spla.eigsh(op, k=1, which="SA", return_eigenvectors=False, tol=1e-8, maxiter=20000)[0])
+    try:
+        return float(spla.eigsh(op, k=1, which="SA", return_eigenvectors=False, tol=1e-8, maxiter=20000)[0])
+    except spla.ArpackNoConvergence:
+        return -np.inf
 
 
 def certify(

@@ -115,13 +115,16 @@ def cmd_optimize(args: argparse.Namespace) -> int:
 def _certify(pg, result, kept, escape: str):
     """The certificate's JSON figures (:mod:`slam.backend.certify`) of ``result``, and the result to
     write: where not certified and an ``escape`` is given, gtsam's optimum from the escape's start."""
+    import numpy as np
+
     from slam.backend import certify
 
     cert = certify.certify_values(pg, result.values, kept)
     if cert.certified:
         return cert.summary(), result
     # far from a critical point the dual bound is below zero: nothing to say then
-    bound = f", the global optimum at least {cert.lower_bound:.6g}" if cert.lower_bound > 0 else ""
+    has_bound = np.isfinite(cert.lower_bound) and cert.lower_bound > 0
+    bound = f", the global optimum at least {cert.lower_bound:.6g}" if has_bound else ""
     again = "; --escape shonan or chordal starts again" if escape == "none" else ""
     print(
         f"slam optimize: not certified: lambda_min {cert.lambda_min:.3g} < 0, a local minimum or not "
