@@ -44,10 +44,14 @@ MAX_ASSOCIATION_DT = 0.02
 
 @dataclass
 class Trajectory:
-    """Timestamped ``world_T_x`` poses, sorted by time (a TUM file, ground truth or odometry)."""
+    """Timestamped ``world_T_x`` poses, sorted by time (a TUM file, ground truth or odometry).
+
+    ``poses`` is indexed, iterated and measured as a list of 4x4 arrays; the file readers give
+    one ``(n, 4, 4)`` array (no Python object per pose: 136 bytes a pose with its timestamp).
+    """
 
     timestamps: np.ndarray  # (n,) seconds
-    poses: list[np.ndarray]  # 4x4 each
+    poses: np.ndarray | list[np.ndarray]  # (n, 4, 4), or n 4x4 arrays
     path: Path | None = None
 
     def __len__(self) -> int:
@@ -60,30 +64,30 @@ def pose_from_tum(values: np.ndarray) -> np.ndarray:
 
 
 def poses_from_tum(rows: np.ndarray) -> np.ndarray:
-    """``(n, 4, 4)`` poses of ``(n, 7)`` rows ``tx ty tz qx qy qz qw``, converted in one call.
+    """``(n, 4, 4)`` poses of ``(n, 7)`` rows ``tx ty tz qx qy qz qw``.
 
     The quaternions are normalized; scaling each by its largest component first keeps the norm
     finite for components near the float limit.  A zero quaternion raises :class:`ValueError`
-    (readers check first, to name the line: :func:`check_quaternions`).
+    (readers check first, to name the line: :func:`check_quaternions`).  Converted a block of
+    rows at a time, so that scipy's temporaries stay small beside the result.
     """
     from scipy.spatial.transform import Rotation
 
     rows = np.asarray(rows, float).reshape(-1, 7)
     T = np.zeros((len(rows), 4, 4))
     T[:, 3, 3] = 1.0
-    if len(rows):
-        largest = np.abs(rows[:, 3:7]).max(axis=1, keepdims=True)
+    T[:, :3, 3] = rows[:, :3]
+    for start in range(0, len(rows), _POSE_BLOCK):
+        q = rows[start : start + _POSE_BLOCK, 3:7]
+        largest = np.abs(q).max(axis=1, keepdims=True)
         if not (largest > 0).all():
             raise ValueError("zero quaternion: no rotation")
-        q = rows[:, 3:7] / largest
-        T[:, :3, :3] = Rotation.from_quat(q).as_matrix()
-        T[:, :3, 3] = rows[:, :3]
+        T[start : start + _POSE_BLOCK, :3, :3] = Rotation.from_quat(q / largest).as_matrix()
     return T
 
 
-#: The most numbers a row of a numeric text file may have (EuRoC's CSV has up to 39 columns):
-#: a longer line is refused before its numbers are converted.
-MAX_ROW_NUMBERS = 64
+#: Rows converted at a time by :func:`poses_from_tum`.
+_POSE_BLOCK = 1 << 16
 
 
 def _shown(line: bytes) -> str:
@@ -223,16 +227,16 @@ def read_tum_trajectory(path: Path) -> Trajectory:
     """A TUM trajectory file (``t tx ty tz qx qy qz qw`` per line, ``#`` comments).
 
     Every number must be finite, no quaternion zero (the others are normalized) and the rows in
-    time order (:class:`SequenceError` naming the line or row otherwise).  The poses are views
-    into one ``(n, 4, 4)`` array: read line by line, a file of 10^6 poses takes about the memory
-    of the arrays returned."""
+    time order (:class:`SequenceError` naming the line or row otherwise).  The poses are one
+    ``(n, 4, 4)`` array; read a block of lines at a time, a file of 10^6 poses takes a small
+    multiple of the 136 MB returned (``benchmarks/speed/bench_large_files.py``)."""
     path = Path(path)
     table, lines = read_numeric_rows(path, 8)
     if not len(table):
         raise SequenceError(f"{path}: empty trajectory file")
     check_increasing(table[:, 0], path)
     check_quaternions(table[:, 4:8], path, lines)
-    return Trajectory(table[:, 0].copy(), list(poses_from_tum(table[:, 1:])), path)
+    return Trajectory(table[:, 0].copy(), poses_from_tum(table[:, 1:]), path)
 
 
 def associate(a: np.ndarray, b: np.ndarray, max_difference: float = MAX_ASSOCIATION_DT) -> dict[int, int]:

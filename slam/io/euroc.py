@@ -70,7 +70,7 @@ def read_euroc_groundtruth(path: Path) -> Trajectory:
     # EuRoC quaternions are scalar first (w x y z); TUM's are scalar last.
     tum = np.column_stack([table[:, 1:4], table[:, 5:8], table[:, 4]])
     check_quaternions(tum[:, 3:], path, lines)
-    return Trajectory(stamps, list(poses_from_tum(tum)), path)
+    return Trajectory(stamps, poses_from_tum(tum), path)
 
 
 def find_groundtruth(root: Path) -> Path | None:
