@@ -260,7 +260,7 @@ def run_cli(*args) -> tuple[int, str]:
     return code, out.getvalue() + err.getvalue()
 
 
-def assert_read_or_refused(path: Path, workdir: Path) -> None:
+def assert_read_or_refused(path: Path, workdir: Path, image: np.ndarray | None = None) -> None:
     try:
         data = load_map(path)
     except MapFileError as exc:
@@ -291,6 +291,10 @@ def assert_read_or_refused(path: Path, workdir: Path) -> None:
         db = location_database(data, path)
         for lm in data.landmarks[:2]:
             db.query(lm.descriptors[:1], min_similarity=0.5, top_k=2)
+        if image is not None:
+            from slam.relocalization.relocalizer import Relocalizer
+
+            Relocalizer(data).relocalize(image)
 
 
 @FUZZ
@@ -305,13 +309,21 @@ def test_mutated_sample_maps_read_or_are_refused(data, sound_map, tmp_path_facto
     assert_read_or_refused(path, workdir)
 
 
+@pytest.fixture(scope="module")
+def hallway_image() -> np.ndarray:
+    """A frame of the small hallway's first lap, for the relocalizer."""
+    from slam.sim.hallway import HallwayConfig, make_hallway
+
+    return next(f.image for f in make_hallway(HallwayConfig(seed=0, laps=2, size="small")) if f.index == 40)
+
+
 @settings(FUZZ, max_examples=max(EXAMPLES // 4, 10))
 @given(data=st.data())
-def test_mutated_hallway_maps_read_or_are_refused(data, small_hallway_map, tmp_path_factory):
+def test_mutated_hallway_maps_read_or_are_refused(data, small_hallway_map, hallway_image, tmp_path_factory):
     workdir = tmp_path_factory.mktemp("mutated-hallway", numbered=True)
     path = workdir / "map.db"
     shutil.copy(small_hallway_map, path)
     with contextlib.closing(sqlite3.connect(path)) as conn:
         edits = data.draw(mutations(conn))
     apply(path, edits)
-    assert_read_or_refused(path, workdir)
+    assert_read_or_refused(path, workdir, hallway_image)
