@@ -82,6 +82,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         # (the residual test of the others is only a diagnostic)
         certified_edges = kept if args.robust in ("gnc", "pcm") else None
         certificate, result = _certify(pg, result, certified_edges, args.escape)
+        kept = np.setdiff1d(np.arange(len(pg.edges)), result.outliers) if len(result.outliers) else None
     graph = posegraph.build_graph(pg, kept)  # None: every edge, the gtsam graph as it was read
     posegraph.save_g2o(out, graph, result.values)
     summary = {
@@ -125,10 +126,10 @@ def _certify(pg, result, kept, escape: str):
     # far from a critical point the dual bound is below zero: nothing to say then
     has_bound = np.isfinite(cert.lower_bound) and cert.lower_bound > 0
     bound = f", the global optimum at least {cert.lower_bound:.6g}" if has_bound else ""
-    again = "; --escape shonan or chordal starts again" if escape == "none" else ""
+    hint = "; --escape shonan or chordal starts again" if escape == "none" else ""
     print(
         f"slam optimize: not certified: lambda_min {cert.lambda_min:.3g} < 0, a local minimum or not "
-        f"converged (SE-Sync's cost {cert.sesync_objective:.6g}{bound}){again}",
+        f"converged (SE-Sync's cost {cert.sesync_objective:.6g}{bound}){hint}",
         file=sys.stderr,
     )
     if escape == "none":
@@ -136,6 +137,12 @@ def _certify(pg, result, kept, escape: str):
     if escape == "shonan" and not pg.is3d:
         raise UsageError("--escape shonan: 3D graphs only (2D: --escape chordal)")
     escaped, again = certify.escape(pg, escape, kept)
+    if kept is None:  # the residual test of the outliers, at the new optimum
+        from slam.backend.posegraph import residual_chi2
+        from slam.backend.robust import chi2_bound
+
+        bound = chi2_bound(0.99, pg.dim)
+        result.outliers = np.flatnonzero((residual_chi2(pg, again.values) > bound) & ~pg.odometry)
     again.outliers, again.robust = result.outliers, result.robust
     again.initial_error, again.seconds = result.initial_error, result.seconds + again.seconds
     before = {f"{k}_before_escape": v for k, v in cert.summary().items() if k != "escape"}
