@@ -297,7 +297,7 @@ def test_a_bug_is_one_line_with_status_1_and_its_traceback_under_v(small_hallway
     def broken(*args, **kwargs):
         raise RuntimeError("an invariant broke\nsecond line")
 
-    monkeypatch.setattr("slam.map.validate.check_map", broken)
+    monkeypatch.setattr("slam.map.store.check_map", broken)
     assert main(["check", str(small_hallway_map)]) == 1
     err = capsys.readouterr().err
     assert (

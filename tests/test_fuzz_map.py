@@ -26,8 +26,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from test_mapstore import sample_map
 
-from slam.map.store import MapFileError, load_map, location_database, save_map
-from slam.map.validate import MAX_BLOB_BYTES, check_map, decode_npy
+from slam.map.store import MapFileError, check_map, load_map, location_database, save_map
+from slam.map.validate import MAX_BLOB_BYTES, decode_npy
 from slam.types import WallLineFactor, WallPlaneFactor
 
 EXAMPLES = int(os.environ.get("SLAM_FUZZ_EXAMPLES", "200"))

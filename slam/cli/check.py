@@ -27,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def cmd_check(args: argparse.Namespace) -> int:
     if not Path(args.map).is_file():
         raise UsageError(f"{args.map}: no such map file")
-    from slam.map.validate import check_map
+    from slam.map.store import check_map
 
     try:
         problems, data = check_map(args.map, with_data=True)

@@ -45,13 +45,39 @@ from slam.types import (
     WallPlaneFactor,
 )
 
-__all__ = ["FACTOR_KINDS", "OLDEST_SCHEMA_VERSION", "SCHEMA_VERSION", "read_tables"]
+__all__ = [
+    "FACTOR_KINDS", "OLDEST_SCHEMA_VERSION", "RENAMED_SUMMARY_KEYS", "SCHEMA_VERSION", "read_tables",
+    "renamed_summary_keys", "with_old_summary_keys",
+]  # fmt: skip
 
 SCHEMA_VERSION = 3
 OLDEST_SCHEMA_VERSION = 1
 FACTOR_KINDS = ("prior", "odometry", "loop", "relocalization")
 GABOR_LENGTH = 48
 _MAX_IMAGE_SIDE = 1 << 16  # a camera's width and height: OpenCV's own limit on an image side
+
+# Summary keys spelled "-ise" until the spellings were unified: maps that hold them read with the
+# new names, and the command line's JSON prints the old names too, for scripts that read them.
+RENAMED_SUMMARY_KEYS = {
+    "relocalisations_tried": "relocalizations_tried",
+    "relocalisations": "relocalizations",
+    "relocalisations_consistent": "relocalizations_consistent",
+    "relocalisation_factors_kept": "relocalization_factors_kept",
+    "ate_joined_placed_by_one_relocalisation_m": "ate_joined_placed_by_one_relocalization_m",
+    "relocalisation_errors_m": "relocalization_errors_m",
+}
+
+
+def with_old_summary_keys(summary: dict) -> dict:
+    """``summary`` with each renamed key also under its old name (for the command line's JSON)."""
+    old = {o: summary[n] for o, n in RENAMED_SUMMARY_KEYS.items() if n in summary}
+    return {**summary, **old}
+
+
+def renamed_summary_keys(summary: dict) -> dict:
+    """``summary`` with the keys spelled "-ise" under their "-ize" names (old maps)."""
+    return {RENAMED_SUMMARY_KEYS.get(k, k): v for k, v in summary.items()}
+
 
 _any_real = nullable(lambda v: real(v, finite=False))  # NaN: "not computed"
 
@@ -274,8 +300,6 @@ def _json(meta: dict, key: str, default, path: Path):
 
 
 def _meta(meta: dict, path: Path, checker: RowChecker) -> MapData:
-    from slam.map.store import _renamed_summary_keys
-
     cam = _json(meta, "camera", {}, path)
     try:
         camera = PinholeCamera.from_dict(cam)
@@ -292,7 +316,7 @@ def _meta(meta: dict, path: Path, checker: RowChecker) -> MapData:
         source=_json(meta, "source", "", path),
         camera=camera,
         config=_json(meta, "config", {}, path),
-        summary=_renamed_summary_keys(_json(meta, "summary", {}, path)),
+        summary=renamed_summary_keys(_json(meta, "summary", {}, path)),
         metadata=_json(meta, "metadata", {}, path),
         trifocal_rejections=_json(meta, "trifocal_rejections", [], path),
         # version 1 predates the index: its runs searched exactly

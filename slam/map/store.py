@@ -40,7 +40,13 @@ from geometry.camera import PinholeCamera
 from geometry.walls import WallModel
 from landmarks import Landmark, LocationDatabase
 from landmarks.index import IndexParams
-from slam.map.read import OLDEST_SCHEMA_VERSION, SCHEMA_VERSION, read_tables
+from slam.map.read import (
+    OLDEST_SCHEMA_VERSION,
+    RENAMED_SUMMARY_KEYS,
+    SCHEMA_VERSION,
+    read_tables,
+    with_old_summary_keys,
+)
 from slam.map.validate import RowChecker
 from slam.types import (
     Factor,
@@ -56,32 +62,23 @@ from slam.types import (
 
 # the types are defined in slam.types and named here too, beside the file's reader and writer
 __all__ = [
-    "OLDEST_SCHEMA_VERSION", "SCHEMA_VERSION", "MapData", "MapFileError", "MapWriter", "WallLineFactor",
-    "WallPlaneFactor", "from_npy", "load_location_database", "load_map", "location_database", "save_map",
-    "to_npy", "with_old_summary_keys",
+    "OLDEST_SCHEMA_VERSION",
+    "RENAMED_SUMMARY_KEYS",
+    "SCHEMA_VERSION",
+    "MapData",
+    "MapFileError",
+    "MapWriter",
+    "WallLineFactor",
+    "WallPlaneFactor",
+    "check_map",
+    "from_npy",
+    "load_location_database",
+    "load_map",
+    "location_database",
+    "save_map",
+    "to_npy",
+    "with_old_summary_keys",
 ]  # fmt: skip
-
-
-# Summary keys spelled "-ise" until the spellings were unified: maps that hold them read with the
-# new names, and the command line's JSON prints the old names too, for scripts that read them.
-RENAMED_SUMMARY_KEYS = {
-    "relocalisations_tried": "relocalizations_tried",
-    "relocalisations": "relocalizations",
-    "relocalisations_consistent": "relocalizations_consistent",
-    "relocalisation_factors_kept": "relocalization_factors_kept",
-    "ate_joined_placed_by_one_relocalisation_m": "ate_joined_placed_by_one_relocalization_m",
-    "relocalisation_errors_m": "relocalization_errors_m",
-}
-
-
-def with_old_summary_keys(summary: dict) -> dict:
-    """``summary`` with each renamed key also under its old name (for the command line's JSON)."""
-    old = {o: summary[n] for o, n in RENAMED_SUMMARY_KEYS.items() if n in summary}
-    return {**summary, **old}
-
-
-def _renamed_summary_keys(summary: dict) -> dict:
-    return {RENAMED_SUMMARY_KEYS.get(k, k): v for k, v in summary.items()}
 
 
 SCHEMA = """
@@ -330,6 +327,19 @@ def load_map(path: str | Path) -> MapData:
     row id and column.
     """
     return read_checked(path, RowChecker(path))
+
+
+def check_map(path: str | Path, with_data: bool = False):
+    """Every problem of the map file ``path``, found in one pass (the ``slam check`` command).
+
+    Returns the list of :class:`slam.map.validate.Problem` (empty for a sound file) and, with
+    ``with_data``, also the :class:`MapData` of the rows that passed.  A file that cannot be opened
+    as a map at all (not SQLite, no meta table, an unknown schema version) raises
+    :class:`MapFileError` as :func:`load_map` does.
+    """
+    checker = RowChecker(path, collect=True)
+    data = read_checked(path, checker)
+    return (checker.problems, data) if with_data else checker.problems
 
 
 def read_checked(path: str | Path, checker: RowChecker) -> MapData:

@@ -8,7 +8,7 @@ descriptor length, patches square and all of one size.  Every reference (a facto
 landmark's anchor keyframe, a hypothesis's keyframes, a loop factor's hypothesis, a wall factor's
 wall) must name a row that exists.  A violation is a :class:`Problem` naming the table, the row id
 and the column; :func:`slam.map.store.load_map` raises the first as a :class:`MapFileError`, and
-:func:`check_map` (``slam check``) collects them all.
+:func:`slam.map.store.check_map` (``slam check``) collects them all.
 
 Arrays are read from ``.npy`` bytes without pickling: the header is parsed first, so a blob that
 declares an object dtype, a size it does not hold or more than :data:`MAX_BLOB_BYTES` is refused
@@ -30,7 +30,7 @@ import numpy as np
 from slam.errors import MapFileError
 
 __all__ = [
-    "MAX_BLOB_BYTES", "POSE_TOLERANCE", "Problem", "RowChecker", "check_map", "decode_npy",
+    "MAX_BLOB_BYTES", "POSE_TOLERANCE", "Problem", "RowChecker", "decode_npy",
 ]  # fmt: skip
 
 # The largest array a map holds is a landmark's stack of descriptor rows or view transforms: a few
@@ -266,18 +266,3 @@ class RowChecker:
             return True
         self.problem(table, row, column, f"refers to {target} {value}, which the map does not have")
         return False
-
-
-def check_map(path: str | Path, with_data: bool = False):
-    """Every problem of the map file ``path``, found in one pass (the ``slam check`` command).
-
-    Returns the list of :class:`Problem` (empty for a sound file) and, with ``with_data``, also
-    the :class:`slam.types.MapData` of the rows that passed.  A file that cannot be opened as a map
-    at all (not SQLite, no meta table, an unknown schema version) raises :class:`MapFileError` as
-    :func:`slam.map.store.load_map` does.
-    """
-    from slam.map.store import read_checked
-
-    checker = RowChecker(path, collect=True)
-    data = read_checked(path, checker)
-    return (checker.problems, data) if with_data else checker.problems
