@@ -20,6 +20,7 @@ from conftest import shared_dataset
 
 from slam.backend import certify as C
 from slam.backend import posegraph as P
+from slam.backend import sesync as S
 from slam.backend.g2o import REPAIR_FLOOR, RepairedInformationWarning
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +94,7 @@ def test_the_optimum_is_certified_and_a_perturbed_candidate_is_not(tiny):
     assert cert.gap_bound <= 1e-9 * cert.sesync_objective + 1.01 * cert.tolerance * 3 * 12
     problem = C.sesync_problem(tiny)
     rng = np.random.default_rng(1)
-    R = cert.rotations @ C._exp(rng.normal(scale=0.3, size=(tiny.keys.size, 3)), 3)
+    R = cert.rotations @ S._exp(rng.normal(scale=0.3, size=(tiny.keys.size, 3)), 3)
     bad = C.certify(problem, R, cert.translations, refine_iterations=0)
     assert not bad.certified and bad.sesync_objective > cert.sesync_objective
     # the dual bound holds: the optimum is above it, the perturbed candidate's own cost is not below
