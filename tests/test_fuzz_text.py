@@ -535,25 +535,25 @@ def test_the_valid_file_reads(name, tmp_path):
     assert result is not None, f"{name}: the valid example was refused"
 
 
-def _fuzz(target: Target):
-    @FUZZ
-    @given(data=hostile(target.valid))
-    def run(data: bytes) -> None:
-        with tempfile.TemporaryDirectory() as tmp:
-            read_or_refuse(target, data, Path(tmp), fuzzing=True)
-
-    return run
+def _fuzz(target: Target, draw: st.DataObject) -> None:
+    data = draw.draw(hostile(target.valid), label="file")
+    with tempfile.TemporaryDirectory() as tmp:
+        read_or_refuse(target, data, Path(tmp), fuzzing=True)
 
 
 @pytest.mark.parametrize("name", [t.name for t in TARGETS])
-def test_damaged_text_files_read_or_are_refused_by_name(name):
-    _fuzz(ALL[name])()
+@FUZZ
+@given(draw=st.data())
+def test_damaged_text_files_read_or_are_refused_by_name(name, draw):
+    _fuzz(ALL[name], draw)
 
 
 @pytest.mark.parametrize("name", [t.name for t in G2O_TARGETS])
-def test_damaged_g2o_files_read_or_are_refused_by_name(name):
+@FUZZ
+@given(draw=st.data())
+def test_damaged_g2o_files_read_or_are_refused_by_name(name, draw):
     """``slam.backend.g2o.load_g2o``: passes when the g2o reader keeps its promise."""
-    _fuzz(ALL[name])()
+    _fuzz(ALL[name], draw)
 
 
 # ------------------------------------------------------------------------------ pinned cases
