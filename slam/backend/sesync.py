@@ -157,9 +157,11 @@ def _jacobian(problem: SESyncProblem, R: np.ndarray) -> sp.csr_matrix:
     sk, st = np.sqrt(problem.kappa), np.sqrt(problem.tau)
     Ri, Rj = R[problem.i], R[problem.j]
     # d(R_j Exp(w_j)) = R_j G ;  d(R_i Exp(w_i) Rt) = R_i G Rt ;  d(R_i Exp(w_i) tt) = R_i G tt
-    J_wj = sk[:, None, None] * np.einsum("kab,pbc->kacp", Rj, G).reshape(m, d * d, p)
-    J_wi = -sk[:, None, None] * np.einsum("kab,pbc,kcd->kadp", Ri, G, problem.rotation).reshape(m, d * d, p)
-    J_tw = -st[:, None, None] * np.einsum("kab,pbc,kc->kap", Ri, G, problem.translation)
+    # batched matrix products (k edges x p generators), then the generator axis last
+    RiG = Ri[:, None] @ G[None]  # (m, p, d, d)
+    J_wj = sk[:, None, None] * np.moveaxis(Rj[:, None] @ G[None], 1, -1).reshape(m, d * d, p)
+    J_wi = -sk[:, None, None] * np.moveaxis(RiG @ problem.rotation[:, None], 1, -1).reshape(m, d * d, p)
+    J_tw = -st[:, None, None] * np.moveaxis((RiG @ problem.translation[:, None, :, None])[..., 0], 1, -1)
     eye = st[:, None, None] * np.eye(d)
     e = d * d + d  # residuals per edge
     row0 = e * np.arange(m)[:, None]
@@ -227,8 +229,9 @@ def refine(
         C = sp.csr_matrix(
             (_curvature(problem, R, t).ravel(), (rot_rows.ravel(), rot_cols.ravel())), (b * n, b * n)
         )
-        gauss_newton = (J.T @ J).tocsc()[free][:, free]
-        newton = (J.T @ J + C).tocsc()[free][:, free]
+        JtJ = (J.T @ J).tocsr()
+        gauss_newton = JtJ[free][:, free].tocsc()
+        newton = (JtJ + C)[free][:, free].tocsc()
         diag = np.maximum(gauss_newton.diagonal(), 1e-12)
         improved = False
         while not improved and lam < 1e12:
