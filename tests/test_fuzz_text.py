@@ -624,6 +624,8 @@ G2O_REFUSED = {
     "3d-id-beyond-c-long": _G2O_3D.replace("QUAT 3 ", f"QUAT {_MAX_ID} ", 1)
     .replace("QUAT 2 3 ", f"QUAT 2 {_MAX_ID} ")
     .replace("QUAT 0 3 ", f"QUAT 0 {_MAX_ID} "),  # OverflowError
+    # a line starting with U+001C (a space to str.split, not to C++): gtsam skips the vertex
+    "3d-leading-file-separator": "\x1c " + _G2O_3D,
     "2d-underscore": _G2O_2D.replace("SE2 1 1.000", "SE2 1 1_0.000", 1),  # gtsam: malformed line
     "2d-fullwidth-digit": _G2O_2D.replace("SE2 1 1.000", "SE2 1 \uff11.000", 1),
 }
