@@ -9,6 +9,7 @@ a file without vertex lines), so that ``slam optimize`` starts about as fast as 
 
 from __future__ import annotations
 
+import re
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ _TAGS = {
     "VERTEX_SE3:QUAT": (True, "vertex", 8),
     "EDGE_SE3:QUAT": (True, "edge", 30),
 }
+_CHUNK_LINES = 50_000
 
 
 @dataclass
@@ -113,6 +115,7 @@ def load_g2o(path: str | Path, strict: bool = False) -> PoseGraph:
     def fail(line: int, problem: str) -> PoseGraphError:
         return PoseGraphError(f"{path}:{line}: {problem}")
 
+    _check_characters(text, fail)
     text_lines = text.splitlines()
     scanned = _scan_plain(text, text_lines)
     if scanned is not None:
@@ -238,25 +241,35 @@ def _scan_plain(text: str, lines: list[str]) -> tuple[bool, None, _Rows, _Rows] 
 
 
 def _rows(lines: list[str], tag: str, n_ids: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """Integer ids and floats of ``lines`` if every one is ``tag`` and its right number of numbers."""
+    """Integer ids and floats of ``lines`` if every one is ``tag`` and its right number of numbers.
+
+    Converted :data:`_CHUNK_LINES` lines at a time: the tokens of a whole file (a Python string
+    each) would take over ten times the file's size."""
     width = _TAGS[tag][2] + 1
-    block = "\n".join(lines)
-    tokens = block.split()
-    # Every line starts with the tag, every ``width``-th token is one and no other token is (it
-    # would fail as a number): then every line has ``width`` tokens.
-    if (
-        ("\n" + block).count("\n" + tag + " ") != len(lines)
-        or len(tokens) != len(lines) * width
-        or tokens[::width].count(tag) != len(lines)
-    ):
-        return None
-    try:
-        ids = np.array([list(map(int, tokens[c::width])) for c in range(1, 1 + n_ids)], np.int64)
-        vals = np.array([list(map(float, tokens[c::width])) for c in range(1 + n_ids, width)], np.float64)
-    except (ValueError, OverflowError):
-        return None
-    return (np.ascontiguousarray(ids.reshape(n_ids, len(lines)).T),
-            np.ascontiguousarray(vals.reshape(width - 1 - n_ids, len(lines)).T))  # fmt: skip
+    ids, vals = [], []
+    for start in range(0, len(lines), _CHUNK_LINES):
+        chunk = lines[start : start + _CHUNK_LINES]
+        block = "\n".join(chunk)
+        tokens = block.split()
+        # Every line starts with the tag, every ``width``-th token is one and no other token is (it
+        # would fail as a number): then every line has ``width`` tokens.
+        if (
+            ("\n" + block).count("\n" + tag + " ") != len(chunk)
+            or len(tokens) != len(chunk) * width
+            or tokens[::width].count(tag) != len(chunk)
+            or block.count("_") != len(chunk)  # one in each tag: any other is in a number (1_000)
+        ):
+            return None
+        try:
+            i = np.array([list(map(int, tokens[c::width])) for c in range(1, 1 + n_ids)], np.int64)
+            v = np.array([list(map(float, tokens[c::width])) for c in range(1 + n_ids, width)], np.float64)
+        except (ValueError, OverflowError):
+            return None
+        ids.append(i.reshape(n_ids, len(chunk)).T)
+        vals.append(v.reshape(width - 1 - n_ids, len(chunk)).T)
+    if not ids:
+        return np.zeros((0, n_ids), np.int64), np.zeros((0, width - 1 - n_ids))
+    return np.concatenate(ids), np.concatenate(vals)
 
 
 def _scan(lines: list[str], path: Path, fail) -> tuple[bool, str | None, _Rows, _Rows]:
@@ -291,19 +304,44 @@ def _scan(lines: list[str], path: Path, fail) -> tuple[bool, str | None, _Rows, 
 
 
 def _numbers(rows: list[list[str]], lines: list[int], n_ids: int, width: int, fail) -> tuple:
-    """Integer ids and ``width`` floats per row of tokens; a bad token raises naming its line."""
+    """Integer ids and ``width`` floats per row of tokens; a bad token raises naming its line.
+
+    Tokens are held to what gtsam's C++ reader parses (``_ID``, ``_FLOAT``): Python's ``int`` and
+    ``float`` also take ``1_000``, which gtsam reads as 1 and then misreads the rest of the line."""
+    for r, line in zip(rows, lines, strict=True):
+        bad = [x for x in r[1 : 1 + n_ids] if not _ID.fullmatch(x)]
+        bad += [x for x in r[1 + n_ids :] if not _FLOAT.fullmatch(x)]
+        if bad:
+            raise fail(line, f"not a number: {bad[0][:40]!r}")
     try:
         ids = np.array([r[1 : 1 + n_ids] for r in rows], dtype=np.int64).reshape(len(rows), n_ids)
-        vals = np.array([r[1 + n_ids :] for r in rows], dtype=np.float64).reshape(len(rows), width)
-    except ValueError:
-        for r, line in zip(rows, lines, strict=True):
-            try:
-                np.array(r[1 : 1 + n_ids], dtype=np.int64), np.array(r[1 + n_ids :], dtype=np.float64)
-            except ValueError as e:
-                raise fail(line, f"not a number: {e}") from None
-        raise
+    except OverflowError:
+        line = next(
+            n for r, n in zip(rows, lines, strict=True) if any(abs(int(x)) >= 2**63 for x in r[1 : 1 + n_ids])
+        )
+        raise fail(line, "vertex id beyond 2^63 - 1") from None
+    vals = np.array([r[1 + n_ids :] for r in rows], dtype=np.float64).reshape(len(rows), width)
     _check_values(ids, vals, lines, fail)
     return ids, vals
+
+
+# What gtsam's reader (C++ streams) takes as an id and as a number; inf and nan pass here to be
+# refused as non-finite values.
+_ID = re.compile(r"[+-]?[0-9]+")
+_FLOAT = re.compile(
+    r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE
+)
+# Text a g2o file may hold: ASCII, no control characters but tab and line ends.  Python's
+# str.split() also splits at \x1c-\x1f and at Unicode spaces, and int() and float() read
+# non-ASCII digits, none of which gtsam's reader does.
+_FORBIDDEN = re.compile(r"[^\t\n\r\x20-\x7e]")
+
+
+def _check_characters(text: str, fail) -> None:
+    found = _FORBIDDEN.search(text)
+    if found:
+        line = text.count("\n", 0, found.start()) + 1
+        raise fail(line, f"character {found.group()!r} (a g2o file is ASCII text: tags, numbers, blanks)")
 
 
 def _check_values(ids: np.ndarray, vals: np.ndarray, lines, fail) -> None:
