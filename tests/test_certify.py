@@ -138,6 +138,18 @@ def test_the_published_optimum_is_reached_and_certified(name):
     assert cert.certified and cert.lambda_min >= -cert.tolerance and cert.gradient_norm < 1e-6
 
 
+def test_a_candidate_not_yet_refined_gets_a_lower_bound_not_a_certificate():
+    """gtsam's optimum of parking-garage before any step in SE-Sync's cost: not a critical point of
+    it, so not certified, but the dual gives a bound below the published optimum (by the inertia of
+    sparse LUs: Lanczos on the Schur complement had taken minutes here and found none)."""
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "parking-garage.g2o")
+    R, t = S.split_poses(P.poses(P.optimize(pg).values, pg.is3d))
+    cert = C.certify(S.sesync_problem(pg), R, t, refine_iterations=0)
+    assert not cert.certified and cert.lambda_min < 0
+    assert 0.5 * PUBLISHED["parking-garage"] < cert.lower_bound <= PUBLISHED["parking-garage"] * (1 + 1e-3)
+    assert cert.lower_bound <= cert.sesync_objective
+
+
 @pytest.mark.slow
 def test_torus_from_odometry_is_a_local_minimum_and_the_escape_certifies():
     """gtsam from odometry stops at 2.47x the optimum (about 22 s); not certified, with a lower bound

@@ -155,33 +155,62 @@ def _negative_pivots(A: sp.spmatrix) -> int:
 
 
 def _smallest_eigenvalue(S: sp.csr_matrix, below: float) -> float:
-    """The eigenvalue of ``S`` nearest ``below``, which lies at or below every eigenvalue: shift-invert
-    Lanczos converges in a few steps there, where plain Lanczos on the clustered small end does not."""
+    """The eigenvalue of ``S`` nearest ``below``, which lies at or below every eigenvalue and close
+    to the smallest: shift-invert Lanczos converges in a few steps there, where plain Lanczos on
+    the clustered small end does not.  NaN if it does not converge (the verdict is the inertia's)."""
     try:
-        value = spla.eigsh(S.tocsc(), k=1, sigma=below, which="LM", return_eigenvectors=False, tol=1e-10)
-    except spla.ArpackNoConvergence:  # the verdict is the inertia's; the figure is then unknown
+        value = spla.eigsh(
+            S.tocsc(), k=1, sigma=below, which="LM", return_eigenvectors=False, tol=1e-10, maxiter=500
+        )
+    except spla.ArpackNoConvergence:
         return float("nan")
     return float(value[0])
 
 
-def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix) -> float:
-    """Smallest eigenvalue of the Schur complement of ``S`` on the rotations (``Q - Lambda``): the
-    largest ``mu`` with ``S - mu blkdiag(0, I) >= 0``.  Lanczos (to 1e-8), so numerical, not a
-    proof; ``-inf`` (no bound) where it does not converge, because a Ritz value lies above it."""
-    n = problem.n
-    Stt, Str, Srr = S[:n, :n].tocsc(), S[:n, n:].tocsc(), S[n:, n:].tocsc()
-    ground = spla.splu(Stt[1:, 1:])  # S_tt is a weighted Laplacian: ground vertex 0
+def _just_below_smallest(S: sp.csr_matrix, above: float, floor: float) -> float:
+    """A shift ``sigma`` with ``lambda_min(S)`` in ``[sigma, sigma / 1.3]``, given a value ``above`` it
+    (``lambda_min < above < 0``) and a ``floor`` below it (Gershgorin's), by the inertia of
+    ``S - sigma I`` (no negative pivot: ``lambda_min >= sigma``).  Far below ``lambda_min`` the
+    shift-invert eigenvalues crowd together and Lanczos barely converges, so the shift is brought
+    close first: decades of 8, then three geometric bisections (at most ~15 sparse LUs)."""
+    identity = sp.identity(S.shape[0], format="csr")
+    hi, lo = above, max(8 * above, floor)
+    while lo > floor and _negative_pivots(S - lo * identity) > 0:
+        hi, lo = lo, max(8 * lo, floor)
+    for _ in range(3):
+        mid = -np.sqrt(lo * hi)
+        if _negative_pivots(S - mid * identity) > 0:
+            hi = mid
+        else:
+            lo = mid
+    return lo
 
-    def matvec(x: np.ndarray) -> np.ndarray:
-        y = np.zeros(n)
-        y[1:] = ground.solve(np.asarray(Str @ x).ravel()[1:])
-        return Srr @ x - Str.T @ y
 
-    op = spla.LinearOperator(Srr.shape, matvec=matvec, dtype=float)
-    try:
-        return float(spla.eigsh(op, k=1, which="SA", return_eigenvectors=False, tol=1e-8, maxiter=20000)[0])
-    except spla.ArpackNoConvergence:
+def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix, above: float) -> float:
+    """A ``mu`` at most the smallest eigenvalue of the Schur complement of ``S`` on the rotations
+    (``Q - Lambda``), i.e. with ``S - mu blkdiag(0, I) >= 0``, found by that matrix's inertia (no
+    negative pivot once vertex 0's translation, the gauge, is dropped); ``above`` is a ``mu`` known
+    to fail.  Decades of 8 down from it, then six geometric bisections: within 4 % of the best such
+    ``mu``, in at most ~40 sparse LUs; ``-inf`` (no bound) if 30 decades do not reach one."""
+    rotations = sp.diags(np.r_[np.zeros(problem.n), np.ones(problem.d * problem.n)])
+
+    def holds(mu: float) -> bool:
+        return _negative_pivots((S - mu * rotations)[1:, 1:]) == 0
+
+    hi, lo = above, 8 * above
+    for _ in range(30):
+        if holds(lo):
+            break
+        hi, lo = lo, 8 * lo
+    else:
         return -np.inf
+    for _ in range(6):
+        mid = -np.sqrt(lo * hi)
+        if holds(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def certify(
@@ -225,8 +254,9 @@ def certify(
         # Gershgorin: no eigenvalue lies below the smallest diagonal entry minus its row's others
         diagonal = S.diagonal()
         off = np.asarray(abs(S).sum(axis=1)).ravel() - np.abs(diagonal)
-        lam = _smallest_eigenvalue(S, min(float(np.min(diagonal - off)), -eta) * 1.01)
-        lower = dual + min(_rotation_gap(problem, S), 0.0) * problem.d * problem.n
+        floor = min(float(np.min(diagonal - off)), -eta) * 1.01
+        lam = _smallest_eigenvalue(S, _just_below_smallest(S, -eta, floor))
+        lower = dual + min(_rotation_gap(problem, S, -eta), 0.0) * problem.d * problem.n
     lower = min(lower, f)  # f is an upper bound on f*; rounding can leave the dual a hair above
     certified = psd and f - dual <= GAP_TOLERANCE * abs(f) + eta * problem.d * problem.n
     return Certificate(
