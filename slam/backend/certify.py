@@ -167,50 +167,49 @@ def _smallest_eigenvalue(S: sp.csr_matrix, below: float) -> float:
     return float(value[0])
 
 
-def _just_below_smallest(S: sp.csr_matrix, above: float, floor: float) -> float:
-    """A shift ``sigma`` with ``lambda_min(S)`` in ``[sigma, sigma / 1.3]``, given a value ``above`` it
-    (``lambda_min < above < 0``) and a ``floor`` below it (Gershgorin's), by the inertia of
-    ``S - sigma I`` (no negative pivot: ``lambda_min >= sigma``).  Far below ``lambda_min`` the
-    shift-invert eigenvalues crowd together and Lanczos barely converges, so the shift is brought
-    close first: decades of 8, then three geometric bisections (at most ~15 sparse LUs)."""
-    identity = sp.identity(S.shape[0], format="csr")
-    hi, lo = above, max(8 * above, floor)
-    while lo > floor and _negative_pivots(S - lo * identity) > 0:
-        hi, lo = lo, max(8 * lo, floor)
-    for _ in range(3):
+def _bisect_negative(holds, lo: float, hi: float, ratio: float) -> float:
+    """The largest ``mu`` found in ``[lo, hi]`` (both negative) for which ``holds(mu)``, given that
+    ``holds(lo)`` and not ``holds(hi)``: bisection of ``log(-mu)``, so that a bracket of ten decades
+    narrows to ``lo / hi <= ratio`` in a handful of tests (each one sparse LU)."""
+    while lo / hi > ratio:
         mid = -np.sqrt(lo * hi)
-        if _negative_pivots(S - mid * identity) > 0:
-            hi = mid
-        else:
-            lo = mid
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
     return lo
 
 
-def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix, above: float) -> float:
+def _negative_floor(holds, above: float, start: float) -> float | None:
+    """A negative ``mu <= start`` for which ``holds(mu)``, going down by decades of 8 from ``start``
+    (``start`` itself if it holds); None if 30 decades do not reach one."""
+    mu = min(start, 8 * above)
+    for _ in range(30):
+        if holds(mu):
+            return mu
+        mu *= 8
+    return None
+
+
+def _just_below_smallest(S: sp.csr_matrix, above: float, floor: float) -> float:
+    """A shift ``sigma`` with ``lambda_min(S)`` in ``[sigma, sigma / 1.3]``, given a value ``above`` it
+    (``lambda_min < above < 0``) and Gershgorin's ``floor`` below it, by the inertia of ``S - sigma I``
+    (no negative pivot: ``lambda_min >= sigma``).  Far below ``lambda_min`` the shift-invert
+    eigenvalues crowd together and Lanczos barely converges, so the shift is brought close first."""
+    identity = sp.identity(S.shape[0], format="csr")
+    return _bisect_negative(lambda mu: _negative_pivots(S - mu * identity) == 0, floor, above, 1.3)
+
+
+def _rotation_gap(problem: SESyncProblem, S: sp.csr_matrix, above: float, start: float) -> float:
     """A ``mu`` at most the smallest eigenvalue of the Schur complement of ``S`` on the rotations
     (``Q - Lambda``), i.e. with ``S - mu blkdiag(0, I) >= 0``, found by that matrix's inertia (no
     negative pivot once vertex 0's translation, the gauge, is dropped); ``above`` is a ``mu`` known
-    to fail.  Decades of 8 down from it, then six geometric bisections: within 4 % of the best such
-    ``mu``, in at most ~40 sparse LUs; ``-inf`` (no bound) if 30 decades do not reach one."""
+    to fail, ``start`` a first guess below (``lambda_min(S)``'s floor).  Within 4 % of the best
+    such ``mu``; ``-inf`` (no bound) if none is found."""
     rotations = sp.diags(np.r_[np.zeros(problem.n), np.ones(problem.d * problem.n)])
 
     def holds(mu: float) -> bool:
         return _negative_pivots((S - mu * rotations)[1:, 1:]) == 0
 
-    hi, lo = above, 8 * above
-    for _ in range(30):
-        if holds(lo):
-            break
-        hi, lo = lo, 8 * lo
-    else:
-        return -np.inf
-    for _ in range(6):
-        mid = -np.sqrt(lo * hi)
-        if holds(mid):
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    lo = _negative_floor(holds, above, start)
+    return -np.inf if lo is None else _bisect_negative(holds, lo, above, 1.04)
 
 
 def certify(
@@ -255,8 +254,9 @@ def certify(
         diagonal = S.diagonal()
         off = np.asarray(abs(S).sum(axis=1)).ravel() - np.abs(diagonal)
         floor = min(float(np.min(diagonal - off)), -eta) * 1.01
-        lam = _smallest_eigenvalue(S, _just_below_smallest(S, -eta, floor))
-        lower = dual + min(_rotation_gap(problem, S, -eta), 0.0) * problem.d * problem.n
+        sigma = _just_below_smallest(S, -eta, floor)
+        lam = _smallest_eigenvalue(S, sigma)
+        lower = dual + min(_rotation_gap(problem, S, -eta, sigma), 0.0) * problem.d * problem.n
     lower = min(lower, f)  # f is an upper bound on f*; rounding can leave the dual a hair above
     certified = psd and f - dual <= GAP_TOLERANCE * abs(f) + eta * problem.d * problem.n
     return Certificate(
