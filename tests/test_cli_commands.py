@@ -44,10 +44,10 @@ HELP_OPTIONS = {
         "--floorplan",
         "--loop-closing",
     ],
-    "inspect": ["map", "--report", "--json"],
+    "inspect": ["map", "--report", "--json", "--certify"],
     "check": ["map", "--json", "-v"],
     "export": ["map", "--tum", "--tum-gt", "--g2o", "--kitti", "--ply", "--mesh"],
-    "optimize": ["input", "--out", "--robust", "--init", "--json"],
+    "optimize": ["input", "--out", "--robust", "--init", "--json", "--certify", "--escape", "--strict"],
     "eval": ["map", "--gt", "--align", "--gt-frame", "--trajectory", "--json"],
     "relocalize": ["map", "images", "--json"],
     "loops": ["--ref", "--query", "--sequence", "--gt", "--method", "--json", "--plot"],
@@ -63,6 +63,14 @@ def test_top_level_help_lists_every_command():
     assert res.returncode == 0, res.stderr
     for command in COMMANDS:
         assert command in res.stdout
+
+
+@pytest.mark.parametrize("command", list(HELP_OPTIONS))
+def test_every_command_takes_v_for_the_traceback_of_a_bug(command):
+    from slam.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert "-v" in sub.choices[command]._option_string_actions
 
 
 @pytest.mark.parametrize("command", list(HELP_OPTIONS))

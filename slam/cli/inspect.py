@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from slam.cli._common import read_map, writable_file
+from slam.cli._common import add_logging_options, read_map, writable_file
 from slam.errors import UsageError
 
 
@@ -23,6 +23,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "global optimum: SE-Sync's certificate, as slam optimize --certify",
     )
     ins.add_argument("--json", action="store_true", help="print the stored summary as JSON")
+    add_logging_options(ins)
     ins.set_defaults(func=cmd_inspect)
 
 

@@ -12,7 +12,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from slam.cli._common import writable_file
+from slam.cli._common import add_logging_options, writable_file
 from slam.errors import UsageError
 
 
@@ -51,6 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="refuse information matrices that are not positive definite (default: repaired, with a warning)",
     )
     opt.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    add_logging_options(opt)
     opt.set_defaults(func=cmd_optimize)
 
 
