@@ -327,3 +327,35 @@ def test_mutated_hallway_maps_read_or_are_refused(data, small_hallway_map, hallw
         edits = data.draw(mutations(conn))
     apply(path, edits)
     assert_read_or_refused(path, workdir, hallway_image)
+
+
+# -- what the review found: sound files that must still load, damage that must still be named ----
+
+
+def test_a_table_of_the_users_own_does_not_stop_the_map_loading(sound_map, tmp_path):
+    path = edited(sound_map, tmp_path / "notes.db", 'CREATE TABLE "user notes" ("a column" TEXT)')
+    assert check_map(path) == []
+    assert len(load_map(path).keyframes) == 4
+
+
+def test_ground_truth_poses_with_printed_digits_load(sound_map, tmp_path):
+    # a map written before the KITTI reader re-orthonormalized: the file's 4-5 digits, 5e-5 of shear
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1.0, 5e-5, 0], [0, 1, 0], [0, 0, 1]])
+    path = edited(sound_map, tmp_path / "gt.db", "UPDATE keyframes SET gt_pose = ? WHERE id = 1", npy(T))
+    np.testing.assert_array_equal(load_map(path).keyframes[1].gt_pose, T)
+    # ... but a computed pose is held to gtsam's rigidity
+    bad = edited(
+        sound_map, tmp_path / "opt.db", "UPDATE keyframes SET optimized_pose = ? WHERE id = 1", npy(T)
+    )
+    with pytest.raises(MapFileError, match="row 1, column optimized_pose: not a rigid transform"):
+        load_map(bad)
+
+
+def test_a_descriptor_that_is_not_a_name_is_named(sound_map, tmp_path):
+    config = json.dumps({"frontend": {"descriptor": ["patch"]}})
+    path = edited(sound_map, tmp_path / "d.db", "UPDATE meta SET value = ? WHERE key = 'config'", config)
+    with pytest.raises(MapFileError, match=r"table meta, column config: frontend descriptor \['patch'\]"):
+        load_map(path)
+    code, said = run_cli("check", path)
+    assert code == 2 and "column config: frontend descriptor" in said

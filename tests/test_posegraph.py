@@ -367,3 +367,13 @@ def test_slam_optimize_offers_the_robust_methods_runs_have():
     optimize.add_parser(sub)
     (robust,) = [a for a in sub.choices["optimize"]._actions if a.dest == "robust"]
     assert tuple(robust.choices) == KERNELS == P.ROBUST == ROBUST_KERNELS
+
+
+def test_a_comment_may_hold_any_text_but_data_lines_only_ascii(tmp_path):
+    good = tmp_path / "comment.g2o"
+    good.write_text("# Graph von Müller, 2 poses\n" + V2 + "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n")
+    assert len(P.load_g2o(good).edges) == 1
+    bad = tmp_path / "data.g2o"
+    bad.write_text(V2 + "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 １\n")
+    with pytest.raises(P.PoseGraphError, match=r"data\.g2o:3: character '１'"):
+        P.load_g2o(bad)

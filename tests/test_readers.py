@@ -340,3 +340,19 @@ def test_ros_bag_written_with_rosbags(reference, tmp_path, version):
 
     with pytest.raises(SequenceError, match="no topic '/nope'"):
         open_sequence(f"{bag}?image=/nope")
+
+
+def test_kitti_poses_printed_to_four_digits_come_back_rigid(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from slam.io.kitti import read_kitti_poses
+
+    rng = np.random.default_rng(3)
+    R = Rotation.random(20, random_state=rng).as_matrix()
+    rows = np.concatenate([R, rng.normal(size=(20, 3, 1))], axis=2).reshape(20, 12)
+    path = tmp_path / "00.txt"
+    path.write_text("".join(" ".join(f"{v:.4f}" for v in row) + "\n" for row in rows))
+    poses = np.array(read_kitti_poses(path))
+    Rs = poses[:, :3, :3]
+    np.testing.assert_allclose(Rs.transpose(0, 2, 1) @ Rs, np.broadcast_to(np.eye(3), (20, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(Rs, R, atol=2e-4)  # the nearest rotation: within the printed digits

@@ -337,11 +337,22 @@ _FLOAT = re.compile(
 _FORBIDDEN = re.compile(r"[^\t\n\r\x20-\x7e]")
 
 
+# A comment may hold any text but what str.splitlines() would break it at.
+_LINE_BREAKS = frozenset("\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029")
+
+
 def _check_characters(text: str, fail) -> None:
-    found = _FORBIDDEN.search(text)
-    if found:
-        line = text.count("\n", 0, found.start()) + 1
-        raise fail(line, f"character {found.group()!r} (a g2o file is ASCII text: tags, numbers, blanks)")
+    position = 0
+    while found := _FORBIDDEN.search(text, position):
+        start = text.rfind("\n", 0, found.start()) + 1
+        end = text.find("\n", found.start())
+        end = len(text) if end < 0 else end
+        line = text[start:end]
+        if line.lstrip().startswith("#") and not _LINE_BREAKS.intersection(line):
+            position = end  # a comment: gtsam never sees it
+            continue
+        number = text.count("\n", 0, found.start()) + 1
+        raise fail(number, f"character {found.group()!r} (a g2o file is ASCII text: tags, numbers, blanks)")
 
 
 def _check_values(ids: np.ndarray, vals: np.ndarray, lines, fail) -> None:

@@ -83,6 +83,10 @@ def read_kitti_poses(path: Path) -> list[np.ndarray]:
     bad = ~(off <= ROTATION_TOLERANCE) | ~(np.linalg.det(R) > 0) if len(rows) else np.zeros(0, bool)
     if bad.any():
         raise SequenceError(f"{path}:{lines[np.argmax(bad)]}: the 3x3 part is not a rotation matrix")
+    # The nearest rotation (SVD): printed digits leave up to ROTATION_TOLERANCE of shear, which the
+    # map file and evo refuse in a pose
+    U, _, Vt = np.linalg.svd(R)
+    T[:, :3, :3] = U @ Vt
     return list(T)
 
 

@@ -32,6 +32,7 @@ from slam.map.validate import (
     integer,
     nullable,
     pose,
+    read_pose,
     real,
     text,
 )
@@ -53,6 +54,8 @@ __all__ = [
 SCHEMA_VERSION = 3
 OLDEST_SCHEMA_VERSION = 1
 FACTOR_KINDS = ("prior", "odometry", "loop", "relocalization")
+MAP_TABLES = frozenset({"meta", "keyframes", "landmarks", "walls", "factors", "loop_hypotheses",
+                        "wall_line_factors", "wall_planes", "wall_plane_factors"})  # fmt: skip
 GABOR_LENGTH = 48
 _MAX_IMAGE_SIDE = 1 << 16  # a camera's width and height: OpenCV's own limit on an image side
 
@@ -109,7 +112,7 @@ def _positive_array(*shape: int) -> object:
 _chi2_or_null = nullable(_chi2)
 _KEYFRAME_COLUMNS = {
     "frame_index": integer, "timestamp": real, "path_length": real, "num_regions": integer,
-    "odometry_pose": pose, "optimized_pose": nullable(pose), "gt_pose": nullable(pose),
+    "odometry_pose": read_pose, "optimized_pose": nullable(pose), "gt_pose": nullable(read_pose),
 }  # fmt: skip
 _LANDMARK_COLUMNS = {
     "keyframe": integer, "detector": text, "center": array(2), "shape": array(2, 2), "scale": real,
@@ -139,6 +142,10 @@ _WALL_PLANE_FACTOR_COLUMNS = {
     "keyframe": integer, "wall": integer, "plane": array(4), "sigmas": _positive_array(3),
     "chi2": _chi2_or_null,
 }  # fmt: skip
+
+
+def brief(value: object) -> str:
+    return repr(value)[:40]
 
 
 def _nan(v: float | None) -> float:
@@ -172,14 +179,15 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
 
     data = _meta(meta, path, checker)
     select = _select(conn, path)
+    optimized: list[np.ndarray | None] = []
     for r in checker.rows("keyframes", select("keyframes", _KEYFRAME_COLUMNS), _KEYFRAME_COLUMNS):
         data.keyframes.append(
             Keyframe(r["id"], r["frame_index"], r["timestamp"], r["odometry_pose"], r["gt_pose"],
                      r["path_length"], r["num_regions"])
         )  # fmt: skip
-        data.optimized_poses = (data.optimized_poses or []) + [r["optimized_pose"]]
-    if data.optimized_poses is not None and any(T is None for T in data.optimized_poses):
-        data.optimized_poses = None  # the back end had not finished
+        optimized.append(r["optimized_pose"])
+    # None: no keyframe, or the back end had not finished
+    data.optimized_poses = optimized if optimized and all(T is not None for T in optimized) else None
     if sorted(checker.ids.get("keyframes", ())) != list(range(len(checker.ids.get("keyframes", ())))):
         checker.problem("keyframes", None, "id", "keyframe ids are not 0, 1, 2, ... (the graph's keys)")
 
@@ -270,12 +278,13 @@ def _refuse_large_blobs(conn: sqlite3.Connection, path: Path, tables: set[str], 
     of a blob reads its size, not its bytes."""
     if checker.collect:
         return  # check mode: each is reported, with its row, when its row is read
-    for table in sorted(tables):
+    for table in sorted(tables & MAP_TABLES):  # a table of the user's own is not the map's
         columns = [r[1] for r in conn.execute(f"PRAGMA table_info({table})")]
         row_id = "id" if "id" in columns else "rowid"  # meta is keyed by name
         for column in columns:
+            quoted = '"' + column.replace('"', '""') + '"'
             row = conn.execute(
-                f"SELECT {row_id}, length({column}) FROM {table} WHERE length({column}) > ? LIMIT 1",
+                f"SELECT {row_id}, length({quoted}) FROM {table} WHERE length({quoted}) > ? LIMIT 1",
                 (MAX_BLOB_BYTES,),
             ).fetchone()
             if row:
@@ -346,7 +355,13 @@ def _landmarks(data: MapData, select, checker: RowChecker, keyframe_ids: set[int
     patch size, one descriptor row per view transform and one 3D point (or none) per patch point."""
     frontend = data.config.get("frontend") or {}
     descriptor = frontend.get("descriptor", "patch") if isinstance(frontend, dict) else "patch"
-    length = GABOR_LENGTH if descriptor == GABOR else PATCH_DESCRIPTORS.get(descriptor, (None, None))[1]
+    if not isinstance(descriptor, str) or (descriptor != GABOR and descriptor not in PATCH_DESCRIPTORS):
+        known = ", ".join([*PATCH_DESCRIPTORS, GABOR])
+        checker.problem(
+            "meta", None, "config", f"frontend descriptor {brief(descriptor)}, not one of {known}"
+        )
+        descriptor = "patch"
+    length = GABOR_LENGTH if descriptor == GABOR else PATCH_DESCRIPTORS[descriptor][1]
     patch_side = None
     for r in checker.rows("landmarks", select("landmarks", _LANDMARK_COLUMNS), _LANDMARK_COLUMNS):
         i, d, pixels = r["id"], r["descriptors"], r["patch"]

@@ -173,15 +173,22 @@ def array(*shape: int | None, dtype: type = np.float64, finite: bool = True) -> 
     return checked
 
 
-def pose(value: object) -> np.ndarray:
+def pose(value: object, tolerance: float = POSE_TOLERANCE) -> np.ndarray:
     """A 4x4 rigid transform: finite, orthonormal rotation with determinant +1, last row 0 0 0 1."""
     T = array(4, 4)(value)
     R = T[:3, :3]
-    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > POSE_TOLERANCE:
+    if np.abs(T[3] - (0.0, 0.0, 0.0, 1.0)).max() > tolerance:
         raise Bad(f"not a rigid transform: last row {T[3].tolist()}, expected [0, 0, 0, 1]")
-    if np.abs(R.T @ R - np.eye(3)).max() > POSE_TOLERANCE or np.linalg.det(R) < 0:
+    if np.abs(R.T @ R - np.eye(3)).max() > tolerance or np.linalg.det(R) < 0:
         raise Bad("not a rigid transform: the rotation block is not orthonormal with determinant +1")
     return T
+
+
+def read_pose(value: object) -> np.ndarray:
+    """A pose that came from a sequence's own file (ground truth, odometry): rigid within the
+    sequence readers' tolerance (``slam.io.kitti.ROTATION_TOLERANCE``, 1e-3), since maps written
+    before the readers re-orthonormalized keep the file's printed digits."""
+    return pose(value, tolerance=1e-3)
 
 
 def covariance(value: object) -> np.ndarray:
