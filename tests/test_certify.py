@@ -24,13 +24,7 @@ from slam.backend import sesync as S
 from slam.backend.g2o import REPAIR_FLOOR, RepairedInformationWarning
 
 ROOT = Path(__file__).resolve().parents[1]
-PUBLISHED = {
-    "intel": 5.235e1,
-    "CSAIL": 3.170e1,
-    "sphere2500": 1.687e3,
-    "parking-garage": 1.263e0,
-    "torus3D": 2.423e4,
-}
+PUBLISHED = C.PUBLISHED_OPTIMA
 
 
 def slam(*args) -> subprocess.CompletedProcess:

@@ -297,16 +297,21 @@ def assert_read_or_refused(path: Path, workdir: Path, image: np.ndarray | None =
             Relocalizer(data).relocalize(image)
 
 
+def mutated_copy(src: Path, workdir: Path, data) -> Path:
+    """A copy of the map ``src`` in ``workdir`` with the edits ``data`` draws applied."""
+    path = workdir / "map.db"
+    shutil.copy(src, path)
+    with contextlib.closing(sqlite3.connect(path)) as conn:
+        edits = data.draw(mutations(conn))
+    apply(path, edits)
+    return path
+
+
 @FUZZ
 @given(data=st.data())
 def test_mutated_sample_maps_read_or_are_refused(data, sound_map, tmp_path_factory):
     workdir = tmp_path_factory.mktemp("mutated", numbered=True)
-    path = workdir / "map.db"
-    shutil.copy(sound_map, path)
-    with contextlib.closing(sqlite3.connect(path)) as conn:
-        edits = data.draw(mutations(conn))
-    apply(path, edits)
-    assert_read_or_refused(path, workdir)
+    assert_read_or_refused(mutated_copy(sound_map, workdir, data), workdir)
 
 
 @pytest.fixture(scope="module")
@@ -321,12 +326,7 @@ def hallway_image() -> np.ndarray:
 @given(data=st.data())
 def test_mutated_hallway_maps_read_or_are_refused(data, small_hallway_map, hallway_image, tmp_path_factory):
     workdir = tmp_path_factory.mktemp("mutated-hallway", numbered=True)
-    path = workdir / "map.db"
-    shutil.copy(small_hallway_map, path)
-    with contextlib.closing(sqlite3.connect(path)) as conn:
-        edits = data.draw(mutations(conn))
-    apply(path, edits)
-    assert_read_or_refused(path, workdir, hallway_image)
+    assert_read_or_refused(mutated_copy(small_hallway_map, workdir, data), workdir, hallway_image)
 
 
 # -- what the review found: sound files that must still load, damage that must still be named ----

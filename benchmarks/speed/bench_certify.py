@@ -24,13 +24,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _co
 from _common import SHARED_DATA, environment, median, table
 
 GRAPHS = ["intel", "CSAIL", "sphere2500", "parking-garage", "torus3D", "smallGrid3D"]
-PUBLISHED = {
-    "intel": 5.235e1,
-    "CSAIL": 3.170e1,
-    "sphere2500": 1.687e3,
-    "parking-garage": 1.263e0,
-    "torus3D": 2.423e4,
-}
 
 
 def main() -> None:
@@ -57,7 +50,7 @@ def main() -> None:
                 cert = C.certify_values(pg, result.values)
                 refine.append(cert.refine_seconds)
                 cert_s.append(cert.seconds - cert.refine_seconds)
-            published = PUBLISHED.get(name)
+            published = C.PUBLISHED_OPTIMA.get(name)
             rel = "" if published is None else f"{(cert.sesync_objective - published) / published:+.2e}"
             shown = "-" if published is None else f"{published:.4g}"
             o, r, c = median(opt), median(refine), median(cert_s)

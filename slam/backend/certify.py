@@ -66,6 +66,10 @@ if TYPE_CHECKING:
 #: gap below).  On the shared graphs ``lambda_min`` at the optimum is within 3e-14 of 0 and 1e-13
 #: certifies too: 1e-10 leaves a margin for rounding, and the lower bound on ``f*`` within 3.1e-4 of f.
 CERTIFY_TOLERANCE = 1e-10
+#: The globally optimal objectives f* of SE-Sync's benchmark graphs in its own cost (Rosen et al.,
+#: IJRR 2019, Tables 1-2, four figures), which the tests and benchmarks compare against.
+PUBLISHED_OPTIMA = {"intel": 5.235e1, "CSAIL": 3.170e1, "sphere2500": 1.687e3, "parking-garage": 1.263e0,
+                    "torus3D": 2.423e4}  # fmt: skip
 #: ... and ``f - tr(Lambda)`` (0 at a critical point) at most this times ``f``, plus ``eta d n``.
 GAP_TOLERANCE = 1e-6
 

@@ -253,7 +253,18 @@ def read_tables(conn: sqlite3.Connection, path: Path, checker: RowChecker) -> Ma
                     )
                 )  # fmt: skip
     _check_sessions(data, checker)
+    if version < 3:
+        _pair_loop_factors(data)
     return data
+
+
+def _pair_loop_factors(data: MapData) -> None:
+    """Files before version 3 name no hypothesis on a loop factor: they were written in the same
+    order, the accepted hypotheses' factors in hypothesis order (each session's after the last)."""
+    accepted = iter([i for i, h in enumerate(data.hypotheses) if h.accepted])
+    for f in data.factors:
+        if f.kind == "loop":
+            f.hypothesis = next(accepted, None)
 
 
 def _fail(checker: RowChecker, table: str, row: int, column: str, message: str) -> bool:

@@ -356,25 +356,12 @@ def read_checked(path: str | Path, checker: RowChecker) -> MapData:
         read_only = f"{path.resolve().as_uri()}?mode=ro"
         conn = sqlite3.connect(path) if writable else sqlite3.connect(read_only, uri=True)
         try:
-            data = read_tables(conn, path, checker)
-            version = conn.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()[0]
-            if int(version) < 3:
-                _pair_loop_factors(data)
-            return data
+            return read_tables(conn, path, checker)
         finally:
             conn.close()
     except sqlite3.DatabaseError as exc:
         hint = " (an interrupted write left a journal this user cannot roll back)" if journal.exists() else ""
         raise MapFileError(f"{path}: not a readable map file ({exc}){hint}") from exc
-
-
-def _pair_loop_factors(data: MapData) -> None:
-    """Files before version 3 name no hypothesis on a loop factor: they were written in the same
-    order, the accepted hypotheses' factors in hypothesis order (each session's after the last)."""
-    accepted = iter([i for i, h in enumerate(data.hypotheses) if h.accepted])
-    for f in data.factors:
-        if f.kind == "loop":
-            f.hypothesis = next(accepted, None)
 
 
 def location_database(data: MapData, path: str | Path = "map") -> LocationDatabase:
