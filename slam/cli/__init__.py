@@ -6,7 +6,8 @@ that imports what its work needs, so that ``slam --help`` and ``slam optimize`` 
 Exit status: 0 success, 2 bad input (unknown format, missing path, unreadable, damaged or unwritable
 file, bad config: :class:`slam.errors.UsageError` and the other errors of :mod:`slam.errors`, whose
 message names the file and the problem), 1 an unexpected failure (a bug: one line on stderr, the
-traceback too with ``-v``), 130 interrupted (stages already written stay in the map file).
+traceback too with ``-v``), 130 interrupted (stages already written stay in the map file), and for
+``slam batch`` 3: the batch finished but some of its jobs failed (their errors are in its table).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ COMMANDS = {
     "eval": "slam.cli.eval",
     "relocalize": "slam.cli.relocalize",
     "loops": "slam.cli.loops",
+    "batch": "slam.cli.batch",
 }
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main", "version"]

@@ -1,0 +1,141 @@
+"""``run_batch``: a plan's unfinished jobs on an engine, then the table and the report."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from slam.batch.job import finished, prepare
+from slam.batch.plan import Job, Plan
+
+
+@dataclass
+class BatchSummary:
+    """What a batch did.
+
+    Attributes
+    ----------
+    jobs : int
+        Jobs in the plan.
+    ok, failed : int
+        Jobs that finished ``ok`` (this time or before) and that failed (their errors are in the
+        table's ``error`` column).
+    skipped : int
+        Jobs finished before with the same fingerprint, not run again (a resumed batch).
+    retried : int
+        Jobs that needed more than one attempt this time.
+    seconds : float
+        Wall time of this batch.
+    failures : dict
+        Each failed job's error.
+    results_csv, results_parquet, report : Path
+        The table and the page.
+    """
+
+    jobs: int
+    ok: int = 0
+    failed: int = 0
+    skipped: int = 0
+    retried: int = 0
+    seconds: float = 0.0
+    failures: dict[str, str] = field(default_factory=dict)
+    results_csv: Path | None = None
+    results_parquet: Path | None = None
+    report: Path | None = None
+
+    def to_json(self, engine: str, workers: int | None) -> dict:
+        return {
+            "jobs": self.jobs, "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
+            "retried": self.retried, "seconds": self.seconds, "engine": engine, "workers": workers,
+            "results_csv": str(self.results_csv), "results_parquet": str(self.results_parquet),
+            "report": str(self.report), "failures": self.failures,
+        }  # fmt: skip
+
+
+def pending_jobs(plan: Plan, out: str | Path) -> tuple[list[Job], list[Job]]:
+    """(jobs finished before, jobs to run) in the plan's order."""
+    done, todo = [], []
+    for job in plan.jobs:
+        (done if finished(out, job) is not None else todo).append(job)
+    return done, todo
+
+
+def run_batch(
+    plan: Plan,
+    out: str | Path,
+    engine: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> BatchSummary:
+    """Run the plan's unfinished jobs and write ``OUT/results.csv``, ``.parquet`` and ``report.html``.
+
+    Parameters
+    ----------
+    plan : Plan
+        From :func:`slam.batch.plan.load_plan`.
+    out : str or Path
+        The batch's folder; each job writes ``OUT/<job>/``.  Run again with the same folder, only
+        the jobs not finished (or whose command or config file changed) run.
+    engine : {"local", "ray"}
+        :func:`slam.batch.engines.run_local` or :func:`slam.batch.engines.run_ray`.
+    workers : int, optional
+        Jobs at once (local: default the number of cores; Ray: see ``run_ray``).
+    address : str, optional
+        The Ray cluster (``--engine ray`` only).
+    progress : callable, optional
+        Called as ``progress(finished, total, failed)`` after every job.
+    """
+    import os
+
+    from slam.batch import engines
+    from slam.batch.report import write_report
+    from slam.batch.table import read_records, results_table, write_tables
+
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    if plan.path.resolve() != out / "plan.toml":
+        shutil.copyfile(plan.path, out / "plan.toml")  # what the results came from, beside them
+    start = time.perf_counter()
+    done, todo = pending_jobs(plan, out)
+    summary = BatchSummary(jobs=len(plan.jobs), skipped=len(done))
+    for job in todo:
+        prepare(out, job)
+    count = {"finished": len(done), "failed": 0}
+
+    def on_done(job: Job, record: dict) -> None:
+        count["finished"] += 1
+        if record["status"] != "ok":
+            count["failed"] += 1
+        if progress is not None:
+            progress(count["finished"], len(plan.jobs), count["failed"])
+
+    if progress is not None:
+        progress(count["finished"], len(plan.jobs), 0)
+    if todo:
+        if engine == "ray":
+            engines.run_ray(todo, str(out), on_done, workers, plan.retries, plan.timeout_s, plan.cpus_per_job,
+                            address)  # fmt: skip
+        elif engine == "local":
+            engines.run_local(todo, str(out), on_done, workers or os.cpu_count() or 1, plan.retries,
+                              plan.timeout_s)  # fmt: skip
+        else:
+            raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(engines.ENGINES)}")
+    summary.seconds = time.perf_counter() - start
+    records = read_records(out, plan.jobs)
+    ran = {job.name for job in todo}
+    for record in records:
+        if record["status"] == "ok":
+            summary.ok += 1
+        else:
+            summary.failed += 1
+            summary.failures[record["job"]] = record["error"]
+        if record["job"] in ran and (record.get("attempts") or 0) > 1:
+            summary.retried += 1
+    table = results_table(records)
+    summary.results_csv, summary.results_parquet = write_tables(table, out)
+    summary.report = write_report(table, out / "report.html", title=f"slam batch: {plan.path.name}")
+    return summary
