@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -73,10 +74,11 @@ def cmd_batch(args: argparse.Namespace) -> int:
     if args.address and args.engine != "ray":
         raise UsageError("--address is for --engine ray")
     if args.engine == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise UsageError("--engine ray needs Ray: pip install -e '.[ray]' (or pip install ray)") from None
+        from importlib.util import find_spec
+
+        # found, not imported: the engine sets Ray's environment before the import
+        if find_spec("ray") is None:
+            raise UsageError("--engine ray needs Ray: pip install -e '.[ray]' (or pip install ray)")
     if args.dry_run:
         done, _ = pending_jobs(plan, out) if out.is_dir() else ([], [])
         finished = {job.name for job in done}
@@ -88,12 +90,21 @@ def cmd_batch(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"{out}: cannot create output folder: {exc.strerror}") from exc
+    # stdout is for the summary alone: what an engine prints meanwhile (Ray's notes of a lost
+    # worker) goes to stderr
+    sys.stdout.flush()
+    saved_stdout = os.dup(1)
+    os.dup2(2, 1)
     try:
         summary = run_batch(plan, out, args.engine, args.workers, args.address, _progress_bar(args.progress))
     except KeyboardInterrupt:
         print(f"slam batch: interrupted; finished jobs stay in {out}: the same command runs the rest",
               file=sys.stderr)  # fmt: skip
         return 130
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved_stdout, 1)
+        os.close(saved_stdout)
     if args.json:
         print(json.dumps(summary.to_json(args.engine, args.workers)))
     else:
