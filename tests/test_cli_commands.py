@@ -51,6 +51,7 @@ HELP_OPTIONS = {
     "eval": ["map", "--gt", "--align", "--gt-frame", "--trajectory", "--json"],
     "relocalize": ["map", "images", "--json"],
     "loops": ["--ref", "--query", "--sequence", "--gt", "--method", "--json", "--plot"],
+    "batch": ["plan", "--out", "--engine", "--address", "--workers", "--dry-run", "--json"],
 }
 
 
@@ -274,6 +275,8 @@ BAD_INPUT = [
     ("eval", ["{missing}", "--gt", "{file}"], "{missing}: no such map file"),
     ("relocalize", ["{missing}", "{file}"], "{missing}: no such map file"),
     ("loops", ["--ref", "{missing}", "--query", "{tmp}", "--gt", "{file}"], "{missing}"),
+    ("batch", ["{missing}", "--out", "{tmp}/out"], "{missing}: no such plan file"),
+    ("batch", ["{file}", "--out", "{tmp}/out"], "{file}: not valid TOML"),
 ]
 
 
