@@ -34,7 +34,12 @@ def run_local(
     try:
         futures = {pool.submit(with_retries, job, out, retries, timeout_s): job for job in jobs}
         for future in as_completed(futures):
-            on_done(futures[future], future.result())
+            job = futures[future]
+            try:
+                record = future.result()
+            except (OSError, ValueError) as exc:  # the job's folder could not be written or read
+                record = write_failure(out, job, f"{type(exc).__name__}: {exc}")
+            on_done(job, record)
     except BaseException:
         stop_running()
         pool.shutdown(wait=True, cancel_futures=True)
@@ -95,11 +100,11 @@ def run_ray(
                  log_to_driver=False, logging_level=logging.WARNING)  # fmt: skip
     else:
         ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+    pending: dict = {}
     try:
         task = ray.remote(num_cpus=cpus_per_job, max_retries=retries, retry_exceptions=[JobCrashed])(attempt)
         queue = list(jobs)
         limit = workers if (workers and address is not None) else len(queue)
-        pending: dict = {}
         while queue or pending:
             while queue and len(pending) < limit:
                 job = queue.pop(0)
@@ -113,7 +118,7 @@ def run_ray(
                     record = write_failure(out, job, _ray_error(exc, retries))
                 on_done(job, record)
     except BaseException:
-        for ref in list(locals().get("pending", {})):
+        for ref in pending:
             ray.cancel(ref, force=True)
         raise
     finally:

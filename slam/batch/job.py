@@ -196,9 +196,12 @@ def trajectory_figures(path: Path) -> dict:
     stored with them, through evo (:func:`slam.evaluation.trajectory.trajectory_errors`); ``{}``
     when the map has no ground truth or no optimized trajectory."""
     from slam.evaluation.trajectory import evo_trajectory, trajectory_errors
-    from slam.map.store import load_map
+    from slam.map.store import MapFileError, load_map
 
-    data = load_map(path)
+    try:
+        data = load_map(path)
+    except MapFileError:  # the run's own figures stand; `slam check` tells what is wrong
+        return {}
     keyframes = data.keyframes
     if data.optimized_poses is None or len(keyframes) < 2 or any(k.gt_pose is None for k in keyframes):
         return {}
