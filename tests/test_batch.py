@@ -319,3 +319,18 @@ def test_dry_run_lists_the_jobs_and_what_is_done(tmp_path):
     assert res.stdout.split()[:3] == ["h/x", "to", "run"]
     assert f"'{TINY.format(seed=0)}' --out {tmp_path / 'out' / 'h' / 'x' / 'map.db'} --json" in res.stdout
     assert not (tmp_path / "out").exists()
+
+
+def test_a_second_batch_in_the_same_folder_is_refused(tmp_path):
+    import fcntl
+
+    plan = write_plan(tmp_path, f'[sequences]\nh = "{TINY.format(seed=0)}"\n')
+    (tmp_path / "out").mkdir()
+    with open(tmp_path / "out" / "batch.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running batch holds it
+        res = slam("batch", str(plan), "--out", str(tmp_path / "out"))
+    assert res.returncode == 2
+    assert (
+        res.stderr == f"slam batch: error: {tmp_path / 'out'}: another slam batch is running in this folder\n"
+    )
+    assert not (tmp_path / "out" / "h").exists()

@@ -251,8 +251,10 @@ def _sequences(table: dict, base: Path, where: str) -> dict[str, _Sequence]:
             options += ["--format", value["format"]]
         odometry = value.get("odometry")
         if odometry is not None:
-            named = odometry in ("sequence", "gt", "rgbd") or odometry.startswith("gt-noisy:")
-            options += ["--odometry", odometry if named else _path(odometry, base)]
+            # a trajectory file is the plan folder's; any other value is a source's name for
+            # `slam run` to check (gt, gt-noisy:SEED, rgbd, ...)
+            trajectory = base / Path(odometry).expanduser()
+            options += ["--odometry", str(trajectory.resolve()) if trajectory.is_file() else odometry]
         if "floorplan" in value:
             options += ["--floorplan", _path(value["floorplan"], base)]
         source = value["path"]

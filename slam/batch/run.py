@@ -5,11 +5,13 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from slam.batch.job import finished, prepare
 from slam.batch.plan import Job, Plan
+from slam.errors import UsageError
 
 
 @dataclass
@@ -89,14 +91,39 @@ def run_batch(
     progress : callable, optional
         Called as ``progress(finished, total, failed)`` after every job.
     """
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    with _only_batch_in(out):
+        return _run_batch(plan, out, engine, workers, address, progress)
+
+
+@contextmanager
+def _only_batch_in(out: Path):
+    """Hold ``OUT/batch.lock``: two batches writing the same folder would redo each other's jobs."""
+    import fcntl
+
+    with open(out / "batch.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"{out}: another slam batch is running in this folder") from None
+        yield
+
+
+def _run_batch(
+    plan: Plan,
+    out: Path,
+    engine: str,
+    workers: int | None,
+    address: str | None,
+    progress: Callable[[int, int, int], None] | None,
+) -> BatchSummary:
     import os
 
     from slam.batch import engines
     from slam.batch.report import write_report
     from slam.batch.table import read_records, results_table, write_tables
 
-    out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     if plan.path.resolve() != out / "plan.toml":
         shutil.copyfile(plan.path, out / "plan.toml")  # what the results came from, beside them
     start = time.perf_counter()
