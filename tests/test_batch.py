@@ -126,6 +126,12 @@ exclude = 5
         ("[loops.w]\nsequence = 'x'\nplot = 'pr.png'", "[loops.w]: plot is not for a batch"),
         ("[loops.w]\nsequence = 'x'\nstride = 'many'", "[loops.w]: slam loops: error: argument --stride"),
         ("[batch]\nretries = 1", "no jobs"),
+        ("[batch]\nretries = inf\n[sequences]\na = 'x'", "retries must be a whole number >= 0 and <= 100"),
+        ("[batch]\ncpus_per_job = 0.00001\n[sequences]\na = 'x'", "cpus_per_job must be a whole number"),
+        ("[batch]\ncpus_per_job = 1.5\n[sequences]\na = 'x'", "cpus_per_job must be a whole number"),
+        ("[sequences]\n'results.csv' = 'x'", "the name 'results.csv' is kept for the batch's own files"),
+        ("[sequences]\na = 'x'\n[configs]\nc = { switches = ['--ou', 'm.db'] }", "--ou (--out) is set by"),
+        ("[sequences]\na = 'x'\n[configs]\nc = { switches = ['-h'] }", "c: -h is set by slam batch"),
         ("[sequences\n", "not valid TOML"),
     ],
 )
@@ -135,6 +141,23 @@ def test_a_bad_plan_is_refused_naming_the_file_and_the_key(tmp_path, text, messa
         load_plan(path)
     assert str(err.value).startswith(str(path)), err.value
     assert message in str(err.value)
+
+
+def test_reader_options_are_not_a_glob_and_switch_files_are_the_plan_folders(tmp_path):
+    (tmp_path / "data" / "seq_a").mkdir(parents=True)
+    (tmp_path / "fp.json").write_text("{}")
+    plan = load_plan(
+        write_plan(
+            tmp_path,
+            "[sequences]\nplain = 'data/seq_a?calib=cam.yaml'\nglobbed = 'data/seq_*?calib=cam.yaml'\n"
+            "[configs]\nc = { switches = ['--floorplan', 'fp.json', '--wall-lines', 'on'] }\n",
+        )
+    )
+    seq = str(tmp_path / "data" / "seq_a") + "?calib=cam.yaml"
+    assert [(j.name, j.argv[1]) for j in plan.jobs] == [("plain/c", seq), ("globbed-seq_a/c", seq)]
+    fp = str(tmp_path / "fp.json")
+    assert plan.jobs[0].argv[2:] == ("--floorplan", fp, "--wall-lines", "on")
+    assert plan.jobs[0].inputs == (fp,)  # its content is part of the fingerprint
 
 
 def test_a_bad_config_file_is_named_with_its_key(tmp_path):
@@ -224,16 +247,31 @@ def test_the_table_holds_the_runs_own_figures_and_evo_rpe(local_batch):
     assert 0 < row["rpe_trans_rmse_m"] < 0.1 and row["rpe_rot_rmse_deg"] > 0
 
 
-def _kill_when_started(folder: Path, key: str, after_s: float, seen: dict) -> threading.Thread:
-    """Kill the process named by ``folder/attempt-1.json[key]`` once it has run ``after_s``."""
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie has ended: only its parent's wait is missing
+    status = Path(f"/proc/{pid}/stat")
+    return not (status.is_file() and status.read_text().split(") ")[-1].startswith("Z"))
+
+
+def wait_for(path: Path, timeout_s: float = 120) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert path.exists(), f"{path} did not appear in {timeout_s} s"
+
+
+def kill_mid_run(attempt_dir: Path, key: str, seen: dict) -> threading.Thread:
+    """SIGKILL the process ``attempt_dir/where.json[key]`` once its run has begun writing its map."""
 
     def watch() -> None:
-        started = folder / "attempt-1.json"
-        deadline = time.monotonic() + 120
-        while not started.is_file() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(after_s)
-        pid = json.loads(started.read_text())[key]
+        wait_for(attempt_dir / "where.json")
+        wait_for(attempt_dir / "map.db")  # the run is under way (its first stage committed)
+        pid = json.loads((attempt_dir / "where.json").read_text())[key]
+        assert _alive(pid)
         os.kill(pid, signal.SIGKILL)
         seen["killed"] = pid
 
@@ -248,7 +286,7 @@ def test_a_job_process_killed_mid_run_is_retried_and_the_batch_completes(tmp_pat
 
     plan = write_plan(tmp_path, f'[sequences]\nhall = "{TINY.format(seed=2)}"\n')
     seen: dict = {}
-    watcher = _kill_when_started(tmp_path / "out" / "hall" / "default", "pid", 2.0, seen)
+    watcher = kill_mid_run(tmp_path / "out" / "hall" / "default" / "attempt-1", "pid", seen)
     res = slam("batch", str(plan), "--out", str(tmp_path / "out"), "--json")
     watcher.join(5)
     assert "killed" in seen
@@ -257,17 +295,10 @@ def test_a_job_process_killed_mid_run_is_retried_and_the_batch_completes(tmp_pat
     row = pd.read_csv(tmp_path / "out" / "results.csv").iloc[0]
     assert (row["status"], row["attempts"]) == ("ok", 2)
     assert row["frames"] > 500
-    assert (tmp_path / "out" / "hall" / "default" / "attempt-1.log").is_file()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie has ended: only its parent's wait is missing
-    status = Path(f"/proc/{pid}/stat")
-    return not (status.is_file() and status.read_text().split(") ")[-1].startswith("Z"))
+    # the killed attempt's files stay apart from the successful one's, which is published
+    job = tmp_path / "out" / "hall" / "default"
+    assert (job / "attempt-1" / "log.txt").is_file() and (job / "map.db").is_file()
+    assert not (job / "attempt-2" / "map.db").exists()
 
 
 @pytest.mark.slow
@@ -285,12 +316,11 @@ c = "{TINY.format(seed=5)}"
     argv = [sys.executable, "-m", "slam", "batch", str(plan), "--out", str(out), "--workers", "1"]
     batch = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "a" / "default" / "result.json"
-    second = out / "b" / "default" / "attempt-1.json"
-    deadline = time.monotonic() + 120
-    while not (first.is_file() and second.is_file()) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert first.is_file(), "the first job did not finish"
-    running = json.loads(second.read_text())["pid"]
+    second = out / "b" / "default" / "attempt-1"
+    wait_for(first)
+    wait_for(second / "map.db")
+    running = json.loads((second / "where.json").read_text())["pid"]
+    assert _alive(running)
     batch.send_signal(signal.SIGKILL)
     batch.wait()
     finished = first.read_text()
@@ -309,7 +339,7 @@ c = "{TINY.format(seed=5)}"
     for name in ("b", "c"):
         record = json.loads((out / name / "default" / "result.json").read_text())
         assert (record["status"], record["attempts"]) == ("ok", 1)
-    assert not (out / "b" / "default" / "attempt-2.json").exists()  # the killed attempt's files went
+    assert not (out / "b" / "default" / "attempt-2").exists()  # the killed attempt's files went
 
 
 def test_dry_run_lists_the_jobs_and_what_is_done(tmp_path):
@@ -334,3 +364,60 @@ def test_a_second_batch_in_the_same_folder_is_refused(tmp_path):
         res.stderr == f"slam batch: error: {tmp_path / 'out'}: another slam batch is running in this folder\n"
     )
     assert not (tmp_path / "out" / "h").exists()
+
+
+def test_a_job_whose_folder_cannot_be_made_fails_alone_and_the_table_is_written(tmp_path):
+    import pandas as pd
+
+    plan = write_plan(tmp_path, "[sequences]\nblocked = 'no/such/a'\nother = 'no/such/b'\n")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "blocked").write_text("a file where the job's folder would go")
+    res = slam("batch", str(plan), "--out", str(tmp_path / "out"), "--json")
+    assert res.returncode == 3, res.stderr
+    table = pd.read_csv(tmp_path / "out" / "results.csv").set_index("job")
+    assert list(table.index) == ["blocked/default", "other/default"]
+    assert (
+        "FileExistsError" in table.loc["blocked/default", "error"]
+        or "NotADirectory" in table.loc["blocked/default", "error"]
+    )
+    assert "no/such/b: no such file or directory" in table.loc["other/default", "error"]
+
+
+def test_a_failed_job_is_run_again_on_resume(tmp_path):
+    plan = write_plan(tmp_path, "[sequences]\ngone = 'no/such/folder'\n")
+    out = tmp_path / "out"
+    for _ in range(2):
+        res = slam("batch", str(plan), "--out", str(out), "--json")
+        assert res.returncode == 3, res.stderr
+        summary = json.loads(res.stdout)
+        assert (summary["failed"], summary["skipped"]) == (1, 0)
+    record = json.loads((out / "gone" / "default" / "result.json").read_text())
+    assert (record["status"], record["attempts"]) == ("failed", 1)  # exit status 2: not retried
+    assert [p.name for p in (out / "gone" / "default").glob("attempt-*")] == ["attempt-1"]
+
+
+@pytest.mark.slow
+def test_a_timeout_fails_the_job_without_retries(tmp_path):
+    plan = write_plan(tmp_path, f'[batch]\ntimeout_s = 1.5\n[sequences]\nslow = "{TINY.format(seed=0)}"\n')
+    res = slam("batch", str(plan), "--out", str(tmp_path / "out"), "--json")
+    assert res.returncode == 3, res.stderr
+    record = json.loads((tmp_path / "out" / "slow" / "default" / "result.json").read_text())
+    assert (record["status"], record["error"], record["attempts"]) == ("failed", "timed out after 1.5 s", 1)
+
+
+@pytest.mark.slow
+def test_an_edited_config_file_runs_its_job_again_and_keeps_the_map_until_then(tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text("[loops]\nenabled = true\n")
+    plan = write_plan(
+        tmp_path, f'[sequences]\nh = "{TINY.format(seed=6)}"\n[configs]\nc = {{ config = "c.toml" }}\n'
+    )
+    out = tmp_path / "out"
+    assert slam("batch", str(plan), "--out", str(out)).returncode == 0
+    assert json.loads(slam("batch", str(plan), "--out", str(out), "--json").stdout)["skipped"] == 1
+    config.write_text("[loops]\nenabled = false\n")
+    res = slam("batch", str(plan), "--out", str(out), "--json")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["skipped"] == 0
+    record = json.loads((out / "h" / "c" / "result.json").read_text())
+    assert record["output"]["loop_closing"] is False and record["output"]["loop_closures_accepted"] == 0

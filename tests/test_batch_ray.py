@@ -19,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from conftest import shared_dataset
+from conftest import SHARED_DATA
 
 ray = pytest.importorskip("ray", reason="Ray is the optional extra [ray]: pip install -e '.[ray]'")
 
@@ -36,7 +36,10 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def ray_head():
-    """A one-node Ray cluster on 127.0.0.1 (its own token, temp folder and port), stopped after."""
+    """A one-node Ray cluster on 127.0.0.1 (its own token, temp folder and port), stopped after.
+
+    ``ray start --block`` stays in the foreground; ending it stops this cluster's processes and
+    no other Ray on the machine."""
     ray_cli = Path(sys.executable).parent / "ray"
     # Unix socket paths must stay short: a folder right under /tmp
     temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))
@@ -47,14 +50,27 @@ def ray_head():
         "RAY_USAGE_STATS_ENABLED": "0",
     }
     port = _free_port()
-    start = [str(ray_cli), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
-             "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]  # fmt: skip
-    res = subprocess.run(start, env=env, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stdout + res.stderr
+    start = [str(ray_cli), "start", "--head", "--block", "--node-ip-address=127.0.0.1", f"--port={port}",
+             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats",
+             f"--temp-dir={temp}"]  # fmt: skip
+    head = subprocess.Popen(start, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert head.poll() is None, "ray start --head exited"
+                assert time.monotonic() < deadline, "the Ray head did not come up in 120 s"
+                time.sleep(0.2)
         yield f"127.0.0.1:{port}", env
     finally:
-        subprocess.run([str(ray_cli), "stop", "--force"], env=env, capture_output=True, timeout=120)
+        head.send_signal(signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            head.kill()
         shutil.rmtree(temp, ignore_errors=True)
 
 
@@ -79,7 +95,9 @@ def _figures(values: dict, prefix: str = "") -> dict:
 def test_a_plan_on_a_ray_cluster_gives_the_figures_of_single_runs(ray_head, tmp_path):
     import pandas as pd
 
-    corridor = shared_dataset("corridor-dev")
+    # the corridor's loops job when the team's data is here; the six runs in any case
+    corridor = SHARED_DATA / "corridor-dev"
+    with_loops = corridor.is_dir()
     address, env = ray_head
     loops_args = ["--ref", str(corridor / "ref"), "--query", str(corridor / "query"), "--gt",
                   str(corridor / "ground_truth.csv"), *LOOPS_OPTIONS]  # fmt: skip
@@ -88,21 +106,24 @@ def test_a_plan_on_a_ray_cluster_gives_the_figures_of_single_runs(ray_head, tmp_
         "[sequences]\n"
         + "".join(f'hall-{s} = "{TINY.format(seed=s)}"\n' for s in range(3))
         + '[configs]\ndefault = {}\nno-trifocal = { switches = ["--trifocal", "off"] }\n'
-        + f'[loops.corridor]\nref = "{corridor / "ref"}"\nquery = "{corridor / "query"}"\n'
-        + f'gt = "{corridor / "ground_truth.csv"}"\nmethod = ["orb-bow"]\nimages_per_location = [5]\n'
-        + "bootstrap = 0\n"
+        + (
+            f'[loops.corridor]\nref = "{corridor / "ref"}"\nquery = "{corridor / "query"}"\n'
+            f'gt = "{corridor / "ground_truth.csv"}"\nmethod = ["orb-bow"]\nimages_per_location = [5]\n'
+            "bootstrap = 0\n"
+            if with_loops
+            else ""
+        )
     )
     out = tmp_path / "out"
     # a Ray worker process killed mid-job: Ray runs the task again
     seen: dict = {}
 
     def kill_worker() -> None:
-        started = out / "hall-0" / "default" / "attempt-1.json"
+        attempt = out / "hall-0" / "default" / "attempt-1"
         deadline = time.monotonic() + 180
-        while not started.is_file() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        time.sleep(1.5)
-        worker = json.loads(started.read_text())["worker_pid"]
+        while not (attempt / "map.db").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)  # the job's run is under way: it has begun its map
+        worker = json.loads((attempt / "where.json").read_text())["worker_pid"]
         os.kill(worker, signal.SIGKILL)
         seen["worker"] = worker
 
@@ -114,7 +135,8 @@ def test_a_plan_on_a_ray_cluster_gives_the_figures_of_single_runs(ray_head, tmp_
     assert "worker" in seen
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
-    assert (summary["jobs"], summary["ok"], summary["failed"], summary["retried"]) == (7, 7, 0, 1)
+    jobs = 7 if with_loops else 6
+    assert (summary["jobs"], summary["ok"], summary["failed"], summary["retried"]) == (jobs, jobs, 0, 1)
     table = pd.read_parquet(out / "results.parquet")
     assert int(table.set_index("job").loc["hall-0/default", "attempts"]) == 2
 
@@ -132,7 +154,8 @@ def test_a_plan_on_a_ray_cluster_gives_the_figures_of_single_runs(ray_head, tmp_
         for s in range(3)
         for c in switches
     }
-    commands["loops/corridor"] = ["loops", *loops_args, "--json"]
+    if with_loops:
+        commands["loops/corridor"] = ["loops", *loops_args, "--json"]
     with ThreadPoolExecutor(2) as pool:
         singles = dict(zip(commands, pool.map(_slam, commands.values()), strict=True))
     for job, single in singles.items():
@@ -148,3 +171,27 @@ def test_a_plan_on_a_ray_cluster_gives_the_figures_of_single_runs(ray_head, tmp_
         same = {k: row[k] == v or (v is None and pd.isna(row[k])) for k, v in expected.items()}
         wrong = {k: (row[k], expected[k]) for k, ok in same.items() if not ok}
         assert not wrong, f"{job}: the batch's figures differ from the single run's: {wrong}"
+
+
+def test_a_ray_address_where_no_head_answers_is_a_usage_error(tmp_path):
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'[sequences]\nh = "{TINY.format(seed=0)}"\n')
+    port = _free_port()  # nothing listens there
+    res = _slam(["batch", str(plan), "--out", str(tmp_path / "out"), "--engine", "ray", "--address",
+                 f"127.0.0.1:{port}"])  # fmt: skip
+    assert res.returncode == 2
+    assert res.stderr.startswith(f"slam batch: error: --address 127.0.0.1:{port}: no Ray head answers there")
+    bad = _slam(["batch", str(plan), "--out", str(tmp_path / "out"), "--engine", "ray", "--address", "h:x"])
+    assert bad.returncode == 2 and "expected HOST:PORT" in bad.stderr
+
+
+@pytest.mark.slow
+def test_jobs_that_need_more_cpus_than_the_cluster_has_are_refused(ray_head, tmp_path):
+    address, env = ray_head
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'[batch]\ncpus_per_job = 4\n[sequences]\nh = "{TINY.format(seed=0)}"\n')
+    res = _slam(
+        ["batch", str(plan), "--out", str(tmp_path / "out"), "--engine", "ray", "--address", address], env
+    )
+    assert res.returncode == 2
+    assert "cpus_per_job = 4, but the Ray cluster has 2 CPUs" in res.stderr

@@ -38,6 +38,7 @@ import glob
 import hashlib
 import io
 import json
+import math
 import re
 import tomllib
 from dataclasses import dataclass
@@ -51,6 +52,10 @@ NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 RESERVED_RUN_SWITCHES = ("--out", "--json", "--plot", "--progress", "--quiet", "-h", "--help")
 # `slam loops` options a plan cannot give: the batch collects the figures, not per-job files
 RESERVED_LOOPS_KEYS = ("json", "answers", "plot", "quiet", "verbose", "help")
+# what the output folder holds beside the jobs: no sequence may take these names
+RESERVED_NAMES = ("loops", "plan.toml", "results.csv", "results.parquet", "report.html", "batch.lock")
+# `slam run` options holding a file, resolved against the plan's folder and fingerprinted
+RUN_PATH_SWITCHES = ("--config", "--map", "--floorplan")
 # keys of [loops.NAME] holding paths, resolved against the plan's folder
 LOOPS_PATH_KEYS = ("ref", "query", "gt", "walk", "sequence")
 
@@ -160,11 +165,15 @@ def plan_from_dict(data: dict[str, Any], path: Path) -> Plan:
                          "configs, jobs, loops)")  # fmt: skip
     options = _table(data, "batch", where)
     _known_keys(options, ("retries", "timeout_s", "cpus_per_job"), f"{where}: [batch]")
-    retries = _number(options.get("retries", 2), f"{where}: [batch] retries", whole=True, low=0)
+    retries = _number(options.get("retries", 2), f"{where}: [batch] retries", whole=True, high=100)
     timeout = options.get("timeout_s")
     if timeout is not None:
-        timeout = _number(timeout, f"{where}: [batch] timeout_s", low=0, strict=True)
-    cpus = _number(options.get("cpus_per_job", 1), f"{where}: [batch] cpus_per_job", low=0, strict=True)
+        timeout = _number(timeout, f"{where}: [batch] timeout_s", strict=True, high=1e7)
+    cpus = _number(options.get("cpus_per_job", 1), f"{where}: [batch] cpus_per_job", strict=True, high=1e4)
+    # Ray's rule for fractional resources: a multiple of 0.0001 below 1, a whole number above
+    if (cpus > 1 and cpus != int(cpus)) or abs(cpus * 1e4 - round(cpus * 1e4)) > 1e-6:
+        raise UsageError(f"{where}: [batch] cpus_per_job must be a whole number, or a fraction of one CPU in "
+                         f"steps of 0.0001, got {cpus!r}")  # fmt: skip
 
     sequences = _sequences(_table(data, "sequences", where), base, where)
     configs = _configs(data, base, where)
@@ -196,16 +205,18 @@ def _known_keys(table: dict, known: tuple[str, ...], where: str) -> None:
             raise UsageError(f"{where}: unknown key {key!r} (known: {', '.join(known)})")
 
 
-def _number(value: Any, where: str, whole: bool = False, low: float = 0, strict: bool = False) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
+def _number(
+    value: Any, where: str, whole: bool = False, low: float = 0, strict: bool = False, high: float = 1e6
+) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
     if ok and whole:
         ok = float(value) == int(value)
     if ok:
-        ok = value > low if strict else value >= low
+        ok = (value > low if strict else value >= low) and value <= high
     if not ok:
         kind = "a whole number" if whole else "a number"
         bound = f"> {low:g}" if strict else f">= {low:g}"
-        raise UsageError(f"{where} must be {kind} {bound}, got {value!r}")
+        raise UsageError(f"{where} must be {kind} {bound} and <= {high:g}, got {value!r}")
     return value
 
 
@@ -227,6 +238,7 @@ def _path(value: str, base: Path) -> str:
 class _Sequence:
     source: str
     options: tuple[str, ...]  # --format, --odometry, --floorplan
+    inputs: tuple[str, ...] = ()  # the odometry and floorplan files
 
 
 def _sequences(table: dict, base: Path, where: str) -> dict[str, _Sequence]:
@@ -234,8 +246,9 @@ def _sequences(table: dict, base: Path, where: str) -> dict[str, _Sequence]:
     for key, value in table.items():
         at = f"{where}: [sequences] {key}"
         _name(key, at)
-        if key == "loops":
-            raise UsageError(f"{at}: the name 'loops' is kept for the [loops] jobs' folder")
+        if key in RESERVED_NAMES:
+            raise UsageError(f"{at}: the name {key!r} is kept for the batch's own files and folders "
+                             f"({', '.join(RESERVED_NAMES)})")  # fmt: skip
         if isinstance(value, str):
             value = {"path": value}
         if not isinstance(value, dict):
@@ -247,6 +260,7 @@ def _sequences(table: dict, base: Path, where: str) -> dict[str, _Sequence]:
         if "path" not in value:
             raise UsageError(f"{at}: no path")
         options: list[str] = []
+        inputs: list[str] = []
         if "format" in value:
             options += ["--format", value["format"]]
         odometry = value.get("odometry")
@@ -254,25 +268,33 @@ def _sequences(table: dict, base: Path, where: str) -> dict[str, _Sequence]:
             # a trajectory file is the plan folder's; any other value is a source's name for
             # `slam run` to check (gt, gt-noisy:SEED, rgbd, ...)
             trajectory = base / Path(odometry).expanduser()
-            options += ["--odometry", str(trajectory.resolve()) if trajectory.is_file() else odometry]
+            if trajectory.is_file():
+                inputs.append(str(trajectory.resolve()))
+            options += ["--odometry", inputs[-1] if trajectory.is_file() else odometry]
         if "floorplan" in value:
-            options += ["--floorplan", _path(value["floorplan"], base)]
+            inputs.append(_path(value["floorplan"], base))
+            options += ["--floorplan", inputs[-1]]
         source = value["path"]
-        if not source.startswith("synthetic:") and glob.has_magic(source):
-            pattern = _path(source, base)
+        # reader options follow the path (`folder?calib=cam.yaml`): not part of a glob
+        where_to, sep, reader_options = source.partition("?")
+        if not source.startswith("synthetic:") and glob.has_magic(where_to):
+            pattern = _path(where_to, base)
             matches = sorted(glob.glob(pattern))
             if not matches:
-                raise UsageError(f"{at}: {source!r} matches nothing (looked for {pattern})")
+                raise UsageError(f"{at}: {where_to!r} matches nothing (looked for {pattern})")
             for match in matches:
                 stem = re.sub(r"[^A-Za-z0-9_.+-]", "_", Path(match).name)
                 name = f"{key}-{stem}"
                 if name in out or name in table:
                     raise UsageError(f"{at}: the match {match} gives the name {name!r} twice")
-                out[name] = _Sequence(match, tuple(options))
+                out[name] = _Sequence(match + sep + reader_options, tuple(options), tuple(inputs))
         else:
             if key in out:
                 raise UsageError(f"{at}: the name is also a match of another sequence's glob")
-            out[key] = _Sequence(_path(source, base), tuple(options))
+            located = (
+                source if source.startswith("synthetic:") else _path(where_to, base) + sep + reader_options
+            )
+            out[key] = _Sequence(located, tuple(options), tuple(inputs))
     return out
 
 
@@ -289,11 +311,7 @@ def _configs(data: dict, base: Path, where: str) -> dict[str, tuple[tuple[str, .
         switches = value.get("switches", [])
         if not isinstance(switches, list) or not all(isinstance(s, str) for s in switches):
             raise UsageError(f'{at}: switches must be a list of text, e.g. ["--loop-closing", "off"]')
-        for switch in switches:
-            if switch.split("=")[0] in RESERVED_RUN_SWITCHES:
-                raise UsageError(f"{at}: {switch} is set by slam batch (each job writes OUT/<job>/map.db "
-                                 "and its figures)")  # fmt: skip
-        inputs: tuple[str, ...] = ()
+        switches, inputs = _run_switches(switches, base, at)
         if "config" in value:
             if not isinstance(value["config"], str):
                 raise UsageError(f"{at}: config must be a file name (text), got {value['config']!r}")
@@ -305,9 +323,55 @@ def _configs(data: dict, base: Path, where: str) -> dict[str, tuple[tuple[str, .
             except ValueError as exc:
                 raise UsageError(f"{at}: {exc}") from exc
             switches = ["--config", file, *switches]
-            inputs = (file,)
+            inputs = (file, *inputs)
         out[key] = (tuple(switches), inputs)
     return out
+
+
+def _run_options() -> list[str]:
+    """Every option string of ``slam run``."""
+    import argparse
+
+    from slam.cli import run as run_cli
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    run_cli.add_parsers(sub)
+    return [o for action in sub.choices["run"]._actions for o in action.option_strings]
+
+
+def _run_switches(switches: list[str], base: Path, at: str) -> tuple[list[str], tuple[str, ...]]:
+    """A config's switches with their files resolved against the plan's folder, and those files.
+
+    A switch the batch sets itself is refused, also abbreviated (argparse takes ``--ou`` for
+    ``--out``).
+    """
+    options = _run_options()
+    out: list[str] = []
+    inputs: list[str] = []
+    takes_file = False
+    for switch in switches:
+        if takes_file:
+            out.append(_path(switch, base))
+            inputs.append(out[-1])
+            takes_file = False
+            continue
+        name, eq, value = switch.partition("=")
+        if name.startswith("-"):
+            exact = name in options or not name.startswith("--")
+            meant = [name] if exact else [o for o in options if o.startswith(name)]
+            reserved = [o for o in meant if o in RESERVED_RUN_SWITCHES]
+            if reserved:
+                shown = switch if reserved[0] == name else f"{switch} ({reserved[0]})"
+                raise UsageError(f"{at}: {shown} is set by slam batch (each job writes OUT/<job>/map.db "
+                                 "and its figures)")  # fmt: skip
+            if len(meant) == 1 and meant[0] in RUN_PATH_SWITCHES:
+                if eq:
+                    out.append(f"{meant[0]}={_path(value, base)}")
+                    inputs.append(_path(value, base))
+                    continue
+                takes_file = True
+        out.append(switch)
+    return out, tuple(inputs)
 
 
 def _pairs(data: dict, sequences: dict, configs: dict, where: str) -> list[tuple[str, str]]:
@@ -349,7 +413,7 @@ def _run_job(seq: _Sequence, sequence: str, config: str, settings: tuple, where:
     switches, inputs = settings
     argv = ["run", seq.source, *seq.options, *switches]
     _parse_check([*argv, "--out", "map.db"], f"{where}: [configs] {config} with [sequences] {sequence}")
-    return Job(f"{sequence}/{config}", "run", sequence, config, tuple(argv), inputs)
+    return Job(f"{sequence}/{config}", "run", sequence, config, tuple(argv), (*seq.inputs, *inputs))
 
 
 def _loops_job(name: str, spec: Any, base: Path, where: str) -> Job:

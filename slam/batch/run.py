@@ -57,11 +57,14 @@ class BatchSummary:
         }  # fmt: skip
 
 
-def pending_jobs(plan: Plan, out: str | Path) -> tuple[list[Job], list[Job]]:
+def pending_jobs(
+    plan: Plan, out: str | Path, fingerprints: dict[str, str] | None = None
+) -> tuple[list[Job], list[Job]]:
     """(jobs finished before, jobs to run) in the plan's order."""
     done, todo = [], []
     for job in plan.jobs:
-        (done if finished(out, job) is not None else todo).append(job)
+        fingerprint = (fingerprints or {}).get(job.name)
+        (done if finished(out, job, fingerprint) is not None else todo).append(job)
     return done, todo
 
 
@@ -92,7 +95,10 @@ def run_batch(
         Called as ``progress(finished, total, failed)`` after every job.
     """
     out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{out}: cannot create output folder: {exc.strerror or exc}") from exc
     with _only_batch_in(out):
         return _run_batch(plan, out, engine, workers, address, progress)
 
@@ -102,7 +108,11 @@ def _only_batch_in(out: Path):
     """Hold ``OUT/batch.lock``: two batches writing the same folder would redo each other's jobs."""
     import fcntl
 
-    with open(out / "batch.lock", "w") as lock:
+    try:
+        lock = open(out / "batch.lock", "w")  # held for the whole batch
+    except OSError as exc:
+        raise UsageError(f"{out}: cannot write in the output folder: {exc.strerror or exc}") from exc
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -125,42 +135,49 @@ def _run_batch(
     from slam.batch.table import read_records, results_table, write_tables
 
     if plan.path.resolve() != out / "plan.toml":
-        shutil.copyfile(plan.path, out / "plan.toml")  # what the results came from, beside them
+        try:
+            shutil.copyfile(plan.path, out / "plan.toml")  # what the results came from, beside them
+        except OSError as exc:
+            raise UsageError(f"{out / 'plan.toml'}: cannot write: {exc.strerror or exc}") from exc
     start = time.perf_counter()
-    done, todo = pending_jobs(plan, out)
+    # the fingerprints of what runs now: a file edited while the batch runs does not pass for it
+    fingerprints = {job.name: job.fingerprint() for job in plan.jobs}
+    done, todo = pending_jobs(plan, out, fingerprints)
     summary = BatchSummary(jobs=len(plan.jobs), skipped=len(done))
     for job in todo:
         prepare(out, job)
-    count = {"finished": len(done), "failed": 0}
+    results: dict[str, dict] = {}
 
     def on_done(job: Job, record: dict) -> None:
-        count["finished"] += 1
-        if record["status"] != "ok":
-            count["failed"] += 1
+        results[job.name] = record
         if progress is not None:
-            progress(count["finished"], len(plan.jobs), count["failed"])
+            failed = sum(r["status"] != "ok" for r in results.values())
+            progress(len(done) + len(results), len(plan.jobs), failed)
 
     if progress is not None:
-        progress(count["finished"], len(plan.jobs), 0)
+        progress(len(done), len(plan.jobs), 0)
     if todo:
         if engine == "ray":
             engines.run_ray(todo, str(out), on_done, workers, plan.retries, plan.timeout_s, plan.cpus_per_job,
-                            address)  # fmt: skip
+                            address, fingerprints)  # fmt: skip
         elif engine == "local":
             engines.run_local(todo, str(out), on_done, workers or os.cpu_count() or 1, plan.retries,
-                              plan.timeout_s)  # fmt: skip
+                              plan.timeout_s, fingerprints)  # fmt: skip
         else:
             raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(engines.ENGINES)}")
     summary.seconds = time.perf_counter() - start
-    records = read_records(out, plan.jobs)
-    ran = {job.name for job in todo}
+    # this batch's records as the engines returned them (also those no folder could hold), the
+    # others as the folders keep them
+    on_disk = {r["job"]: r for r in read_records(out, [job for job in plan.jobs if job.name not in results])}
+    records = [results.get(job.name) or on_disk[job.name] for job in plan.jobs if job.name in results or
+               job.name in on_disk]  # fmt: skip
     for record in records:
         if record["status"] == "ok":
             summary.ok += 1
         else:
             summary.failed += 1
             summary.failures[record["job"]] = record["error"]
-        if record["job"] in ran and (record.get("attempts") or 0) > 1:
+        if record["job"] in results and (record.get("attempts") or 0) > 1:
             summary.retried += 1
     table = results_table(records)
     summary.results_csv, summary.results_parquet = write_tables(table, out)

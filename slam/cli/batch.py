@@ -35,8 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "(pip install -e '.[ray]')")  # fmt: skip
     p.add_argument("--address", help="--engine ray: a running cluster's address (HOST:PORT of `ray start "
                    "--head`, or auto); default: a new Ray instance on this machine")  # fmt: skip
-    p.add_argument("--workers", type=int, help="jobs at once (default: the number of cores; on a Ray "
-                   "cluster: as many as its CPUs allow)")  # fmt: skip
+    p.add_argument("--workers", type=int, help="jobs at once (default: the number of cores); --engine ray: "
+                   "the CPUs of the new local Ray instance, or with --address at most this many jobs in "
+                   "flight (default: as many as the cluster's CPUs allow)")  # fmt: skip
     p.add_argument("--dry-run", action="store_true", help="list the jobs, their commands and which are done")
     p.add_argument("--json", action="store_true", help="print one JSON object with the batch's figures")
     p.add_argument("--progress", action="store_true", default=sys.stderr.isatty(), help="show progress")
@@ -61,6 +62,10 @@ def _progress_bar(enabled: bool):
 
 
 def cmd_batch(args: argparse.Namespace) -> int:
+    if not sys.platform.startswith("linux"):
+        # a job's process must die with the batch (Linux's PR_SET_PDEATHSIG) and the folder is
+        # locked with flock: elsewhere a resumed batch could race a job left running
+        raise UsageError(f"slam batch runs on Linux only (this is {sys.platform})")
     from slam.batch import load_plan, run_batch
     from slam.batch.job import command, job_dir
     from slam.batch.run import pending_jobs
