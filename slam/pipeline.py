@@ -97,6 +97,7 @@ def run_sequence(
 
         # 5. the run's figures, against ground truth when the sequence has it
         summary = summarize(fe, be, in_graph, config)
+        summary["odometry"] = sequence.metadata.get("odometry", "sequence")  # the --odometry source that ran
         summary.update(wall_figures)
         summary["seconds"] = time.perf_counter() - start
         summary["frontend_seconds"] = fe.seconds

@@ -1,4 +1,5 @@
-"""``--odometry rgbd``: Open3D's RGB-D odometry on a TUM RGB-D layout of the rendered hallway."""
+"""``--odometry rgbd`` (feature-based: KLT, depth, PnP) and ``rgbd-dense`` (Open3D's dense RGB-D
+odometry) on a TUM RGB-D layout of the rendered hallway."""
 
 import cv2
 import numpy as np
@@ -43,13 +44,14 @@ def tum_hallway(tmp_path_factory):
     return root, poses
 
 
-def test_rgbd_odometry_drifts_little_over_four_metres(tum_hallway):
+@pytest.mark.parametrize("source", ["rgbd", "rgbd-dense"])
+def test_rgbd_odometry_drifts_little_over_four_metres(tum_hallway, source):
     from geometry.se3 import invert
     from slam.io import open_sequence
 
     root, truth = tum_hallway
-    seq = open_sequence(str(root), odometry="rgbd")
-    assert seq.metadata["has_depth"] and seq.source.endswith("?odometry=rgbd")
+    seq = open_sequence(str(root), odometry=source)
+    assert seq.metadata["has_depth"] and seq.source.endswith(f"?odometry={source}")
     frames = list(seq)
     assert len(frames) == FRAMES and all(f.depth is not None for f in frames)
     odo = np.array([f.odometry_pose for f in frames])
@@ -57,8 +59,8 @@ def test_rgbd_odometry_drifts_little_over_four_metres(tum_hallway):
     travelled = np.sum(np.linalg.norm(np.diff([T[:3, 3] for T in truth], axis=0), axis=1))
     assert travelled > 3.5
     end_error = np.linalg.norm(odo[-1, :3, 3] - truth[-1][:3, 3])
-    # measured: 0.042 m after 3.9 m (1.1 %); Open3D's default 4 m depth range gives 2.1 m, a
-    # wrong frame convention metres
+    # measured: rgbd-dense 0.042 m after 3.9 m (1.1 %; Open3D's default 4 m depth range gives
+    # 2.1 m, a wrong frame convention metres), rgbd 0.030 m
     assert end_error < 0.12, end_error
     steps = [np.linalg.norm((invert(odo[k - 1]) @ odo[k])[:3, 3]) for k in range(1, FRAMES)]
     np.testing.assert_allclose(steps, 0.1, atol=0.03)  # the robot drives at 1 m/s, 10 Hz
@@ -78,5 +80,13 @@ def test_rgbd_odometry_needs_depth(tum_hallway, tmp_path):
     with pytest.raises(SequenceError, match="needs depth images") as err:
         open_sequence(str(no_depth), odometry="rgbd")
     assert "gt-noisy:SEED" in str(err.value)
-    with pytest.raises(SequenceError, match="unknown RGB-D odometry parameter 'depth'"):
-        open_sequence(str(root), odometry="rgbd?depth=3")
+    with pytest.raises(SequenceError, match="needs depth images"):
+        open_sequence(str(no_depth), odometry="rgbd-dense")
+    for source in ("rgbd?depth=3", "rgbd-dense?depth=3"):
+        with pytest.raises(SequenceError, match="unknown RGB-D odometry parameter 'depth'"):
+            open_sequence(str(root), odometry=source)
+    # the old rgbd?key=value: depth_min/depth_max are settings of both; Open3D's own name rgbd-dense
+    assert open_sequence(str(root), odometry="rgbd?depth_max=5").metadata["odometry"] == "rgbd?depth_max=5"
+    assert open_sequence(str(root), odometry="rgbd-dense?depth_diff_max=0.05").metadata["has_odometry"]
+    with pytest.raises(SequenceError, match="depth_diff_max is a setting of rgbd-dense"):
+        open_sequence(str(root), odometry="rgbd?depth_diff_max=0.05")

@@ -64,8 +64,10 @@ def test_euroc_undistortion_straightens_the_distortion_model(euroc):
 def test_sequence_without_odometry_lists_the_choices(euroc):
     from slam.io import SequenceError, open_sequence
 
+    # EuRoC's second camera gives stereo odometry without --odometry (tests/test_odometry_visual.py);
+    # asked for its own odometry explicitly, it has none
     with pytest.raises(SequenceError) as err:
-        open_sequence(str(euroc))
+        open_sequence(str(euroc), odometry="sequence")
     msg = str(err.value)
     assert "no odometry" in msg and "gt-noisy:SEED" in msg and "--odometry" in msg and "TUM" in msg
     with pytest.raises(SequenceError, match="unknown drift parameter 'sigma'"):

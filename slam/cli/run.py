@@ -38,9 +38,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     run.add_argument(
         "--odometry",
         metavar="SOURCE",
-        help="where odometry comes from: sequence (default), a TUM trajectory FILE, gt, gt-noisy:SEED "
-        "(ground truth with a seeded drift, slam.io.odometry.DriftModel; for sequences without odometry), "
-        "or rgbd (Open3D RGB-D odometry, needs depth)",
+        help="where odometry comes from: sequence (the sequence's own), a TUM trajectory FILE, gt, "
+        "gt-noisy:SEED (ground truth with a seeded drift, slam.io.odometry.DriftModel), rgbd (feature-based "
+        "RGB-D odometry, needs depth), rgbd-dense (Open3D's dense RGB-D odometry, 20-35x slower) or stereo "
+        "(feature-based stereo odometry, needs a second camera: EuRoC cam1, KITTI image_1); default: the "
+        "sequence's own, else rgbd with depth, else stereo with a second camera",
     )
     run.add_argument("--out", required=True, help="map file to write (SQLite)")
     run.add_argument("--plot", help="also write a top-view PNG here")

@@ -95,8 +95,10 @@ def open_sequence(
         Force a format; one of :data:`FORMATS` (``--format``).
     odometry : str, optional
         Where odometry comes from (``--odometry``, :func:`slam.io.odometry.with_odometry`):
-        ``sequence`` (default), a TUM file, ``gt``, ``gt-noisy:SEED`` or ``rgbd`` (Open3D RGB-D
-        odometry, where the sequence has depth).
+        ``sequence``, a TUM file, ``gt``, ``gt-noisy:SEED``, ``rgbd`` (feature-based RGB-D
+        odometry, where the sequence has depth), ``rgbd-dense`` (Open3D's) or ``stereo`` (a second
+        camera).  ``None``: the sequence's own, else ``rgbd`` with depth, else ``stereo`` with a
+        second camera, else an error listing the choices.
     need_odometry : bool
         False for users of the images and ground truth alone (``slam loops``): a sequence without
         odometry is then opened as it is instead of refused.

@@ -20,16 +20,18 @@ from slam.io.common import (
     check_increasing,
     check_quaternions,
     image_sequence,
+    log,
     poses_at,
     poses_from_tum,
     read_calibration,
+    read_image,
     read_numeric_rows,
     read_text_file,
     read_tum_trajectory,
     read_yaml,
     yaml_matrix,
 )
-from slam.io.sequence import Sequence
+from slam.io.sequence import Frame, Sequence, StereoRig
 
 OPTIONS = {"camera": "camera folder under mav0 (default cam0)", "gt": "ground-truth file (TUM or EuRoC CSV)"}
 
@@ -103,7 +105,10 @@ def open_euroc(spec: str) -> Sequence:
     for r, T in zip(records, poses_at(stamps, gt), strict=True):
         r.gt_pose = None if T is None else T @ body_T_camera
     name = root.name
-    return image_sequence(
+    # the second camera of the pair (stereo odometry) when cam0 is the frames' camera
+    right_dir = root / "mav0" / "cam1"
+    stereo = cam_dir.name == "cam0" and (right_dir / "data.csv").is_file()
+    sequence = image_sequence(
         name,
         f"euroc:{root.resolve()}" + (f"?{spec.partition('?')[2]}" if "?" in spec else ""),
         records,
@@ -113,8 +118,55 @@ def open_euroc(spec: str) -> Sequence:
             "format": "euroc",
             "body_T_camera": body_T_camera.tolist(),
             "groundtruth": str(gt_path) if gt_path else None,
+            "second_camera": "mav0/cam1" if stereo else None,
         },
     )
+    if stereo:
+        sequence.stereo = lambda: stereo_rig(right_dir, calibration, body_T_camera, stamps)
+    return sequence
+
+
+#: Largest time difference (seconds) of a left and a right image taken as a stereo pair.
+STEREO_PAIR_DT = 0.001
+
+
+def stereo_rig(right_dir: Path, left: Calibration, body_T_left: np.ndarray, stamps: np.ndarray) -> StereoRig:
+    """The second camera ``right_dir`` (``mav0/cam1``) as a :class:`StereoRig`: its calibration,
+    extrinsics ``inv(T_BS_cam0) @ T_BS_cam1`` and the image taken with each left frame (same time
+    stamp within :data:`STEREO_PAIR_DT`).  Read only when stereo odometry runs."""
+    sensor = right_dir / "sensor.yaml"
+    if not sensor.is_file():
+        raise SequenceError(
+            f"{sensor}: missing calibration of the second camera (intrinsics, distortion, T_BS)"
+        )
+    right = read_calibration(sensor)
+    if (right.width, right.height) != (left.width, left.height):
+        raise SequenceError(
+            f"{sensor}: resolution {right.width}x{right.height}, "
+            f"the first camera's is {left.width}x{left.height}"
+        )
+    left_T_right = np.linalg.inv(body_T_left) @ read_body_T_sensor(sensor)
+    records = _read_listing(right_dir / "data.csv", right_dir / "data")
+    right_stamps = np.array([r.timestamp for r in records])
+    j = np.clip(np.searchsorted(right_stamps, stamps), 1, max(len(right_stamps) - 1, 1))
+    j = np.where(np.abs(right_stamps[j - 1] - stamps) < np.abs(right_stamps[j] - stamps), j - 1, j)
+    j = np.minimum(j, len(right_stamps) - 1)
+    paired = np.abs(right_stamps[j] - stamps) <= STEREO_PAIR_DT
+    paths = [records[k].image if ok else None for k, ok in zip(j, paired, strict=True)]
+
+    def right_image(frame: Frame) -> np.ndarray | None:
+        path = paths[frame.index] if 0 <= frame.index < len(paths) else None
+        image = None if path is None else read_image(path)
+        if image is not None and image.shape[:2] != (left.height, left.width):
+            log.warning("%s: image is %dx%d, the calibration says %dx%d; no stereo depth with this frame",
+                        path, image.shape[1], image.shape[0], left.width, left.height)  # fmt: skip
+            return None
+        return image
+
+    return StereoRig(
+        left.K, tuple(left.distortion), right.K, tuple(right.distortion), left_T_right,
+        (left.width, left.height), right_image, source=str(right_dir),
+    )  # fmt: skip
 
 
 def _split(spec: str):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.camera import PinholeCamera
 from slam.io.common import (
     Calibration,
     FrameRecord,
@@ -22,25 +23,26 @@ from slam.io.common import (
     image_sequence,
     parse_options,
     poses_at,
+    read_image,
     read_numeric_rows,
     read_numeric_table,
     read_text_file,
     read_tum_trajectory,
     spec_source,
 )
-from slam.io.sequence import Sequence
+from slam.io.sequence import Frame, Sequence, StereoRig
 
 OPTIONS = {"gt": "KITTI pose file", "odometry": "odometry TUM file", "camera": "image folder (image_0)"}
 
 
-def read_kitti_calibration(path: Path, camera: str = "P0") -> Calibration:
-    """Intrinsics of ``camera`` from a KITTI ``calib.txt`` (rectified images: no distortion).
+def read_kitti_projection(path: Path, camera: str = "P0") -> np.ndarray:
+    """The 3x4 projection matrix ``camera`` (``P0``, ``P1``, ...) of a KITTI ``calib.txt``.
 
     Raises
     ------
     SequenceError
-        Naming the file (and line): missing, not text, no ``camera:`` line, not 12 finite
-        numbers after it, or focal lengths that are not positive.
+        Naming the file (and line): missing, not text, no ``camera:`` line, or not 12 finite
+        numbers after it.
     """
     if not path.is_file():
         raise SequenceError(f"{path}: missing calibration (KITTI calib.txt with a {camera}: line)")
@@ -54,9 +56,43 @@ def read_kitti_calibration(path: Path, camera: str = "P0") -> Calibration:
                 P = np.zeros(0)
             if P.size != 12 or len(fields) != 12 or not np.isfinite(P).all():
                 raise SequenceError(f"{path}:{n}: expected 12 finite numbers after '{camera}:'")
-            P = P.reshape(3, 4)
-            return checked_calibration(path, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
+            return P.reshape(3, 4)
     raise SequenceError(f"{path}: no '{camera}:' line")
+
+
+def read_kitti_calibration(path: Path, camera: str = "P0") -> Calibration:
+    """Intrinsics of ``camera`` from a KITTI ``calib.txt`` (rectified images: no distortion).
+
+    Raises
+    ------
+    SequenceError
+        As :func:`read_kitti_projection`, or focal lengths that are not positive.
+    """
+    P = read_kitti_projection(path, camera)
+    return checked_calibration(path, P[0, 0], P[1, 1], P[0, 2], P[1, 2])
+
+
+def stereo_rig(root: Path, left: PinholeCamera) -> StereoRig:
+    """``image_1`` as the second camera of ``image_0`` (already rectified): baseline
+    ``-(P1[0,3] - P0[0,3]) / P1[0,0]`` from ``calib.txt``; read only when stereo odometry runs."""
+    calib = root / "calib.txt"
+    P0, P1 = read_kitti_projection(calib, "P0"), read_kitti_projection(calib, "P1")
+    baseline = -(P1[0, 3] - P0[0, 3]) / P1[0, 0]
+    if not baseline > 0:
+        raise SequenceError(
+            f"{calib}: P1 gives a baseline of {baseline:.4g} m; the right camera must be on the right"
+        )
+    left_T_right = np.eye(4)
+    left_T_right[0, 3] = baseline
+    image_dir = root / "image_1"
+
+    def right_image(frame: Frame) -> np.ndarray | None:
+        return read_image(image_dir / f"{frame.index:06d}.png")
+
+    return StereoRig(
+        left.K, (), P1[:, :3].copy(), (), left_T_right, (left.width, left.height), right_image,
+        rectified=True, source=str(image_dir),
+    )  # fmt: skip
 
 
 #: A KITTI pose's rotation may depart from orthonormal by this much (the files print 6-7 digits).
@@ -125,7 +161,13 @@ def open_kitti(spec: str) -> Sequence:
     if odo_path.is_file():
         for r, T in zip(records, poses_at(stamps, read_tum_trajectory(odo_path)), strict=True):
             r.odometry_pose = T
-    return image_sequence(
+    # the second camera of the pair (stereo odometry) when image_0 is the frames' camera
+    stereo = image_dir.name == "image_0" and (root / "image_1").is_dir()
+    sequence = image_sequence(
         name, spec_source("kitti", root, spec), records, calibration, times_path,
-        {"format": "kitti", "groundtruth": str(gt_path) if gt_path else None},
+        {"format": "kitti", "groundtruth": str(gt_path) if gt_path else None,
+         "second_camera": "image_1" if stereo else None},
     )  # fmt: skip
+    if stereo:
+        sequence.stereo = lambda: stereo_rig(root, sequence.camera)
+    return sequence

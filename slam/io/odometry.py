@@ -15,8 +15,19 @@ bounds loop closures by it.  ``--odometry`` chooses where it comes from:
     the ground truth perturbed by :class:`DriftModel`, seeded: a drifting odometry with known
     truth, for loop-closing experiments on sequences that only have ground truth.
 ``rgbd[?key=value&...]``
-    frame-to-frame RGB-D odometry through Open3D (:class:`RgbdOdometry`), for sequences with
-    depth images (TUM RGB-D, the rendered hallway).
+    feature-based RGB-D odometry (:mod:`slam.visual_odometry.rgbd`: KLT corners tracked from a VO
+    keyframe, 3D from its depth, PnP RANSAC), for sequences with depth images (TUM RGB-D, the
+    rendered hallway); keys: :class:`slam.visual_odometry.tracking.TrackerConfig`'s fields.
+``rgbd-dense[?key=value&...]``
+    frame-to-frame dense RGB-D odometry through Open3D (:class:`RgbdOdometry`), the ``rgbd`` of
+    earlier versions; 20-35 times slower.
+``stereo[?key=value&...]``
+    feature-based stereo odometry (:mod:`slam.visual_odometry.stereo`), for sequences with a
+    second camera (EuRoC ``cam1``, KITTI ``image_1``).
+
+Without ``--odometry`` (``choice`` ``None``) a sequence with no odometry of its own gets ``rgbd``
+when it has depth, else ``stereo`` when it has a second camera; an explicit ``sequence`` takes
+the sequence's own or stops.
 """
 
 from __future__ import annotations
@@ -35,7 +46,10 @@ from slam.io.sequence import Frame, Sequence
 
 log = logging.getLogger("slam.io")
 
-CHOICES = ("sequence", "FILE (TUM trajectory)", "gt", "gt-noisy:SEED", "rgbd")
+CHOICES = ("sequence", "FILE (TUM trajectory)", "gt", "gt-noisy:SEED", "rgbd", "rgbd-dense", "stereo")
+
+#: Where a format's second camera would be, for the message when stereo odometry has none.
+SECOND_CAMERA = {"euroc": "mav0/cam1", "kitti": "image_1 and a P1: line in calib.txt"}
 
 
 @dataclass(frozen=True)
@@ -95,8 +109,9 @@ class DriftModel:
 
 @dataclass(frozen=True)
 class RgbdOdometry:
-    """Frame-to-frame RGB-D odometry: Open3D's ``compute_rgbd_odometry`` with the hybrid
-    (photometric and geometric) Jacobian, each frame registered to the previous one.
+    """Frame-to-frame dense RGB-D odometry (``--odometry rgbd-dense``): Open3D's
+    ``compute_rgbd_odometry`` with the hybrid (photometric and geometric) Jacobian, each frame
+    registered to the previous one.
 
     The steps are chained from the first frame's ground-truth pose when the sequence has one (so
     that the odometry is in the ground truth's frame, as ``gt-noisy`` is), else from the identity.
@@ -158,11 +173,37 @@ def parse_gt_noisy(text: str) -> tuple[int, DriftModel]:
 
 
 def parse_rgbd(text: str) -> RgbdOdometry:
-    """``rgbd[?key=value&...]`` (keys: :class:`RgbdOdometry`'s depth settings)."""
+    """``rgbd-dense[?key=value&...]`` (keys: :class:`RgbdOdometry`'s depth settings)."""
     kwargs = _parse_parameters(text, text.partition("?")[2], RgbdOdometry, "RGB-D odometry")
     if "iterations" in kwargs:
         raise SequenceError(f"--odometry {text}: iterations cannot be set from the command line")
     return RgbdOdometry(**kwargs)
+
+
+def parse_tracker(text: str, what: str):
+    """``rgbd[?key=value&...]`` / ``stereo[?...]``: a
+    :class:`slam.visual_odometry.tracking.TrackerConfig` (integer fields take integers).
+
+    A setting of Open3D's dense odometry alone (``depth_diff_max``) names ``rgbd-dense``."""
+    from slam.visual_odometry.tracking import TrackerConfig
+
+    types = {f.name: type(f.default) for f in dataclasses.fields(TrackerConfig)}
+    kwargs = {}
+    for part in filter(None, text.partition("?")[2].split("&")):
+        key, _, value = part.partition("=")
+        if key not in types:
+            dense = {f.name for f in dataclasses.fields(RgbdOdometry)} - set(types)
+            hint = f" ({key} is a setting of rgbd-dense, Open3D's dense odometry)" if key in dense else ""
+            raise SequenceError(
+                f"--odometry {text}: unknown {what} parameter {key!r}{hint}; "
+                f"known: {', '.join(sorted(types))}"
+            )
+        try:
+            kwargs[key] = types[key](value)
+        except ValueError:
+            kind = "an integer" if types[key] is int else "a number"
+            raise SequenceError(f"--odometry {text}: {key} must be {kind}, got {value!r}") from None
+    return TrackerConfig(**kwargs)
 
 
 def noisy_trajectory(
@@ -179,9 +220,20 @@ def noisy_trajectory(
 
 def with_odometry(sequence: Sequence, choice: str | None) -> Sequence:
     """``sequence`` with its odometry taken from ``choice`` (see the module docstring)."""
-    choice = choice or "sequence"
     meta = sequence.metadata
     has_gt = meta.get("has_ground_truth", False)
+    if choice is None and not meta.get("has_odometry", True):
+        # the sequence's own cameras, when they can give odometry
+        if meta.get("has_depth"):
+            choice = "rgbd"
+        elif sequence.stereo is not None:
+            choice = "stereo"
+        if choice is not None:
+            log.info(
+                "%s: no odometry of its own; --odometry %s (from its own cameras)", sequence.source, choice
+            )
+    choice = choice or "sequence"
+    name = choice.partition("?")[0]
     if choice == "sequence":
         if not meta.get("has_odometry", True):
             raise SequenceError(
@@ -189,6 +241,7 @@ def with_odometry(sequence: Sequence, choice: str | None) -> Sequence:
                 "FILE (a TUM trajectory), "
                 + ("gt-noisy:SEED (its ground truth with drift), gt (its ground truth)" if has_gt else
                    "gt-noisy:SEED or gt (these need ground truth, which this sequence lacks too)")
+                + "; rgbd needs depth images and stereo a second camera, which it lacks"
             )  # fmt: skip
         return sequence
     if choice == "gt" or choice.startswith("gt-noisy:"):
@@ -198,14 +251,39 @@ def with_odometry(sequence: Sequence, choice: str | None) -> Sequence:
             )
         seed, model = parse_gt_noisy(choice) if choice != "gt" else (0, None)
         return _derived(sequence, choice, lambda frames: _from_gt(frames, seed, model))
-    if choice == "rgbd" or choice.startswith("rgbd?"):
+    if name in ("rgbd", "rgbd-dense"):
         if meta.get("has_depth") is False:
             raise SequenceError(
-                f"{sequence.source}: --odometry rgbd needs depth images; the sequence has none "
-                f"(choose one of: {', '.join(c for c in CHOICES if c != 'rgbd')})"
+                f"{sequence.source}: --odometry {name} needs depth images; the sequence has none "
+                f"(choose one of: {', '.join(c for c in CHOICES if not c.startswith('rgbd'))})"
             )
-        params = parse_rgbd(choice)
-        return _derived(sequence, choice, lambda frames: _from_rgbd(frames, params))
+        if name == "rgbd-dense":
+            params = parse_rgbd(choice)
+            return _derived(sequence, choice, lambda frames: _from_rgbd(frames, params))
+        config = parse_tracker(choice, "RGB-D odometry")
+
+        def rgbd(frames):
+            from slam.visual_odometry.rgbd import rgbd_frames
+
+            return rgbd_frames(frames, config)
+
+        return _derived(sequence, choice, rgbd)
+    if name == "stereo":
+        if sequence.stereo is None:
+            where = SECOND_CAMERA.get(meta.get("format"), "a reader that gives one: EuRoC, KITTI")
+            raise SequenceError(
+                f"{sequence.source}: --odometry stereo needs a second camera ({where}); the sequence has "
+                f"none (choose one of: {', '.join(c for c in CHOICES if c != 'stereo')})"
+            )
+        config = parse_tracker(choice, "stereo odometry")
+        rig = sequence.stereo()  # the second camera's calibration and listing: errors now, not mid-run
+
+        def stereo(frames):
+            from slam.visual_odometry.stereo import stereo_frames
+
+            return stereo_frames(frames, rig, config)
+
+        return _derived(sequence, choice, stereo)
     path = Path(choice)
     if not path.is_file():
         raise SequenceError(f"--odometry {choice}: no such file; choose one of: {', '.join(CHOICES)}")
