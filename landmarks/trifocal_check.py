@@ -16,6 +16,11 @@ trusted, from the point tracks of the frames (mode ``"tracks"``: RANSAC over all
 triplets of the three keyframes, :func:`geometry.trifocal.estimate_trifocal`; the candidate's
 own points may be among them, RANSAC gives them no special weight).
 
+When the three centres are too close together for the scene to show parallax, there is no usable
+tensor (it vanishes when the centres coincide, H&Z Sec. 15.1, and near that its transfer amplifies
+the tracking error by the ratio of the baselines); mode ``"poses"`` then checks the points by the
+rotation's infinite homographies instead (:func:`rotation_only_homographies`, derivation there).
+
 The candidate is judged by the median of its per-point errors, so that one badly tracked corner
 does not condemn a good patch while a patch whose points are mostly off is rejected; the region
 centre (the mean of the points seen in all three views, which is the projection of their 3D
@@ -70,6 +75,19 @@ class TrifocalCheckParams:
         What to do with a candidate the check cannot judge (too few points seen in all three
         views, no tensor from too few tracks): rejected by default, since only a verified
         candidate is "accepted"; True lets such candidates through (the reason says why).
+    min_depth_m : float
+        Nearest scene depth (metres, along camera 1's axis) assumed when bounding the parallax
+        the baselines can produce (mode ``"poses"``, :func:`rotation_only_homographies`).
+        0.5 m: indoors, the textured surfaces a hand-held or robot camera tracks are rarely
+        nearer, and RGB-D sensors of the Kinect kind measure nothing nearer than about that.  A
+        nearer point gets more parallax than assumed, which only makes the check stricter on it.
+    rotation_parallax_px : float
+        Below this bound on the parallax (pixels, the largest over the candidate's points and
+        views 2, 3, for depths >= ``min_depth_m``) the three views are, for the check, a rotation
+        about one centre and are checked by the homographies; above it, by the tensor.  1 px:
+        about the error of correct tracks themselves (0.06-0.85 px, docs/results/trifocal.md),
+        so the rotation model is then as exact as the tracks, while each point is still allowed
+        its own parallax bound on top of ``threshold_px``.
     """
 
     mode: str = "poses"
@@ -79,12 +97,18 @@ class TrifocalCheckParams:
     min_track_triplets: int = 20
     seed: int = 0
     accept_unverifiable: bool = False
+    min_depth_m: float = 0.5
+    rotation_parallax_px: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"trifocal check mode must be one of {list(MODES)}, got {self.mode!r}")
         if not self.threshold_px > 0 or not self.ransac_threshold_px > 0:
             raise ValueError("trifocal check thresholds must be positive")
+        if not self.min_depth_m > 0 or not np.isfinite(self.min_depth_m):
+            raise ValueError(f"min_depth_m must be positive and finite, got {self.min_depth_m}")
+        if not self.rotation_parallax_px >= 0:
+            raise ValueError(f"rotation_parallax_px must be >= 0, got {self.rotation_parallax_px}")
         if self.min_points < 1:
             raise ValueError(f"min_points must be at least 1, got {self.min_points}")
         if self.min_track_triplets < MIN_TRIPLETS:
@@ -106,7 +130,9 @@ class TrifocalCheckResult:
         when m = 1: the one point is the centre); NaN for points not seen in all three views or
         where the transfer is undefined.
     transfer_errors, epipolar_errors : ndarray, shape (m + 1,)
-        The two parts of ``errors``.
+        The two parts of ``errors``.  For views from (nearly) one centre (the reason says
+        "rotation-only"): the homography transfer errors into views 3 and 2, each less the
+        point's parallax bound (:func:`rotation_only_homographies`).
     median_error : float
         Median of the finite ``errors`` (NaN when there are none).
     num_points : int
@@ -232,14 +258,73 @@ def _three(arrays: Sequence[np.ndarray], what: str) -> np.ndarray:
     return np.stack(x)
 
 
-def _rotation_homographies(K: np.ndarray, poses: Sequence[np.ndarray]) -> list[np.ndarray] | None:
-    """``K R_k^T R_1 K^-1`` when the three centres coincide (no tensor exists, H&Z Sec. 15.1)."""
-    c = np.stack([np.asarray(p, dtype=float)[:3, 3] for p in poses])
-    if np.abs(c - c[0]).max() > 1e-12:
-        return None
-    R1 = np.asarray(poses[0], dtype=float)[:3, :3]
+def rotation_only_homographies(
+    K: np.ndarray, poses: Sequence[np.ndarray], x1: np.ndarray, min_depth_m: float = 0.5
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """The rotations' infinite homographies of views 2 and 3, and how far from them a point can be.
+
+    Derivation.  Let ``first_T_k = (R_k, c_k)`` be camera k's rotation and centre in camera 1's
+    frame.  A point seen at pixel ``x1`` (homogeneous, third coordinate 1) at depth ``Z`` along
+    camera 1's axis is ``X = Z K^-1 x1`` and projects into view k at::
+
+        x_k ~ K R_k^T (X - c_k) ~ H_k x1 + s v_k,   H_k = K R_k^T K^-1,  v_k = -K R_k^T c_k,  s = 1/Z
+
+    (in world terms ``H_k = K R_k^T R_1 K^-1``, with ``R_k`` the world rotations).  With
+    ``a = H_k x1``, the distance of ``pi(a + s v_k)`` (``pi``: dehomogenize) from the
+    homography's prediction ``pi(a)`` is ``s |a_z v_xy - v_z a_xy| / (a_z (a_z + s v_z))``, which
+    grows monotonically with ``s`` (its derivative is ``|a_z v_xy - v_z a_xy| / (a_z + s v_z)^2``)
+    while the point is in front of camera k: the point slides along its epipolar line from
+    ``pi(a)`` (``s = 0``, the point at infinity) towards the epipole.  So every depth
+    ``Z >= min_depth_m`` puts it within::
+
+        p_k(x1) = | pi(H_k x1 + v_k / min_depth_m) - pi(H_k x1) |
+
+    of the homography's prediction: the parallax bound, to first order ``f |c_k,perp| / Z_min``
+    (the baseline across the ray).  Infinite where the direction ``x1`` or its point at
+    ``min_depth_m`` is not in front of camera k.  When the centres coincide ``p_k = 0`` and
+    ``H_k`` is the exact map between the views (the tensor is then zero, H&Z Sec. 15.1).
+
+    Parameters
+    ----------
+    K : ndarray, shape (3, 3)
+    poses : sequence of three ndarray, shape (4, 4)
+        ``world_T_camera`` of the three views.
+    x1 : ndarray, shape (n, 2)
+        Pixels of view 1 (finite).
+    min_depth_m : float
+        Nearest depth assumed (:class:`TrifocalCheckParams`).
+
+    Returns
+    -------
+    homographies : list of two ndarray, shape (3, 3)
+        ``H_2``, ``H_3``: view 1 to views 2 and 3.
+    parallax : ndarray, shape (2, n)
+        ``p_2``, ``p_3`` of every point, pixels.
+    """
+    K = np.asarray(K, dtype=float)
+    if len(poses) != 3:
+        raise ValueError(f"need three poses, got {len(poses)}")
+    T0 = np.asarray(poses[0], dtype=float)
     Kinv = np.linalg.inv(K)
-    return [K @ np.asarray(p, dtype=float)[:3, :3].T @ R1 @ Kinv for p in poses[1:]]
+    h1 = np.c_[np.asarray(x1, dtype=float).reshape(-1, 2), np.ones(len(x1))]
+    Hs, bounds = [], []
+    for pose in poses[1:]:
+        rel = np.linalg.solve(T0, np.asarray(pose, dtype=float))  # first_T_k
+        R, c = rel[:3, :3], rel[:3, 3]
+        H = K @ R.T @ Kinv
+        a = h1 @ H.T
+        b = a + (K @ R.T @ -c) / min_depth_m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.linalg.norm(b[:, :2] / b[:, 2:] - a[:, :2] / a[:, 2:], axis=1)
+        p[(a[:, 2] <= 0) | (b[:, 2] <= 0) | ~np.isfinite(p)] = np.inf
+        Hs.append(H)
+        bounds.append(p)
+    return Hs, np.stack(bounds) if bounds else np.zeros((2, 0))
+
+
+def _centres_coincide(poses: Sequence[np.ndarray]) -> bool:
+    c = np.stack([np.asarray(p, dtype=float)[:3, 3] for p in poses])
+    return bool(np.abs(c - c[0]).max() <= 1e-12)
 
 
 def check_candidate(
@@ -305,8 +390,14 @@ def check_candidate(
     if tensor is None and params.mode == "poses":
         if K is None or poses is None:
             raise ValueError('mode "poses" needs K and the three keyframe poses')
-        homographies = _rotation_homographies(np.asarray(K, dtype=float), poses)
-        T = None if homographies is not None else tensor_from_poses(K, poses)
+        K = np.asarray(K, dtype=float)
+        Hs, parallax = rotation_only_homographies(K, poses, pts[0, ok], params.min_depth_m)
+        bound = float(parallax.max()) if ok.any() else float("nan")
+        # Too little baseline for any parallax: a rotation about one centre, for the check (see
+        # rotation_only_homographies; with no point to bound, only coincident centres are).
+        rotation = bound <= params.rotation_parallax_px if ok.any() else _centres_coincide(poses)
+        homographies = Hs if rotation else None
+        T = None if rotation else tensor_from_poses(K, poses)
         how = "poses"
     elif tensor is None:
         if tracks is None:
@@ -318,16 +409,23 @@ def check_candidate(
         T, how = np.asarray(tensor, dtype=float), "given tensor"
     if ok.sum() < params.min_points:
         return unverifiable(f"{int(ok.sum())} points seen in all three views (need {params.min_points})", T)
+    what = "trifocal error"
     if homographies is not None:
-        # Three views from one centre: points must map by the rotation homographies.
+        # Three views from (nearly) one centre: each point must map by the rotation homographies
+        # to within its parallax bound; the error is the distance beyond it.  View 2's error takes
+        # the place of the epipolar distance, view 3's that of the transfer error.
         h1 = np.c_[pts[0, ok], np.ones(int(ok.sum()))]
-        for H, target, out in (
-            (homographies[0], pts[1, ok], epipolar),
-            (homographies[1], pts[2, ok], transfer),
+        for H, p, target, out in (
+            (homographies[0], parallax[0], pts[1, ok], epipolar),
+            (homographies[1], parallax[1], pts[2, ok], transfer),
         ):
             m = h1 @ H.T
-            out[ok] = np.linalg.norm(m[:, :2] / m[:, 2:] - target, axis=1)
-        how = "rotation-only poses (coincident centres): homography transfer"
+            out[ok] = np.maximum(np.linalg.norm(m[:, :2] / m[:, 2:] - target, axis=1) - p, 0.0)
+        what = "homography transfer error"
+        how = (
+            f"rotation-only poses: parallax <= {bound:.2f} px at depth >= {params.min_depth_m:g} m, "
+            f"checked by the rotation's homographies"
+        )
     else:
         transfer[ok], epipolar[ok] = triplet_errors(T, pts[0, ok], pts[1, ok], pts[2, ok])
     res = result(False, "", T)
@@ -338,14 +436,10 @@ def check_candidate(
             T,
         )
     if res.median_error > params.threshold_px:
-        res.reason = (
-            f"rejected: median trifocal error {res.median_error:.2f} px > {params.threshold_px} px ({how})"
-        )
+        res.reason = f"rejected: median {what} {res.median_error:.2f} px > {params.threshold_px} px ({how})"
     else:
         res.accepted = True
-        res.reason = (
-            f"accepted: median trifocal error {res.median_error:.2f} px <= {params.threshold_px} px ({how})"
-        )
+        res.reason = f"accepted: median {what} {res.median_error:.2f} px <= {params.threshold_px} px ({how})"
     return res
 
 
