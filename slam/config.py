@@ -323,19 +323,25 @@ class RunConfig:
     def load(cls, path: str | Path) -> RunConfig:
         """A TOML config file; :class:`ValueError` naming the file (and key) when it cannot be used."""
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_bytes().decode("utf-8"))
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read config: {exc.strerror or exc}") from exc
-        except UnicodeDecodeError:
-            raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        except RecursionError:
-            raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
-        except ValueError as exc:  # an integer of more digits than int() converts
-            raise ValueError(f"{path}: not valid TOML: {exc}") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_toml(path, "config"), source=str(path))
+
+
+def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:
+    """A TOML file's tables; :class:`ValueError` naming the file when it cannot be read or parsed
+    (``what`` says what it was meant to be: "cannot read config")."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read {what}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not valid TOML: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not valid TOML: nested too deeply") from None
+    except ValueError as exc:  # an integer of more digits than int() converts
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
 
 
 def _shown(value: Any) -> str:

@@ -40,7 +40,6 @@ import io
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -144,14 +143,12 @@ def load_plan(path: str | Path) -> Plan:
     path = Path(path)
     if not path.is_file():
         raise UsageError(f"{path}: no such plan file")
+    from slam.config import read_toml
+
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read plan: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError:
-        raise UsageError(f"{path}: not valid TOML: not UTF-8 text") from None
-    except (tomllib.TOMLDecodeError, ValueError, RecursionError) as exc:
-        raise UsageError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path, "plan")
+    except ValueError as exc:
+        raise UsageError(str(exc)) from exc
     return plan_from_dict(data, path)
 
 
