@@ -50,7 +50,9 @@ def read_body_T_sensor(path: Path) -> np.ndarray:
     if "T_BS" not in d:
         raise SequenceError(f"{path}: no T_BS (body-to-sensor extrinsics)")
     T = yaml_matrix(d["T_BS"], path, "T_BS", (4, 4))
-    if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) or not np.allclose(T[3], [0, 0, 0, 1]):
+    with np.errstate(over="ignore", invalid="ignore"):  # entries of 1e200 are refused, not warned about
+        rigid = np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) and np.allclose(T[3], [0, 0, 0, 1])
+    if not rigid:
         raise SequenceError(f"{path}: T_BS is not a rigid transform")
     # Re-orthonormalize: the file's 12 printed digits leave 1e-9 of shear, which evo rejects as
     # not a valid SE(3) at its default tolerance after composition.
