@@ -33,7 +33,9 @@ Relative paths are relative to the plan file's folder.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import functools
 import glob
 import hashlib
 import io
@@ -327,13 +329,7 @@ def _configs(data: dict, base: Path, where: str) -> dict[str, tuple[tuple[str, .
 
 def _run_options() -> list[str]:
     """Every option string of ``slam run``."""
-    import argparse
-
-    from slam.cli import run as run_cli
-
-    sub = argparse.ArgumentParser().add_subparsers()
-    run_cli.add_parsers(sub)
-    return [o for action in sub.choices["run"]._actions for o in action.option_strings]
+    return [o for action in _command_parser("run")._actions for o in action.option_strings]
 
 
 def _run_switches(switches: list[str], base: Path, at: str) -> tuple[list[str], tuple[str, ...]]:
@@ -394,13 +390,24 @@ def _pairs(data: dict, sequences: dict, configs: dict, where: str) -> list[tuple
     return list(dict.fromkeys(p for p in chosen if p not in excluded))
 
 
-def _parse_check(argv: list[str], at: str) -> None:
-    """Parse ``argv`` with the real ``slam`` parser: its complaint, if any, names ``at``."""
+@functools.cache
+def _slam_parser() -> argparse.ArgumentParser:
+    """The ``slam`` command's parser, built once: a plan checks every job with it."""
     from slam.cli import build_parser
 
+    return build_parser()
+
+
+def _command_parser(command: str) -> argparse.ArgumentParser:
+    subparsers = next(a for a in _slam_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return subparsers.choices[command]
+
+
+def _parse_check(argv: list[str], at: str) -> None:
+    """Parse ``argv`` with the real ``slam`` parser: its complaint, if any, names ``at``."""
     message = io.StringIO()
     with contextlib.redirect_stderr(message), contextlib.suppress(SystemExit):
-        build_parser().parse_args(argv)
+        _slam_parser().parse_args(argv)
         return
     complaint = message.getvalue().strip().splitlines()
     raise UsageError(f"{at}: {complaint[-1] if complaint else 'not a valid command'}")
@@ -418,14 +425,7 @@ def _loops_job(name: str, spec: Any, base: Path, where: str) -> Job:
     _name(name, at)
     if not isinstance(spec, dict):
         raise UsageError(f"{at} must be a table of `slam loops` options, got {spec!r}")
-    import argparse
-
-    from slam.cli import loops as loops_cli
-
-    sub = argparse.ArgumentParser().add_subparsers()
-    loops_cli.add_parser(sub)
-    loops_parser = sub.choices["loops"]
-    flags = {a.dest: a for a in loops_parser._actions if a.option_strings}
+    flags = {a.dest: a for a in _command_parser("loops")._actions if a.option_strings}
     flags["sequence"] = None  # the positional SEQUENCE
     argv = ["loops"]
     for key, value in spec.items():

@@ -59,12 +59,16 @@ class BatchSummary:
 
 def pending_jobs(
     plan: Plan, out: str | Path, fingerprints: dict[str, str] | None = None
-) -> tuple[list[Job], list[Job]]:
-    """(jobs finished before, jobs to run) in the plan's order."""
-    done, todo = [], []
+) -> tuple[dict[str, dict], list[Job]]:
+    """(the records of the jobs finished before, by name; the jobs to run), in the plan's order."""
+    done: dict[str, dict] = {}
+    todo: list[Job] = []
     for job in plan.jobs:
-        fingerprint = (fingerprints or {}).get(job.name)
-        (done if finished(out, job, fingerprint) is not None else todo).append(job)
+        record = finished(out, job, (fingerprints or {}).get(job.name))
+        if record is None:
+            todo.append(job)
+        else:
+            done[job.name] = record
     return done, todo
 
 
@@ -132,7 +136,7 @@ def _run_batch(
 
     from slam.batch import engines
     from slam.batch.report import write_report
-    from slam.batch.table import read_records, results_table, write_tables
+    from slam.batch.table import results_table, write_tables
 
     if plan.path.resolve() != out / "plan.toml":
         try:
@@ -166,11 +170,9 @@ def _run_batch(
         else:
             raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(engines.ENGINES)}")
     summary.seconds = time.perf_counter() - start
-    # this batch's records as the engines returned them (also those no folder could hold), the
-    # others as the folders keep them
-    on_disk = {r["job"]: r for r in read_records(out, [job for job in plan.jobs if job.name not in results])}
-    records = [results.get(job.name) or on_disk[job.name] for job in plan.jobs if job.name in results or
-               job.name in on_disk]  # fmt: skip
+    # the records of the jobs finished before, and this batch's as the engines returned them
+    # (also those no folder could hold), in the plan's order
+    records = [done.get(job.name) or results[job.name] for job in plan.jobs]
     for record in records:
         if record["status"] == "ok":
             summary.ok += 1

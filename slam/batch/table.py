@@ -14,9 +14,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from slam.batch.job import RECORD, job_dir
-from slam.batch.plan import Job
-
 if TYPE_CHECKING:
     import pandas as pd
 
@@ -74,18 +71,6 @@ def rows(record: dict) -> list[dict[str, Any]]:
             row["images_per_location"] = None if t is None else int(t)
             out.append(row)
     return out or [base]
-
-
-def read_records(out: str | Path, jobs: Iterable[Job]) -> list[dict]:
-    """The records of the plan's jobs that have one (finished or failed), in the plan's order."""
-    records = []
-    for job in jobs:
-        path = job_dir(out, job) / RECORD
-        try:
-            records.append(json.loads(path.read_text()))
-        except (OSError, ValueError):
-            continue
-    return records
 
 
 def results_table(records: Iterable[dict]) -> pd.DataFrame:

@@ -85,8 +85,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         if find_spec("ray") is None:
             raise UsageError("--engine ray needs Ray: pip install -e '.[ray]' (or pip install ray)")
     if args.dry_run:
-        done, _ = pending_jobs(plan, out) if out.is_dir() else ([], [])
-        finished = {job.name for job in done}
+        finished = pending_jobs(plan, out)[0] if out.is_dir() else {}
         for job in plan.jobs:
             state = "done" if job.name in finished else "to run"
             print(f"{job.name:<40} {state:<7} slam {shlex.join(command(job, job_dir(out, job))[3:])}")
