@@ -98,8 +98,9 @@ def test_stereo_depth_of_the_rectified_pair_is_metric(euroc):
     X = points(frame, corners)
     ok = np.isfinite(X).all(axis=1)
     assert ok.mean() > 0.4  # measured 0.5: the others leave the rectified view or their row
-    # the room of V1_01: 1 to 8 m; each point projects back onto its corner (the frame's camera)
-    assert 1.0 < np.median(X[ok, 2]) < 8.0
+    # the wall of V1_01's room the hovering camera faces: measured 2.00 m on the first frames
+    # (10-90 %: 1.42-2.35 m); each point projects back onto its corner (the frame's camera)
+    assert np.median(X[ok, 2]) == pytest.approx(2.0, abs=0.2)
     uv, _ = frame.camera.project(X[ok])
     np.testing.assert_allclose(uv, corners[ok], atol=1e-3)
 

@@ -57,6 +57,8 @@ class StereoPoints:
                                                 np.asarray(rig.right_distortion, float), rect.R2, rect.P2,
                                                 size, cv2.CV_16SC2)  # fmt: skip
             self.maps = (left, right)
+        K = self.K
+        self.rectified = PinholeCamera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], camera.width, camera.height)
 
     def rectified_pair(self, frame: Frame) -> tuple[np.ndarray, np.ndarray] | None:
         """The rectified left and right images of ``frame``, or ``None`` without a right image."""
@@ -84,9 +86,7 @@ class StereoPoints:
                                        R=self.R1, P=self.K).reshape(-1, 2)  # fmt: skip
         d = row_disparities(*pair, rect)
         ok = np.isfinite(d)
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        z = fx * self.baseline / d[ok]
-        X = np.stack([(rect[ok, 0] - cx) / fx * z, (rect[ok, 1] - cy) / fy * z, z], axis=1)
+        X = self.rectified.backproject(rect[ok], self.rectified.fx * self.baseline / d[ok])
         out[ok] = X @ self.R1  # rectified left -> the frame's camera: R1^T x
         return out
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from geometry.camera import PinholeCamera
-from geometry.se3 import invert, pose_distance
+from geometry.se3 import invert, make_pose, pose_distance
 from slam.io.sequence import Frame
 
 log = logging.getLogger("slam.visual_odometry")
@@ -170,24 +170,16 @@ def refine_pose(
     return T
 
 
-def exp_se3(xi: np.ndarray) -> np.ndarray:
-    """The 4x4 transform of ``xi = (rotation vector, translation)`` (first-order translation)."""
-    import cv2
-
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(np.asarray(xi[:3], float).reshape(3, 1))[0]
-    T[:3, 3] = xi[3:]
-    return T
-
-
 def pose_of(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """The 4x4 transform of OpenCV's rotation vector and translation."""
     import cv2
 
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = tvec.ravel()
-    return T
+    return make_pose(cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0], tvec)
+
+
+def exp_se3(xi: np.ndarray) -> np.ndarray:
+    """The 4x4 transform of ``xi = (rotation vector, translation)`` (first-order translation)."""
+    return pose_of(xi[:3], xi[3:])
 
 
 class KeyframeTracker:
