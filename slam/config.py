@@ -179,7 +179,9 @@ class GraphConfig:
         gate; "pcm": pairwise consistency maximization keeps the largest set of closures that
         agree pairwise with the odometry between them, before the gate, and those it left out
         come back when their innovation at the optimum is within ``outlier_chi2``.  "gnc" and
-        "pcm" need the batch optimizer.
+        "pcm" need the batch optimizer.  "auto": "pcm" with the batch optimizer, "huber" with
+        iSAM2 (:func:`slam.backend.graph.run_kernel`), the choice ``slam optimize --robust auto``
+        makes for a pose graph.
     robust_parameter : float
         Kernel width, in whitened units.
     loop_covariance_scale : float

@@ -2,9 +2,11 @@
 
 :func:`load_g2o` checks the whole file and names the line of every problem before
 ``gtsam.readG2o`` reads it; :class:`PoseGraph` holds the gtsam graph and the same edges as plain
-arrays for the vectorized parts (consistency tests, outlier injection).  Optimization is in
-:mod:`slam.backend.posegraph`.  Only numpy and gtsam are imported (scipy's graph routines only for
-a file without vertex lines), so that ``slam optimize`` starts about as fast as a bare gtsam script.
+arrays for the vectorized parts (consistency tests, outlier injection).  The factor graph that is
+optimized (:func:`build_graph`: a gauge prior, then the file's edges) and its residuals are here
+too; optimization is in :mod:`slam.backend.posegraph`.  Only numpy and gtsam are imported (scipy's
+graph routines only for a file without vertex lines), so that ``slam optimize`` starts about as
+fast as a bare gtsam script.
 """
 
 from __future__ import annotations
@@ -19,8 +21,11 @@ import gtsam
 import numpy as np
 
 from geometry.se3 import invert_rigid
+from slam.backend.robust import noise_model
 from slam.errors import PoseGraphError
 
+#: sigma of the gauge prior on the first vertex (:func:`build_graph`)
+PRIOR_SIGMA = 1e-3
 #: A repaired information matrix's eigenvalues are at least this times its largest one.
 REPAIR_FLOOR = 1e-6
 
@@ -430,3 +435,61 @@ def se3_matrices(t: np.ndarray, q: np.ndarray) -> np.ndarray:
 def gtsam_pose(is3d: bool, M: np.ndarray) -> gtsam.Pose2 | gtsam.Pose3:
     """The gtsam pose of a homogeneous matrix (3x3 in 2D, 4x4 in 3D)."""
     return gtsam.Pose3(M) if is3d else gtsam.Pose2(M[0, 2], M[1, 2], np.arctan2(M[1, 0], M[0, 0]))
+
+
+# ------------------------------------------------------------------- the graph for optimization
+def poses(values: gtsam.Values, is3d: bool) -> np.ndarray:
+    """Homogeneous matrices of all poses in ``values``, in sorted key order."""
+    if not is3d:
+        return se2_matrices(gtsam.utilities.extractPose2(values))
+    rows = gtsam.utilities.extractPose3(values)
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = rows[:, :9].reshape(-1, 3, 3), rows[:, 9:]
+    return T
+
+
+# --------------------------------------------------------------------------------- factor graph
+def build_graph(
+    pg: PoseGraph, edges: np.ndarray | None = None, kernel: str = "none", kernel_parameter: float = 1.0
+) -> gtsam.NonlinearFactorGraph:
+    """The gauge prior (factor 0: first vertex at its ``pg.initial`` pose), then edges ``edges``.
+
+    ``edges`` defaults to all, in file order.  ``kernel`` ``huber`` or ``cauchy`` wraps the loop
+    closures' Gaussian noise models in that M-estimator (threshold ``kernel_parameter`` on the
+    whitened residual norm).
+    """
+    graph, k0 = gtsam.NonlinearFactorGraph(), int(pg.keys[0])
+    noise = gtsam.noiseModel.Isotropic.Sigma(pg.dim, PRIOR_SIGMA)
+    if pg.is3d:
+        graph.add(gtsam.PriorFactorPose3(k0, pg.initial.atPose3(k0), noise))
+    else:
+        graph.add(gtsam.PriorFactorPose2(k0, pg.initial.atPose2(k0), noise))
+    if edges is None and kernel == "none":
+        graph.push_back(pg.graph)
+        return graph
+    between = gtsam.BetweenFactorPose3 if pg.is3d else gtsam.BetweenFactorPose2
+    for k in range(len(pg.edges)) if edges is None else np.asarray(edges).tolist():
+        if kernel == "none" or pg.odometry[k]:
+            graph.add(pg.graph.at(k))
+        else:
+            gaussian = gtsam.noiseModel.Gaussian.Information(pg.information[k])
+            robust = noise_model(kernel, kernel_parameter, gaussian)
+            a, b = pg.edges[k].tolist()
+            graph.add(between(a, b, gtsam_pose(pg.is3d, pg.measurements[k]), robust))
+    return graph
+
+
+def residual_chi2(pg: PoseGraph, values: gtsam.Values) -> np.ndarray:
+    """Squared Mahalanobis residual of every edge at ``values`` (twice its gtsam error)."""
+    return 2.0 * np.array([pg.graph.at(k).error(values) for k in range(pg.graph.size())])
+
+
+def levenberg_marquardt(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int
+) -> tuple[gtsam.Values, int]:
+    """gtsam's Levenberg-Marquardt on ``graph`` from ``values``, at most ``iterations``; the optimum
+    and the iterations taken."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(iterations)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    return optimizer.optimize(), optimizer.iterations()

@@ -22,6 +22,7 @@ treatment of loop closures in :mod:`slam.backend.robust`, which ``slam optimize`
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import gtsam
@@ -73,7 +74,7 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
     return np.diag(np.square(sig_rot + sig_t))
 
 
-ROBUST_KERNELS = KERNELS  # slam.backend.robust: "none", "huber", "cauchy", "gnc", "pcm"
+ROBUST_KERNELS = KERNELS  # slam.backend.robust: "none", "huber", "cauchy", "gnc", "pcm", "auto"
 INITIALIZATIONS = ("auto", "chordal", "odometry")
 OPTIMIZERS = ("batch", "isam2")
 
@@ -81,7 +82,17 @@ OPTIMIZERS = ("batch", "isam2")
 def _noise(f: Factor, cfg: GraphConfig, robust: bool = True) -> gtsam.noiseModel.Base:
     # "gnc" and "pcm" decide the closures themselves: their closures keep their Gaussian model.
     gaussian = gtsam.noiseModel.Gaussian.Covariance(f.covariance)
-    return noise_model(f.robust, cfg.robust_parameter, gaussian) if robust else gaussian
+    kernel = run_kernel(cfg) if f.robust == "auto" else f.robust
+    return noise_model(kernel, cfg.robust_parameter, gaussian) if robust else gaussian
+
+
+def run_kernel(cfg: GraphConfig) -> str:
+    """``cfg.robust_kernel``, with ``auto`` resolved for a run: ``pcm`` with the batch optimizer
+    (what ``slam optimize --robust auto`` takes for a graph with odometry), ``huber`` with iSAM2,
+    for which PCM, a batch method, is not available."""
+    if cfg.robust_kernel != "auto":
+        return cfg.robust_kernel
+    return "pcm" if cfg.optimizer == "batch" else "huber"
 
 
 def build_graph(factors: list[Factor], cfg: GraphConfig, robust: bool = True) -> gtsam.NonlinearFactorGraph:
@@ -238,6 +249,7 @@ def optimize(
         raise ValueError(f"unknown robust_kernel {cfg.robust_kernel!r}; choose one of {ROBUST_KERNELS}")
     if cfg.optimizer not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {cfg.optimizer!r}; choose one of {OPTIMIZERS}")
+    cfg = dataclasses.replace(cfg, robust_kernel=run_kernel(cfg))
     if cfg.optimizer == "isam2":
         if extra is not None and extra.size():
             raise ValueError("wall-line factors need the batch optimizer; use --optimizer batch")
@@ -313,6 +325,7 @@ def optimize_incremental(
     drift alone and is judged too harshly.)  At the end the batch gate runs on the iSAM2 estimate,
     removing closures from iSAM2, so that the result is the batch one.  GNC and PCM are batch-only.
     """
+    cfg = dataclasses.replace(cfg, robust_kernel=run_kernel(cfg))
     if cfg.robust_kernel in ("gnc", "pcm"):
         raise ValueError(
             f"robust_kernel {cfg.robust_kernel!r} is batch-only: use huber, cauchy or none with isam2"

@@ -6,7 +6,10 @@ odometry between their ends is the identity within its uncertainty; true closure
 another, false ones with almost nothing, so a large clique of the consistency graph holds the true
 ones.  :func:`pcm_consistency` is the pairwise test on a g2o :class:`~slam.backend.g2o.PoseGraph`,
 :func:`max_clique` the clique, :func:`consistent_closures` both on a run's factors
-(``GraphConfig.robust_kernel = "pcm"``).
+(``GraphConfig.robust_kernel = "pcm"``).  :func:`adjoint_consistency` is the test with the cycle's
+full first-order covariance (:func:`pairwise_consistent`, its loop compiled in
+:mod:`slam.backend.pcm_kernel`), for graphs with breaks in their odometry too; not the default
+(see its docstring).
 
 The clique is only a seed where rotation drift is large: a test with 99 % bounds refuses some true
 pairs, and a clique must drop one closure of every refused pair (figures: ``docs/benchmarks.md``
@@ -14,7 +17,7 @@ section 5).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
 what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
 innovation fits its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure
-numpy here.
+numpy here, but for the compiled kernel.
 """
 
 from __future__ import annotations
@@ -32,8 +35,13 @@ if TYPE_CHECKING:
     from slam.types import Factor
 
 
-def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000_000) -> np.ndarray:
+def pcm_consistency(
+    pg: PoseGraph, probability: float = 0.99, block: int = 2_000_000, propagation: str = "per-axis"
+) -> np.ndarray:
     """Symmetric boolean matrix over ``pg.loop_closures``: the pairs whose cycle is consistent.
+
+    ``propagation="adjoint"``: the cycle's full first-order covariance instead
+    (:func:`adjoint_consistency`); the default, ``"per-axis"``, is the test below.
 
     Closures ``i`` (``a_i -> b_i`` measuring ``Z_i``, turned so that ``a_i < b_i``) and ``j`` close the
     cycle ``Z_i``, odometry ``b_i -> b_j``, ``Z_j^-1``, odometry ``a_j -> a_i``.  With ``P`` the poses
@@ -55,6 +63,10 @@ def pcm_consistency(pg: PoseGraph, probability: float = 0.99, block: int = 2_000
     inflate it more.
     Vectorized per block of rows (about ``block`` pairs at a time), so memory stays bounded.
     """
+    if propagation == "adjoint":
+        return adjoint_consistency(pg, probability)
+    if propagation != "per-axis":
+        raise ValueError(f"unknown propagation {propagation!r} (per-axis, adjoint)")
     keys = pg.keys
     odo = np.flatnonzero(pg.odometry)
     step = np.full(len(keys) - 1, -1)
@@ -176,6 +188,130 @@ def _pairwise(
     ok &= ok.T
     np.fill_diagonal(ok, False)
     return ok
+
+
+def adjoint_consistency(pg: PoseGraph, probability: float = 0.99) -> np.ndarray:
+    """:func:`pcm_consistency` with the cycle's covariance propagated to first order from every
+    covariance of the graph (:func:`pairwise_consistent` at the chi-square bound of
+    ``probability``, ``pg.dim`` degrees of freedom).
+
+    Not the default: every shared file states covariances far looser than its errors, and a false
+    closure with a loose covariance of its own (unit information) then passes against most true
+    ones; the per-axis test refuses more of them (figures: ``docs/results/robust.md``).
+
+    The odometry is the edges between consecutive ids; where a step is missing (a file of two
+    sessions joined only by closures) the chain breaks, and pairs whose cycle would cross the
+    break count as consistent.
+    """
+    keys = pg.keys
+    odo = np.flatnonzero(pg.odometry)
+    lo = np.searchsorted(keys, np.minimum(pg.edges[odo, 0], pg.edges[odo, 1]))
+    size = pg.measurements.shape[-1]
+    steps = np.tile(np.eye(size), (len(keys) - 1, 1, 1))
+    step_cov = np.zeros((len(keys) - 1, pg.dim, pg.dim))
+    linked = np.zeros(len(keys) - 1, bool)
+    forward = pg.edges[odo, 0] < pg.edges[odo, 1]
+    Z = pg.measurements[odo]
+    cov = np.linalg.inv(pg.information[odo])
+    Z[~forward], cov[~forward] = invert_rigid(Z[~forward]), _inverse_covariance(Z[~forward], cov[~forward])
+    steps[lo], step_cov[lo], linked[lo] = Z, cov, True
+    loops = pg.loop_closures
+    a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
+    return pairwise_consistent(
+        steps, step_cov, linked, a, b, pg.measurements[loops], np.linalg.inv(pg.information[loops]),
+        chi2_bound(probability, pg.dim),
+    )  # fmt: skip
+
+
+def pairwise_consistent(
+    steps: np.ndarray,
+    step_cov: np.ndarray,
+    linked: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    Z: np.ndarray,
+    loop_cov: np.ndarray,
+    bound: float,
+) -> np.ndarray:
+    """The pairwise test: symmetric boolean (m, m), ``True`` where two closures' cycle is consistent.
+
+    Parameters
+    ----------
+    steps, step_cov : the odometry from pose ``k`` to ``k + 1`` (n - 1 homogeneous matrices, 3x3
+        in 2D, 4x4 in 3D) and its covariance in gtsam's tangent order (2D ``x, y, theta``; 3D
+        ``omega, t``), for the right perturbation ``Z Exp(xi)``.
+    linked : which steps are measured; an unmeasured one breaks the chain.
+    a, b : the closures' ends (pose indices); ``Z``, ``loop_cov``: their measurements ``a_T_b`` and
+        covariances.
+    bound : on the squared Mahalanobis distance of the cycle.
+
+    Notes
+    -----
+    With ``P`` the poses composed from the steps, a closure ``a -> b`` (turned so that ``a < b``)
+    implies the world correction ``D = P_a Z P_b^-1``; two closures agree when ``E = D_i D_j^-1``
+    is the identity.  That is the cycle ``Z_i``, odometry ``b_i -> b_j``, ``Z_j^-1``, odometry
+    ``a_j -> a_i``, seen from the world frame.  To first order (with ``D`` and ``E`` near the
+    identity), a step's perturbation ``xi_k`` moves every later pose by ``Ad(P_k+1) xi_k`` on the
+    left, and a closure's by ``Ad(P_a Z) zeta``; the steps inside one closure's span and not the
+    other's enter the cycle once, those inside both cancel.  With the prefix sums
+    ``Q[k] = sum_{l < k} Ad(P_l+1) Cov_l Ad(P_l+1)^T``, the cycle's covariance is::
+
+        S = (Q[b_i] - Q[a_i]) + (Q[b_j] - Q[a_j]) - 2 (Q[min b] - Q[max a])^+ + W_i + W_j
+
+    with ``W = Ad(P_a Z) Cov_Z Ad(P_a Z)^T`` and ``(.)^+`` the overlap of the two spans if any.
+    The test is ``log(E)^T S^-1 log(E) < bound``, a Mahalanobis distance, hence the same in every
+    frame: the world frame (moved to the poses' centroid, which keeps the lever arms short) lets
+    ``Q`` be summed once, so a pair costs one small solve.  Pairs whose cycle would cross a break
+    of the chain pass.
+    """
+    from slam.backend.pcm_kernel import pairwise_statistics
+
+    n = steps.shape[-1] - 1
+    m = len(a)
+    consistent = np.zeros((m, m), bool)
+    if m < 2:
+        return consistent
+    a, b, Z, loop_cov = np.asarray(a).copy(), np.asarray(b).copy(), Z.copy(), loop_cov.copy()
+    flip = a > b
+    loop_cov[flip] = _inverse_covariance(Z[flip], loop_cov[flip])
+    Z[flip], a[flip], b[flip] = invert_rigid(Z[flip]), b[flip], a[flip]
+    P = _compose(steps)
+    P[:, :n, n] -= P[:, :n, n].mean(axis=0)
+    Ad = _adjoint(P[1:])
+    Q = np.zeros((len(P), *step_cov.shape[1:]))
+    np.cumsum(Ad @ step_cov @ np.swapaxes(Ad, 1, 2), axis=0, out=Q[1:])
+    Pa = P[a] @ Z
+    D = Pa @ invert_rigid(P[b])
+    Ad = _adjoint(Pa)
+    U = Q[b] - Q[a] + Ad @ loop_cov @ np.swapaxes(Ad, 1, 2)
+    chain = np.concatenate([[0], np.cumsum(~np.asarray(linked, bool))])
+    pairwise_statistics(
+        np.ascontiguousarray(D[:, :n, :n]), np.ascontiguousarray(D[:, :n, n]), U, Q,
+        a.astype(np.int64), b.astype(np.int64), chain[a], chain[b], float(bound), consistent,
+    )  # fmt: skip
+    return consistent
+
+
+def _adjoint(T: np.ndarray) -> np.ndarray:
+    """gtsam's adjoint maps of poses ``T`` (k, 3, 3) or (k, 4, 4): ``T Exp(xi) = Exp(Ad xi) T``."""
+    n = T.shape[-1] - 1
+    R, t = T[:, :n, :n], T[:, :n, n]
+    if n == 2:
+        Ad = np.zeros((len(T), 3, 3))
+        Ad[:, :2, :2], Ad[:, 0, 2], Ad[:, 1, 2], Ad[:, 2, 2] = R, t[:, 1], -t[:, 0], 1.0
+        return Ad
+    skew = np.zeros((len(T), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -t[:, 2], t[:, 1], -t[:, 0]
+    skew -= np.swapaxes(skew, 1, 2)
+    Ad = np.zeros((len(T), 6, 6))
+    Ad[:, :3, :3], Ad[:, 3:, 3:], Ad[:, 3:, :3] = R, R, skew @ R
+    return Ad
+
+
+def _inverse_covariance(Z: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The covariance of ``Z^-1`` when ``Z`` has ``cov`` (right perturbations): ``Ad(Z) cov Ad(Z)^T``."""
+    Ad = _adjoint(Z)
+    return Ad @ cov @ np.swapaxes(Ad, 1, 2)
 
 
 def max_clique(adjacent: np.ndarray) -> np.ndarray:

@@ -10,9 +10,12 @@ bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
 - ``huber`` / ``cauchy``: LM with that M-estimator around every loop closure's Gaussian noise model;
 - ``gnc``: ``gtsam.GncLMOptimizer`` (truncated least squares), prior and odometry known inliers,
   then LM on odometry and the closures it kept;
-- ``pcm``: pairwise consistency maximization seeds the closures (:func:`pcm_consistency`,
-  :func:`max_clique`); the set then grows to every closure that fits the optimum and loses those
-  whose leave-one-out residual is too large (:func:`_consensus`); LM on odometry and the set.
+- ``pcm``: pairwise consistency maximization seeds the closures (:func:`pcm_consistency`, the
+  graph's covariances propagated along the odometry; :func:`max_clique`); from a start over
+  odometry and the seed, the set then grows to every closure that fits the optimum and loses those
+  whose leave-one-out innovation is too large (:func:`slam.backend.consensus.consensus`); LM on
+  odometry and the set;
+- ``auto``: one of the above by the graph (:func:`choose_robust`; ``pcm`` where it applies).
 
 Errors are gtsam's, ``0.5 * sum of squared Mahalanobis residuals``.  ``Result.final_error`` is the
 plain (non-robust) error of *every* edge of the input at the solution, rejected closures included;
@@ -30,11 +33,16 @@ import gtsam
 import numpy as np
 
 from geometry.compat import renamed_attributes
+from slam.backend.consensus import consensus
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
+    build_graph,
     gtsam_pose,
+    levenberg_marquardt,
     load_g2o,
+    poses,
+    residual_chi2,
     save_g2o,
     se2_matrices,
     se3_matrices,
@@ -45,8 +53,6 @@ from slam.backend.robust import (
     M_ESTIMATORS,
     chi2_bound,
     gnc_optimizer,
-    linearized_with_marginal,
-    noise_model,
 )
 
 __all__ = [
@@ -55,6 +61,7 @@ __all__ = [
     "PoseGraphError",
     "Result",
     "build_graph",
+    "choose_robust",
     "initialize",
     "inject_outliers",
     "load_g2o",
@@ -70,13 +77,16 @@ __all__ = [
 ]  # fmt: skip
 
 ROBUST = KERNELS  # slam.backend.robust: the names runs use too
-_PRIOR_SIGMA = 1e-3
+#: the most loop closures ``robust="auto"`` gives to PCM: its m x m boolean matrix stays under 2 GiB
+PCM_MAX_CLOSURES = 46_000
 
 
 @dataclass
 class Result:
     """Outcome of :func:`optimize` (errors as in the module docstring, ``seconds`` wall clock).
 
+    ``robust``: the method used; ``choice``: with ``robust="auto"``, why it was chosen
+    (:func:`choose_robust`).
     ``outliers``: indices into ``PoseGraph.graph`` of the loop closures judged outliers: final GNC
     weight < 0.5 (``gnc``), outside the consistent set (``pcm``), squared Mahalanobis residual at the
     solution above the chi-square bound (``none``, ``huber``, ``cauchy``: a diagnostic only).
@@ -92,48 +102,7 @@ class Result:
     init: str
     outliers: np.ndarray
     robust: str
-
-
-# ---------------------------------------------------------------------------- poses as matrices
-def poses(values: gtsam.Values, is3d: bool) -> np.ndarray:
-    """Homogeneous matrices of all poses in ``values``, in sorted key order."""
-    if not is3d:
-        return se2_matrices(gtsam.utilities.extractPose2(values))
-    rows = gtsam.utilities.extractPose3(values)
-    T = np.tile(np.eye(4), (len(rows), 1, 1))
-    T[:, :3, :3], T[:, :3, 3] = rows[:, :9].reshape(-1, 3, 3), rows[:, 9:]
-    return T
-
-
-# --------------------------------------------------------------------------------- factor graph
-def build_graph(
-    pg: PoseGraph, edges: np.ndarray | None = None, kernel: str = "none", kernel_parameter: float = 1.0
-) -> gtsam.NonlinearFactorGraph:
-    """The gauge prior (factor 0: first vertex at its ``pg.initial`` pose), then edges ``edges``.
-
-    ``edges`` defaults to all, in file order.  ``kernel`` ``huber`` or ``cauchy`` wraps the loop
-    closures' Gaussian noise models in that M-estimator (threshold ``kernel_parameter`` on the
-    whitened residual norm).
-    """
-    graph, k0 = gtsam.NonlinearFactorGraph(), int(pg.keys[0])
-    noise = gtsam.noiseModel.Isotropic.Sigma(pg.dim, _PRIOR_SIGMA)
-    if pg.is3d:
-        graph.add(gtsam.PriorFactorPose3(k0, pg.initial.atPose3(k0), noise))
-    else:
-        graph.add(gtsam.PriorFactorPose2(k0, pg.initial.atPose2(k0), noise))
-    if edges is None and kernel == "none":
-        graph.push_back(pg.graph)
-        return graph
-    between = gtsam.BetweenFactorPose3 if pg.is3d else gtsam.BetweenFactorPose2
-    for k in range(len(pg.edges)) if edges is None else np.asarray(edges).tolist():
-        if kernel == "none" or pg.odometry[k]:
-            graph.add(pg.graph.at(k))
-        else:
-            gaussian = gtsam.noiseModel.Gaussian.Information(pg.information[k])
-            robust = noise_model(kernel, kernel_parameter, gaussian)
-            a, b = pg.edges[k].tolist()
-            graph.add(between(a, b, gtsam_pose(pg.is3d, pg.measurements[k]), robust))
-    return graph
+    choice: str = ""
 
 
 def initialize(
@@ -167,7 +136,8 @@ def initialize(
                 a, b = pg.edges[k].tolist()
                 noise = gtsam.noiseModel.Diagonal.Sigmas(s)
                 graph.add(gtsam.BetweenFactorPose2(a, b, pg.graph.at(k).measured(), noise))
-            values = gtsam.lago.initialize(graph)
+            # LAGO's default spanning tree is the odometry path, which must then be unbroken
+            values = gtsam.lago.initialize(graph, _unbroken_odometry(pg))
         if not np.isfinite(graph.error(values)):
             raise RuntimeError("non-finite poses")
     except RuntimeError as e:
@@ -178,16 +148,10 @@ def initialize(
     return values, "chordal" if pg.is3d else "lago"
 
 
-def residual_chi2(pg: PoseGraph, values: gtsam.Values) -> np.ndarray:
-    """Squared Mahalanobis residual of every edge at ``values`` (twice its gtsam error)."""
-    return 2.0 * np.array([pg.graph.at(k).error(values) for k in range(pg.graph.size())])
-
-
-def _lm(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, iterations: int) -> tuple[gtsam.Values, int]:
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(iterations)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-    return optimizer.optimize(), optimizer.iterations()
+def _unbroken_odometry(pg: PoseGraph) -> bool:
+    """Whether consecutive ids are all joined by odometry (a file of two sessions may lack a step)."""
+    steps = np.unique(np.minimum(pg.edges[pg.odometry, 0], pg.edges[pg.odometry, 1]))
+    return bool((np.diff(pg.keys) == 1).all() and len(steps) == len(pg.keys) - 1)
 
 
 def optimize(
@@ -200,14 +164,16 @@ def optimize(
     max_iterations: int = 100,
     gnc_lm_iterations: int = 5,
     pcm_suspects: int = 3,
-    pcm_outlier_ratio: float = 5.0,
+    pcm_outlier_ratio: float | None = 5.0,
     pcm_admit: bool = False,
+    pcm_propagation: str = "per-axis",
 ) -> Result:
     """Optimize ``pg`` (gauge prior on its first vertex) with the robust method ``robust``.
 
     Parameters
     ----------
-    robust : ``none``, ``huber``, ``cauchy``, ``gnc`` or ``pcm`` (see the module docstring).
+    robust : ``none``, ``huber``, ``cauchy``, ``gnc``, ``pcm`` or ``auto`` (see the module
+        docstring; ``auto``: :func:`choose_robust`).
     init : for :func:`initialize` over all edges; ``pcm``: over odometry and the clique's closures;
         ``gnc`` with ``auto``: odometry, its known inliers.  A chordal estimate through unvetted
         closures is bent by the false ones, and GNC then keeps a wrong set: started from odometry
@@ -224,17 +190,24 @@ def optimize(
         on others; no value is uniformly better (figures: ``docs/benchmarks.md`` section 5).
     pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test per
         pruning round of ``pcm``, the relative rejection rule of that test, and whether closures
-        may join by their innovation (see :func:`_consensus`).
+        may join by their innovation (see :func:`slam.backend.consensus.consensus`).
+    pcm_propagation : the pairwise test's covariance (:func:`pcm_consistency`): ``per-axis`` or
+        ``adjoint`` (the full first-order propagation; the seed then goes through the start gate
+        of :func:`~slam.backend.consensus.consensus`, as it was measured).
     """
     if robust not in ROBUST:
         raise ValueError(f"unknown robust method {robust!r} ({', '.join(ROBUST)})")
     t0 = time.perf_counter()
+    choice = ""
+    if robust == "auto":
+        robust, choice = choose_robust(pg)
     bound = chi2_bound(probability, pg.dim)
     odometry = np.flatnonzero(pg.odometry)
     kept = pg.loop_closures
     edges = None
     if robust == "pcm":
-        kept = kept if len(kept) < 2 else kept[max_clique(pcm_consistency(pg, probability))]
+        consistent = pcm_consistency(pg, probability, propagation=pcm_propagation) if len(kept) > 1 else None
+        kept = kept if consistent is None else kept[max_clique(consistent)]
         edges = np.sort(np.concatenate([odometry, kept]))
     if robust == "gnc" and init == "auto":
         initial, used = pg.initial, "odometry"
@@ -247,17 +220,18 @@ def optimize(
         )
         estimate = gnc.optimize()
         kept = np.flatnonzero((np.asarray(gnc.getWeights())[1:] >= 0.5) & ~pg.odometry)
-        values, iterations = _lm(
+        values, iterations = levenberg_marquardt(
             build_graph(pg, np.sort(np.concatenate([odometry, kept]))), estimate, max_iterations
         )
     elif robust == "pcm":
-        kept, values, iterations = _consensus(
-            pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit
-        )
+        kept, values, iterations = consensus(
+            pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
+            gate_start=pcm_propagation == "adjoint",
+        )  # fmt: skip
     else:
         kernel = robust if robust in M_ESTIMATORS else "none"
         k = np.sqrt(bound) if kernel_parameter is None else kernel_parameter
-        values, iterations = _lm(build_graph(pg, edges, kernel, k), initial, max_iterations)
+        values, iterations = levenberg_marquardt(build_graph(pg, edges, kernel, k), initial, max_iterations)
     r2 = residual_chi2(pg, values)
     if robust in ("gnc", "pcm"):
         outliers = np.setdiff1d(pg.loop_closures, kept)
@@ -267,8 +241,28 @@ def optimize(
     inlier[outliers] = False
     return Result(
         values, pg.graph.error(initial), pg.graph.error(values), 0.5 * float(r2[inlier].sum()),
-        iterations, time.perf_counter() - t0, used, outliers, robust,
+        iterations, time.perf_counter() - t0, used, outliers, robust, choice,
     )  # fmt: skip
+
+
+def choose_robust(pg: PoseGraph) -> tuple[str, str]:
+    """The method ``robust="auto"`` takes for ``pg``, and why, in words.
+
+    ``pcm`` wherever it applies: its pairwise test needs an unbroken odometry chain, and
+    its consistency matrix holds a byte per pair of closures, so beyond
+    :data:`PCM_MAX_CLOSURES` (2 GiB) ``gnc`` takes over; ``none`` without loop closures.  PCM
+    is the choice because it met "within 1 % of the extent" on the shared graphs with false
+    closures of the files' own information where GNC did not, and at a fraction of GNC's time
+    (figures: ``docs/benchmarks.md`` section 5, ``docs/results/robust.md``).
+    """
+    closures = len(pg.loop_closures)
+    if closures == 0:
+        return "none", "no loop closures"
+    if not _unbroken_odometry(pg):
+        return "gnc", f"{closures} loop closures and no unbroken odometry chain for PCM's pairwise test"
+    if closures > PCM_MAX_CLOSURES:
+        return "gnc", f"{closures} loop closures: PCM's pairwise matrix would exceed 2 GiB"
+    return "pcm", f"{closures} loop closures on {int(pg.odometry.sum())} odometry steps"
 
 
 def optimize_from(
@@ -282,7 +276,7 @@ def optimize_from(
     e.g. an escape's start (:func:`slam.backend.certify.escape`); the loop closures left out are
     the outliers, as the robust method that chose ``edges`` judged them.  ``init`` names the start."""
     t0 = time.perf_counter()
-    values, iterations = _lm(build_graph(pg, edges), initial, max_iterations)
+    values, iterations = levenberg_marquardt(build_graph(pg, edges), initial, max_iterations)
     r2 = residual_chi2(pg, values)
     outliers = pg.loop_closures[:0] if edges is None else np.setdiff1d(pg.loop_closures, edges)
     inlier = np.ones(len(r2), bool)
@@ -293,174 +287,22 @@ def optimize_from(
     )  # fmt: skip
 
 
-def _consensus(
-    pg: PoseGraph,
-    seed: np.ndarray,
-    values: gtsam.Values,
-    bound: float,
-    max_iterations: int,
-    suspects: int,
-    outlier_ratio: float,
-    admit: bool,
-) -> tuple[np.ndarray, gtsam.Values, int]:
-    """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``.
-
-    Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
-    the seed's) whose squared Mahalanobis residual is within ``bound`` there; repeat until the set
-    stops changing.  Where the pairwise test refused many true pairs the clique leaves many true
-    closures out and the map off; each round brings back those that fit, and the map they
-    straighten lets more fit in the next.  Where the kept closures leave the map loose,
-    residuals are large for true closures too; with ``admit``, the closures outside whose
-    *innovation* (below) is within the bound, and within ``outlier_ratio`` times the largest kept
-    residual, then join (:func:`_admissible`) and the growth goes on.  Off by default: it rescues
-    graphs whose clique is too small to hold the map together, but on files whose covariances are
-    loose a random false closure's innovation is small too, and admission lets some in (figures:
-    ``docs/benchmarks.md`` section 5).
-
-    Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
-    closure's squared Mahalanobis distance from the optimum without it, under the closure's
-    covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
-    measurement.  The ``suspects`` kept closures of largest linearized deleted residual (see
-    :func:`_suspects`) get this exact test, a re-optimization without each; a suspect is dropped for
-    good when its innovation exceeds ``bound``, or ``outlier_ratio`` times the largest residual of
-    the other kept closures at that optimum (with at least 10 of them).  The second test is for
-    files whose covariances are far looser than their errors: there a false closure can pass the
-    clique and bend the map while its innovation stays far within the chi-square bound, yet it is
-    still many times the residuals of the true closures at the optimum without it (figures:
-    ``docs/benchmarks.md`` section 5).  Then the growth resumes; it stops when no suspect fails.
-    """
-    odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
-    banned = np.zeros(len(pg.edges), bool)
-    admitted = np.zeros(len(pg.edges), bool)  # by innovation: only the leave-one-out test drops them
-    kept, iterations = np.asarray(seed), 0
-    for _ in range(4 * len(loops) + 10):
-        graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
-        values, n = _lm(graph, values, max_iterations)
-        iterations += n
-        r2 = residual_chi2(pg, values)
-        grown = loops[((r2[loops] < bound) | admitted[loops]) & ~banned[loops]]
-        if not np.array_equal(grown, kept):
-            kept = grown
-            continue
-        outside = loops[~banned[loops] & ~np.isin(loops, kept)]
-        # The relative bound of the pruning below: on files with loose covariances a random
-        # closure's innovation is small too, within the chi-square bound, though far above the
-        # true closures' residuals.
-        ceiling = min(bound, outlier_ratio * r2[kept].max()) if len(kept) >= 10 else bound
-        joining = _admissible(pg, graph, values, outside, r2, ceiling) if admit else outside[:0]
-        if len(joining):
-            admitted[joining] = True
-            kept = np.union1d(kept, joining)
-            continue
-        dropped = False
-        for c in _suspects(pg, graph, values, kept, r2, suspects):
-            without = kept[kept != c]
-            rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
-            alone, n = _lm(rest, values, max_iterations)
-            iterations += n
-            innovation = float(_innovations(pg, rest, alone, np.array([c]), +1.0)[0])
-            others = [2.0 * pg.graph.at(k).error(alone) for k in without.tolist()]
-            relative = len(others) >= 10 and innovation > outlier_ratio * max(others)
-            if innovation > bound or relative:
-                banned[c], kept, values, dropped = True, without, alone, True
-        if not dropped:
-            break
-    return kept, values, iterations
-
-
-def _admissible(
-    pg: PoseGraph,
-    graph: gtsam.NonlinearFactorGraph,
-    values: gtsam.Values,
-    outside: np.ndarray,
-    r2: np.ndarray,
-    bound: float,
-    screen: int = 200,
-) -> np.ndarray:
-    """Of the ``screen`` closures of ``outside`` with the smallest residual, those whose innovation
-    at ``values`` (the optimum of ``graph``) is within ``bound``.
-
-    Where the kept closures leave part of the map loose, a true closure's residual there is large
-    but so is the uncertainty of its prediction: its residual can be far above the bound, even
-    above those of random false closures, while its innovation is within the bound.
-    """
-    if not len(outside):
-        return outside
-    candidates = outside[np.argsort(r2[outside], kind="stable")[:screen]]
-    return np.sort(candidates[_innovations(pg, graph, values, candidates, +1.0) < bound])
-
-
-def _linearized(
-    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Whitened Jacobians ``A`` (k, d, 2d), residuals ``e`` (k, d) of ``edges`` at ``values``, and
-    the joint marginal covariances ``S`` (k, 2d, 2d) of their two poses under ``graph`` (``values``
-    its optimum), blocks in each factor's key order.
-
-    ``gtsam.Marginals`` answers each joint marginal from the Bayes tree of one factorization of
-    ``graph``, which is why it is used: a sparse LU of the information matrix solving for the
-    same columns was slower.
-    """
-    d = pg.dim
-    marginals = gtsam.Marginals(graph, values)
-    A = np.empty((len(edges), d, 2 * d))
-    e = np.empty((len(edges), d))
-    S = np.empty((len(edges), 2 * d, 2 * d))
-    for i, k in enumerate(edges.tolist()):
-        A[i], e[i], S[i] = linearized_with_marginal(pg.graph.at(k), values, marginals)
-    return A, e, S
-
-
-def _innovations(
-    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray, sign: float
-) -> np.ndarray:
-    """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearized`).
-
-    ``sign`` +1: the innovation of an edge that is not in ``graph``; -1: the linearized deleted
-    residual of an edge that is.
-    """
-    if not len(edges):
-        return np.zeros(0)
-    A, e, S = _linearized(pg, graph, values, edges)
-    M = np.eye(pg.dim) + sign * A @ S @ np.swapaxes(A, 1, 2)
-    return np.einsum("ki,ki->k", e, np.linalg.solve(M, e[..., None])[..., 0])
-
-
-def _suspects(
-    pg: PoseGraph,
-    graph: gtsam.NonlinearFactorGraph,
-    values: gtsam.Values,
-    kept: np.ndarray,
-    r2: np.ndarray,
-    count: int,
-    screen: int = 100,
-) -> np.ndarray:
-    """Of the ``screen`` closures of ``kept`` with the largest residual (``r2``: every edge's
-    squared residual at ``values``), the ``count`` with the largest linearized deleted residual.
-
-    For a closure with whitened residual ``e`` and whitened Jacobian ``A`` on its two poses, whose
-    joint marginal covariance is ``S``, the residual it would have at the optimum without it is, to
-    first order, ``e^T (I - A S A^T)^-1 e``: a closure that alone holds two parts of the map
-    together (leverage ``A S A^T`` near 1) absorbs its own error.  A false closure the clique kept
-    can therefore rank low by residual and first by deleted residual: hence a wide screen by
-    residual, then the ranking by deleted residual.
-    """
-    if count <= 0 or not len(kept):
-        return kept[:0]
-    kept = kept[np.argsort(-r2[kept], kind="stable")[:screen]]
-    return kept[np.argsort(-_innovations(pg, graph, values, kept, -1.0), kind="stable")[:count]]
-
-
 # ----------------------------------------------------------------------------------- evaluation
-def inject_outliers(pg: PoseGraph, fraction: float, seed: int = 0) -> tuple[PoseGraph, np.ndarray]:
+def inject_outliers(
+    pg: PoseGraph, fraction: float, seed: int = 0, information: str = "file"
+) -> tuple[PoseGraph, np.ndarray]:
     """``pg`` plus ``round(fraction * number of loop closures)`` false loop closures.
 
     Each joins two random vertices that are not consecutive (nor already joined).  Its rotation is
     uniform (uniform unit quaternion; uniform angle in 2D); its translation points from the first
-    vertex to a point uniform in the bounding box of ``pg.initial``'s positions; its information
-    matrix is that of a random loop closure of the file.  Reproducible for a seed.  Returns the new
-    graph (the file's edges first, unchanged) and the indices of the false closures.
+    vertex to a point uniform in the bounding box of ``pg.initial``'s positions.  Its information
+    matrix is that of a random loop closure of the file (``information="file"``) or the identity
+    (``"unit"``, the recipe of the robust back ends' papers: GNC, Yang et al. 2020; riSAM, McGann
+    et al. 2022).  Reproducible for a seed.  Returns the new graph (the file's edges first,
+    unchanged) and the indices of the false closures.
     """
+    if information not in ("file", "unit"):
+        raise ValueError(f"unknown information {information!r} (file, unit)")
     rng = np.random.default_rng(seed)
     count = round(fraction * len(pg.loop_closures))
     T = poses(pg.initial, pg.is3d)
@@ -482,6 +324,8 @@ def inject_outliers(pg: PoseGraph, fraction: float, seed: int = 0) -> tuple[Pose
     Z[:, :n, n] = np.einsum("kji,kj->ki", Ta[:, :n, :n], target - Ta[:, :n, n])
     donors = pg.loop_closures if len(pg.loop_closures) else np.arange(len(pg.edges))
     info = pg.information[rng.choice(donors, size=count)]
+    if information == "unit":
+        info = np.broadcast_to(np.eye(pg.dim), info.shape).copy()
     graph = gtsam.NonlinearFactorGraph(pg.graph)
     between = gtsam.BetweenFactorPose3 if pg.is3d else gtsam.BetweenFactorPose2
     for (a, b), M, I in zip(edges.tolist(), Z, info, strict=True):

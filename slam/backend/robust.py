@@ -12,7 +12,8 @@ The methods, by the names both :attr:`slam.config.GraphConfig.robust_kernel` and
   0.5 is an outlier;
 - ``pcm``: pairwise consistency maximization, the largest set of closures that agree pairwise
   with the odometry between them (:mod:`slam.backend.pcm`: :func:`~slam.backend.pcm.pcm_consistency`
-  for a g2o graph, :func:`~slam.backend.pcm.consistent_closures` for a run's factors).
+  for a g2o graph, :func:`~slam.backend.pcm.consistent_closures` for a run's factors);
+- ``auto``: one of these, chosen by the graph (``pcm`` where it applies).
 
 Also here: chi-square bounds (:func:`chi2_bound`) and the linearized two-pose factor with the
 joint marginal of its poses (:func:`linearized_with_marginal`) that innovation tests use.
@@ -28,8 +29,9 @@ from collections.abc import Iterable
 import gtsam
 import numpy as np
 
-#: the robust methods for loop closures, for runs and for ``slam optimize``
-KERNELS = ("none", "huber", "cauchy", "gnc", "pcm")
+#: the robust methods for loop closures, for runs and for ``slam optimize``; ``auto`` picks one by
+#: the graph (:func:`slam.backend.posegraph.choose_robust`, :func:`slam.backend.graph.run_kernel`)
+KERNELS = ("none", "huber", "cauchy", "gnc", "pcm", "auto")
 #: the methods that wrap each closure's Gaussian noise model in an M-estimator
 M_ESTIMATORS = ("huber", "cauchy")
 

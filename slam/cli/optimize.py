@@ -23,8 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     opt.add_argument(
         "--robust",
         default="none",
-        choices=["none", "huber", "cauchy", "gnc", "pcm"],
-        help="treatment of loop closures (default: none)",
+        choices=["none", "huber", "cauchy", "gnc", "pcm", "auto"],
+        help="treatment of loop closures (default: none; auto: picked by the graph, pcm where it "
+        "applies, and said in robust_choice)",
     )
     opt.add_argument(
         "--init",
@@ -81,7 +82,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
     if args.certify:
         # SE-Sync's problem is Gaussian: every edge, except those GNC or PCM left out of the graph
         # (the residual test of the others is only a diagnostic)
-        certified_edges = kept if args.robust in ("gnc", "pcm") else None
+        certified_edges = kept if result.robust in ("gnc", "pcm") else None
         certificate, result = _certify(pg, result, certified_edges, args.escape)
         kept = np.setdiff1d(np.arange(len(pg.edges)), result.outliers) if len(result.outliers) else None
     graph = posegraph.build_graph(pg, kept)  # None: every edge, the gtsam graph as it was read
@@ -94,6 +95,7 @@ def cmd_optimize(args: argparse.Namespace) -> int:
         "edges": len(pg.edges),
         "loop_closures": int((~pg.odometry).sum()),
         "robust": result.robust,
+        **({"robust_choice": f"auto: {result.robust}, {result.choice}"} if result.choice else {}),
         "init": result.init,
         "initial_error": result.initial_error,
         "final_error": result.final_error,

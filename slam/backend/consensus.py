@@ -1,0 +1,216 @@
+"""Grow and prune a consistent set of loop closures at the optimum it produces (``--robust pcm``).
+
+PCM's clique (:mod:`slam.backend.pcm`) is a seed: a pairwise test cannot refute a false closure
+whose own covariance is loose, nor keep every true pair where the odometry's first-order
+propagation is poor.  :func:`consensus` settles the set on the map itself: the closures that fit
+the optimum of odometry and the set, and, for those kept, the innovation of each suspect against
+the optimum without it.  Only gtsam and numpy are imported (``slam optimize`` loads this).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+from slam.backend.g2o import PoseGraph, build_graph, levenberg_marquardt, residual_chi2
+from slam.backend.robust import linearized_with_marginal
+
+
+def consensus(
+    pg: PoseGraph,
+    seed: np.ndarray,
+    values: gtsam.Values,
+    bound: float,
+    max_iterations: int = 100,
+    suspects: int = 3,
+    outlier_ratio: float | None = 5.0,
+    admit: bool = False,
+    gate_start: bool = False,
+) -> tuple[np.ndarray, gtsam.Values, int]:
+    """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``;
+    the kept closures, the optimum, the LM iterations spent.
+
+    ``values`` is the start (an initialization over odometry and ``seed``); ``bound`` the
+    chi-square bound on a closure's squared Mahalanobis residual.
+
+    Start (with ``gate_start``, for seeds that hold many false closures, as the adjoint test's
+    do on graphs with loose covariances): the seed's closures that misfit the start already go
+    (their residual above ``bound``), except those joining two odometry chains, whose residual
+    there is only as good as the start placed the chains, and unless the seed's median closure
+    misfits it: most of a clique is true, and a start most true closures misfit is too far from
+    the optimum to judge any.  A false closure that passed the pairwise test by the looseness of
+    its own covariance has a large residual wherever the true ones agree, and each one kept in an
+    optimization makes its linear solves denser (random pairs of poses).  A true closure that
+    alone holds part of the map may misfit the start too, and the optimum without it: whenever
+    the growth settles, those dropped at the start whose *innovation* there is within ``bound``
+    come back (:func:`_admissible`).
+
+    Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
+    the seed's) whose residual is within ``bound`` there; repeat until the set stops changing.
+    Each round brings back the true closures the seed or the start left out, and the map they
+    straighten lets more fit in the next.  With ``admit``, the closures outside whose
+    *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
+    small to hold the map together, but a random false closure with a loose covariance has a small
+    innovation too, so it is off by default.
+
+    Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
+    closure's squared Mahalanobis distance from the optimum without it, under the closure's
+    covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
+    measurement, against the same chi-square bound.  The ``suspects`` kept closures of largest
+    linearized deleted residual (:func:`_suspects`) get this exact test, a re-optimization without
+    each; a failing one is dropped for good and the growth resumes; it stops when no suspect
+    fails.  ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the
+    largest residual of the others at the optimum without it (``None``: off): for files whose
+    covariances are far looser than their errors, where the chi-square bound cannot refute a
+    false closure that bent the map (parking-garage with 30 % false closures, seed 2:
+    innovation 0.82 against the bound 16.8, the true closures' residuals at most 0.017).  Its
+    default, 5, was chosen on that file: no value follows from the graph yet (issue 27).
+    """
+    odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
+    banned = np.zeros(len(pg.edges), bool)
+    admitted = np.zeros(len(pg.edges), bool)  # by innovation: only the leave-one-out test drops them
+    seed = np.asarray(seed)
+    fitting = np.ones(len(seed), bool)
+    if gate_start and len(seed):
+        r2 = residual_chi2(pg, values)[seed]
+        fitting = (r2 < bound) | _joins_chains(pg, seed)
+        if np.median(r2) >= bound:
+            fitting[:] = True  # a start most of the seed misfits is no judge of it
+    kept, iterations = seed[fitting], 0
+    for _ in range(4 * len(loops) + 10):
+        graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
+        values, n = levenberg_marquardt(graph, values, max_iterations)
+        iterations += n
+        r2 = residual_chi2(pg, values)
+        grown = loops[((r2[loops] < bound) | admitted[loops]) & ~banned[loops]]
+        if not np.array_equal(grown, kept):
+            kept = grown
+            continue
+        outside = loops[~banned[loops] & ~np.isin(loops, kept)]
+        # the seed's closures the start gate dropped answer to the innovation test, as any
+        # closure outside does with ``admit``
+        candidates = outside if admit else np.intersect1d(outside, seed[~fitting])
+        # with the relative rule, the admission's bound is relative too
+        relative = outlier_ratio is not None and len(kept) >= 10
+        ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
+        joining = _admissible(pg, graph, values, candidates, r2, ceiling)
+        if len(joining):
+            admitted[joining] = True
+            kept = np.union1d(kept, joining)
+            continue
+        dropped = False
+        for c in _suspects(pg, graph, values, kept, r2, suspects):
+            without = kept[kept != c]
+            rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
+            alone, n = levenberg_marquardt(rest, values, max_iterations)
+            iterations += n
+            innovation = _innovations(pg, rest, alone, np.array([c]), +1.0)
+            if not len(innovation):
+                continue
+            refuted = innovation[0] > bound
+            if outlier_ratio is not None and len(without) >= 10:
+                others = max(2.0 * pg.graph.at(k).error(alone) for k in without.tolist())
+                refuted |= innovation[0] > outlier_ratio * others
+            if refuted:
+                banned[c], kept, values, dropped = True, without, alone, True
+        if not dropped:
+            break
+    return kept, values, iterations
+
+
+def _joins_chains(pg: PoseGraph, closures: np.ndarray) -> np.ndarray:
+    """Which ``closures`` join two odometry chains (a file of sessions with no odometry between)."""
+    steps = np.zeros(len(pg.keys) - 1, bool)
+    odo = pg.edges[pg.odometry]
+    steps[np.searchsorted(pg.keys, odo.min(axis=1))] = True
+    chain = np.concatenate([[0], np.cumsum(~steps)])
+    ends = np.searchsorted(pg.keys, pg.edges[closures])
+    return chain[ends[:, 0]] != chain[ends[:, 1]]
+
+
+def _admissible(
+    pg: PoseGraph,
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    outside: np.ndarray,
+    r2: np.ndarray,
+    bound: float,
+    screen: int = 200,
+) -> np.ndarray:
+    """Of the ``screen`` closures of ``outside`` with the smallest residual, those whose innovation
+    at ``values`` (the optimum of ``graph``) is within ``bound``.
+
+    Where the kept closures leave part of the map loose, a true closure's residual there is large
+    but so is the uncertainty of its prediction: its residual can be far above the bound, even
+    above those of random false closures, while its innovation is within the bound.
+    """
+    if not len(outside):
+        return outside
+    candidates = outside[np.argsort(r2[outside], kind="stable")[:screen]]
+    innovations = _innovations(pg, graph, values, candidates, +1.0)
+    return np.sort(candidates[innovations < bound]) if len(innovations) else outside[:0]
+
+
+def _linearized(
+    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whitened Jacobians ``A`` (k, d, 2d), residuals ``e`` (k, d) of ``edges`` at ``values``, and
+    the joint marginal covariances ``S`` (k, 2d, 2d) of their two poses under ``graph`` (``values``
+    its optimum), blocks in each factor's key order.
+
+    ``gtsam.Marginals`` answers each joint marginal from the Bayes tree of one factorization of
+    ``graph``, which is why it is used: a sparse LU of the information matrix solving for the
+    same columns was slower.
+    """
+    d = pg.dim
+    marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
+    A = np.empty((len(edges), d, 2 * d))
+    e = np.empty((len(edges), d))
+    S = np.empty((len(edges), 2 * d, 2 * d))
+    for i, k in enumerate(edges.tolist()):
+        A[i], e[i], S[i] = linearized_with_marginal(pg.graph.at(k), values, marginals)
+    return A, e, S
+
+
+def _innovations(
+    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray, sign: float
+) -> np.ndarray:
+    """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearized`).
+
+    ``sign`` +1: the innovation of an edge that is not in ``graph``; -1: the linearized deleted
+    residual of an edge that is.  Empty where ``graph`` leaves poses free (no marginals).
+    """
+    if not len(edges):
+        return np.zeros(0)
+    try:
+        A, e, S = _linearized(pg, graph, values, edges)
+    except RuntimeError:  # gtsam: an indeterminate system, poses left free by the kept closures
+        return np.zeros(0)
+    M = np.eye(pg.dim) + sign * A @ S @ np.swapaxes(A, 1, 2)
+    return np.einsum("ki,ki->k", e, np.linalg.solve(M, e[..., None])[..., 0])
+
+
+def _suspects(
+    pg: PoseGraph,
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    kept: np.ndarray,
+    r2: np.ndarray,
+    count: int,
+    screen: int = 100,
+) -> np.ndarray:
+    """Of the ``screen`` closures of ``kept`` with the largest residual (``r2``: every edge's
+    squared residual at ``values``), the ``count`` with the largest linearized deleted residual.
+
+    For a closure with whitened residual ``e`` and whitened Jacobian ``A`` on its two poses, whose
+    joint marginal covariance is ``S``, the residual it would have at the optimum without it is, to
+    first order, ``e^T (I - A S A^T)^-1 e``: a closure that alone holds two parts of the map
+    together (leverage ``A S A^T`` near 1) absorbs its own error.  A false closure the clique kept
+    can therefore rank low by residual and first by deleted residual: hence a wide screen by
+    residual, then the ranking by deleted residual.
+    """
+    if count <= 0 or not len(kept):
+        return kept[:0]
+    kept = kept[np.argsort(-r2[kept], kind="stable")[:screen]]
+    deleted = _innovations(pg, graph, values, kept, -1.0)
+    return kept[np.argsort(-deleted, kind="stable")[:count]] if len(deleted) else kept[:0]

@@ -1,0 +1,206 @@
+"""The compiled inner loop of PCM's pairwise test: one Mahalanobis distance per pair of closures.
+
+PCM tests every pair of loop closures, ``m (m - 1) / 2`` cycles: 1.3e8 on a 10,000-pose city grid
+with 50 % false closures.  Each needs a small covariance (3x3 or 6x6) assembled from prefix sums
+and solved; numpy would allocate a temporary per operation per block of pairs and ran about 20x
+slower than this loop (figures: ``docs/benchmarks.md`` section 15).  numba compiles it once and
+caches the machine code beside this file; the rows run on all cores.
+
+The quantities are prepared by :func:`slam.backend.pcm.pairwise_consistent`, which documents
+them; this module only evaluates, for every pair ``i < j``::
+
+    E = D_i D_j^-1                      (rotation R_i R_j^T, translation t_i - R_i R_j^T t_j)
+    xi = tangent of E                   (gtsam's order: 2D [x, y, theta], 3D [omega, t])
+    S = U_i + U_j - 2 (Q[hi] - Q[lo])   (hi = min(b_i, b_j), lo = max(a_i, a_j), if hi > lo)
+    consistent = xi^T S^-1 xi < bound
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def _rotation_vector(R: np.ndarray, out: np.ndarray) -> None:
+    """The axis-angle vector of the 3x3 rotation ``R`` (log map), written to ``out[0:3]``."""
+    cos = min(1.0, max(-1.0, 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)))
+    angle = math.acos(cos)
+    wx, wy, wz = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    if angle < 1e-6:
+        scale = 0.5
+    elif math.pi - angle < 1e-4:
+        # near pi the skew part vanishes: the axis is the column of R + I of largest norm
+        k = 0
+        best = -1.0
+        for c in range(3):
+            norm = (R[0, c] + (c == 0)) ** 2 + (R[1, c] + (c == 1)) ** 2 + (R[2, c] + (c == 2)) ** 2
+            if norm > best:
+                best, k = norm, c
+        n = math.sqrt(best)
+        out[0] = angle * (R[0, k] + (k == 0)) / n
+        out[1] = angle * (R[1, k] + (k == 1)) / n
+        out[2] = angle * (R[2, k] + (k == 2)) / n
+        return
+    else:
+        scale = angle / (2.0 * math.sin(angle))
+    out[0], out[1], out[2] = scale * wx, scale * wy, scale * wz
+
+
+@njit(cache=True, inline="always")
+def _mahalanobis(S: np.ndarray, x: np.ndarray, d: int) -> float:
+    """``x^T S^-1 x`` by an in-place Cholesky factorization of the symmetric ``S`` (d x d);
+    infinity when ``S`` is not positive definite."""
+    for k in range(d):
+        diag = S[k, k]
+        for p in range(k):
+            diag -= S[k, p] * S[k, p]
+        if diag <= 0.0:
+            return math.inf
+        S[k, k] = math.sqrt(diag)
+        for r in range(k + 1, d):
+            v = S[r, k]
+            for p in range(k):
+                v -= S[r, p] * S[k, p]
+            S[r, k] = v / S[k, k]
+    total = 0.0
+    for k in range(d):  # forward substitution L y = x; the statistic is |y|^2
+        v = x[k]
+        for p in range(k):
+            v -= S[k, p] * x[p]
+        x[k] = v / S[k, k]
+        total += x[k] * x[k]
+    return total
+
+
+@njit(parallel=True, cache=True)
+def pairwise_statistics(
+    R: np.ndarray,
+    t: np.ndarray,
+    U: np.ndarray,
+    Q: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    chain_a: np.ndarray,
+    chain_b: np.ndarray,
+    bound: float,
+    consistent: np.ndarray,
+) -> None:
+    """Fill the symmetric boolean ``consistent`` (m, m) (diagonal left as is) for closures with
+    world corrections ``D = (R, t)`` (k = 2 or 3), per-closure covariances ``U`` (m, d, d), odometry
+    prefix sums ``Q`` (n + 1, d, d) and ends ``a < b``.  A pair whose ends lie on different
+    odometry chains (``chain_a``, ``chain_b``) closes no testable cycle and counts as consistent.
+    """
+    m = R.shape[0]
+    # rows r and m - 1 - r together: row i tests the m - 1 - i closures after it, so each task
+    # has m - 1 pairs and the cores get equal shares
+    for r in prange((m + 1) // 2):
+        _rows(r, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent)
+        if m - 1 - r != r:
+            _rows(m - 1 - r, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent)
+    _mirror_upper(consistent)
+
+
+@njit(parallel=True, cache=True)
+def _mirror_upper(M: np.ndarray, tile: int = 64) -> None:
+    """Copy the strict upper triangle of the square ``M`` onto its lower one, tile by tile: a
+    column written element by element misses the cache at every row."""
+    n = M.shape[0]
+    tiles = (n + tile - 1) // tile
+    for ti in prange(tiles):
+        for tj in range(ti, tiles):
+            for i in range(ti * tile, min(n, (ti + 1) * tile)):
+                for j in range(max(i + 1, tj * tile), min(n, (tj + 1) * tile)):
+                    M[j, i] = M[i, j]
+
+
+@njit(cache=True)
+def _rows(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
+    """The pairs ``(i, j)``, ``j > i``, of :func:`pairwise_statistics`."""
+    if R.shape[1] == 2:
+        _rows_2d(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent)
+        return
+    m = R.shape[0]
+    k = R.shape[1]
+    d = U.shape[1]
+    S = np.empty((d, d))
+    x = np.empty(d)
+    RE = np.empty((k, k))
+    for j in range(i + 1, m):
+        if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
+            consistent[i, j] = True
+            continue
+        for r in range(k):
+            for c in range(k):
+                v = 0.0
+                for p in range(k):
+                    v += R[i, r, p] * R[j, c, p]
+                RE[r, c] = v
+        if k == 2:
+            x[0] = t[i, 0] - (RE[0, 0] * t[j, 0] + RE[0, 1] * t[j, 1])
+            x[1] = t[i, 1] - (RE[1, 0] * t[j, 0] + RE[1, 1] * t[j, 1])
+            x[2] = math.atan2(RE[1, 0], RE[0, 0])
+        else:
+            _rotation_vector(RE, x)
+            for r in range(3):
+                x[3 + r] = t[i, r] - (RE[r, 0] * t[j, 0] + RE[r, 1] * t[j, 1] + RE[r, 2] * t[j, 2])
+        lo = max(a[i], a[j])
+        hi = min(b[i], b[j])
+        for r in range(d):
+            for c in range(r + 1):
+                v = U[i, r, c] + U[j, r, c]
+                if hi > lo:
+                    v -= 2.0 * (Q[hi, r, c] - Q[lo, r, c])
+                S[r, c] = v
+        consistent[i, j] = _mahalanobis(S, x, d) < bound
+
+
+@njit(cache=True)
+def _rows_2d(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
+    """:func:`_rows` in 2D, written out in scalars: the covariance's six entries, its LDL^T
+    factorization and the forward substitution (a city-sized graph has 1e8 pairs)."""
+    m = R.shape[0]
+    ci, si = R[i, 0, 0], R[i, 1, 0]
+    for j in range(i + 1, m):
+        if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
+            consistent[i, j] = True
+            continue
+        cj, sj = R[j, 0, 0], R[j, 1, 0]
+        c, s = ci * cj + si * sj, si * cj - ci * sj  # rotation of E = R_i R_j^T
+        x0 = t[i, 0] - (c * t[j, 0] - s * t[j, 1])
+        x1 = t[i, 1] - (s * t[j, 0] + c * t[j, 1])
+        x2 = math.atan2(s, c)
+        s00 = U[i, 0, 0] + U[j, 0, 0]
+        s10 = U[i, 1, 0] + U[j, 1, 0]
+        s11 = U[i, 1, 1] + U[j, 1, 1]
+        s20 = U[i, 2, 0] + U[j, 2, 0]
+        s21 = U[i, 2, 1] + U[j, 2, 1]
+        s22 = U[i, 2, 2] + U[j, 2, 2]
+        lo = max(a[i], a[j])
+        hi = min(b[i], b[j])
+        if hi > lo:
+            s00 -= 2.0 * (Q[hi, 0, 0] - Q[lo, 0, 0])
+            s10 -= 2.0 * (Q[hi, 1, 0] - Q[lo, 1, 0])
+            s11 -= 2.0 * (Q[hi, 1, 1] - Q[lo, 1, 1])
+            s20 -= 2.0 * (Q[hi, 2, 0] - Q[lo, 2, 0])
+            s21 -= 2.0 * (Q[hi, 2, 1] - Q[lo, 2, 1])
+            s22 -= 2.0 * (Q[hi, 2, 2] - Q[lo, 2, 2])
+        d0 = s00
+        if d0 <= 0.0:
+            consistent[i, j] = False
+            continue
+        l10, l20 = s10 / d0, s20 / d0
+        d1 = s11 - l10 * s10
+        if d1 <= 0.0:
+            consistent[i, j] = False
+            continue
+        l21 = (s21 - l20 * s10) / d1
+        d2 = s22 - l20 * s20 - l21 * l21 * d1
+        if d2 <= 0.0:
+            consistent[i, j] = False
+            continue
+        z1 = x1 - l10 * x0
+        z2 = x2 - l20 * x0 - l21 * z1
+        consistent[i, j] = x0 * x0 / d0 + z1 * z1 / d1 + z2 * z2 / d2 < bound
