@@ -10,11 +10,12 @@ bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
 - ``huber`` / ``cauchy``: LM with that M-estimator around every loop closure's Gaussian noise model;
 - ``gnc``: ``gtsam.GncLMOptimizer`` (truncated least squares), prior and odometry known inliers,
   then LM on odometry and the closures it kept;
-- ``pcm``: pairwise consistency maximization seeds the closures (:func:`pcm_consistency`, the
-  graph's covariances propagated along the odometry; :func:`max_clique`); from a start over
-  odometry and the seed, the set then grows to every closure that fits the optimum and loses those
-  whose leave-one-out innovation is too large (:func:`slam.backend.consensus.consensus`); LM on
-  odometry and the set;
+- ``pcm``: pairwise consistency maximization seeds the closures (:func:`pcm_consistency`: by
+  default each covariance's per-axis variances summed along the cycle, or with
+  ``pcm_propagation="adjoint"`` every covariance propagated to first order; :func:`max_clique`);
+  from a start over odometry and the seed, the set then grows to every closure that fits the
+  optimum and loses those whose leave-one-out innovation is too large
+  (:func:`slam.backend.consensus.consensus`); LM on odometry and the set;
 - ``auto``: one of the above by the graph (:func:`choose_robust`; ``pcm`` where it applies).
 
 Errors are gtsam's, ``0.5 * sum of squared Mahalanobis residuals``.  ``Result.final_error`` is the
