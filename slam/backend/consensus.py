@@ -12,8 +12,47 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from slam.backend.g2o import PoseGraph, build_graph, levenberg_marquardt, residual_chi2
+from slam.backend.g2o import PoseGraph, build_graph, gtsam_pose, levenberg_marquardt, residual_chi2
 from slam.backend.robust import linearized_with_marginal
+
+#: graphs of at most this many scalar unknowns get their marginals from one dense inverse
+#: (:func:`_linearized_dense`, 200 MB at the limit) rather than a Bayes-tree query per edge
+DENSE_COVARIANCE_MAX = 5000
+
+
+def common_closure_noise(pg: PoseGraph) -> PoseGraph:
+    """``pg`` with every loop closure's information replaced by the median closure's (by the
+    log-determinant of its information matrix); odometry untouched.
+
+    What PCM decides on.  A closure's stated covariance is part of what can be wrong: a false
+    closure stated loose (unit information, as in the robust back ends' benchmarks) fits
+    anything within its own sigma, so no test at the covariances as stated refutes it, yet it
+    bends the map; and every shared file states covariances 2-1000x looser than its errors, so
+    the map's own stated uncertainty leaves room for that bend (``docs/results/robust.md``).  One
+    noise model for all closures judges each by how far it is from the map, not by how much it
+    admits not to know.  The median closure is a true one while the true closures are more than
+    half; the final optimization gives each kept closure its own covariance again, so the answer
+    on a clean graph is the plain optimum.
+    """
+    loops = pg.loop_closures
+    if not len(loops):
+        return pg
+    information = pg.information.copy()
+    logdet = np.linalg.slogdet(information[loops])[1]
+    information[loops] = information[loops][np.argsort(logdet, kind="stable")[len(loops) // 2]]
+    noise = gtsam.noiseModel.Gaussian.Information(information[loops[0]])
+    between = gtsam.BetweenFactorPose3 if pg.is3d else gtsam.BetweenFactorPose2
+    graph = gtsam.NonlinearFactorGraph()
+    closure = ~pg.odometry
+    for k in range(len(pg.edges)):
+        if closure[k]:
+            a, b = pg.edges[k].tolist()
+            graph.add(between(a, b, gtsam_pose(pg.is3d, pg.measurements[k]), noise))
+        else:
+            graph.add(pg.graph.at(k))
+    return PoseGraph(
+        pg.path, pg.is3d, graph, pg.initial, pg.keys, pg.edges, pg.odometry, pg.measurements, information
+    )
 
 
 def consensus(
@@ -163,6 +202,8 @@ def _linearized(
     same columns was slower.
     """
     d = pg.dim
+    if len(pg.keys) * d <= DENSE_COVARIANCE_MAX:
+        return _linearized_dense(pg, graph, values, edges)
     marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
@@ -170,6 +211,31 @@ def _linearized(
     for i, k in enumerate(edges.tolist()):
         A[i], e[i], S[i] = linearized_with_marginal(pg.graph.at(k), values, marginals)
     return A, e, S
+
+
+def _linearized_dense(
+    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_linearized` from the whole covariance, the inverse of the dense information
+    matrix of ``graph`` at ``values``: on a small graph one inversion costs less than a
+    Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)."""
+    d = pg.dim
+    H, _ = graph.linearize(values).hessian()  # dense, poses in key order, ``d`` rows each
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError as exc:  # as gtsam.Marginals: poses left free by the kept set
+        raise RuntimeError("indeterminate system") from exc
+    inverse = np.linalg.inv(L)
+    covariance = inverse.T @ inverse
+    A = np.empty((len(edges), d, 2 * d))
+    e = np.empty((len(edges), d))
+    index = np.empty((len(edges), 2 * d), int)
+    for i, k in enumerate(edges.tolist()):
+        factor = pg.graph.at(k)
+        A[i], e[i] = factor.linearize(values).jacobian()
+        a, b = np.searchsorted(pg.keys, factor.keys())
+        index[i] = np.r_[a * d : (a + 1) * d, b * d : (b + 1) * d]
+    return A, e, covariance[index[:, :, None], index[:, None, :]]
 
 
 def _innovations(

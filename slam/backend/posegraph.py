@@ -34,7 +34,7 @@ import gtsam
 import numpy as np
 
 from geometry.compat import renamed_attributes
-from slam.backend.consensus import consensus
+from slam.backend.consensus import common_closure_noise, consensus
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
@@ -168,6 +168,7 @@ def optimize(
     pcm_outlier_ratio: float | None = 5.0,
     pcm_admit: bool = False,
     pcm_propagation: str = "per-axis",
+    pcm_closure_noise: str = "common",
 ) -> Result:
     """Optimize ``pg`` (gauge prior on its first vertex) with the robust method ``robust``.
 
@@ -195,6 +196,9 @@ def optimize(
     pcm_propagation : the pairwise test's covariance (:func:`pcm_consistency`): ``per-axis`` or
         ``adjoint`` (the full first-order propagation; the seed then goes through the start gate
         of :func:`~slam.backend.consensus.consensus`, as it was measured).
+    pcm_closure_noise : what ``pcm`` decides the closures with: ``common``, one noise model for
+        all closures, the median closure's (:func:`~slam.backend.consensus.common_closure_noise`),
+        or ``own``, each closure's stated one; the final optimization uses each closure's own.
     """
     if robust not in ROBUST:
         raise ValueError(f"unknown robust method {robust!r} ({', '.join(ROBUST)})")
@@ -206,14 +210,20 @@ def optimize(
     odometry = np.flatnonzero(pg.odometry)
     kept = pg.loop_closures
     edges = None
+    decide = pg
     if robust == "pcm":
-        consistent = pcm_consistency(pg, probability, propagation=pcm_propagation) if len(kept) > 1 else None
+        if pcm_closure_noise not in ("common", "own"):
+            raise ValueError(f"unknown pcm_closure_noise {pcm_closure_noise!r} (common, own)")
+        decide = common_closure_noise(pg) if pcm_closure_noise == "common" else pg
+        consistent = (
+            pcm_consistency(decide, probability, propagation=pcm_propagation) if len(kept) > 1 else None
+        )
         kept = kept if consistent is None else kept[max_clique(consistent)]
         edges = np.sort(np.concatenate([odometry, kept]))
     if robust == "gnc" and init == "auto":
         initial, used = pg.initial, "odometry"
     else:
-        initial, used = initialize(pg, init, edges)
+        initial, used = initialize(decide, init, edges)
     if robust == "gnc":
         known = [0, *(1 + odometry).tolist()]  # factor 0 is the prior
         gnc = gnc_optimizer(
@@ -226,9 +236,14 @@ def optimize(
         )
     elif robust == "pcm":
         kept, values, iterations = consensus(
-            pg, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
+            decide, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
             gate_start=pcm_propagation == "adjoint",
         )  # fmt: skip
+        if decide is not pg:  # the kept closures with their own covariances
+            values, more = levenberg_marquardt(
+                build_graph(pg, np.sort(np.concatenate([odometry, kept]))), values, max_iterations
+            )
+            iterations += more
     else:
         kernel = robust if robust in M_ESTIMATORS else "none"
         k = np.sqrt(bound) if kernel_parameter is None else kernel_parameter
