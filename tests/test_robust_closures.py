@@ -132,12 +132,11 @@ def test_auto_says_what_it_picks():
     assert run_kernel(GraphConfig(robust_kernel="cauchy")) == "cauchy"
 
 
-@pytest.mark.parametrize(("name", "rmse_ceiling"), [("CSAIL", 0.01), ("intel", 0.02)])
-def test_auto_with_30_percent_false_closures_of_unit_information(name, rmse_ceiling):
-    """Issue 27's recipe: random pairs, random relative poses, unit information, 30 %.  CSAIL
-    meets the issue's 1 % of the extent; intel does not yet (measured 1.13 % and 1.76 % for
-    seeds 0 and 1: false closures whose loose covariance lets them fit bend the map), so its
-    ceiling here is the level reached, for the next change to lower."""
+@pytest.mark.parametrize("name", ["intel", "CSAIL"])
+def test_auto_holds_the_map_with_30_percent_false_closures_of_unit_information(name):
+    """Issue 27's recipe: random pairs, random relative poses, unit information, 30 %.  Decided on
+    each closure's own covariance, intel's map bent by 1.1-1.8 % (false closures fitting their loose
+    sigma); decided on the common one, 2e-6 % (measured, seeds 0 and 1)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / f"{name}.g2o")
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, False)
@@ -147,8 +146,48 @@ def test_auto_with_30_percent_false_closures_of_unit_information(name, rmse_ceil
         result = P.optimize(dirty, robust="auto")
         true_rejected = np.setdiff1d(result.outliers, injected)
         assert len(true_rejected) <= 0.05 * len(pg.loop_closures)
-        assert P.position_rmse(result.values, clean.values, False) <= rmse_ceiling * extent
+        assert P.position_rmse(result.values, clean.values, False) <= 0.01 * extent
         assert P.position_rmse(plain.values, clean.values, False) > 0.02 * extent  # the damage is real
+    own = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
+    if name == "intel":  # seed 1: the loose false closures the own covariances let in
+        assert P.position_rmse(own.values, clean.values, False) > 0.01 * extent
+
+
+def test_the_common_closure_noise_is_the_median_closures_and_leaves_a_clean_optimum():
+    from slam.backend.consensus import common_closure_noise
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "CSAIL.g2o")  # closures of very unequal information
+    common = common_closure_noise(pg)
+    loops = pg.loop_closures
+    assert np.allclose(common.information[loops], common.information[loops[0]])
+    logdet = np.linalg.slogdet(pg.information[loops])[1]
+    chosen = np.linalg.slogdet(common.information[loops[0]])[1]
+    assert np.quantile(logdet, 0.45) <= chosen <= np.quantile(logdet, 0.55)  # the median closure's
+    assert np.exp(logdet.max() - logdet.min()) > 100  # which is why CSAIL
+    assert np.array_equal(common.information[pg.odometry], pg.information[pg.odometry])
+    k = int(loops[0])
+    assert np.allclose(common.graph.at(k).noiseModel().information(), common.information[k])
+    plain, pcm = P.optimize(pg), P.optimize(pg, robust="pcm")
+    assert len(pcm.outliers) == 0 and abs(pcm.final_error - plain.final_error) < 1e-9 * plain.final_error
+
+
+def test_small_graphs_take_their_marginals_from_one_dense_inverse():
+    import gtsam
+
+    from slam.backend import consensus
+    from slam.backend.robust import linearized_with_marginal
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
+    values = P.optimize(pg).values
+    graph = P.build_graph(pg)
+    edges = pg.loop_closures[::7]
+    assert len(pg.keys) * pg.dim <= consensus.DENSE_COVARIANCE_MAX
+    A, e, S = consensus._linearized_dense(pg, graph, values, edges)
+    marginals = gtsam.Marginals(graph, values)
+    for i, k in enumerate(edges.tolist()):
+        A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)
+        assert np.allclose(A[i], A_ref) and np.allclose(e[i], e_ref)
+        np.testing.assert_allclose(S[i], S_ref, rtol=1e-8, atol=1e-12 * np.abs(S_ref).max())
 
 
 def test_the_adjoint_test_holds_smallgrid3d_where_the_per_axis_one_bends_it():
@@ -159,8 +198,8 @@ def test_the_adjoint_test_holds_smallgrid3d_where_the_per_axis_one_bends_it():
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, True)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
-    per_axis = P.optimize(dirty, robust="pcm")
-    adjoint = P.optimize(dirty, robust="pcm", pcm_propagation="adjoint")
+    per_axis = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
+    adjoint = P.optimize(dirty, robust="pcm", pcm_propagation="adjoint", pcm_closure_noise="own")
     assert P.position_rmse(per_axis.values, clean.values, True) > 0.2 * extent
     assert P.position_rmse(adjoint.values, clean.values, True) < 0.02 * extent
     assert len(np.setdiff1d(adjoint.outliers, injected)) <= 0.1 * len(pg.loop_closures)
