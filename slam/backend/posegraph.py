@@ -15,7 +15,9 @@ bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
   ``pcm_propagation="adjoint"`` every covariance propagated to first order; :func:`max_clique`);
   from a start over odometry and the seed, the set then grows to every closure that fits the
   optimum and loses those whose leave-one-out innovation is too large
-  (:func:`slam.backend.consensus.consensus`); LM on odometry and the set;
+  (:func:`slam.backend.consensus.consensus`), all with one noise model for every closure, the
+  median closure's (:func:`slam.backend.consensus.common_closure_noise`); LM on odometry and the
+  set with each closure's own;
 - ``auto``: one of the above by the graph (:func:`choose_robust`; ``pcm`` where it applies).
 
 Errors are gtsam's, ``0.5 * sum of squared Mahalanobis residuals``.  ``Result.final_error`` is the
