@@ -19,8 +19,13 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
+
+# OpenMP or numba's own pool before TBB: an older TBB (pulled in by other packages) makes numba
+# warn on every first parallel call, and the choice does not change the result.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 
 @njit(cache=True, inline="always")
