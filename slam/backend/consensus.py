@@ -159,12 +159,8 @@ def consensus(
 
 def _joins_chains(pg: PoseGraph, closures: np.ndarray) -> np.ndarray:
     """Which ``closures`` join two odometry chains (a file of sessions with no odometry between)."""
-    steps = np.zeros(len(pg.keys) - 1, bool)
-    odo = pg.edges[pg.odometry]
-    steps[np.searchsorted(pg.keys, odo.min(axis=1))] = True
-    chain = np.concatenate([[0], np.cumsum(~steps)])
-    ends = np.searchsorted(pg.keys, pg.edges[closures])
-    return chain[ends[:, 0]] != chain[ends[:, 1]]
+    chain = pg.odometry_chain[np.searchsorted(pg.keys, pg.edges[closures])]
+    return chain[:, 0] != chain[:, 1]
 
 
 def _admissible(

@@ -86,6 +86,14 @@ class PoseGraph:
         """Indices (into ``graph`` and ``edges``) of the loop closures."""
         return np.flatnonzero(~self.odometry)
 
+    @property
+    def odometry_chain(self) -> np.ndarray:
+        """``(n,)`` the odometry chain of every vertex (``keys`` order), numbered from 0: a step
+        with no odometry edge (a file of sessions joined only by closures) starts the next one."""
+        linked = np.zeros(len(self.keys) - 1, bool)
+        linked[np.searchsorted(self.keys, self.edges[self.odometry].min(axis=1))] = True
+        return np.concatenate([[0], np.cumsum(~linked)])
+
 
 # ------------------------------------------------------------------------------------ g2o files
 def load_g2o(path: str | Path, strict: bool = False) -> PoseGraph:

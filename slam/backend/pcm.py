@@ -209,14 +209,14 @@ def adjoint_consistency(pg: PoseGraph, probability: float = 0.99) -> np.ndarray:
     size = pg.measurements.shape[-1]
     steps = np.tile(np.eye(size), (len(keys) - 1, 1, 1))
     step_cov = np.zeros((len(keys) - 1, pg.dim, pg.dim))
-    linked = np.zeros(len(keys) - 1, bool)
     forward = pg.edges[odo, 0] < pg.edges[odo, 1]
     Z = pg.measurements[odo]
     cov = np.linalg.inv(pg.information[odo])
     Z[~forward], cov[~forward] = invert_rigid(Z[~forward]), _inverse_covariance(Z[~forward], cov[~forward])
-    steps[lo], step_cov[lo], linked[lo] = Z, cov, True
+    steps[lo], step_cov[lo] = Z, cov
     loops = pg.loop_closures
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
+    linked = np.diff(pg.odometry_chain) == 0
     return pairwise_consistent(
         steps, step_cov, linked, a, b, pg.measurements[loops], np.linalg.inv(pg.information[loops]),
         chi2_bound(probability, pg.dim),

@@ -153,8 +153,7 @@ def initialize(
 
 def _unbroken_odometry(pg: PoseGraph) -> bool:
     """Whether consecutive ids are all joined by odometry (a file of two sessions may lack a step)."""
-    steps = np.unique(np.minimum(pg.edges[pg.odometry, 0], pg.edges[pg.odometry, 1]))
-    return bool((np.diff(pg.keys) == 1).all() and len(steps) == len(pg.keys) - 1)
+    return bool(pg.odometry_chain[-1] == 0)
 
 
 def optimize(
@@ -217,10 +216,8 @@ def optimize(
         if pcm_closure_noise not in ("common", "own"):
             raise ValueError(f"unknown pcm_closure_noise {pcm_closure_noise!r} (common, own)")
         decide = common_closure_noise(pg) if pcm_closure_noise == "common" else pg
-        consistent = (
-            pcm_consistency(decide, probability, propagation=pcm_propagation) if len(kept) > 1 else None
-        )
-        kept = kept if consistent is None else kept[max_clique(consistent)]
+        if len(kept) > 1:
+            kept = kept[max_clique(pcm_consistency(decide, probability, propagation=pcm_propagation))]
         edges = np.sort(np.concatenate([odometry, kept]))
     if robust == "gnc" and init == "auto":
         initial, used = pg.initial, "odometry"
