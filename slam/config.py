@@ -28,11 +28,14 @@ class KeyframeConfig:
     min_distance_m : float
         A new keyframe once the robot has travelled this far since the last one.
     min_rotation_deg : float
-        ... or has turned this much.
+        ... or has turned this much.  Consecutive keyframes must share most of their view for a
+        patch to be verified in both under a hand-held camera's changing motion blur: 6 degrees,
+        about a tenth of a 60-70 degree field of view (``docs/results/depth-landmarks.md``; 12
+        degrees lost most tracks on TUM RGB-D).
     """
 
     min_distance_m: float = 0.3
-    min_rotation_deg: float = 12.0
+    min_rotation_deg: float = 6.0
 
 
 @dataclass
@@ -68,6 +71,19 @@ class FrontendConfig:
         of each keyframe triple estimated by RANSAC from the keyframes' point tracks (Lucas-Kanade
         tracks of Shi-Tomasi corners pooled with the verified corners of every candidate through
         the triple), independent of the poses; "off": no check.
+    landmark_depth : str
+        Where learned landmark points get their depth (:mod:`slam.frontend.placement`): "depth"
+        from the anchor keyframe's depth image or stereo pair (no baseline needed; the points must
+        still reproject within ``max_reprojection_px`` in every view), "triangulate" from the
+        views' odometry (``min_parallax_deg`` of baseline), or "auto": depth when the sequence
+        measures it, triangulation otherwise.  Depth-placed landmarks are checked by depth
+        instead of the trifocal tensor (the same three-view constraint with the depth known).
+    max_depth_misfit_deg : float
+        A depth-placed candidate is refused when the odometry misplaces its patch by more than
+        this angle in some view (the median residual of its points): a track that jumped to a
+        look-alike, or a failed odometry step.  One degree is a few times the relative rotation
+        error of RGB-D and stereo odometry over the few keyframes of a track
+        (``docs/results/depth-landmarks.md``), and far below the tens of degrees of a jump.
     trifocal_threshold_px : float
         Largest median transfer error of an accepted candidate: correct tracks stay well under
         a pixel, wrong ones (a slide along an edge, a jump to a look-alike) err by pixels to
@@ -91,6 +107,8 @@ class FrontendConfig:
     min_landmark_points: int = 6
     trifocal: str = "poses"
     trifocal_threshold_px: float = 3.0
+    landmark_depth: str = "auto"
+    max_depth_misfit_deg: float = 1.0
 
 
 @dataclass
@@ -106,7 +124,13 @@ class LoopConfig:
     top_k : int
         Landmarks considered per query region.
     min_separation_m : float
-        Landmarks learned within this odometry path length of the query are not loop candidates.
+        Landmarks learned within this odometry path length of the query are not loop candidates
+        ...
+    look_away_fov_fraction : float
+        ... unless the camera looked away from them since: its optical axis turned by this
+        fraction of the horizontal field of view, so that the views before and after share at
+        most this fraction of the image (:mod:`slam.loops.revisits`; a hand-held camera revisits
+        after a turn in place).  0 leaves only the path rule.
     look_alike_similarity : float
         When learned, a landmark this similar to (and verified against) one learned elsewhere
         makes both non-distinctive: they are the repeated structure (doors) the seeds warn about.
@@ -141,6 +165,7 @@ class LoopConfig:
     min_similarity: float = 0.8
     top_k: int = 3
     min_separation_m: float = 8.0
+    look_away_fov_fraction: float = 0.5
     look_alike_similarity: float = 0.7
     look_alike_min_distance_m: float = 1.0
     odometry_drift_fraction: float = 0.1

@@ -25,13 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
+from geometry.camera import PinholeCamera
 from geometry.compat import renamed_attributes
 from slam.backend.graph import OptimizationResult, make_factors, optimize
 from slam.config import RunConfig
 from slam.evaluation.trajectory import LoopTruth, ate_rmse, revisited_stretches
 from slam.frontend import Frontend, FrontendResult
+from slam.frontend.placement import landmark_point_source
 from slam.io.sequence import Sequence
 from slam.loops import LoopCloser
+from slam.loops.revisits import look_away_angle_deg
 from slam.map.store import MapWriter
 from slam.types import Factor, KeyframeObservation, LoopHypothesis
 from slam.walls.stage import optimize_with_wall_planes, stored_wall_lines, wall_line_factors
@@ -96,7 +99,7 @@ def run_sequence(
         writer.write_backend(be.factors, be.poses, in_graph, stored_lines, *planes)
 
         # 5. the run's figures, against ground truth when the sequence has it
-        summary = summarize(fe, be, in_graph, config)
+        summary = summarize(fe, be, in_graph, config, sequence.camera)
         summary["odometry"] = sequence.metadata.get("odometry", "sequence")  # the --odometry source that ran
         summary.update(wall_figures)
         summary["seconds"] = time.perf_counter() - start
@@ -119,7 +122,9 @@ def map_keyframes(
     closing and learning (multi-session relocalizes some of them in the old map).
     """
     start = time.perf_counter()
-    frontend = frontend or Frontend(sequence.camera, config)
+    if frontend is None:
+        depth = landmark_point_source(sequence, config.frontend.landmark_depth)
+        frontend = Frontend(sequence.camera, config, depth)
     closer = LoopCloser(sequence.camera, config.loops)
     n = 0
     for frame in sequence:
@@ -161,9 +166,17 @@ def loops_in_graph(hypotheses: list[LoopHypothesis], factors: list[Factor], firs
 
 
 def summarize(
-    frontend: FrontendResult, backend: OptimizationResult, loops_in_graph: list[bool], config: RunConfig
+    frontend: FrontendResult,
+    backend: OptimizationResult,
+    loops_in_graph: list[bool],
+    config: RunConfig,
+    camera: PinholeCamera | None = None,
 ) -> dict:
-    """The figures of a run; ground-truth figures only when the sequence has ground truth."""
+    """The figures of a run; ground-truth figures only when the sequence has ground truth.
+
+    ``camera``: the run's, whose field of view says when the camera looked away from a place
+    (revisited stretches count those revisits too; without it, only the path rule).
+    """
     kfs = frontend.keyframes
     accepted = [h for h, kept in zip(frontend.hypotheses, loops_in_graph, strict=True) if kept]
     summary: dict = {
@@ -192,7 +205,10 @@ def summarize(
         ts = [k.timestamp for k in kfs]
         truth = LoopTruth()
         true = [truth.is_true(kfs[h.query].gt_pose, kfs[h.match].gt_pose) for h in accepted]
-        stretches = revisited_stretches(gt, [k.path_length for k in kfs], config.loops.min_separation_m)
+        away = 0.0 if camera is None else look_away_angle_deg(camera, config.loops.look_away_fov_fraction)
+        stretches = revisited_stretches(
+            gt, [k.path_length for k in kfs], config.loops.min_separation_m, look_away_deg=away
+        )
         closed = [any(h.query in s for h in accepted) for s in stretches]
         summary.update(
             {

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from geometry.se3 import pose_distance
+from slam.loops.revisits import first_look_away
 
 if TYPE_CHECKING:
     from evo.core.trajectory import PoseTrajectory3D
@@ -165,19 +166,23 @@ def revisited_stretches(
     stretch_length_m: float = 10.0,
     truth: LoopTruth = LoopTruth(),
     max_gap: int = 3,
+    look_away_deg: float = 0.0,
 ) -> list[list[int]]:
     """Keyframes that revisit an earlier place, grouped into stretches of about ``stretch_length_m``.
 
     A keyframe revisits a place when an earlier keyframe at least ``min_separation_m`` back along
-    the path is a true loop partner.  Revisiting keyframes at most ``max_gap`` keyframes apart
+    the path, or one the camera looked away from since (its optical axis turned by
+    ``look_away_deg``, :func:`slam.loops.revisits.first_look_away`), is a true loop partner.
+    Revisiting keyframes at most ``max_gap`` keyframes apart
     form a run; a run of path length L is cut into ``max(1, round(L / stretch_length_m))``
     stretches of equal length.
     """
     pos = np.array([T[:3, 3] for T in gt_poses])
     path = np.asarray(path_lengths, dtype=float)
     revisits = []
+    looked_away = first_look_away(gt_poses, look_away_deg)
     for i in range(len(gt_poses)):
-        earlier = np.flatnonzero(path[i] - path >= min_separation_m)
+        earlier = np.flatnonzero((path[i] - path >= min_separation_m) | (looked_away <= i))
         near = earlier[np.linalg.norm(pos[earlier] - pos[i], axis=1) <= truth.max_distance_m]
         if any(truth.is_true(gt_poses[i], gt_poses[j]) for j in near):
             revisits.append(i)

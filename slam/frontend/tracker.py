@@ -17,7 +17,6 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, pose_distance
-from geometry.triangulation import projection_matrix, triangulate_points
 from geometry.wall_lines import detect_segments
 from geometry.wall_planes import PlaneParams, segment_planes
 from landmarks import (
@@ -39,6 +38,7 @@ from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import RunConfig
+from slam.frontend.placement import PointSource, depth_placed, triangulated
 from slam.frontend.point_tracks import FrameTracks
 from slam.io.sequence import Frame
 from slam.types import Keyframe, KeyframeObservation, LoopHypothesis
@@ -56,6 +56,7 @@ class _Track:
     views: dict[int, np.ndarray] = field(default_factory=dict)  # keyframe -> (m, 2) pixels, NaN if lost
     descriptors: list[np.ndarray] = field(default_factory=list)  # of views matched through a region
     view_transforms: list[np.ndarray] = field(default_factory=list)  # anchor patch -> that region's patch
+    anchor_points: np.ndarray | None = None  # (m, 3) anchor-camera points from depth, NaN without
 
 
 @dataclass
@@ -98,7 +99,9 @@ class Frontend:
     keyframe observation after loop closing has queried :attr:`database`
     (:func:`slam.pipeline.map_keyframes`), or :meth:`process` for the front end alone."""
 
-    def __init__(self, camera: PinholeCamera, config: RunConfig) -> None:
+    def __init__(
+        self, camera: PinholeCamera, config: RunConfig, points_3d: PointSource | None = None
+    ) -> None:
         if config.frontend.detector not in DETECTORS:
             raise ValueError(
                 f"unknown detector {config.frontend.detector!r}; choose one of {sorted(DETECTORS)}"
@@ -115,6 +118,10 @@ class Frontend:
             raise ValueError(f"unknown [walls] source {config.walls.source!r}; choose one of {WALL_SOURCES}")
         self.camera = camera
         self.cfg = config
+        # Depth or stereo of the keyframes, to place landmark points without a baseline
+        # (slam.frontend.placement); None: triangulate.
+        self.points_3d = points_3d
+        self._keyframe_frame: Frame | None = None
         w = config.walls
         self._plane_params = PlaneParams(
             distance_threshold_m=w.plane_distance_m, min_inliers=w.plane_min_inliers,
@@ -144,6 +151,8 @@ class Frontend:
             "look_alikes": 0,
             "look_alike_places": 0,
             "trifocal_rejected": 0,
+            "placed_from_depth": 0,
+            "depth_misfit_rejected": 0,
         }
 
     def observe(self, frame: Frame) -> KeyframeObservation | None:
@@ -171,6 +180,7 @@ class Frontend:
             path_length=self._path,
         )
         self.keyframes.append(kf)
+        self._keyframe_frame = frame
         if self._flow is not None:
             self._flow.keyframe(kf.id, frame.image)
         walls = self.cfg.walls
@@ -256,7 +266,7 @@ class Frontend:
         # "tracks" estimates the tensor of a keyframe triple from all candidates through it.
         to_learn: list[_Track] = []
         for track in self._tracks:
-            res, j = self._follow(track, image, patches, descriptors, taken)
+            res, j = self._follow(track, kf, image, patches, descriptors, taken)
             if res is None:
                 if len(track.views) >= cfg.min_views:
                     to_learn.append(track)
@@ -293,6 +303,15 @@ class Frontend:
                 )
             )
             self.stats["candidates"] += 1
+        frame = self._keyframe_frame
+        if self.points_3d is not None and frame is not None and frame.index == kf.frame_index:
+            new = [t for t in survivors if t.anchor == kf.id]
+            if new:
+                pixels = np.concatenate([t.views[kf.id] for t in new])
+                points = self.points_3d(frame, pixels)
+                ends = np.cumsum([len(t.corners) for t in new])[:-1]
+                for t, part in zip(new, np.split(points, ends), strict=True):
+                    t.anchor_points = part
         if cfg.trifocal == "tracks":
             self._remember(kf.id, survivors)
         for track in to_learn:
@@ -336,7 +355,13 @@ class Frontend:
         return list(x)
 
     def _follow(
-        self, track: _Track, image: np.ndarray, patches: list[Patch], descriptors: np.ndarray, taken: set[int]
+        self,
+        track: _Track,
+        kf: Keyframe,
+        image: np.ndarray,
+        patches: list[Patch],
+        descriptors: np.ndarray,
+        taken: set[int],
     ) -> tuple[MatchResult | None, int | None]:
         """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
         cfg = self.cfg.frontend
@@ -357,13 +382,11 @@ class Frontend:
         ok = np.isfinite(last[:, 0])
         if ok.sum() < cfg.min_landmark_points or self._prev_image is None:
             return None, None
+        start = last[ok].astype(np.float32).reshape(-1, 1, 2)
+        guess = self._predicted(track, kf, ok)
+        flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev_image,
-            image,
-            last[ok].astype(np.float32).reshape(-1, 1, 2),
-            None,
-            winSize=(15, 15),
-            maxLevel=3,
+            self._prev_image, image, start, guess, winSize=(15, 15), maxLevel=3, flags=flags
         )
         good = status.ravel() == 1
         if good.sum() < cfg.min_landmark_points:
@@ -374,6 +397,29 @@ class Frontend:
         res = verify_match(track.patch.pixels, image, H, corners=track.corners)
         return (res, None) if res.verified else (None, None)
 
+    def _predicted(self, track: _Track, kf: Keyframe, ok: np.ndarray) -> np.ndarray | None:
+        """Where the candidate's points ``ok`` should be in keyframe ``kf``: its anchor points
+        from depth moved by the odometry; None without depth.
+
+        A hand-held camera turns tens of degrees between keyframes, further than Lucas-Kanade's
+        pyramid reaches from the last position; odometry and depth put it within pixels.  Points
+        without depth move with the median of those with.
+        """
+        if track.anchor_points is None:
+            return None
+        has = np.isfinite(track.anchor_points[:, 2])
+        if has.sum() < 3:
+            return None
+        T = invert(kf.odometry_pose) @ self.keyframes[track.anchor].odometry_pose
+        pc = track.anchor_points @ T[:3, :3].T + T[:3, 3]
+        uv, z = self.camera.project(pc)
+        if not (z[has] > 0).all():
+            return None
+        last = track.views[max(track.views)]
+        shift = np.nanmedian(uv[has] - last[has], axis=0) if np.isfinite(last[has]).any() else np.zeros(2)
+        guess = np.where(has[:, None], uv, last + shift)
+        return guess[ok].astype(np.float32).reshape(-1, 1, 2)
+
     def finish(self) -> None:
         """Learn the candidates still being tracked when the sequence ends."""
         for track in self._tracks:
@@ -382,10 +428,11 @@ class Frontend:
         self._tracks = []
 
     def _learn(self, track: _Track) -> None:
-        """Triangulate a candidate's points over its views; add it to the database if enough hold."""
+        """Place a candidate's points (depth, else triangulation); add it to the database if enough hold."""
         cfg = self.cfg.frontend
         views = sorted(track.views)
-        if cfg.trifocal != "off":
+        from_depth = track.anchor_points is not None and bool(np.isfinite(track.anchor_points[:, 2]).any())
+        if cfg.trifocal != "off" and not from_depth:
             # Every three consecutive views must agree with the trifocal tensor of those views
             # (seed 000's future work): a track that slid along an edge or jumped to a look-alike
             # fails by tens to hundreds of pixels.  Mode "poses": the tensor of the odometry poses;
@@ -409,29 +456,26 @@ class Frontend:
                 )  # fmt: skip
                 return
         obs = np.stack([track.views[k] for k in views])  # (n_views, m, 2)
-        seen = np.isfinite(obs[..., 0])  # (n_views, m)
         anchor_T_world = invert(self.keyframes[track.anchor].odometry_pose)
         anchor_T_view = [anchor_T_world @ self.keyframes[k].odometry_pose for k in views]
-        Ps = [projection_matrix(self.camera.K, T) for T in anchor_T_view]
-        X = np.full((obs.shape[1], 3), np.nan)
-        good = np.zeros(obs.shape[1], bool)
-        for pattern in {tuple(col) for col in seen.T if col.sum() >= cfg.min_views}:
-            mask = np.array(pattern)
-            pts = np.flatnonzero((seen.T == mask).all(axis=1))
-            vi = np.flatnonzero(mask)
-            Xp, err = triangulate_points([Ps[v] for v in vi], [obs[v, pts] for v in vi])
-            a = Xp - anchor_T_view[vi[0]][:3, 3]
-            b = Xp - anchor_T_view[vi[-1]][:3, 3]
-            with np.errstate(invalid="ignore"):
-                cosang = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
-            parallax = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-            ok = (
-                (err.max(axis=1) <= cfg.max_reprojection_px)
-                & (parallax >= cfg.min_parallax_deg)
-                & (Xp[:, 2] > 0)
+        if from_depth:
+            assert track.anchor_points is not None
+            X, good, misfit = depth_placed(
+                track.anchor_points, anchor_T_view, obs, self.camera, cfg.max_reprojection_px,
+                cfg.max_depth_misfit_deg, cfg.min_views,
+            )  # fmt: skip
+            self.stats["placed_from_depth"] += 1
+            if misfit > cfg.max_depth_misfit_deg:
+                self.stats["depth_misfit_rejected"] += 1
+                self.trifocal_rejections.append(
+                    {"keyframe": track.anchor, "views": views, "misfit_deg": misfit,
+                     "reason": f"depth: the odometry misplaces it by {misfit:.1f} deg", "mode": "depth"}
+                )  # fmt: skip
+                return
+        else:
+            X, good = triangulated(
+                anchor_T_view, obs, self.camera, cfg.max_reprojection_px, cfg.min_parallax_deg, cfg.min_views
             )
-            X[pts] = Xp
-            good[pts] = ok
         if good.sum() < cfg.min_landmark_points:
             self.stats["triangulation_failed"] += 1
             return

@@ -11,6 +11,7 @@ from geometry.camera import PinholeCamera
 from landmarks import LocationDatabase
 from slam.config import LoopConfig
 from slam.loops.detection import detect_loop
+from slam.loops.revisits import LookAway, look_away_angle_deg
 from slam.types import Keyframe, KeyframeObservation, LoopHypothesis
 
 
@@ -30,6 +31,7 @@ class LoopCloser:
         self.camera = camera
         self.config = config
         self.hypotheses: list[LoopHypothesis] = []
+        self.look_away = LookAway(look_away_angle_deg(camera, config.look_away_fov_fraction))
 
     def query(
         self, obs: KeyframeObservation, database: LocationDatabase, keyframes: list[Keyframe]
@@ -41,6 +43,9 @@ class LoopCloser:
         """
         if not self.config.enabled:
             return None
+        for k in keyframes[len(self.look_away.first) :]:
+            self.look_away.add(k.odometry_pose)
+        query = obs.keyframe.id
         hyp = detect_loop(
             obs.keyframe.id,
             obs.image,
@@ -51,6 +56,7 @@ class LoopCloser:
             [k.path_length for k in keyframes],
             self.camera,
             self.config,
+            lambda k: self.look_away.out_of_view(k, query),
         )
         if hyp is not None:
             self.hypotheses.append(hyp)

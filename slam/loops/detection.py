@@ -91,13 +91,18 @@ class LoopContext:
     keyframe_path: list[float]
     camera: PinholeCamera
     cfg: LoopConfig
+    out_of_view: Callable[[int], bool] | None = None  # keyframe -> looked away from before the query
 
     @property
     def here(self) -> float:
         return self.keyframe_path[self.query_id]
 
     def is_old(self, keyframe: int) -> bool:
-        return self.here - self.keyframe_path[keyframe] >= self.cfg.min_separation_m
+        """Far enough back to be a loop candidate: along the path, or out of view since
+        (:mod:`slam.loops.revisits`)."""
+        if self.here - self.keyframe_path[keyframe] >= self.cfg.min_separation_m:
+            return True
+        return self.out_of_view is not None and keyframe < self.query_id and self.out_of_view(keyframe)
 
     def points_in(self, ref: int, lm: Landmark, indices: np.ndarray) -> np.ndarray:
         """Landmark points (anchor frame) moved into keyframe ``ref``'s frame by local odometry."""
@@ -126,16 +131,19 @@ def detect_loop(
     keyframe_path: list[float],
     camera: PinholeCamera,
     cfg: LoopConfig,
+    out_of_view: Callable[[int], bool] | None = None,
 ) -> LoopHypothesis | None:
     """Find, verify and solve the best loop closure of keyframe ``query_id``; None if no candidate.
 
     ``keyframe_poses`` are the current (odometry) estimates ``world_T_camera`` of keyframes
     0..query_id and ``keyframe_path`` their odometry path length; both are used only locally,
     to move landmark points between nearby old keyframes, and to bound the drift.
+    ``out_of_view(k)``: whether the camera looked away from keyframe ``k`` since (a keyframe
+    is a candidate when it is ``min_separation_m`` back along the path, or out of view since).
     """
     if not len(database) or not len(descriptors):
         return None
-    ctx = LoopContext(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg)
+    ctx = LoopContext(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg, out_of_view)
     old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
     if not old.any():
         return None

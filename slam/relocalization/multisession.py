@@ -41,6 +41,7 @@ from slam.backend.graph import optimize
 from slam.config import RunConfig
 from slam.evaluation.trajectory import ate_rmse
 from slam.frontend import Frontend, FrontendResult
+from slam.frontend.placement import landmark_point_source
 from slam.io.sequence import Sequence
 from slam.map.store import MapData, MapWriter, load_map
 from slam.pipeline import graph_factors, loops_in_graph, map_keyframes, summarize
@@ -136,7 +137,9 @@ def run_joined(
         writer.write_run_info(old.source, old.camera, config.to_dict(), old.walls, old.metadata)
 
         # 1-2. the new run's front end and loop closing; every relocalize_every-th keyframe relocalized
-        frontend = Frontend(sequence.camera, config)
+        frontend = Frontend(
+            sequence.camera, config, landmark_point_source(sequence, config.frontend.landmark_depth)
+        )
         if relocalizer.database.alphas is not None:
             frontend.database.alphas = relocalizer.database.alphas
         candidates: list[Link] = []
@@ -227,7 +230,7 @@ def _summary(old, fe, be, candidates, links, initial, config, join) -> dict:
     rejected = [k for k in be.rejected_loops if be.factors[k].kind == "loop"]
     session = summarize(
         fe, dataclasses.replace(be, poses=be.poses[n_old:], rejected_loops=rejected),
-        loops_in_graph(fe.hypotheses, be.factors, len(old.hypotheses)), config,
+        loops_in_graph(fe.hypotheses, be.factors, len(old.hypotheses)), config, old.camera,
     )  # fmt: skip
     summary: dict = {
         "sessions": 2,
