@@ -124,13 +124,17 @@ def _ncc_search(ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, r
     size = 2 * half + 1
     shift = np.full((len(pts), 2), np.nan)
     score = np.full(len(pts), -1.0)
-    for k, (x, y) in enumerate(pts):
-        tmpl = cv2.getRectSubPix(ref, (size, size), (float(x), float(y)))
-        area = cv2.getRectSubPix(
-            wide, (size + 2 * radius, size + 2 * radius), (float(x) + radius, float(y) + radius)
-        )
-        if tmpl.std() < 1e-3 or area.std() < 1e-3:
-            continue
+    if not len(pts):
+        return shift, score
+    # Every window first, so that the flat ones (no correlation defined) are found by two
+    # vectorized standard deviations instead of two per corner (the loop's former hot spot).
+    big = size + 2 * radius
+    tmpls = [cv2.getRectSubPix(ref, (size, size), (float(x), float(y))) for x, y in pts]
+    areas = [cv2.getRectSubPix(wide, (big, big), (float(x) + radius, float(y) + radius)) for x, y in pts]
+    textured = np.std(np.stack(tmpls), axis=(1, 2)) >= 1e-3
+    textured &= np.std(np.stack(areas), axis=(1, 2)) >= 1e-3
+    for k in np.flatnonzero(textured):
+        tmpl, area = tmpls[k], areas[k]
         r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
         _, best, _, (bx, by) = cv2.minMaxLoc(r)
         dx, dy = float(bx), float(by)

@@ -195,6 +195,20 @@ class GraphConfig:
         Noise of the motion components a ground robot does not have (height, roll, pitch); small.
     odometry_sigma_floor : float
         Smallest translation sigma of an odometry factor, metres (and radians / 10 for rotation).
+    odometry_model : str
+        "ground": the sigmas above, a wheeled robot's camera (height, roll and pitch nearly fixed);
+        "visual": odometry estimated from the images (``--odometry rgbd``, ``rgbd-dense``,
+        ``stereo``) errs in all six degrees of freedom; "auto": "visual" for those sources,
+        "ground" otherwise (:func:`slam.backend.graph.odometry_model_for`; the summary's
+        ``odometry_model`` says which).
+    odometry_sigma_visual : float
+        "visual": the sigma of every rotation and translation component, as a fraction of the
+        step's rotation angle and length.  Measured on the TUM RGB-D piece with ``rgbd``: the
+        rotation error of a keyframe step is a median 7.7 % of its angle (0.53 deg of 7 deg).
+    odometry_visual_floor_m : float
+        "visual": the least translation sigma of a step; on the same piece the error of a
+        keyframe step's translation is a median 7 mm whatever its length (ground truth's own
+        error included), so short steps are not made more certain than that allows.
     prior_sigma : float
         Sigma of the prior that anchors the first pose.
     robust_kernel : str
@@ -233,6 +247,9 @@ class GraphConfig:
     odometry_sigma_yaw: float = 0.01
     odometry_sigma_planar: float = 0.001
     odometry_sigma_floor: float = 0.002
+    odometry_model: str = "auto"
+    odometry_sigma_visual: float = 0.1
+    odometry_visual_floor_m: float = 0.005
     prior_sigma: float = 1e-3
     robust_kernel: str = "huber"
     robust_parameter: float = 1.345
@@ -343,7 +360,14 @@ class RunConfig:
             for key, value in values.items():
                 if key not in known:
                     raise ValueError(f"{source}: unknown key {key!r} in [{section}]")
-                setattr(target, key, _checked(value, getattr(target, key), f"{source}: [{section}] {key}"))
+                value = _checked(value, getattr(target, key), f"{source}: [{section}] {key}")
+                allowed = CHOICES.get((section, key))
+                if allowed is not None and value not in allowed:
+                    choices = ", ".join(allowed)
+                    raise ValueError(
+                        f"{source}: [{section}] {key} must be one of {choices}, got {_shown(value)}"
+                    )
+                setattr(target, key, value)
         return cfg
 
     @classmethod
@@ -351,6 +375,19 @@ class RunConfig:
         """A TOML config file; :class:`ValueError` naming the file (and key) when it cannot be used."""
         path = Path(path)
         return cls.from_dict(read_toml(path, "config"), source=str(path))
+
+
+#: The settings that name a method, and the methods (the stages' own tuples, checked equal by
+#: tests/test_depth_landmarks.py), so that a config file's typo is refused naming the file.
+CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
+    ("frontend", "trifocal"): ("off", "poses", "tracks"),
+    ("frontend", "landmark_depth"): ("auto", "depth", "triangulate"),
+    ("graph", "odometry_model"): ("auto", "ground", "visual"),
+    ("graph", "robust_kernel"): ("none", "huber", "cauchy", "gnc", "pcm", "auto"),
+    ("graph", "init"): ("auto", "chordal", "odometry"),
+    ("graph", "optimizer"): ("batch", "isam2"),
+    ("walls", "source"): ("floorplan", "depth"),
+}
 
 
 def read_toml(path: str | Path, what: str = "file") -> dict[str, Any]:

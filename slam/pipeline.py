@@ -17,6 +17,7 @@ summary.  Multi-session runs (:mod:`slam.relocalization.multisession`) reuse the
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -27,7 +28,7 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.compat import renamed_attributes
-from slam.backend.graph import OptimizationResult, make_factors, optimize
+from slam.backend.graph import OptimizationResult, make_factors, odometry_model_for, optimize
 from slam.config import RunConfig
 from slam.evaluation.trajectory import LoopTruth, ate_rmse, revisited_stretches
 from slam.frontend import Frontend, FrontendResult
@@ -55,7 +56,7 @@ def run_sequence(
     sequence: Sequence, out: str | Path, config: RunConfig | None = None, progress: Progress | None = None
 ) -> RunResult:
     """Run offline SLAM on ``sequence`` and write the map file ``out``."""
-    config = config or RunConfig()
+    config = with_odometry_model(config or RunConfig(), sequence)
     start = time.perf_counter()
     with MapWriter(out) as writer:
         writer.write_run_info(
@@ -101,11 +102,19 @@ def run_sequence(
         # 5. the run's figures, against ground truth when the sequence has it
         summary = summarize(fe, be, in_graph, config, sequence.camera)
         summary["odometry"] = sequence.metadata.get("odometry", "sequence")  # the --odometry source that ran
+        summary["odometry_model"] = config.graph.odometry_model
         summary.update(wall_figures)
         summary["seconds"] = time.perf_counter() - start
         summary["frontend_seconds"] = fe.seconds
         writer.write_summary(summary)
     return RunResult(fe, be, summary)
+
+
+def with_odometry_model(config: RunConfig, sequence: Sequence) -> RunConfig:
+    """``config`` with ``[graph] odometry_model = "auto"`` resolved by the sequence's odometry
+    source (the map's stored config then says which model the graph had)."""
+    model = odometry_model_for(config.graph, sequence.metadata.get("odometry", "sequence"))
+    return dataclasses.replace(config, graph=dataclasses.replace(config.graph, odometry_model=model))
 
 
 def map_keyframes(

@@ -264,9 +264,15 @@ def test_switches_turn_loop_closing_and_the_trifocal_check_off(small_run, tmp_pa
     out, with_all = small_run
     assert with_all["trifocal"] == "poses" and with_all["loop_closing"] is True
     data = load_map(out / "map.db")
-    assert len(data.trifocal_rejections) == with_all["frontend_stats"]["trifocal_rejected"]
-    # rejections carry their error: a median transfer error above the 3 px threshold
-    assert all(r["median_px"] > 3.0 and "rejected: median" in r["reason"] for r in data.trifocal_rejections)
+    stats = with_all["frontend_stats"]
+    assert len(data.trifocal_rejections) == stats["trifocal_rejected"] + stats["depth_misfit_rejected"]
+    # rejections carry their error: a median transfer error above the 3 px threshold, or (landmarks
+    # placed from the rendered depth, checked by depth) a misfit of the odometry above 1 deg
+    tensor = [r for r in data.trifocal_rejections if r["mode"] != "depth"]
+    depth = [r for r in data.trifocal_rejections if r["mode"] == "depth"]
+    assert len(depth) == stats["depth_misfit_rejected"] > 0
+    assert all(r["median_px"] > 3.0 and "rejected: median" in r["reason"] for r in tensor)
+    assert all(r["misfit_deg"] > 1.0 and "misplaces it" in r["reason"] for r in depth)
     off = ["--loop-closing", "off", "--trifocal", "off"]
     res = slam("run", SMALL, "--out", str(tmp_path / "m.db"), "--json", *off)
     assert res.returncode == 0, res.stderr

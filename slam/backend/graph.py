@@ -52,15 +52,48 @@ class OptimizationResult:
     values: gtsam.Values | None = field(default=None, repr=False)  # the optimum, every variable
 
 
-def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig) -> np.ndarray:
-    """Diagonal covariance of an odometry step of a forward-looking camera on a ground robot.
+#: ``GraphConfig.odometry_model``: "ground" (a wheeled robot's camera), "visual" (6-DoF odometry
+#: estimated from the cameras), "auto" (decided by the odometry source, :func:`odometry_model_for`).
+ODOMETRY_MODELS = ("auto", "ground", "visual")
+#: The ``--odometry`` sources that estimate the motion from the sequence's own cameras.
+VISUAL_ODOMETRY = ("rgbd", "rgbd-dense", "stereo")
 
-    Camera axes: x lateral, y down (yaw is a rotation about y), z forward.  Height, roll and pitch
-    are nearly fixed for a ground robot and get ``odometry_sigma_planar``.
+
+def odometry_model_for(cfg: GraphConfig, odometry_source: str | None) -> str:
+    """``cfg.odometry_model`` with "auto" resolved: "visual" for odometry estimated from the
+    cameras (a hand-held camera or a drone rolls and pitches; so does the estimate's error),
+    "ground" otherwise (wheel odometry, ground truth with noise)."""
+    if cfg.odometry_model not in ODOMETRY_MODELS:
+        raise ValueError(
+            f"unknown [graph] odometry_model {cfg.odometry_model!r}; choose one of {ODOMETRY_MODELS}"
+        )
+    if cfg.odometry_model != "auto":
+        return cfg.odometry_model
+    name = (odometry_source or "").split("?")[0]
+    return "visual" if name in VISUAL_ODOMETRY else "ground"
+
+
+def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig) -> np.ndarray:
+    """Diagonal covariance of an odometry step (rotation first, gtsam's order).
+
+    "ground" (``cfg.odometry_model``): a forward-looking camera on a ground robot.  Camera axes: x
+    lateral, y down (yaw is a rotation about y), z forward.  Height, roll and pitch are nearly
+    fixed for a ground robot and get ``odometry_sigma_planar``.  "visual": odometry estimated from
+    images errs in all six degrees of freedom alike, in proportion to the motion of the step:
+    every rotation sigma is ``odometry_sigma_visual`` of the step's angle (``odometry_sigma_floor``
+    / 10 radians at least), every translation sigma that fraction of its length
+    (``odometry_visual_floor_m`` at least).  ("auto" is resolved by :func:`odometry_model_for`
+    before; here it means "ground".)
     """
+    floor = cfg.odometry_sigma_floor
+    if cfg.odometry_model == "visual":
+        angle = float(np.arccos(np.clip((np.trace(a_T_b[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        dist = float(np.linalg.norm(a_T_b[:3, 3]))
+        sig_r = max(cfg.odometry_sigma_visual * angle, floor / 10)
+        sig_d = max(cfg.odometry_sigma_visual * dist, cfg.odometry_visual_floor_m)
+        return np.diag(np.square([sig_r] * 3 + [sig_d] * 3))
     d = max(path_length, 1e-3)
     s = np.sqrt(d)
-    floor = cfg.odometry_sigma_floor
     sig_rot = [
         cfg.odometry_sigma_planar,
         max(cfg.odometry_sigma_yaw * s, floor / 10),

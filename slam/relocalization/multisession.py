@@ -44,7 +44,7 @@ from slam.frontend import Frontend, FrontendResult
 from slam.frontend.placement import landmark_point_source
 from slam.io.sequence import Sequence
 from slam.map.store import MapData, MapWriter, load_map
-from slam.pipeline import graph_factors, loops_in_graph, map_keyframes, summarize
+from slam.pipeline import graph_factors, loops_in_graph, map_keyframes, summarize, with_odometry_model
 from slam.relocalization.relocalizer import RelocalizeConfig, Relocalizer
 from slam.types import Factor, KeyframeObservation
 
@@ -124,7 +124,7 @@ def run_joined(
     map and the new run's keyframes, landmarks and hypotheses; the joint graph's factors and
     optimized poses; the summary.
     """
-    config = config or RunConfig()
+    config = with_odometry_model(config or RunConfig(), sequence)
     join = join or JoinConfig()
     old_path = Path(old_map)
     if old_path.resolve() == Path(out).resolve():

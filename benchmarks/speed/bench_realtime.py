@@ -1,0 +1,154 @@
+"""Is ``slam run`` real time on real sequences?  Per stage, ms a frame and the real-time factor.
+
+On the TUM RGB-D piece (640x480, 30 Hz, depth; ``rgbd`` odometry) and the EuRoC stereo piece
+(752x480, 20 Hz; ``stereo`` odometry), ``slam.pipeline.run_sequence`` with the default config,
+its stages wrapped by timers where the pipeline looks them up (as ``bench_pipeline.py`` does):
+
+- reading          the reader's frames (decoding, undistortion, depth association)
+- odometry         ``KeyframeTracker.track`` (rgbd / stereo)
+- detection, patches, description, loop detection, verification, optimization: as in
+  ``bench_pipeline.py``
+- tracking         ``Frontend.learn`` (following and learning landmark candidates; its
+  verification is counted under verification)
+
+Baselines in the same run: the sequence's own duration (real time), and, on TUM, Open3D's dense
+RGB-D odometry (``rgbd-dense``) over the same frames beside the feature odometry (``rgbd``),
+each iterated alone.  The real-time factor is the sequence's duration over the wall time
+(above 1: faster than real time).
+
+    python benchmarks/speed/bench_realtime.py [--datasets tum euroc] [--repeats 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import SHARED_DATA, environment, median, table
+from bench_pipeline import StageTimer
+
+from slam.config import RunConfig
+from slam.io import open_sequence
+from slam.pipeline import run_sequence
+
+DATASETS = {
+    "tum": "rgbd_dataset_freiburg1_rpy-start",
+    "euroc": "euroc-v1-01-start",
+}
+
+STAGES = [
+    ("slam.frontend.tracker", "detect_regions", "detection"),
+    ("slam.frontend.tracker", "extract_patches", "patch extraction"),
+    ("slam.frontend.tracker", "describe_patches", "description"),
+    ("slam.loops.closing", "detect_loop", "loop detection (own time)"),
+    ("slam.loops.detection", "verify_match", "verification: loop places"),
+    ("slam.frontend.tracker", "verify_match", "verification: tracking, look-alikes"),
+    ("slam.pipeline", "optimize", "optimization"),
+]
+METHODS = [
+    ("slam.visual_odometry.tracking", "KeyframeTracker", "track", "odometry"),
+    ("slam.frontend.tracker", "Frontend", "learn", "tracking (own time)"),
+]
+
+
+class MethodTimer(StageTimer):
+    """StageTimer that can also wrap methods of classes."""
+
+    def install_methods(self, methods: list[tuple[str, str, str, str]]) -> None:
+        import importlib
+
+        for module_name, cls_name, attr, label in methods:
+            cls = getattr(importlib.import_module(module_name), cls_name)
+            fn = getattr(cls, attr)
+            self._saved.append((cls, attr, fn))
+            setattr(cls, attr, self.wrap(label, fn))
+
+
+def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
+    """Wall seconds to produce every frame with ``odometry`` alone; frames; sequence duration."""
+    seq = open_sequence(spec, odometry=odometry)
+    t0 = time.perf_counter()
+    stamps = [f.timestamp for f in seq]
+    return time.perf_counter() - t0, len(stamps), stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
+
+
+def timed_run(spec: str, out: Path) -> tuple[float, MethodTimer, dict]:
+    timer = MethodTimer()
+    timer.install(STAGES)
+    timer.install_methods(METHODS)
+    try:
+        seq = open_sequence(spec)
+        t0 = time.perf_counter()
+        result = run_sequence(seq, out, RunConfig())
+        total = time.perf_counter() - t0
+    finally:
+        timer.uninstall()
+    return total, timer, result.summary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=list(DATASETS))
+    ap.add_argument("--repeats", type=int, default=1, help="runs per dataset (median reported)")
+    args = ap.parse_args()
+    print(environment())
+    for name in args.datasets:
+        path = SHARED_DATA / DATASETS[name]
+        if not path.is_dir():
+            print(f"\n{name}: {path} not found, skipped")
+            continue
+        spec = str(path)
+        odometry = open_sequence(spec).metadata.get("odometry")
+        totals: list[float] = []
+        stage: dict[str, list[float]] = defaultdict(list)
+        calls: dict[str, int] = {}
+        baselines: dict[str, list[float]] = defaultdict(list)
+        with tempfile.TemporaryDirectory() as tmp:
+            for r in range(args.repeats):
+                for odo in [odometry, "rgbd-dense"] if name == "tum" else [odometry]:
+                    seconds, n, duration = iterate(spec, odo)
+                    baselines[odo].append(seconds)
+                total, timer, summary = timed_run(spec, Path(tmp) / f"{name}{r}.db")
+                totals.append(total)
+                for label in [s[-1] for s in STAGES] + [m[-1] for m in METHODS]:
+                    stage[label].append(timer.exclusive.get(label, 0.0))
+                    calls[label] = timer.calls.get(label, 0)
+        t = median(totals)
+        keyframes = summary["keyframes"]
+        print(f"\n{name}: {spec}")
+        print(f"{n} frames, {duration:.2f} s of sequence, {keyframes} keyframes, odometry {odometry}")
+        rows = []
+        accounted = 0.0
+        for label in [m[-1] for m in METHODS[:1]] + [s[-1] for s in STAGES] + [m[-1] for m in METHODS[1:]]:
+            own = median(stage[label])
+            accounted += own
+            rows.append([label, calls[label], own, 1000 * own / n, 1000 * own / max(keyframes, 1)])
+        other = t - accounted
+        rows.append(["other (reading, triangulation, DB, map I/O, eval)", "", other, 1000 * other / n, ""])
+        rows.append(["whole slam run", "", t, 1000 * t / n, 1000 * t / max(keyframes, 1)])
+        print(table(["stage", "calls", "s", "ms a frame", "ms a keyframe"], rows))
+        front = t - median(stage["odometry"]) - median(stage["optimization"]) - other
+        print(f"front end (detection .. tracking, loop query and verification): "
+              f"{1000 * front / max(keyframes, 1):.0f} ms a keyframe")  # fmt: skip
+        print(f"real-time factor of the whole run (sequence s / wall s): {duration / t:.3f}")
+        for odo, secs in baselines.items():
+            s = median(secs)
+            print(
+                f"odometry alone, {odo}: {1000 * s / n:.1f} ms a frame, real-time factor {duration / s:.2f}"
+            )
+        if "rgbd-dense" in baselines:
+            ratio = median(baselines["rgbd-dense"]) / median(baselines[odometry])
+            print(f"rgbd-dense / {odometry}: {ratio:.1f}x")
+        keys = ["landmarks", "loop_closures_accepted", "loop_precision", "ate_odometry_m", "ate_optimized_m"]
+        print("figures: " + ", ".join(f"{k} {summary.get(k)}" for k in keys))
+
+
+if __name__ == "__main__":
+    main()
