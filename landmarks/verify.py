@@ -119,36 +119,14 @@ def _ncc_search(ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, r
     """Best-correlation displacement of each corner's window, to sub-pixel, and its NCC.
 
     ``wide`` is the other image resampled in the patch frame with a border of ``radius``
-    pixels, so patch coordinate p sits at ``p + radius`` in it.
+    pixels, so patch coordinate p sits at ``p + radius`` in it.  Compiled
+    (:func:`landmarks.ncc_kernel.ncc_search`): the verification's hot loop.
     """
-    size = 2 * half + 1
-    shift = np.full((len(pts), 2), np.nan)
-    score = np.full(len(pts), -1.0)
-    if not len(pts):
-        return shift, score
-    # Every window first, so that the flat ones (no correlation defined) are found by two
-    # vectorized standard deviations instead of two per corner (the loop's former hot spot).
-    big = size + 2 * radius
-    tmpls = [cv2.getRectSubPix(ref, (size, size), (float(x), float(y))) for x, y in pts]
-    areas = [cv2.getRectSubPix(wide, (big, big), (float(x) + radius, float(y) + radius)) for x, y in pts]
-    textured = np.std(np.stack(tmpls), axis=(1, 2)) >= 1e-3
-    textured &= np.std(np.stack(areas), axis=(1, 2)) >= 1e-3
-    for k in np.flatnonzero(textured):
-        tmpl, area = tmpls[k], areas[k]
-        r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
-        _, best, _, (bx, by) = cv2.minMaxLoc(r)
-        dx, dy = float(bx), float(by)
-        if 0 < bx < r.shape[1] - 1:
-            a, b, c = r[by, bx - 1], r[by, bx], r[by, bx + 1]
-            den = a - 2 * b + c
-            dx += 0.5 * (a - c) / den if den < 0 else 0.0
-        if 0 < by < r.shape[0] - 1:
-            a, b, c = r[by - 1, bx], r[by, bx], r[by + 1, bx]
-            den = a - 2 * b + c
-            dy += 0.5 * (a - c) / den if den < 0 else 0.0
-        shift[k] = (dx - radius, dy - radius)
-        score[k] = best
-    return shift, score
+    from landmarks.ncc_kernel import ncc_search
+
+    pts = np.ascontiguousarray(pts, dtype=np.float64).reshape(-1, 2)
+    return ncc_search(np.ascontiguousarray(ref, np.float32), np.ascontiguousarray(wide, np.float32), pts,
+                      int(half), int(radius))  # fmt: skip
 
 
 def _warp(image: np.ndarray, G: np.ndarray, size: int) -> np.ndarray:

@@ -149,7 +149,7 @@ def test_landmark_depth_source_by_sequence(tmp_path):
 def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_path):
     """The real TUM RGB-D piece without flags: rgbd odometry, >= 50 landmarks placed from depth
     (12 from triangulation in the first version, 0 with ground-truth poses), loop closures on
-    the revisits after the camera turned away and back, each within 10 cm / 5 deg of the true
+    the revisits after the camera turned away and back, each within 10 cm / 6 deg of the true
     relative pose, and the optimized ATE below the odometry's."""
     from slam.map.store import load_map
 
@@ -176,7 +176,8 @@ def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_
         h = m.hypotheses[i]
         true = invert(m.keyframes[h.match].gt_pose) @ m.keyframes[h.query].gt_pose
         dist, angle = pose_distance(true, h.relative_pose)
-        assert dist < 0.10 and angle < 5.0, (h.query, h.match, dist, angle)  # measured 3.3 cm, 0.85 deg
+        # measured: at most 6.8 cm and 4.4 deg (the odometry over the same spans: 5-8 cm, 2-3 deg)
+        assert dist < 0.10 and angle < 6.0, (h.query, h.match, dist, angle)
 
 
 def test_stereo_places_landmarks_at_their_rendered_depth(tmp_path):
@@ -277,3 +278,32 @@ def test_odometry_model_follows_the_odometry_source():
     assert np.sqrt(ground[0, 0]) == pytest.approx(0.001)
     assert np.sqrt(np.diag(visual)[:3]) == pytest.approx([0.1 * np.radians(6.0)] * 3)
     assert np.sqrt(np.diag(visual)[3:]) == pytest.approx([0.005] * 3)  # the floor: 10 % of 1 cm is less
+
+
+def test_compiled_correlation_equals_opencv_on_textured_windows():
+    """The verification's compiled search (landmarks.ncc_kernel) against the OpenCV calls it
+    replaced (getRectSubPix, matchTemplate TM_CCOEFF_NORMED, minMaxLoc, the parabola)."""
+    import cv2
+
+    from landmarks.ncc_kernel import ncc_search
+
+    rng = np.random.default_rng(5)
+    ref = cv2.GaussianBlur(rng.uniform(0, 255, (60, 60)).astype(np.float32), (0, 0), 1.5)
+    true_shift = np.array([1.3, -2.6])
+    M = np.float32([[1, 0, 4 + true_shift[0]], [0, 1, 4 + true_shift[1]]])  # wide(p + 4 + shift) = ref(p)
+    wide = cv2.warpAffine(ref, M, (68, 68), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    wide += rng.normal(0, 2.0, wide.shape).astype(np.float32)
+    pts = rng.uniform(12, 48, (40, 2))
+    shift, score = ncc_search(ref, wide, pts, 5, 4)
+    for k, (x, y) in enumerate(pts):
+        tmpl = cv2.getRectSubPix(ref, (11, 11), (float(x), float(y)))
+        area = cv2.getRectSubPix(wide, (19, 19), (float(x) + 4, float(y) + 4))
+        r = cv2.matchTemplate(area, tmpl, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (bx, by) = cv2.minMaxLoc(r)
+        assert np.allclose(np.rint(shift[k] + 4), (bx, by), atol=1) and not np.isnan(shift[k]).any()
+        assert score[k] == pytest.approx(best, abs=1e-4)
+    assert np.median(np.linalg.norm(shift - true_shift, axis=1)) < 0.15  # finds the shift to sub-pixel
+    # a window flatter than 8-bit quantization noise scores 0, whatever its rounding says
+    flat = np.full((68, 68), 97.3, np.float32) + rng.normal(0, 0.02, (68, 68)).astype(np.float32)
+    _, score = ncc_search(ref, flat, pts[:5], 5, 4)
+    assert (score == 0.0).all()

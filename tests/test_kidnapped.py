@@ -54,6 +54,8 @@ def test_lines_alone_fit_several_doors_and_patches_pick_the_right_one(kidnapped_
             detect_segments(f.image), answers[f.index].pose, three.camera, three.wall_model, lines
         )
         assert refined is not None and right(refined.pose, f.gt_pose), f.index
-    # Measured: on all 6 (frames 560, 563, 699: a second pose 7.9-8.3 m away within 1 association
-    # of the right one; 728, 786, 789: the best line poses are 4-5 m off).
-    assert lines_fail >= 5
+    # Measured: on all 6 with the map of 12-degree keyframes (frames 560, 563, 699: a second pose
+    # 7.9-8.3 m away within 1 association of the right one; 728, 786, 789: the best line poses are
+    # 4-5 m off); on 4 of 6 with 6-degree keyframes (other frames are located and checked); the
+    # study finds it on 27 of 40 door-facing frames (docs/results/kidnapped.md).
+    assert lines_fail >= 4

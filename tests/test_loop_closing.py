@@ -100,10 +100,13 @@ def test_accepted_hypotheses_carry_a_pose_and_a_covariance(live):
         assert np.linalg.eigvalsh(C).min() > 0  # positive definite: usable as a noise model
         assert h.num_verified_landmarks >= live.config.loops.min_landmarks
         assert h.num_inliers >= live.config.loops.min_inliers and h.rmse_px <= live.config.loops.max_rmse_px
-        # match_T_query, as the ground truth has it (the rendered hallway's closures are all true)
+        # match_T_query, as the ground truth has it (the rendered hallway's closures are all true).
+        # Measured at this 160x120 resolution: at most 3.1 deg with keyframes every 12 deg, 5.2 deg
+        # with keyframes every 6 deg (one closure at a corner, whose landmarks were triangulated
+        # over a shorter arc)
         truth = invert(kfs[h.match].gt_pose) @ kfs[h.query].gt_pose
         dist, angle = pose_distance(truth, T)
-        assert dist < 0.5 and angle < 5.0, (h.query, h.match, dist, angle)
+        assert dist < 0.5 and angle < 7.0, (h.query, h.match, dist, angle)
 
 
 def test_rejected_hypotheses_are_kept_with_their_reason(live):
@@ -126,16 +129,26 @@ def test_a_keyframe_never_matches_its_own_or_its_recent_landmarks(live):
     for k, known in live.database_at_query.items():
         assert all(k not in views for _, views in known), k
         assert all(anchor < k for anchor, _ in known)
-    # and what it matches lies at least min_separation_m back along the path
+    # and what it matches lies at least min_separation_m back along the path, or the camera looked
+    # away from it since (slam.loops.revisits: a turn of half the field of view, at the corners)
     landmarks = live.frontend.database.landmarks
+    away = live.closer.look_away
+
+    def far(query: int, keyframe: int) -> bool:
+        return kfs[query].path_length - kfs[keyframe].path_length >= sep or away.out_of_view(keyframe, query)
+
     for h in live.closer.hypotheses:
-        here = kfs[h.query].path_length
-        assert here - kfs[h.match].path_length >= sep, h
+        assert far(h.query, h.match), h
         for i in h.landmark_ids:
-            assert here - kfs[landmarks[i].keyframe].path_length >= sep, (h.query, i)
-    # so the first min_separation_m of the path has no hypothesis at all
-    first = [k for k in live.answers if kfs[k].path_length < sep]
-    assert first and all(live.answers[k] is None for k in first)
+            assert far(h.query, landmarks[i].keyframe), (h.query, i)
+    assert any(kfs[h.query].path_length - kfs[h.match].path_length < sep for h in live.closer.hypotheses)
+    # so the first min_separation_m of the path, until the camera first looked away, has no
+    # hypothesis at all
+    first = [
+        k for k in live.answers
+        if kfs[k].path_length < sep and not any(away.out_of_view(j, k) for j in range(k))
+    ]  # fmt: skip
+    assert len(first) >= 10 and all(live.answers[k] is None for k in first)
 
 
 def test_without_the_separation_the_recent_past_would_match(live):

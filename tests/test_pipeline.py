@@ -70,7 +70,10 @@ def test_a_sequence_that_fails_mid_way_leaves_the_run_info(short_hallway, tmp_pa
     assert written_stage(data) == "run info"
     assert data.source == short_hallway.source
     assert data.camera.to_dict() == short_hallway.camera.to_dict()
-    assert data.config == RunConfig().to_dict()
+    # the defaults, with the odometry noise model the sequence's wheel odometry resolves "auto" to
+    expected = RunConfig()
+    expected.graph.odometry_model = "ground"
+    assert data.config == expected.to_dict()
     assert data.walls is not None and len(data.walls.walls) == len(short_hallway.wall_model.walls)
     # and nothing of the later stages
     assert data.keyframes == [] and data.landmarks == [] and data.hypotheses == []

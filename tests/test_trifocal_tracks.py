@@ -21,6 +21,9 @@ def runs(tmp_path_factory):
     for mode in ("poses", "tracks"):
         cfg = RunConfig()
         cfg.frontend.trifocal = mode
+        # the tensor checks triangulated candidates: placed from the rendered depth, a candidate is
+        # checked by depth instead (tests/test_depth_landmarks.py)
+        cfg.frontend.landmark_depth = "triangulate"
         r = run_sequence(open_sequence(SMALL), out / f"{mode}.db", cfg)
         result[mode] = (out / f"{mode}.db", r.summary)
     return result
