@@ -139,15 +139,26 @@ def _translation(dx: float, dy: float) -> np.ndarray:
     return np.array([[1.0, 0.0, dx], [0.0, 1.0, dy], [0.0, 0.0, 1.0]])
 
 
+def _min_spread(points: np.ndarray) -> float:
+    """Standard deviation of ``points`` (n, 2) along their narrowest direction: the square root of
+    the smaller eigenvalue of their covariance (closed form for 2x2; called once per refinement
+    round, where ``numpy.cov`` and ``eigvalsh`` cost more than the fit)."""
+    d = points - points.mean(axis=0)
+    n = len(points) - 1
+    a, b, c = (d[:, 0] @ d[:, 0]) / n, (d[:, 0] @ d[:, 1]) / n, (d[:, 1] @ d[:, 1]) / n
+    smallest = 0.5 * (a + c) - np.hypot(0.5 * (a - c), b)
+    return float(np.sqrt(max(smallest, 0.0)))
+
+
 def _fit_update(src: np.ndarray, dst: np.ndarray, min_homography_points: int) -> np.ndarray | None:
     """RANSAC homography from well-spread points, else an affine map (fewer degrees of freedom).
 
     A homography fitted to a few clustered points extrapolates badly to the rest of the patch;
     over a small planar patch the affine approximation is what seed 001's frame assumes anyway.
     """
-    spread = np.sqrt(np.linalg.eigvalsh(np.cov(src.T))[0]) if len(src) > 2 else 0.0
+    spread = _min_spread(src) if len(src) > 2 else 0.0
     if len(src) >= min_homography_points and spread >= 8.0:
-        H, _ = cv2.findHomography(src, dst, cv2.RANSAC, 1.5)
+        H, _ = cv2.findHomography(src, dst, cv2.USAC_DEFAULT, 1.5)
         return H
     A, _ = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=1.5)
     return None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])

@@ -391,7 +391,7 @@ class Frontend:
         good = status.ravel() == 1
         if good.sum() < cfg.min_landmark_points:
             return None, None
-        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.RANSAC, 2.0)
+        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.USAC_DEFAULT, 2.0)
         if H is None:
             return None, None
         res = verify_match(track.patch.pixels, image, H, corners=track.corners)
