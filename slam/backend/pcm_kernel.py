@@ -3,7 +3,7 @@
 PCM tests every pair of loop closures, ``m (m - 1) / 2`` cycles: 1.3e8 on a 10,000-pose city grid
 with 50 % false closures.  Each needs a small covariance (3x3 or 6x6) assembled from prefix sums
 and solved; numpy would allocate a temporary per operation per block of pairs and ran about 20x
-slower than this loop (figures: ``docs/benchmarks.md`` section 15).  numba compiles it once and
+slower than this loop (figures: ``docs/results/robust.md``).  numba compiles it once and
 caches the machine code beside this file; the rows run on all cores.
 
 The quantities are prepared by :func:`slam.backend.pcm.pairwise_consistent`, which documents
