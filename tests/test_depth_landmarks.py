@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared_dataset
+from conftest import shared_dataset, write_kitti_hallway
 from scipy.spatial.transform import Rotation
 
 from geometry.camera import PinholeCamera
@@ -183,43 +183,12 @@ def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_
 def test_stereo_places_landmarks_at_their_rendered_depth(tmp_path):
     """The small hallway written as a KITTI stereo pair (12 cm baseline, 320x240): landmarks get
     their depth from the pair (no depth images), within a few per cent of the rendered depth."""
-    import cv2
-
-    from geometry.raycast import render
     from slam.config import RunConfig
     from slam.frontend import Frontend
     from slam.io import open_sequence
-    from slam.sim.hallway import HallwayConfig, build_hallway_scene
-    from slam.sim.trajectory import hallway_trajectory
 
-    config = HallwayConfig(size="small", resolution=(320, 240))
-    scene, traj = build_hallway_scene(config).scene, hallway_trajectory(config)
-    camera = PinholeCamera.from_fov(*config.resolution, config.hfov_deg)
-    n, baseline = 50, 0.12
-    left_T_right = np.eye(4)
-    left_T_right[0, 3] = baseline
     root = tmp_path / "hall"
-    for name in ("image_0", "image_1"):
-        (root / name).mkdir(parents=True)
-    depths = []
-    for i in range(n):
-        for name, T in (("image_0", traj.gt_poses[i]), ("image_1", traj.gt_poses[i] @ left_T_right)):
-            image, depth = render(scene, camera, T, traj.gain[i], tuple(traj.gradient[i]))
-            cv2.imwrite(str(root / name / f"{i:06d}.png"), image)
-            if name == "image_0":
-                depths.append(depth)
-    P0 = np.hstack([camera.K, np.zeros((3, 1))])
-    P1 = P0.copy()
-    P1[0, 3] = -camera.fx * baseline
-    (root / "calib.txt").write_text(
-        "".join(
-            f"{k}: " + " ".join(f"{v:.12e}" for v in P.ravel()) + "\n" for k, P in (("P0", P0), ("P1", P1))
-        )
-    )
-    (root / "times.txt").write_text("".join(f"{t:.6f}\n" for t in traj.timestamps[:n]))
-    (root / "poses.txt").write_text(
-        "".join(" ".join(f"{v:.9f}" for v in T[:3].ravel()) + "\n" for T in traj.gt_poses[:n])
-    )  # fmt: skip
+    camera, _, depths = write_kitti_hallway(root, 50)
     seq = open_sequence(str(root), odometry="gt")
     assert seq.stereo is not None and seq.metadata.get("has_depth") is False
     fe = Frontend(seq.camera, RunConfig(), landmark_point_source(seq, "auto"))

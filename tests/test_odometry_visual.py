@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared_dataset
+from conftest import shared_dataset, write_kitti_hallway
 
 ROOT = Path(__file__).resolve().parents[1]
 TUM = "rgbd_dataset_freiburg1_rpy-start"
@@ -172,39 +172,11 @@ def test_stereo_on_euroc_rectified_into_a_kitti_layout(euroc, tmp_path):
 def test_stereo_on_a_rendered_kitti_layout_in_motion(tmp_path):
     """The small hallway rendered as a KITTI stereo pair (12 cm baseline, 320x240, 6 s of driving
     with a turn), exact ground truth: stereo odometry follows the motion."""
-    import cv2
-
-    from geometry.camera import PinholeCamera
-    from geometry.raycast import render
     from slam.io import open_sequence
-    from slam.sim.hallway import HallwayConfig, build_hallway_scene
-    from slam.sim.trajectory import hallway_trajectory
 
-    config = HallwayConfig(size="small", resolution=(320, 240))
-    scene, traj = build_hallway_scene(config).scene, hallway_trajectory(config)
-    camera = PinholeCamera.from_fov(*config.resolution, config.hfov_deg)
     n, baseline = 60, 0.12
-    left_T_right = np.eye(4)
-    left_T_right[0, 3] = baseline
     root = tmp_path / "hall"
-    for name in ("image_0", "image_1"):
-        (root / name).mkdir(parents=True)
-    for i in range(n):
-        for name, T in (("image_0", traj.gt_poses[i]), ("image_1", traj.gt_poses[i] @ left_T_right)):
-            image, _ = render(scene, camera, T, traj.gain[i], tuple(traj.gradient[i]))
-            cv2.imwrite(str(root / name / f"{i:06d}.png"), image)
-    P0 = np.hstack([camera.K, np.zeros((3, 1))])
-    P1 = P0.copy()
-    P1[0, 3] = -camera.fx * baseline
-    (root / "calib.txt").write_text(
-        "".join(
-            f"{k}: " + " ".join(f"{v:.12e}" for v in P.ravel()) + "\n" for k, P in (("P0", P0), ("P1", P1))
-        )
-    )
-    (root / "times.txt").write_text("".join(f"{t:.6f}\n" for t in traj.timestamps[:n]))
-    (root / "poses.txt").write_text(
-        "".join(" ".join(f"{v:.9f}" for v in T[:3].ravel()) + "\n" for T in traj.gt_poses[:n])
-    )  # fmt: skip
+    write_kitti_hallway(root, n, baseline)
     seq = open_sequence(str(root))
     assert seq.metadata["odometry"] == "stereo" and seq.stereo().baseline == pytest.approx(baseline)
     frames = list(seq)

@@ -140,9 +140,16 @@ def render_only(spec: str) -> tuple[float, float, int]:
     return total, timer.inclusive["scene textures"], n
 
 
-def slam_run(spec: str, out: Path, instrument: bool) -> tuple[float, StageTimer, dict, list[str]]:
-    timer = StageTimer()
-    missing = timer.install(STAGES) if instrument else []
+def slam_run(
+    spec: str, out: Path, instrument: bool, timer: StageTimer | None = None, stages: list | None = None
+) -> tuple[float, StageTimer, dict, list[str]]:
+    """One ``run_sequence`` of ``spec``: wall seconds, the timer, the summary, stages not found.
+
+    ``timer``: one with more wrapped already (``bench_realtime.py``); ``stages``: instead of
+    :data:`STAGES`.  Whatever the timer wraps is restored afterwards.
+    """
+    timer = timer or StageTimer()
+    missing = timer.install(STAGES if stages is None else stages) if instrument else []
     try:
         seq = open_sequence(spec)
         t0 = time.perf_counter()

@@ -32,26 +32,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _co
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import SHARED_DATA, environment, median, table
-from bench_pipeline import StageTimer
+from bench_pipeline import STAGES as PIPELINE_STAGES
+from bench_pipeline import StageTimer, slam_run
 
-from slam.config import RunConfig
 from slam.io import open_sequence
-from slam.pipeline import run_sequence
 
 DATASETS = {
     "tum": "rgbd_dataset_freiburg1_rpy-start",
     "euroc": "euroc-v1-01-start",
 }
 
-STAGES = [
-    ("slam.frontend.tracker", "detect_regions", "detection"),
-    ("slam.frontend.tracker", "extract_patches", "patch extraction"),
-    ("slam.frontend.tracker", "describe_patches", "description"),
-    ("slam.loops.closing", "detect_loop", "loop detection (own time)"),
-    ("slam.loops.detection", "verify_match", "verification: loop places"),
-    ("slam.frontend.tracker", "verify_match", "verification: tracking, look-alikes"),
-    ("slam.pipeline", "optimize", "optimization"),
-]
+# the pipeline's stages as bench_pipeline.py times them, less the rendered hallway's
+STAGES = [s for s in PIPELINE_STAGES if s[0] != "slam.sim.hallway" and s[0] != "landmarks.mst_laf"]
 METHODS = [
     ("slam.visual_odometry.tracking", "KeyframeTracker", "track", "odometry"),
     ("slam.frontend.tracker", "Frontend", "learn", "tracking (own time)"),
@@ -81,16 +73,9 @@ def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
 
 def timed_run(spec: str, out: Path) -> tuple[float, MethodTimer, dict]:
     timer = MethodTimer()
-    timer.install(STAGES)
     timer.install_methods(METHODS)
-    try:
-        seq = open_sequence(spec)
-        t0 = time.perf_counter()
-        result = run_sequence(seq, out, RunConfig())
-        total = time.perf_counter() - t0
-    finally:
-        timer.uninstall()
-    return total, timer, result.summary
+    total, _, summary, _ = slam_run(spec, out, True, timer=timer, stages=STAGES)
+    return total, timer, summary
 
 
 def main() -> None:
