@@ -5,16 +5,17 @@ placed, in the front end's order of preference (``[frontend] landmark_depth``):
 
 - **from depth** (``"depth"``): the anchor keyframe's depth image (RGB-D) or its stereo pair
   (EuRoC, KITTI) gives each point's depth directly, so no baseline is needed (a hand-held camera
-  that mostly turns, seed 000's robot standing still);  every point must still reproject within
-  ``max_reprojection_px`` into every view it was verified in, through the odometry, so a point
-  whose depth belongs to the background behind a silhouette, or a track the odometry contradicts,
-  is dropped;
+  that mostly turns); the points are then reprojected into every view they were verified in,
+  through the odometry, and must land within ``max_reprojection_px`` of where the view's common
+  misfit (at most ``max_depth_misfit_deg``) puts them, so that a point whose depth belongs to the
+  background behind a silhouette, or a track the odometry contradicts, is dropped
+  (:func:`depth_placed`);
 - **by triangulation** (``"triangulate"``, and for monocular sequences): the views' odometry poses
   and the DLT, with the reprojection and parallax bounds of
   :class:`slam.config.FrontendConfig`.
 
 ``"auto"`` chooses depth when the sequence measures it (a depth image, or a second camera) and
-triangulation otherwise.
+triangulation otherwise; a candidate whose anchor view has no sound depth at all is triangulated.
 """
 
 from __future__ import annotations
@@ -70,25 +71,6 @@ def landmark_point_source(sequence: Sequence, mode: str) -> PointSource | None:
             )
         return None
     return points
-
-
-def reprojection_errors(
-    points: np.ndarray, anchor_T_views: Seq[np.ndarray], observed: np.ndarray, camera: PinholeCamera
-) -> np.ndarray:
-    """Pixel error (n_views, m) of anchor-frame ``points`` (m, 3) against ``observed`` (n_views, m, 2).
-
-    NaN where a point was not observed (or has no position); ``inf`` behind a camera.
-    """
-    errors = np.full(observed.shape[:2], np.nan)
-    for v, T in enumerate(anchor_T_views):
-        view_T_anchor = np.linalg.inv(T)
-        pc = points @ view_T_anchor[:3, :3].T + view_T_anchor[:3, 3]
-        uv, z = camera.project(pc)
-        with np.errstate(invalid="ignore"):
-            err = np.linalg.norm(uv - observed[v], axis=1)
-            errors[v] = np.where(z > 0, err, np.inf)
-        errors[v][~np.isfinite(observed[v, :, 0]) | ~np.isfinite(pc[:, 2])] = np.nan
-    return errors
 
 
 def depth_placed(
