@@ -158,7 +158,7 @@ def _fit_update(src: np.ndarray, dst: np.ndarray, min_homography_points: int) ->
     """
     spread = _min_spread(src) if len(src) > 2 else 0.0
     if len(src) >= min_homography_points and spread >= 8.0:
-        H, _ = cv2.findHomography(src, dst, cv2.USAC_DEFAULT, 1.5)
+        H, _ = cv2.findHomography(src, dst, cv2.RANSAC, 1.5)
         return H
     A, _ = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=1.5)
     return None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])

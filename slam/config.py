@@ -28,14 +28,19 @@ class KeyframeConfig:
     min_distance_m : float
         A new keyframe once the robot has travelled this far since the last one.
     min_rotation_deg : float
-        ... or has turned this much.  Consecutive keyframes must share most of their view for a
-        patch to be verified in both under a hand-held camera's changing motion blur: 6 degrees,
-        about a tenth of a 60-70 degree field of view (``docs/results/depth-landmarks.md``; 12
-        degrees lost most tracks on TUM RGB-D).
+        ... or has turned this much (a ground robot's camera, wheel odometry).
+    min_rotation_deg_visual : float
+        ... this much when the odometry comes from the cameras (``[graph] odometry_model`` resolved
+        to "visual": a hand-held camera or a drone).  Such a camera turns about every axis and
+        its motion blur changes between keyframes, so consecutive keyframes must share more of
+        their view for a patch to be verified in both: on TUM RGB-D 12 degrees lost most tracks
+        (10 landmarks, 58 at 6 degrees); on the rendered hallway 6 degrees made the map's
+        absolute error worse (``docs/results/depth-landmarks.md``).
     """
 
     min_distance_m: float = 0.3
-    min_rotation_deg: float = 6.0
+    min_rotation_deg: float = 12.0
+    min_rotation_deg_visual: float = 6.0
 
 
 @dataclass

@@ -43,7 +43,7 @@ def test_inspect_prints_summary_and_writes_plot(small_run, tmp_path):
     assert "loop hypotheses" in res.stdout and "ATE optimized" in res.stdout
     # every closure the outlier gate dropped is listed with its chi-square
     assert res.stdout.count("    gated ") == s["loop_closures_rejected_by_gate"]
-    assert "optimizer       batch, start: chordal" in res.stdout
+    assert f"optimizer       batch, start: {s['graph_init']}" in res.stdout
     assert (tmp_path / "top_view.png").is_file()
     js = json.loads(slam("inspect", str(out / "map.db"), "--json").stdout)
     assert js["loop_closures_accepted"] == s["loop_closures_accepted"]
@@ -170,7 +170,9 @@ def test_hallway_isam2_ends_within_a_centimetre_of_batch(small_run):
         factors = [Factor(f.kind, f.keys, f.measurement, f.covariance, f.robust) for f in data.factors]
         results[optimizer] = optimize(factors, odo, cfg)
     batch, isam2 = results["batch"], results["isam2"]
-    assert batch.init == "chordal" and isam2.optimizer == "isam2"
+    # "auto": chordal unless it starts worse than odometry (on this run it does: 16249 against the
+    # odometry's start; it did not with 12-degree keyframes)
+    assert batch.init in ("chordal", "odometry") and isam2.optimizer == "isam2"
     # the same closures survive both gates
     assert sorted(isam2.rejected_loops) == sorted(batch.rejected_loops)
     shift = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(isam2.poses, batch.poses, strict=True))

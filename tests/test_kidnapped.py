@@ -42,7 +42,7 @@ def test_lines_alone_fit_several_doors_and_patches_pick_the_right_one(kidnapped_
     lines = model_lines(three.wall_model, three.metadata["doors"])
     guesses = yawed(list(data.optimized_poses), [0.0])  # every map keyframe as a starting pose
     lines_fail = 0
-    checked = located[:: len(located) // 6][:6]
+    checked = located[:: max(1, len(located) // 12)][:12]
     for f in checked:
         good = equally_good(relocalize_lines(f.image, guesses, three.camera, three.wall_model, lines))
         errors = [pose_distance(a.pose, f.gt_pose)[0] for a in good]
@@ -54,8 +54,7 @@ def test_lines_alone_fit_several_doors_and_patches_pick_the_right_one(kidnapped_
             detect_segments(f.image), answers[f.index].pose, three.camera, three.wall_model, lines
         )
         assert refined is not None and right(refined.pose, f.gt_pose), f.index
-    # Measured: on all 6 with the map of 12-degree keyframes (frames 560, 563, 699: a second pose
-    # 7.9-8.3 m away within 1 association of the right one; 728, 786, 789: the best line poses are
-    # 4-5 m off); on 4 of 6 with 6-degree keyframes (other frames are located and checked); the
-    # study finds it on 27 of 40 door-facing frames (docs/results/kidnapped.md).
-    assert lines_fail >= 4
+    # Measured: on 9 of 12 (maps of 2026-12-23 and -24: 21 and 32 frames located; a second pose 8 m
+    # away within 1 association of the right one, or the best line poses 4-5 m off); the study
+    # finds it on 27 of 40 door-facing frames (docs/results/kidnapped.md).
+    assert lines_fail >= 8

@@ -100,13 +100,10 @@ def test_accepted_hypotheses_carry_a_pose_and_a_covariance(live):
         assert np.linalg.eigvalsh(C).min() > 0  # positive definite: usable as a noise model
         assert h.num_verified_landmarks >= live.config.loops.min_landmarks
         assert h.num_inliers >= live.config.loops.min_inliers and h.rmse_px <= live.config.loops.max_rmse_px
-        # match_T_query, as the ground truth has it (the rendered hallway's closures are all true).
-        # Measured at this 160x120 resolution: at most 3.1 deg with keyframes every 12 deg, 5.2 deg
-        # with keyframes every 6 deg (one closure at a corner, whose landmarks were triangulated
-        # over a shorter arc)
+        # match_T_query, as the ground truth has it (the rendered hallway's closures are all true)
         truth = invert(kfs[h.match].gt_pose) @ kfs[h.query].gt_pose
         dist, angle = pose_distance(truth, T)
-        assert dist < 0.5 and angle < 7.0, (h.query, h.match, dist, angle)
+        assert dist < 0.5 and angle < 5.0, (h.query, h.match, dist, angle)
 
 
 def test_rejected_hypotheses_are_kept_with_their_reason(live):

@@ -71,12 +71,14 @@ class FrontendResult:
     trifocal_rejections: list[dict] = field(default_factory=list)
 
 
-def select_keyframe(last: np.ndarray | None, pose: np.ndarray, cfg) -> bool:
-    """A keyframe when the odometry moved ``min_distance_m`` or turned ``min_rotation_deg``."""
+def select_keyframe(last: np.ndarray | None, pose: np.ndarray, cfg, visual: bool = False) -> bool:
+    """A keyframe when the odometry moved ``min_distance_m`` or turned ``min_rotation_deg``
+    (``min_rotation_deg_visual`` for odometry from the cameras, ``visual``)."""
     if last is None:
         return True
     dist, angle = pose_distance(last, pose)
-    return dist >= cfg.min_distance_m or angle >= cfg.min_rotation_deg
+    turn = cfg.min_rotation_deg_visual if visual else cfg.min_rotation_deg
+    return dist >= cfg.min_distance_m or angle >= turn
 
 
 def _twins(
@@ -168,7 +170,8 @@ class Frontend:
         self._prev_odometry = frame.odometry_pose
         if self._flow is not None:
             self._flow.frame(frame.image)
-        if not select_keyframe(self._last_pose, frame.odometry_pose, self.cfg.keyframes):
+        visual = self.cfg.graph.odometry_model == "visual"
+        if not select_keyframe(self._last_pose, frame.odometry_pose, self.cfg.keyframes, visual):
             return None
         self._last_pose = frame.odometry_pose
         kf = Keyframe(
@@ -391,7 +394,7 @@ class Frontend:
         good = status.ravel() == 1
         if good.sum() < cfg.min_landmark_points:
             return None, None
-        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.USAC_DEFAULT, 2.0)
+        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.RANSAC, 2.0)
         if H is None:
             return None, None
         res = verify_match(track.patch.pixels, image, H, corners=track.corners)
