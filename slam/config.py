@@ -382,8 +382,9 @@ class RunConfig:
         return cls.from_dict(read_toml(path, "config"), source=str(path))
 
 
-#: The settings that name a method, and the methods (the stages' own tuples, checked equal by
-#: tests/test_depth_landmarks.py), so that a config file's typo is refused naming the file.
+#: The settings that name a method, and the methods: the stages take their tuples from here
+#: (``slam.frontend.TRIFOCAL_MODES``, ``slam.backend.robust.KERNELS``, ...), so that a config
+#: file's typo is refused where the file is read, naming it.
 CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("frontend", "trifocal"): ("off", "poses", "tracks"),
     ("frontend", "landmark_depth"): ("auto", "depth", "triangulate"),

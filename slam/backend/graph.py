@@ -30,10 +30,10 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 
 from geometry.compat import renamed_attributes
-from geometry.se3 import relative
+from geometry.se3 import relative, rotation_angle
 from slam.backend.pcm import consistent_closures
 from slam.backend.robust import KERNELS, gnc_optimizer, linearized_with_marginal, noise_model
-from slam.config import GraphConfig
+from slam.config import CHOICES, GraphConfig
 from slam.types import Factor
 
 LOOP_KINDS = ("loop", "relocalization")  # gated as loop closures
@@ -54,7 +54,7 @@ class OptimizationResult:
 
 #: ``GraphConfig.odometry_model``: "ground" (a wheeled robot's camera), "visual" (6-DoF odometry
 #: estimated from the cameras), "auto" (decided by the odometry source, :func:`odometry_model_for`).
-ODOMETRY_MODELS = ("auto", "ground", "visual")
+ODOMETRY_MODELS = CHOICES[("graph", "odometry_model")]
 #: The ``--odometry`` sources that estimate the motion from the sequence's own cameras.
 VISUAL_ODOMETRY = ("rgbd", "rgbd-dense", "stereo")
 
@@ -87,7 +87,7 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
     """
     floor = cfg.odometry_sigma_floor
     if cfg.odometry_model == "visual":
-        angle = float(np.arccos(np.clip((np.trace(a_T_b[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        angle = rotation_angle(a_T_b)
         dist = float(np.linalg.norm(a_T_b[:3, 3]))
         sig_r = max(cfg.odometry_sigma_visual * angle, floor / 10)
         sig_d = max(cfg.odometry_sigma_visual * dist, cfg.odometry_visual_floor_m)
@@ -108,8 +108,8 @@ def odometry_covariance(a_T_b: np.ndarray, path_length: float, cfg: GraphConfig)
 
 
 ROBUST_KERNELS = KERNELS  # slam.backend.robust: "none", "huber", "cauchy", "gnc", "pcm", "auto"
-INITIALIZATIONS = ("auto", "chordal", "odometry")
-OPTIMIZERS = ("batch", "isam2")
+INITIALIZATIONS = CHOICES[("graph", "init")]  # "auto", "chordal", "odometry"
+OPTIMIZERS = CHOICES[("graph", "optimizer")]  # "batch", "isam2"
 
 
 def _noise(f: Factor, cfg: GraphConfig, robust: bool = True) -> gtsam.noiseModel.Base:

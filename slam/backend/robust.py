@@ -29,9 +29,11 @@ from collections.abc import Iterable
 import gtsam
 import numpy as np
 
+from slam.config import CHOICES
+
 #: the robust methods for loop closures, for runs and for ``slam optimize``; ``auto`` picks one by
 #: the graph (:func:`slam.backend.posegraph.choose_robust`, :func:`slam.backend.graph.run_kernel`)
-KERNELS = ("none", "huber", "cauchy", "gnc", "pcm", "auto")
+KERNELS = CHOICES[("graph", "robust_kernel")]  # "none", "huber", "cauchy", "gnc", "pcm", "auto"
 #: the methods that wrap each closure's Gaussian noise model in an M-estimator
 M_ESTIMATORS = ("huber", "cauchy")
 

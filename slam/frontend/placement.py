@@ -27,12 +27,13 @@ import numpy as np
 
 from geometry.camera import PinholeCamera
 from geometry.triangulation import projection_matrix, triangulate_points
+from slam.config import CHOICES
 from slam.io.sequence import Frame, Sequence
 
 #: Metric 3D points of pixels (n, 2) of a frame, in its camera frame; NaN where unknown.
 PointSource = Callable[[Frame, np.ndarray], np.ndarray]
 
-LANDMARK_DEPTH = ("auto", "depth", "triangulate")
+LANDMARK_DEPTH = CHOICES[("frontend", "landmark_depth")]  # "auto", "depth", "triangulate"
 
 
 def landmark_point_source(sequence: Sequence, mode: str) -> PointSource | None:

@@ -37,7 +37,7 @@ from landmarks.gabor import fit_alphas
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
-from slam.config import RunConfig
+from slam.config import CHOICES, RunConfig
 from slam.frontend.placement import PointSource, depth_placed, triangulated
 from slam.frontend.point_tracks import FrameTracks
 from slam.io.sequence import Frame
@@ -92,8 +92,8 @@ def _twins(
     return sim.max(axis=1) >= threshold
 
 
-TRIFOCAL_MODES = ("off", "poses", "tracks")
-WALL_SOURCES = ("floorplan", "depth")
+TRIFOCAL_MODES = CHOICES[("frontend", "trifocal")]  # "off", "poses", "tracks"
+WALL_SOURCES = CHOICES[("walls", "source")]  # "floorplan", "depth"
 
 
 class Frontend:

@@ -28,45 +28,37 @@ def first_look_away(poses: Sequence[np.ndarray], angle_deg: float) -> np.ndarray
     """For each keyframe, the first later keyframe whose optical axis is ``angle_deg`` from its
     own (``len(poses)`` when none is): keyframe ``j`` is out of view from keyframe ``i`` on when
     ``first_look_away(...)[j] <= i``.  ``angle_deg <= 0`` answers "never"."""
-    n = len(poses)
-    out = np.full(n, n, dtype=int)
-    if n == 0 or angle_deg <= 0:
-        return out
-    axes = np.array([np.asarray(T)[:3, 2] for T in poses], dtype=float)
-    cos_limit = np.cos(np.radians(angle_deg))
-    for j in range(n - 1):
-        away = np.flatnonzero(axes[j + 1 :] @ axes[j] <= cos_limit)
-        if len(away):
-            out[j] = j + 1 + away[0]
-    return out
+    look = LookAway(angle_deg)
+    for T in poses:
+        look.add(T)
+    return np.array([len(poses) if k is None else k for k in look.first], dtype=int)
 
 
 class LookAway:
     """:func:`first_look_away` kept up to date keyframe by keyframe (loop closing's online form).
 
     Each new keyframe is compared only with the keyframes that have not yet been looked away
-    from, so a run costs one dot product per such keyframe and step.
+    from (one matrix-vector product a step).
     """
 
     def __init__(self, angle_deg: float) -> None:
         self.cos_limit = np.cos(np.radians(angle_deg)) if angle_deg > 0 else None
         self.first: list[int | None] = []  # per keyframe: the first keyframe that looked away
-        self._axes: list[np.ndarray] = []
-        self._open: list[int] = []
+        self._open = np.zeros(0, dtype=int)  # keyframes not yet looked away from
+        self._open_axes = np.zeros((0, 3))  # their optical axes
 
     def add(self, pose: np.ndarray) -> None:
         """The next keyframe's ``world_T_camera``."""
         k = len(self.first)
         axis = np.asarray(pose, dtype=float)[:3, 2]
-        if self.cos_limit is not None and self._open:
-            open_ = np.array(self._open)
-            away = np.stack([self._axes[j] for j in open_]) @ axis <= self.cos_limit
-            for j in open_[away]:
-                self.first[j] = k
-            self._open = open_[~away].tolist()
         self.first.append(None)
-        self._axes.append(axis)
-        self._open.append(k)
+        if self.cos_limit is None:
+            return
+        away = self._open_axes @ axis <= self.cos_limit
+        for j in self._open[away]:
+            self.first[j] = k
+        self._open = np.append(self._open[~away], k)
+        self._open_axes = np.vstack([self._open_axes[~away], axis])
 
     def out_of_view(self, keyframe: int, query: int) -> bool:
         """Whether the camera looked away from ``keyframe`` before ``query``."""
