@@ -383,8 +383,9 @@ class RunConfig:
 
 
 #: The settings that name a method, and the methods: the stages take their tuples from here
-#: (``slam.frontend.TRIFOCAL_MODES``, ``slam.backend.robust.KERNELS``, ...), so that a config
-#: file's typo is refused where the file is read, naming it.
+#: (``slam.frontend.TRIFOCAL_MODES``, ...; ``slam.backend.robust.KERNELS`` keeps a copy, tested equal,
+#: so that ``slam optimize`` stays light), so that a config file's typo is refused where the file is
+#: read, naming it.
 CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("frontend", "trifocal"): ("off", "poses", "tracks"),
     ("frontend", "landmark_depth"): ("auto", "depth", "triangulate"),

@@ -29,11 +29,11 @@ from collections.abc import Iterable
 import gtsam
 import numpy as np
 
-from slam.config import CHOICES
-
 #: the robust methods for loop closures, for runs and for ``slam optimize``; ``auto`` picks one by
 #: the graph (:func:`slam.backend.posegraph.choose_robust`, :func:`slam.backend.graph.run_kernel`)
-KERNELS = CHOICES[("graph", "robust_kernel")]  # "none", "huber", "cauchy", "gnc", "pcm", "auto"
+#: (its own copy of ``slam.config.CHOICES``' entry, tested equal: ``slam optimize`` does not import the
+#: run configuration and what it brings)
+KERNELS = ("none", "huber", "cauchy", "gnc", "pcm", "auto")
 #: the methods that wrap each closure's Gaussian noise model in an M-estimator
 M_ESTIMATORS = ("huber", "cauchy")
 
