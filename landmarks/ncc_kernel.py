@@ -85,7 +85,8 @@ def ncc_search(
     r = np.empty((span, span), np.float32)
     integ1 = np.zeros((big + 1, big + 1))
     integ2 = np.zeros((big + 1, big + 1))
-    centred = np.empty((size, size))
+    centred = np.empty((size, size), np.float32)
+    crossed = np.empty((span, span), np.float32)
     npx = size * size
     for k in range(n):
         x, y = pts[k, 0], pts[k, 1]
@@ -115,15 +116,22 @@ def ncc_search(
         for i in range(size):
             for j in range(size):
                 centred[i, j] = tmpl[i, j] - t_mean
+        # the cross-correlation of every shift, the shifts of a row in the innermost loop
+        # (contiguous: the compiler vectorises it)
+        for v in range(span):
+            for u in range(span):
+                crossed[v, u] = 0.0
+            for i in range(size):
+                for j in range(size):
+                    c = centred[i, j]
+                    for u in range(span):
+                        crossed[v, u] += area[v + i, u + j] * c
         best, bx, by = -np.inf, 0, 0
         for v in range(span):
             for u in range(span):
                 s1 = integ1[v + size, u + size] - integ1[v, u + size] - integ1[v + size, u] + integ1[v, u]
                 s2 = integ2[v + size, u + size] - integ2[v, u + size] - integ2[v + size, u] + integ2[v, u]
-                cross = 0.0
-                for i in range(size):
-                    for j in range(size):
-                        cross += area[v + i, u + j] * centred[i, j]
+                cross = float(crossed[v, u])
                 var = max(s2 - s1 * s1 / npx, 0.0)
                 t = math.sqrt(var) * t_norm
                 if var < FLAT_VARIANCE * npx:

@@ -156,9 +156,11 @@ def _fit_update(src: np.ndarray, dst: np.ndarray, min_homography_points: int) ->
     A homography fitted to a few clustered points extrapolates badly to the rest of the patch;
     over a small planar patch the affine approximation is what seed 001's frame assumes anyway.
     """
+    from geometry.homography import ransac_homography  # compiled (numba): imported when first needed
+
     spread = _min_spread(src) if len(src) > 2 else 0.0
     if len(src) >= min_homography_points and spread >= 8.0:
-        H, _ = cv2.findHomography(src, dst, cv2.RANSAC, 1.5)
+        H, _ = ransac_homography(src, dst, 1.5)
         return H
     A, _ = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=1.5)
     return None if A is None else np.vstack([A, [0.0, 0.0, 1.0]])
@@ -205,7 +207,7 @@ def verify_match(
     params = params or VerifyParams()
     size = reference_patch.shape[0]
     ref = reference_patch.astype(np.float32)
-    img = image.astype(np.float32)
+    img = np.asarray(image, dtype=np.float32)  # no copy of an image that is float32 already
     pts = patch_corners(ref, params) if corners is None else np.asarray(corners, float)
     G = _coarse_align(ref, img, np.asarray(patch_to_image, dtype=np.float64), params.search_radius)
     failed = MatchResult(False, G, float("inf"), 0, 0.0)

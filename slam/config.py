@@ -89,6 +89,14 @@ class FrontendConfig:
         look-alike, or a failed odometry step.  One degree is a few times the relative rotation
         error of RGB-D and stereo odometry over the few keyframes of a track
         (``docs/results/depth-landmarks.md``), and far below the tens of degrees of a jump.
+    track_gate_deg : float
+        With depth, a candidate is looked for only near where its anchor points, moved by the
+        odometry, fall: a region whose frame puts the candidate's corners farther than this angle
+        (at the camera) from there is not verified, and a candidate predicted wholly out of view
+        is not followed.  Such a match would be refused at learning anyway (its view's misfit
+        would exceed ``max_depth_misfit_deg``); three times that bound leaves the region's frame
+        room to be off before refinement (verification's coarse search moves it by up to a third
+        of the patch).  Most failed verifications of a hand-held camera were of such regions.
     trifocal_threshold_px : float
         Largest median transfer error of an accepted candidate: correct tracks stay well under
         a pixel, wrong ones (a slide along an edge, a jump to a look-alike) err by pixels to
@@ -114,6 +122,7 @@ class FrontendConfig:
     trifocal_threshold_px: float = 3.0
     landmark_depth: str = "auto"
     max_depth_misfit_deg: float = 1.0
+    track_gate_deg: float = 3.0
 
 
 @dataclass

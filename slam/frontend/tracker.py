@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from geometry.camera import PinholeCamera
+from geometry.homography import ransac_homography
 from geometry.se3 import invert, pose_distance
 from geometry.wall_lines import detect_segments
 from geometry.wall_planes import PlaneParams, segment_planes
@@ -96,6 +97,12 @@ TRIFOCAL_MODES = CHOICES[("frontend", "trifocal")]  # "off", "poses", "tracks"
 WALL_SOURCES = CHOICES[("walls", "source")]  # "floorplan", "depth"
 
 
+def _mapped_centroid(patch_to_image: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Where ``patch_to_image`` puts the centroid of patch ``corners``."""
+    c = patch_to_image @ np.append(corners.mean(axis=0), 1.0)
+    return c[:2] / c[2]
+
+
 class Frontend:
     """Stateful front end; feed it frames in order: :meth:`observe` each, and :meth:`learn` each
     keyframe observation after loop closing has queried :attr:`database`
@@ -137,6 +144,7 @@ class Frontend:
         self._path = 0.0
         self._prev_odometry: np.ndarray | None = None
         self._prev_image: np.ndarray | None = None
+        self._verify_cache: tuple[np.ndarray, np.ndarray] | None = None
         # Mode "tracks": point tracks through the frames, every candidate track that had a view in
         # the last keyframes (also those already learned or lost), and the tensor of each
         # keyframe triple, computed once.
@@ -366,8 +374,21 @@ class Frontend:
         descriptors: np.ndarray,
         taken: set[int],
     ) -> tuple[MatchResult | None, int | None]:
-        """Re-find a candidate in the new keyframe: among its regions, else by optical flow."""
+        """Re-find a candidate in the new keyframe: among its regions, else by optical flow.
+
+        With depth, only near where the odometry moves its anchor points (``track_gate_deg``).
+        """
         cfg = self.cfg.frontend
+        grey = self._verify_image(image)
+        guess = self._predicted(track, kf)
+        if guess is not None:
+            h, w = image.shape[:2]
+            inside = (guess[:, 0] >= 0) & (guess[:, 0] < w) & (guess[:, 1] >= 0) & (guess[:, 1] < h)
+            if not inside.any():
+                return None, None
+            gate_px = np.tan(np.radians(cfg.track_gate_deg)) * self.camera.K[0, 0]
+            known = np.isfinite(guess[:, 0])
+            centre = guess[known].mean(axis=0)
         if len(descriptors):
             sim = descriptor_similarities(
                 descriptors, track.descriptor[None], cfg.descriptor, self.database.alphas
@@ -376,7 +397,11 @@ class Frontend:
             for j in np.argsort(-sim, kind="stable")[:2]:
                 if sim[j] < cfg.track_similarity or int(j) in taken:
                     continue
-                res = verify_match(track.patch.pixels, image, patches[j].image_T_patch, corners=track.corners)
+                G = patches[j].image_T_patch
+                if guess is not None:
+                    if np.hypot(*(_mapped_centroid(G, track.corners[known]) - centre)) > gate_px:
+                        continue
+                res = verify_match(track.patch.pixels, grey, G, corners=track.corners)
                 if res.verified:
                     return res, int(j)
         # Regions are not perfectly repeatable; the corners themselves move little between
@@ -386,22 +411,28 @@ class Frontend:
         if ok.sum() < cfg.min_landmark_points or self._prev_image is None:
             return None, None
         start = last[ok].astype(np.float32).reshape(-1, 1, 2)
-        guess = self._predicted(track, kf, ok)
-        flags = 0 if guess is None else cv2.OPTFLOW_USE_INITIAL_FLOW
+        initial = None if guess is None else guess[ok].astype(np.float32).reshape(-1, 1, 2)
+        flags = 0 if initial is None else cv2.OPTFLOW_USE_INITIAL_FLOW
         moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev_image, image, start, guess, winSize=(15, 15), maxLevel=3, flags=flags
+            self._prev_image, image, start, initial, winSize=(15, 15), maxLevel=3, flags=flags
         )
         good = status.ravel() == 1
         if good.sum() < cfg.min_landmark_points:
             return None, None
-        H, _ = cv2.findHomography(track.corners[ok][good], moved.reshape(-1, 2)[good], cv2.RANSAC, 2.0)
+        H, _ = ransac_homography(track.corners[ok][good], moved.reshape(-1, 2)[good], 2.0)
         if H is None:
             return None, None
-        res = verify_match(track.patch.pixels, image, H, corners=track.corners)
+        res = verify_match(track.patch.pixels, grey, H, corners=track.corners)
         return (res, None) if res.verified else (None, None)
 
-    def _predicted(self, track: _Track, kf: Keyframe, ok: np.ndarray) -> np.ndarray | None:
-        """Where the candidate's points ``ok`` should be in keyframe ``kf``: its anchor points
+    def _verify_image(self, image: np.ndarray) -> np.ndarray:
+        """``image`` as float32, converted once per keyframe (every verification would otherwise)."""
+        if self._verify_cache is None or self._verify_cache[0] is not image:
+            self._verify_cache = (image, np.asarray(image, dtype=np.float32))
+        return self._verify_cache[1]
+
+    def _predicted(self, track: _Track, kf: Keyframe) -> np.ndarray | None:
+        """Where the candidate's corners (m, 2) should be in keyframe ``kf``: its anchor points
         from depth moved by the odometry; None without depth.
 
         A hand-held camera turns tens of degrees between keyframes, further than Lucas-Kanade's
@@ -419,9 +450,10 @@ class Frontend:
         if not (z[has] > 0).all():
             return None
         last = track.views[max(track.views)]
-        shift = np.nanmedian(uv[has] - last[has], axis=0) if np.isfinite(last[has]).any() else np.zeros(2)
-        guess = np.where(has[:, None], uv, last + shift)
-        return guess[ok].astype(np.float32).reshape(-1, 1, 2)
+        seen = has & np.isfinite(last[:, 0])
+        shift = np.median(uv[seen] - last[seen], axis=0) if seen.any() else np.zeros(2)
+        # corners lost in the last view (NaN there) keep their anchor-based prediction or none
+        return np.where(has[:, None], uv, last + shift)
 
     def finish(self) -> None:
         """Learn the candidates still being tracked when the sequence ends."""
