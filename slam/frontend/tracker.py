@@ -12,11 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from geometry.camera import PinholeCamera
-from geometry.homography import ransac_homography
 from geometry.se3 import invert, pose_distance
 from geometry.wall_lines import detect_segments
 from geometry.wall_planes import PlaneParams, segment_planes
@@ -39,6 +37,7 @@ from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import CHOICES, RunConfig
+from slam.frontend.following import Candidate, in_view, match_among_regions, match_by_flow, predicted_corners
 from slam.frontend.placement import PointSource, depth_placed, triangulated
 from slam.frontend.point_tracks import FrameTracks
 from slam.io.sequence import Frame
@@ -95,12 +94,6 @@ def _twins(
 
 TRIFOCAL_MODES = CHOICES[("frontend", "trifocal")]  # "off", "poses", "tracks"
 WALL_SOURCES = CHOICES[("walls", "source")]  # "floorplan", "depth"
-
-
-def _mapped_centroid(patch_to_image: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Where ``patch_to_image`` puts the centroid of patch ``corners``."""
-    c = patch_to_image @ np.append(corners.mean(axis=0), 1.0)
-    return c[:2] / c[2]
 
 
 class Frontend:
@@ -276,8 +269,8 @@ class Frontend:
         # Learned after every track has its view in this keyframe, in the same order: mode
         # "tracks" estimates the tensor of a keyframe triple from all candidates through it.
         to_learn: list[_Track] = []
-        for track in self._tracks:
-            res, j = self._follow(track, kf, image, patches, descriptors, taken)
+        followed = self._follow(kf, image, patches, descriptors, taken)
+        for track, (res, j) in zip(self._tracks, followed, strict=True):
             if res is None:
                 if len(track.views) >= cfg.min_views:
                     to_learn.append(track)
@@ -367,93 +360,50 @@ class Frontend:
 
     def _follow(
         self,
-        track: _Track,
         kf: Keyframe,
         image: np.ndarray,
         patches: list[Patch],
         descriptors: np.ndarray,
         taken: set[int],
-    ) -> tuple[MatchResult | None, int | None]:
-        """Re-find a candidate in the new keyframe: among its regions, else by optical flow.
-
-        With depth, only near where the odometry moves its anchor points (``track_gate_deg``).
-        """
+    ) -> list[tuple[MatchResult | None, int | None]]:
+        """Re-find every candidate in the new keyframe (:mod:`slam.frontend.following`): among
+        its regions, else by optical flow; ``taken`` receives the regions that matched."""
         cfg = self.cfg.frontend
         grey = self._verify_image(image)
-        guess = self._predicted(track, kf)
-        if guess is not None:
-            h, w = image.shape[:2]
-            inside = (guess[:, 0] >= 0) & (guess[:, 0] < w) & (guess[:, 1] >= 0) & (guess[:, 1] < h)
-            if not inside.any():
-                return None, None
-            gate_px = np.tan(np.radians(cfg.track_gate_deg)) * self.camera.K[0, 0]
-            known = np.isfinite(guess[:, 0])
-            centre = guess[known].mean(axis=0)
-        if len(descriptors):
-            sim = descriptor_similarities(
-                descriptors, track.descriptor[None], cfg.descriptor, self.database.alphas
+        found: list[tuple[MatchResult | None, int | None]] = []
+        lost: list[int] = []
+        guesses: list[np.ndarray | None] = []
+        cands = []
+        for track in self._tracks:
+            cand = Candidate(
+                track.patch.pixels, track.corners, track.descriptor, track.views[max(track.views)]
             )
-            sim = sim[:, 0]
-            for j in np.argsort(-sim, kind="stable")[:2]:
-                if sim[j] < cfg.track_similarity or int(j) in taken:
-                    continue
-                G = patches[j].image_T_patch
-                if guess is not None:
-                    if np.hypot(*(_mapped_centroid(G, track.corners[known]) - centre)) > gate_px:
-                        continue
-                res = verify_match(track.patch.pixels, grey, G, corners=track.corners)
-                if res.verified:
-                    return res, int(j)
-        # Regions are not perfectly repeatable; the corners themselves move little between
-        # keyframes, so pyramidal Lucas-Kanade from the last view predicts the patch's homography.
-        last = track.views[max(track.views)]
-        ok = np.isfinite(last[:, 0])
-        if ok.sum() < cfg.min_landmark_points or self._prev_image is None:
-            return None, None
-        start = last[ok].astype(np.float32).reshape(-1, 1, 2)
-        initial = None if guess is None else guess[ok].astype(np.float32).reshape(-1, 1, 2)
-        flags = 0 if initial is None else cv2.OPTFLOW_USE_INITIAL_FLOW
-        moved, status, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev_image, image, start, initial, winSize=(15, 15), maxLevel=3, flags=flags
-        )
-        good = status.ravel() == 1
-        if good.sum() < cfg.min_landmark_points:
-            return None, None
-        H, _ = ransac_homography(track.corners[ok][good], moved.reshape(-1, 2)[good], 2.0)
-        if H is None:
-            return None, None
-        res = verify_match(track.patch.pixels, grey, H, corners=track.corners)
-        return (res, None) if res.verified else (None, None)
+            kf_T_anchor = invert(kf.odometry_pose) @ self.keyframes[track.anchor].odometry_pose
+            guess = predicted_corners(track.anchor_points, kf_T_anchor, self.camera, cand.last)
+            if guess is not None and not in_view(guess, image.shape):
+                found.append((None, None))
+                continue
+            res, j = match_among_regions(
+                cand, grey, patches, descriptors, taken, guess, cfg, self.camera.K[0, 0], self.database.alphas
+            )
+            found.append((res, j))
+            if res is None and self._prev_image is not None:
+                lost.append(len(found) - 1)
+                cands.append(cand)
+                guesses.append(guess)
+        if lost:
+            assert self._prev_image is not None
+            flowed = match_by_flow(cands, guesses, self._prev_image, image, grey, cfg.min_landmark_points)
+            for i, res in zip(lost, flowed, strict=True):
+                if res is not None:
+                    found[i] = (res, None)
+        return found
 
     def _verify_image(self, image: np.ndarray) -> np.ndarray:
         """``image`` as float32, converted once per keyframe (every verification would otherwise)."""
         if self._verify_cache is None or self._verify_cache[0] is not image:
             self._verify_cache = (image, np.asarray(image, dtype=np.float32))
         return self._verify_cache[1]
-
-    def _predicted(self, track: _Track, kf: Keyframe) -> np.ndarray | None:
-        """Where the candidate's corners (m, 2) should be in keyframe ``kf``: its anchor points
-        from depth moved by the odometry; None without depth.
-
-        A hand-held camera turns tens of degrees between keyframes, further than Lucas-Kanade's
-        pyramid reaches from the last position; odometry and depth put it within pixels.  Points
-        without depth move with the median of those with.
-        """
-        if track.anchor_points is None:
-            return None
-        has = np.isfinite(track.anchor_points[:, 2])
-        if has.sum() < 3:
-            return None
-        T = invert(kf.odometry_pose) @ self.keyframes[track.anchor].odometry_pose
-        pc = track.anchor_points @ T[:3, :3].T + T[:3, 3]
-        uv, z = self.camera.project(pc)
-        if not (z[has] > 0).all():
-            return None
-        last = track.views[max(track.views)]
-        seen = has & np.isfinite(last[:, 0])
-        shift = np.median(uv[seen] - last[seen], axis=0) if seen.any() else np.zeros(2)
-        # corners lost in the last view (NaN there) keep their anchor-based prediction or none
-        return np.where(has[:, None], uv, last + shift)
 
     def finish(self) -> None:
         """Learn the candidates still being tracked when the sequence ends."""
