@@ -33,6 +33,7 @@ from slam.config import RunConfig
 from slam.evaluation.trajectory import LoopTruth, ate_rmse, revisited_stretches
 from slam.frontend import Frontend, FrontendResult
 from slam.frontend.placement import landmark_point_source
+from slam.io.prefetch import prefetched
 from slam.io.sequence import Sequence
 from slam.loops import LoopCloser
 from slam.loops.revisits import look_away_angle_deg
@@ -136,7 +137,8 @@ def map_keyframes(
         frontend = Frontend(sequence.camera, config, depth)
     closer = LoopCloser(sequence.camera, config.loops)
     n = 0
-    for frame in sequence:
+    # reading and odometry run ahead in a thread (slam.io.prefetch): the same frames, in order
+    for frame in prefetched(sequence):
         obs = frontend.observe(frame)
         if obs is not None:
             hyp = closer.query(obs, frontend.database, frontend.keyframes)
