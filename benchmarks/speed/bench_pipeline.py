@@ -33,6 +33,7 @@ import functools
 import importlib
 import sys
 import tempfile
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -57,6 +58,7 @@ STAGES = [
     ("slam.loops.closing", "detect_loop", "loop detection (own time)"),
     ("slam.loops.detection", "verify_match", "verification: loop places"),
     ("slam.frontend.tracker", "verify_match", "verification: tracking, look-alikes"),
+    ("slam.frontend.following", "verify_match", "verification: tracking, look-alikes"),
     ("slam.pipeline", "optimize", "optimization"),
 ]
 
@@ -76,30 +78,37 @@ QUALITY = [
 
 
 class StageTimer:
-    """Wraps functions with timers; nested calls are subtracted from their caller's own time."""
+    """Wraps functions with timers; nested calls are subtracted from their caller's own time.
+
+    Per thread (the pipeline reads frames and runs the odometry in a background thread,
+    ``slam.io.prefetch``): ``threads[label]`` names the thread a stage ran in.
+    """
 
     def __init__(self) -> None:
         self.inclusive: dict[str, float] = defaultdict(float)
         self.exclusive: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        self._stack: list[float] = []  # time spent in wrapped callees, per open call
+        self.threads: dict[str, str] = {}
+        self._local = threading.local()  # .stack: time spent in wrapped callees, per open call
         self._saved: list[tuple[object, str, Callable]] = []
 
     def wrap(self, label: str, fn: Callable) -> Callable:
         @functools.wraps(fn)
         def timed(*args, **kwargs):
-            self._stack.append(0.0)
+            stack = self._local.__dict__.setdefault("stack", [])
+            stack.append(0.0)
             t0 = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
                 dt = time.perf_counter() - t0
-                inner = self._stack.pop()
+                inner = stack.pop()
                 self.inclusive[label] += dt
                 self.exclusive[label] += dt - inner
                 self.calls[label] += 1
-                if self._stack:
-                    self._stack[-1] += dt
+                self.threads[label] = threading.current_thread().name
+                if stack:
+                    stack[-1] += dt
 
         return timed
 

@@ -4,12 +4,15 @@ On the TUM RGB-D piece (640x480, 30 Hz, depth; ``rgbd`` odometry) and the EuRoC 
 (752x480, 20 Hz; ``stereo`` odometry), ``slam.pipeline.run_sequence`` with the default config,
 its stages wrapped by timers where the pipeline looks them up (as ``bench_pipeline.py`` does):
 
-- reading          the reader's frames (decoding, undistortion, depth association)
-- odometry         ``KeyframeTracker.track`` (rgbd / stereo)
+- odometry         ``KeyframeTracker.track`` (rgbd / stereo); with the reading, in the frame
+                   thread that runs ahead of the front end (``slam.io.prefetch``): shown, not
+                   added to the main thread's stages
 - detection, patches, description, loop detection, verification, optimization: as in
   ``bench_pipeline.py``
 - tracking         ``Frontend.learn`` (following and learning landmark candidates; its
   verification is counted under verification)
+- other            the rest of the main thread's time: waiting for frames, triangulation, the
+                   database, the map file, the evaluation
 
 Baselines in the same run: the sequence's own duration (real time), and, on TUM, Open3D's dense
 RGB-D odometry (``rgbd-dense``) over the same frames beside the feature odometry (``rgbd``),
@@ -94,6 +97,7 @@ def main() -> None:
         totals: list[float] = []
         stage: dict[str, list[float]] = defaultdict(list)
         calls: dict[str, int] = {}
+        thread: dict[str, str] = {}
         baselines: dict[str, list[float]] = defaultdict(list)
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.repeats):
@@ -102,24 +106,30 @@ def main() -> None:
                     baselines[odo].append(seconds)
                 total, timer, summary = timed_run(spec, Path(tmp) / f"{name}{r}.db")
                 totals.append(total)
-                for label in [s[-1] for s in STAGES] + [m[-1] for m in METHODS]:
+                for label in dict.fromkeys([s[-1] for s in STAGES] + [m[-1] for m in METHODS]):
                     stage[label].append(timer.exclusive.get(label, 0.0))
                     calls[label] = timer.calls.get(label, 0)
+                    thread[label] = timer.threads.get(label, "MainThread")
         t = median(totals)
         keyframes = summary["keyframes"]
         print(f"\n{name}: {spec}")
         print(f"{n} frames, {duration:.2f} s of sequence, {keyframes} keyframes, odometry {odometry}")
         rows = []
         accounted = 0.0
-        for label in [m[-1] for m in METHODS[:1]] + [s[-1] for s in STAGES] + [m[-1] for m in METHODS[1:]]:
+        labels = [m[-1] for m in METHODS[:1]] + [s[-1] for s in STAGES] + [m[-1] for m in METHODS[1:]]
+        for label in dict.fromkeys(labels):  # a label may time several functions: once
             own = median(stage[label])
-            accounted += own
-            rows.append([label, calls[label], own, 1000 * own / n, 1000 * own / max(keyframes, 1)])
+            overlapped = thread[label] != "MainThread"
+            accounted += 0.0 if overlapped else own
+            shown = f"{label} (frame thread, overlapped)" if overlapped else label
+            rows.append([shown, calls[label], own, 1000 * own / n, 1000 * own / max(keyframes, 1)])
         other = t - accounted
-        rows.append(["other (reading, triangulation, DB, map I/O, eval)", "", other, 1000 * other / n, ""])
+        rest = "other (waiting for frames, triangulation, DB, map I/O, eval)"
+        rows.append([rest, "", other, 1000 * other / n, ""])
         rows.append(["whole slam run", "", t, 1000 * t / n, 1000 * t / max(keyframes, 1)])
         print(table(["stage", "calls", "s", "ms a frame", "ms a keyframe"], rows))
-        front = t - median(stage["odometry"]) - median(stage["optimization"]) - other
+        odometry_in_main = 0.0 if thread["odometry"] != "MainThread" else median(stage["odometry"])
+        front = accounted - median(stage["optimization"]) - odometry_in_main
         print(f"front end (detection .. tracking, loop query and verification): "
               f"{1000 * front / max(keyframes, 1):.0f} ms a keyframe")  # fmt: skip
         print(f"real-time factor of the whole run (sequence s / wall s): {duration / t:.3f}")
