@@ -57,6 +57,24 @@ def ellipse_from_points(points: np.ndarray, scale: float = 2.5) -> tuple[np.ndar
     return pts.mean(axis=0), cov * scale**2
 
 
+def ellipses_from_clusters(
+    points: np.ndarray, clusters: list[np.ndarray], scale: float = 2.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`ellipse_from_points` of every cluster (indices into ``points``) at once: centres
+    (C, 2) and ellipse matrices (C, 2, 2).  A frame has hundreds of clusters, and the per-cluster
+    calls of ``numpy.cov`` cost more than the clustering's arithmetic."""
+    if not clusters:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    sizes = np.array([len(c) for c in clusters])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    pts = np.asarray(points, dtype=float)[np.concatenate(clusters)]
+    centres = np.add.reduceat(pts, starts, axis=0) / sizes[:, None]
+    d = pts - np.repeat(centres, sizes, axis=0)
+    outer = d[:, :, None] * d[:, None, :]
+    cov = np.add.reduceat(outer, starts, axis=0) / (sizes - 1)[:, None, None] + np.eye(2) * 0.25
+    return centres, cov * scale**2
+
+
 def dominant_orientation(pixels: np.ndarray) -> float:
     """Angle (radians) of the peak of the magnitude-weighted gradient orientation histogram.
 

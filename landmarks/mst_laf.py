@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from landmarks.affine_frame import AffineFrameParams, ellipse_from_points
+from landmarks.affine_frame import AffineFrameParams, ellipses_from_clusters
 from landmarks.interest_points import InterestPointParams, interest_points
 from landmarks.mst_clustering import ZahnParams, mst_clusters
 from landmarks.types import Region
@@ -72,13 +72,14 @@ def detect(image: np.ndarray, params: MstLafParams | None = None) -> list[Region
     points = interest_points(image, params.points)
     regions = []
     max_radius = params.max_radius_fraction * image.shape[0]
-    for cluster in mst_clusters(points, params.clustering):
-        center, shape = ellipse_from_points(points[cluster], params.frame.ellipse_scale)
-        evals = np.linalg.eigvalsh(shape)
-        radius = float(np.sqrt(np.sqrt(evals[0] * evals[1])))
+    clusters = mst_clusters(points, params.clustering)
+    centres, shapes = ellipses_from_clusters(points, clusters, params.frame.ellipse_scale)
+    evals = np.linalg.eigvalsh(shapes) if len(clusters) else np.zeros((0, 2))
+    for cluster, center, shape, (small, large) in zip(clusters, centres, shapes, evals, strict=True):
+        radius = float(np.sqrt(np.sqrt(small * large)))
         if radius < params.min_radius or radius > max_radius:
             continue
-        if np.sqrt(evals[1] / evals[0]) > params.max_elongation:
+        if np.sqrt(large / small) > params.max_elongation:
             continue
         regions.append(Region(center, shape, radius, float(len(cluster)), DETECTOR_NAME))
     regions.sort(key=lambda r: -r.saliency)
