@@ -49,12 +49,34 @@ def _sample(img: np.ndarray, x: float, y: float) -> np.float32:
 def _window(img: np.ndarray, cx: float, cy: float, size: int, out: np.ndarray) -> float:
     """``out`` <- the ``size`` x ``size`` window centred on ``(cx, cy)``; returns its std."""
     x0, y0 = cx - 0.5 * (size - 1), cy - 0.5 * (size - 1)
+    h, w = img.shape
+    fx0, fy0 = math.floor(x0), math.floor(y0)
+    # away from the border (one pixel spare for rounding) the clamps are not needed: the same
+    # arithmetic as _sample without them
+    inside = fx0 >= 0 and fy0 >= 0 and fx0 + size + 1 < w and fy0 + size + 1 < h
     s1 = 0.0
-    for i in range(size):
-        for j in range(size):
-            v = _sample(img, x0 + j, y0 + i)
-            out[i, j] = v
-            s1 += v
+    if inside:
+        for i in range(size):
+            y = y0 + i
+            fy = math.floor(y)
+            ay = y - fy
+            r0 = int(fy)
+            for j in range(size):
+                x = x0 + j
+                fx = math.floor(x)
+                ax = x - fx
+                c0 = int(fx)
+                top = (1.0 - ax) * img[r0, c0] + ax * img[r0, c0 + 1]
+                bottom = (1.0 - ax) * img[r0 + 1, c0] + ax * img[r0 + 1, c0 + 1]
+                v = np.float32((1.0 - ay) * top + ay * bottom)
+                out[i, j] = v
+                s1 += v
+    else:
+        for i in range(size):
+            for j in range(size):
+                v = _sample(img, x0 + j, y0 + i)
+                out[i, j] = v
+                s1 += v
     mean = s1 / (size * size)
     s2 = 0.0
     for i in range(size):
