@@ -1,18 +1,19 @@
-"""Robust homographies between small point sets, with the hypotheses scored in batches.
+"""Robust homographies between small point sets, RANSAC compiled.
 
 The patch verification (:mod:`landmarks.verify`) fits a homography to 10-40 corner shifts, of
 which typically half are wrong (a correlation peak on the wrong texture), several times per
 tentative match and thousands of times a sequence.  OpenCV's ``findHomography(..., RANSAC)``
-solves each 4-point hypothesis by an eigen-decomposition of its own (a 9x9 system) and costs 1-3 ms at that
-outlier share; here the same algorithm (uniform 4-point samples, a sample's triangles must keep
-their orientation, the inlier count decides, the number of hypotheses adapts to the best inlier
-share for the given confidence, and the winner is refined by least squares on its inliers) solves
-each hypothesis in compiled code (numba), about a tenth of the time.  The winner's inliers are
-refined as OpenCV refines them (linear least squares, then Levenberg-Marquardt on the distance
-in the second image), also compiled.
+solves each 4-point hypothesis by an eigen-decomposition of its own (a 9x9 system) and costs
+1-3 ms a fit at that outlier share.  Here the same algorithm runs compiled (numba): uniform
+4-point samples whose triangles keep their orientation, each solved as an 8x8 linear system, the
+inlier count deciding (ties: the smaller squared error), the number of hypotheses adapting to the
+best inlier share for the given confidence; then the winner's inliers refined as OpenCV refines
+them (linear least squares, then Levenberg-Marquardt on the distance in the second image) and
+refitted until its inliers are the points it was fitted to.  About a fifteenth of the time; other
+samples than OpenCV's, so on ambiguous point sets other inliers (``docs/benchmarks.md``, 16).
 
 Fischler and Bolles, "Random sample consensus", CACM 24(6), 1981; Hartley and Zisserman,
-*Multiple View Geometry*, 2nd ed., Alg. 4.4 (normalised DLT) and Alg. 4.6 (adaptive RANSAC).
+*Multiple View Geometry*, 2nd ed., Alg. 4.2 (normalisation) and Alg. 4.6 (adaptive RANSAC).
 """
 
 from __future__ import annotations
