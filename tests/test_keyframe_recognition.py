@@ -305,3 +305,30 @@ def test_matches_tracked_into_the_excluded_recent_frames_do_not_count():
     # a query without excluded frames (the Table-1 protocol's) is answered as before
     a, b = tracked.query(walk[12]), untracked.query(walk[12])
     assert (a.place, a.score, a.evidence["support"]) == (b.place, b.score, b.evidence["support"])
+
+
+def test_detection_on_two_threads_equals_one_after_another_and_survives_a_fork():
+    import multiprocessing
+
+    import cv2
+
+    from landmarks.recognition.multiscale import detect_at_scales, detect_one
+
+    rng = np.random.default_rng(3)
+    grey = cv2.GaussianBlur(rng.uniform(0, 255, (120, 160)).astype(np.uint8), (0, 0), 1.2)
+    jobs = (("kadir-brady", 1), ("mst-laf", 1), ("mst-laf", 2), ("mst-laf", 3))
+    threaded = detect_at_scales(grey, jobs)
+    serial = [detect_one(grey, d, f) for d, f in jobs]
+    for (ra, pa), (rb, pb) in zip(threaded, serial, strict=True):
+        assert [r.center.tolist() for r in ra] == [r.center.tolist() for r in rb] and len(ra)
+        assert all(np.array_equal(a.pixels, b.pixels) for a, b in zip(pa, pb, strict=True))
+    # a child forked after the pool started makes its own (threads do not survive a fork)
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        counts = pool.apply_async(_count_regions, (grey, jobs)).get(timeout=60)  # hangs without the fix
+    assert counts == [len(r) for r, _ in serial]
+
+
+def _count_regions(grey, jobs):
+    from landmarks.recognition.multiscale import detect_at_scales
+
+    return [len(r) for r, _ in detect_at_scales(grey, jobs)]

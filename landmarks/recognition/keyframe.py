@@ -39,7 +39,6 @@ from collections import defaultdict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field, replace
 
-import cv2
 import numpy as np
 
 from landmarks.database import LocationDatabase
@@ -47,6 +46,7 @@ from landmarks.image import grey as to_grey
 from landmarks.kadir_brady import KadirBradyParams
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.recognition.camera_mask import camera_pixels, fixed_fraction
+from landmarks.recognition.multiscale import detect_at_scales
 from landmarks.recognition.place import PlaceAnswer
 from landmarks.recognition.spatial import (
     SAME,
@@ -267,19 +267,19 @@ class KeyframeRecognizer:
 
     # -- the image side ------------------------------------------------------------------------
     def describe(self, image: np.ndarray) -> RegionSet:
-        """Regions of every configured detector, normalized patches and unit descriptors."""
-        from landmarks import detect_regions, extract_patches
+        """Regions of every configured detector, normalized patches and unit descriptors.
 
+        The detectors (one per image scale) run on two threads
+        (:func:`landmarks.recognition.multiscale.detect_at_scales`): the same regions as one after
+        another.
+        """
         grey = to_grey(image)
         fixed = self._fixed if self._fixed is not None and self._fixed.shape == grey.shape else None
         regions: list[Region] = []
         patches: list[Patch] = []
-        for detector, factor in self.config.detectors:
-            img = grey if factor == 1 else cv2.resize(grey, None, fx=factor, fy=factor,
-                                                      interpolation=cv2.INTER_CUBIC)  # fmt: skip
-            params = self.config.kadir_brady if detector == "kadir-brady" else None
-            found = detect_regions(img, detector, params)
-            for r, p in zip(found, extract_patches(img, found), strict=True):
+        detected = detect_at_scales(grey, self.config.detectors, self.config.kadir_brady)
+        for (_, factor), (found, extracted) in zip(self.config.detectors, detected, strict=True):
+            for r, p in zip(found, extracted, strict=True):
                 if patch_contrast(p.pixels) < self.config.min_patch_contrast:
                     continue
                 if factor != 1:
