@@ -82,6 +82,26 @@ def _turn(p: np.ndarray, i: int, j: int, k: int) -> float:
 
 
 @njit(cache=True)
+def _map(h: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
+    """``H (x, y)`` and the homogeneous scale ``w``; NaN and ``w = 0`` where H sends the point
+    to infinity (compiled division by zero raises)."""
+    w = h[6] * x + h[7] * y + 1.0
+    if w == 0.0:
+        return np.nan, np.nan, 0.0
+    return (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w, w
+
+
+@njit(cache=True)
+def _error2(h: np.ndarray, x: float, y: float, u: float, v: float) -> float:
+    """Squared distance from ``H (x, y)`` to ``(u, v)``; infinite at infinity."""
+    pu, pv, w = _map(h, x, y)
+    if w == 0.0:
+        return np.inf
+    du, dv = pu - u, pv - v
+    return du * du + dv * dv
+
+
+@njit(cache=True)
 def _best_consensus(
     src: np.ndarray, dst: np.ndarray, limit2: float, confidence: float, max_iterations: int, seed: int
 ) -> np.ndarray:
@@ -132,14 +152,7 @@ def _best_consensus(
             continue
         count, cost = 0, 0.0
         for m in range(n):
-            x, y = src[m, 0], src[m, 1]
-            w = h[6] * x + h[7] * y + 1.0
-            if w == 0.0:
-                inlier[m] = False
-                continue
-            du = (h[0] * x + h[1] * y + h[2]) / w - dst[m, 0]
-            dv = (h[3] * x + h[4] * y + h[5]) / w - dst[m, 1]
-            e2 = du * du + dv * dv
+            e2 = _error2(h, src[m, 0], src[m, 1], dst[m, 0], dst[m, 1])
             inlier[m] = e2 <= limit2
             if inlier[m]:
                 count += 1
@@ -154,12 +167,6 @@ def _best_consensus(
                 enough = math.log(1.0 - confidence) / math.log(1.0 - share**4)
                 needed = min(max_iterations, int(math.ceil(enough)))  # noqa: RUF046 (numba: float ceil)
     return best
-
-
-@njit(cache=True)
-def _map(h: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
-    w = h[6] * x + h[7] * y + 1.0
-    return (h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w, w
 
 
 @njit(cache=True)
@@ -193,8 +200,7 @@ def _refine(src: np.ndarray, dst: np.ndarray, use: np.ndarray, iterations: int) 
         c = 0.0
         for m in range(len(src)):
             if use[m]:
-                pu, pv, _ = _map(hh, src[m, 0], src[m, 1])
-                c += (pu - dst[m, 0]) ** 2 + (pv - dst[m, 1]) ** 2
+                c += _error2(hh, src[m, 0], src[m, 1], dst[m, 0], dst[m, 1])
         return c
 
     current = cost(h)
@@ -206,6 +212,8 @@ def _refine(src: np.ndarray, dst: np.ndarray, use: np.ndarray, iterations: int) 
                 continue
             x, y = src[m, 0], src[m, 1]
             pu, pv, w = _map(h, x, y)
+            if w == 0.0:
+                continue
             ru, rv = pu - dst[m, 0], pv - dst[m, 1]
             J[:] = 0.0
             J[0, 0], J[0, 1], J[0, 2], J[0, 6], J[0, 7] = x / w, y / w, 1.0 / w, -pu * x / w, -pu * y / w
@@ -257,8 +265,7 @@ def _ransac(
             return H, np.zeros(n, np.bool_)
         now = np.zeros(n, np.bool_)
         for m in range(n):
-            pu, pv, w = _map(h, src_n[m, 0], src_n[m, 1])
-            now[m] = w != 0.0 and (pu - dst_n[m, 0]) ** 2 + (pv - dst_n[m, 1]) ** 2 <= limit2
+            now[m] = _error2(h, src_n[m, 0], src_n[m, 1], dst_n[m, 0], dst_n[m, 1]) <= limit2
         if (now == used).all() or now.sum() < 4:
             break
         used = now

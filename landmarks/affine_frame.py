@@ -47,22 +47,13 @@ class AffineFrameParams:
     orientation: str = "upright"
 
 
-def ellipse_from_points(points: np.ndarray, scale: float = 2.5) -> tuple[np.ndarray, np.ndarray]:
-    """Centre (2,) and ellipse matrix (2, 2) of a point set: its covariance times ``scale**2``.
-
-    A quarter-pixel variance is added so that a cluster along one pixel row has an ellipse.
-    """
-    pts = np.asarray(points, dtype=float)
-    cov = np.cov(pts.T) + np.eye(2) * 0.25
-    return pts.mean(axis=0), cov * scale**2
-
-
 def ellipses_from_clusters(
     points: np.ndarray, clusters: list[np.ndarray], scale: float = 2.5
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`ellipse_from_points` of every cluster (indices into ``points``) at once: centres
-    (C, 2) and ellipse matrices (C, 2, 2).  A frame has hundreds of clusters, and the per-cluster
-    calls of ``numpy.cov`` cost more than the clustering's arithmetic."""
+    """Centre (C, 2) and ellipse matrix (C, 2, 2) of every cluster (indices into ``points``): the
+    cluster's covariance times ``scale**2``, with a quarter-pixel variance added so that a cluster
+    along one pixel row has an ellipse.  All clusters at once: a frame has hundreds, and a
+    ``numpy.cov`` per cluster cost more than the clustering's arithmetic."""
     if not clusters:
         return np.zeros((0, 2)), np.zeros((0, 2, 2))
     sizes = np.array([len(c) for c in clusters])

@@ -65,12 +65,6 @@ def _mapped_centroid(patch_to_image: np.ndarray, corners: np.ndarray) -> np.ndar
     return c[:2] / c[2]
 
 
-def in_view(guess: np.ndarray, shape: tuple[int, ...]) -> bool:
-    """Whether any predicted corner falls inside an image of ``shape``."""
-    h, w = shape[:2]
-    return bool(((guess[:, 0] >= 0) & (guess[:, 0] < w) & (guess[:, 1] >= 0) & (guess[:, 1] < h)).any())
-
-
 def match_among_regions(
     cand: Candidate,
     grey: np.ndarray,

@@ -37,7 +37,7 @@ from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
 from landmarks.verify import patch_corners
 from slam.config import CHOICES, RunConfig
-from slam.frontend.following import Candidate, in_view, match_among_regions, match_by_flow, predicted_corners
+from slam.frontend.following import Candidate, match_among_regions, match_by_flow, predicted_corners
 from slam.frontend.placement import PointSource, depth_placed, triangulated
 from slam.frontend.point_tracks import FrameTracks
 from slam.io.sequence import Frame
@@ -137,7 +137,6 @@ class Frontend:
         self._path = 0.0
         self._prev_odometry: np.ndarray | None = None
         self._prev_image: np.ndarray | None = None
-        self._verify_cache: tuple[np.ndarray, np.ndarray] | None = None
         # Mode "tracks": point tracks through the frames, every candidate track that had a view in
         # the last keyframes (also those already learned or lost), and the tensor of each
         # keyframe triple, computed once.
@@ -275,8 +274,7 @@ class Frontend:
                 if len(track.views) >= cfg.min_views:
                     to_learn.append(track)
                 continue
-            if j is not None:
-                taken.add(j)
+            if j is not None:  # already in ``taken``
                 track.descriptor = descriptors[j]
                 track.descriptors.append(descriptors[j])
                 track.view_transforms.append(np.linalg.inv(patches[j].image_T_patch) @ res.homography)
@@ -369,7 +367,7 @@ class Frontend:
         """Re-find every candidate in the new keyframe (:mod:`slam.frontend.following`): among
         its regions, else by optical flow; ``taken`` receives the regions that matched."""
         cfg = self.cfg.frontend
-        grey = self._verify_image(image)
+        grey = np.asarray(image, dtype=np.float32)  # once per keyframe, not per verification
         found: list[tuple[MatchResult | None, int | None]] = []
         lost: list[int] = []
         guesses: list[np.ndarray | None] = []
@@ -380,7 +378,7 @@ class Frontend:
             )
             kf_T_anchor = invert(kf.odometry_pose) @ self.keyframes[track.anchor].odometry_pose
             guess = predicted_corners(track.anchor_points, kf_T_anchor, self.camera, cand.last)
-            if guess is not None and not in_view(guess, image.shape):
+            if guess is not None and not self.camera.contains(guess).any():
                 found.append((None, None))
                 continue
             res, j = match_among_regions(
@@ -398,12 +396,6 @@ class Frontend:
                 if res is not None:
                     found[i] = (res, None)
         return found
-
-    def _verify_image(self, image: np.ndarray) -> np.ndarray:
-        """``image`` as float32, converted once per keyframe (every verification would otherwise)."""
-        if self._verify_cache is None or self._verify_cache[0] is not image:
-            self._verify_cache = (image, np.asarray(image, dtype=np.float32))
-        return self._verify_cache[1]
 
     def finish(self) -> None:
         """Learn the candidates still being tracked when the sequence ends."""
