@@ -329,6 +329,7 @@ class OrbBowRecognizer:
         self.database = BowDatabase()
         self.features: list[OrbFeatures] = []
         self.places: list[Hashable] = []
+        self._images_of: dict[Hashable, list[int]] = {}  # place -> indices into ``features``
         self._scene: np.ndarray | None = None  # away from the camera's pixels (``fixed_margin``)
 
     def __len__(self) -> int:
@@ -361,17 +362,33 @@ class OrbBowRecognizer:
             assert f.bow is not None
             self.database.add(f.bow)
 
-    def add(self, image: np.ndarray, place: Hashable) -> None:
-        """Store one map image labelled with its place."""
-        f = self.describe(image)
+    def add(self, image: np.ndarray, place: Hashable, *, described: OrbFeatures | None = None) -> None:
+        """Store one map image labelled with its place (``described``: its :meth:`describe`, if at
+        hand)."""
+        f = self.describe(image) if described is None else described
         assert f.bow is not None
         self.database.add(f.bow)
+        self._images_of.setdefault(place, []).append(len(self.features))
         self.features.append(f)
         self.places.append(place)
 
-    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
-        """The place shown by ``image`` among the stored places ``allowed`` accepts."""
-        f = self.describe(image)
+    def scores(self, described: OrbFeatures, places: Sequence[Hashable]) -> np.ndarray:
+        """Per place, the best bag-of-words score ``described`` (a query's :meth:`describe`) has
+        with one of its images (0 for a place the map does not hold): DBoW2's ``s(v_t, v_j)``,
+        the score its one-walk decision normalizes (:mod:`landmarks.recognition.walk`).  One
+        inverted-index query for every stored image; no geometric check (on the corridor walk,
+        checking the walk decision's answer by its fundamental-matrix inliers lost more right
+        answers than false ones, docs/results/loop-walk.md)."""
+        assert described.bow is not None
+        all_scores = self.database.query(described.bow) if len(self) else np.zeros(0)
+        return np.array([max((float(all_scores[i]) for i in self._images_of.get(p, ())), default=0.0)
+                         for p in places])  # fmt: skip
+
+    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None, *,
+              described: OrbFeatures | None = None) -> PlaceAnswer:  # fmt: skip
+        """The place shown by ``image`` among the stored places ``allowed`` accepts
+        (``described``: its :meth:`describe`, if at hand)."""
+        f = self.describe(image) if described is None else described
         assert f.bow is not None
         scores = self.database.query(f.bow) if len(self) else np.zeros(0)
         if allowed is not None:

@@ -205,6 +205,7 @@ class RegionSet:
     descriptors: np.ndarray  # (n, d), unit rows
     centres: np.ndarray  # (n, 2)
     frames: np.ndarray  # (n, 3, 3) image_T_patch
+    diagonal: float = float("nan")  # of the image, pixels: the tolerances are fractions of it
 
     def __len__(self) -> int:
         return len(self.regions)
@@ -260,6 +261,7 @@ class KeyframeRecognizer:
         self._place_ids: dict[Hashable, int] = {}  # place -> column of ``_nearest_by_place``
         self._landmark_place: list[int] = []  # per landmark: its place's id
         self._adjacent: dict[Hashable, set[Hashable]] = defaultdict(set)
+        self._keyframes_of: dict[Hashable, list[int]] = defaultdict(list)
         self._segment = 0
         self._continues = False  # the next image follows the last one
         self._track_end: list[int] = []  # per track: the last keyframe it reaches
@@ -291,7 +293,7 @@ class KeyframeRecognizer:
         desc = describe_patches([p.pixels for p in patches], self.config.descriptor)
         centres = np.array([r.center for r in regions], dtype=float).reshape(-1, 2)
         frames = np.array([p.image_T_patch for p in patches], dtype=float).reshape(-1, 3, 3)
-        return RegionSet(regions, patches, desc, centres, frames)
+        return RegionSet(regions, patches, desc, centres, frames, float(np.hypot(*grey.shape[:2])))
 
     def fit(self, images: Sequence[np.ndarray]) -> None:
         """Find the camera's fixed pixels in ``images`` (frames of the walks to be learned; no labels).
@@ -310,11 +312,12 @@ class KeyframeRecognizer:
         self._continues = False
         self._segment += 1
 
-    def add(self, image: np.ndarray, place: Hashable) -> None:
-        """Add the next image of the walk, showing ``place``."""
-        rs = self.describe(image)
+    def add(self, image: np.ndarray, place: Hashable, *, described: RegionSet | None = None) -> None:
+        """Add the next image of the walk, showing ``place`` (``described``: its :meth:`describe`,
+        when the caller has it already)."""
+        rs = self.describe(image) if described is None else described
         n = len(rs)
-        diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
+        diagonal = rs.diagonal
         k = len(self.keyframes)
         tracks = np.arange(len(self._track_end), len(self._track_end) + n)
         self._track_end.extend([k] * n)
@@ -324,6 +327,7 @@ class KeyframeRecognizer:
                 self._adjacent[place].add(other.place)
                 self._adjacent[other.place].add(place)
         self._place_ids.setdefault(place, len(self._place_ids))
+        self._keyframes_of[place].append(k)
         self.keyframes.append(kf)
         if self.config.split_shared_regions:
             self._find_shared_regions(k, diagonal)
@@ -496,15 +500,28 @@ class KeyframeRecognizer:
         ka, kb = self.keyframes[a], self.keyframes[b]
         return ka.segment == kb.segment and abs(a - b) <= self.config.neighbour_keyframes
 
-    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
-        """Which learned place ``image`` shows.
+    def scores(self, described: RegionSet, places: Sequence[Hashable]) -> np.ndarray:
+        """The support ``described`` (a query's :meth:`describe`) gives each of ``places``: every
+        keyframe of the place verified directly, without the retrieval step; 0 for a place the
+        map does not hold.  What :mod:`landmarks.recognition.walk` compares a query with its own
+        recent past by."""
+        out = np.zeros(len(places))
+        for i, p in enumerate(places):
+            for k in self._keyframes_of.get(p, ()):
+                out[i] += self.support(k, self.verify(described, k, described.diagonal), described,
+                                       described.diagonal)  # fmt: skip
+        return out
+
+    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None, *,
+              described: RegionSet | None = None) -> PlaceAnswer:  # fmt: skip
+        """Which learned place ``image`` shows (``described``: its :meth:`describe`, if at hand).
 
         ``place=None`` when no keyframe verifies.  The score is the best place's lead over the
         best independent rival; when the (allowed) map holds no place independent of the
         winner, as early in a walk, over the runner-up, and 0 in a map of one place.
         """
         cfg = self.config
-        rs = self.describe(image)
+        rs = self.describe(image) if described is None else described
         evidence: dict = {"regions": len(rs), "landmarks": len(self.database)}
         if not len(self.database) or not len(rs):
             return PlaceAnswer(None, 0.0, [], evidence)
@@ -518,7 +535,7 @@ class KeyframeRecognizer:
         for hit in self.database.query(rs.descriptors, min_similarity=-np.inf, top_k=cfg.top_k, allowed=mask):
             votes[self.owner[hit.landmark_index][0]].add(hit.query_index)
         candidates = sorted(votes, key=lambda k: (-len(votes[k]), k))[: cfg.candidates]
-        diagonal = float(np.hypot(*np.asarray(image).shape[:2]))
+        diagonal = rs.diagonal
         verified = {k: self.verify(rs, k, diagonal) for k in candidates}
         if cfg.skip_tracked and allowed is not None:
             verified = {k: m[self._untracked(k, m[:, 1], allowed)] for k, m in verified.items()}

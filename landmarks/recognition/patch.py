@@ -36,6 +36,10 @@ from landmarks.recognition.place import PlaceAnswer
 from landmarks.types import Landmark, Patch, Region
 from landmarks.verify import MatchResult, VerifyParams, verify_match
 
+# landmarks each query region votes with in a walk's profile (PatchRecognizer.scores): enough
+# to reach past the recent frames, which hold a region's most similar landmarks
+WALK_TOP_K = 10
+
 
 @dataclass(frozen=True)
 class PatchRecognizerConfig:
@@ -172,12 +176,13 @@ class PatchRecognizer:
         """The next image does not follow the last one (a gap in the walk): no links across it."""
         self._previous = None
 
-    def add(self, image: np.ndarray, place: Hashable) -> None:
-        """Add the next image of the walk, showing ``place``; learns the landmarks it completes."""
+    def add(self, image: np.ndarray, place: Hashable, *, described: tuple | None = None) -> None:
+        """Add the next image of the walk, showing ``place``; learns the landmarks it completes
+        (``described``: its :meth:`describe`, when the caller has it already)."""
         if self.config.descriptor == "gabor" and self.database.alphas is None:
             self.fit([image])
         grey = to_grey(image)
-        regions, patches, desc = self.describe(grey)
+        regions, patches, desc = self.describe(grey) if described is None else described
         view = _View(grey, place, regions, patches, desc, [-1] * len(regions))
         prev = self._previous
         if prev is not None and len(prev.regions) and len(regions):
@@ -248,8 +253,29 @@ class PatchRecognizer:
         return self.database.add(lm)
 
     # -- recognition ---------------------------------------------------------------------------
-    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None) -> PlaceAnswer:
-        """Which learned place ``image`` shows, with its evidence; ``place=None`` if there is none.
+    def scores(self, described: tuple, places: Sequence[Hashable]) -> np.ndarray:
+        """Per place, how many of the query's regions (``described``, its :meth:`describe`) have a
+        landmark seen there among their ``WALK_TOP_K`` most similar ones, at ``min_similarity``
+        or more: the votes of :meth:`query` without its ratio test between places, which along
+        a walk would give every vote to the frames just before (what
+        :mod:`landmarks.recognition.walk` compares a query with its recent past by)."""
+        desc = described[2]
+        out = np.zeros(len(places))
+        if not len(self.database) or not len(desc):
+            return out
+        column = {p: i for i, p in enumerate(places)}
+        voted: set[tuple[int, int]] = set()
+        for m in self.database.query(desc, min_similarity=self.config.min_similarity, top_k=WALK_TOP_K):
+            for p in self.seen_at[m.landmark_index]:
+                if p in column and (m.query_index, column[p]) not in voted:
+                    voted.add((m.query_index, column[p]))
+                    out[column[p]] += 1.0
+        return out
+
+    def query(self, image: np.ndarray, allowed: Callable[[Hashable], bool] | None = None, *,
+              described: tuple | None = None) -> PlaceAnswer:  # fmt: skip
+        """Which learned place ``image`` shows, with its evidence; ``place=None`` if there is none
+        (``described``: its :meth:`describe`, if at hand).
 
         A query region votes for the places where its most similar landmark was seen, when that
         landmark is clearly closer than the most similar one seen only elsewhere (a ratio test
@@ -260,7 +286,7 @@ class PatchRecognizer:
         """
         cfg = self.config
         grey = to_grey(image)
-        regions, patches, desc = self.describe(grey)
+        regions, patches, desc = self.describe(grey) if described is None else described
         evidence: dict = {"regions": len(regions), "landmarks": len(self.database)}
         if not len(self.database) or not len(desc):
             return PlaceAnswer(None, 0.0, [], evidence)

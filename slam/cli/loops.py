@@ -132,20 +132,32 @@ def _figures(result: MethodResult, resamples: int, block: int | None) -> dict:
     return {**_rounded({k: v for k, v in f.items() if k not in exact}), **{k: f[k] for k in exact}}
 
 
+def _base(result: MethodResult) -> str:
+    """The recognizer's name (``<method> +walk`` is the same recognizer after the walk's checks)."""
+    return result.extra.get("base_method", result.method)
+
+
 def _comparisons(results: list[MethodResult], resamples: int, block: int | None) -> list[dict]:
-    """Each method against orb-bow on the same protocol (same ``T``), paired bootstrap."""
+    """Each method against orb-bow on the same protocol (same ``T``; a walk's answers after the
+    walk checks against orb-bow's after the same checks), paired bootstrap."""
     from slam.evaluation.loops import paired_bootstrap
 
     if not resamples:
         return []
+
+    def protocol(r: MethodResult) -> tuple:
+        return r.extra.get("images_per_location"), bool(r.extra.get("walk_checks"))
+
     out = []
-    for base in (r for r in results if r.method == BASELINE):
-        t = base.extra.get("images_per_location")
+    for base in (r for r in results if _base(r) == BASELINE):
         for r in results:
-            if r.method != BASELINE and r.extra.get("images_per_location") == t:
+            if _base(r) != BASELINE and protocol(r) == protocol(base):
                 c = paired_bootstrap(r, base, resamples, block=block)
+                t, checked = protocol(r)
                 if t is not None:
                     c["images_per_location"] = t
+                if checked:
+                    c["walk_checks"] = True
                 out.append(_rounded(c))
     return out
 
@@ -180,8 +192,9 @@ def _ci(f: dict, key: str) -> str:
 
 
 def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: str) -> None:
+    width = max([32, *(len(name) for name, _ in rows)])
     print(
-        f"{'method':<32} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} "
+        f"{'method':<{width}} {'T':>3} {'correct':>8} {'false':>6} {'not rec.':>9} {'R@100%P':>20} "
         f"{'at score':>9} {'AP':>20} {'s/query':>8}"
     )
     for name, f in rows:
@@ -189,7 +202,7 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
         at = f.get("threshold_at_100_precision")
         at = "-" if at is None else f">= {_rounded_down(at)}"
         print(
-            f"{name:<32} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
+            f"{name:<{width}} {t!s:>3} {f['correct']:>8.3f} {f['false']:>6.3f} {f['not_recognized']:>9.3f} "
             f"{_ci(f, 'recall_at_100_precision'):>20} {at:>9} {_ci(f, 'auc_pr'):>20} {f['seconds']:>8.3f}"
         )
     blocks = sorted({f["bootstrap_block"] for _, f in rows if "bootstrap_block" in f})
@@ -205,7 +218,7 @@ def _print_table(rows: list[tuple[str, dict]], comparisons: list[dict], mode: st
                 lo, hi = c[f"{key}_difference_ci"]
                 parts.append(f"{label} {c[f'{key}_difference']:+.3f} [{lo:+.2f}, {hi:+.2f}] "
                              f"{100 * c[f'{key}_higher_fraction']:.0f} %")  # fmt: skip
-            print(f"{c['method']:<32} {t!s:>3}  " + "   ".join(parts))
+            print(f"{c['method']:<{width}} {t!s:>3}  " + "   ".join(parts))
 
 
 DEFAULT_LOCATION_SIZE = 8
@@ -303,7 +316,10 @@ def cmd_loops(args: argparse.Namespace) -> int:
     comparisons = _comparisons(results, args.bootstrap, args.bootstrap_block)
     if args.json:
         methods: dict[str, dict] = {}
-        for name, f in rows:
+        for r, (name, f) in zip(results, rows, strict=True):
+            if r.extra.get("walk_checks"):  # after the walk's checks: beside the method's own figures
+                methods.setdefault(_base(r), {})["after_walk_checks"] = f
+                continue
             entry = methods.setdefault(name, {})
             if "images_per_location" in f:
                 entry.setdefault("by_images_per_location", {})[str(f["images_per_location"])] = f
@@ -444,12 +460,14 @@ def _posed_sequence(args, factories):
 
 
 def _run_walk(factories, images: list[np.ndarray], truth, exclude: int) -> list[MethodResult]:
-    from slam.evaluation.loops import evaluate_sequence
+    """Every method's own answers, and (for a method that can score a query against each earlier
+    frame) its answers after the one-walk decision (:mod:`landmarks.recognition.walk`)."""
+    from slam.evaluation.loops import evaluate_walk
 
     results = []
     for name, make in factories.items():
         _progress(name)
-        results.append(evaluate_sequence(make, images, truth, exclude))
+        results.extend(evaluate_walk(make, images, truth, exclude))
     return results
 
 

@@ -30,7 +30,7 @@ import csv
 import re
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -39,11 +39,13 @@ import numpy as np
 from geometry.compat import renamed_attributes
 from landmarks.recognition.place import PlaceAnswer
 from landmarks.recognition.registry import METHODS, Factory, Recognizer
+from landmarks.recognition.walk import WalkDecision, WalkDecisionConfig, decision_for, supports_walk_decision
 from slam.errors import LoopDataError, SequenceError
 from slam.io.common import CUT_SHORT, IMAGE_SUFFIXES, decode_image
 
 _INDEX = re.compile(r"[0-9]+", re.ASCII)  # int() would also take "+1", "0_1" and other scripts' digits
 MIN_WIDTH = 320  # smaller images are upsampled: the detectors' scales assume at least this
+WALK_SUFFIX = "+walk"  # a method's answers after the one-walk decision are named "<method> +walk"
 
 
 # -- data --------------------------------------------------------------------------------------
@@ -360,28 +362,71 @@ def evaluate_two_traversals(
 def evaluate_sequence(
     factory: Factory, images: Sequence[np.ndarray], truth: dict[int, set[int]], exclude: int
 ) -> MethodResult:
-    """One walk: each frame queried against the frames before it (less the last ``exclude``)."""
+    """One walk: each frame queried against the frames before it (less the last ``exclude``);
+    the method's own answers (:func:`evaluate_walk` also gives them after the walk's checks)."""
+    return evaluate_walk(factory, images, truth, exclude, checks=False)[0]
+
+
+def evaluate_walk(
+    factory: Factory,
+    images: Sequence[np.ndarray],
+    truth: dict[int, set[int]],
+    exclude: int,
+    checks: bool = True,
+    decision: WalkDecisionConfig | None = None,
+) -> list[MethodResult]:
+    """One walk, answered twice: by the method alone, and after the one-walk decision.
+
+    Each frame is described once, queried against the frames before it (less the last
+    ``exclude``), scored against every earlier frame for :class:`~landmarks.recognition.walk.
+    WalkDecision` (``checks`` and a method with ``scores``), then added to the map as its own
+    place.  ``decision`` defaults to the method's calibrated one
+    (:func:`landmarks.recognition.walk.decision_for`), with ``exclude`` set to this walk's.
+
+    Returns
+    -------
+    list of MethodResult
+        The method's own answers, then (when checked) the answers after the walk's checks, named
+        ``<method> +walk`` with ``extra["walk_checks"] = True``.
+    """
     t0 = time.perf_counter()
     method = factory()
     _fit(method, list(images))
     setup = time.perf_counter() - t0
+    checked = checks and supports_walk_decision(method)
+    walk = WalkDecision(replace(decision or decision_for(method.name), exclude=exclude)) if checked else None
     # A frame whose true matches all lie in the excluded recent past cannot be answered right.
     reachable = {i: {r for r in truth[i] if r < i - exclude} for i in truth}
-    answers, flags, times = [], [], []
+    own: list[PlaceAnswer] = []
+    after: list[PlaceAnswer] = []
+    times, walk_times = [], []
     for i, image in enumerate(images):
         t = time.perf_counter()
-        a = (
-            method.query(image, allowed=lambda p, i=i: p < i - exclude)
-            if i > exclude
-            else PlaceAnswer(None, 0.0)
-        )
+        described = method.describe(image) if checked else None
+        extra = {"described": described} if checked else {}
+        a = (method.query(image, allowed=lambda p, i=i: p < i - exclude, **extra) if i > exclude
+             else PlaceAnswer(None, 0.0))  # fmt: skip
         times.append(time.perf_counter() - t)
-        answers.append(a)
-        flags.append(a.place is not None and a.place in reachable[i])
-        method.add(image, i)
+        own.append(a)
+        if walk is not None:
+            t = time.perf_counter()
+            after.append(walk.decide(method.scores(described, list(range(i)))))
+            walk_times.append(times[-1] + time.perf_counter() - t)
+        method.add(image, i, **extra)
     has_truth = [bool(reachable[i]) for i in range(len(images))]
-    return MethodResult(method.name, answers, flags, sum(has_truth), float(np.median(times)), setup,
-                        {"exclude": exclude}, has_truth)  # fmt: skip
+
+    def result(name: str, answers: list[PlaceAnswer], seconds: list[float], **extra) -> MethodResult:
+        flags = [a.place is not None and a.place in reachable[i] for i, a in enumerate(answers)]
+        return MethodResult(name, answers, flags, sum(has_truth), float(np.median(seconds)), setup,
+                            {"exclude": exclude, **extra}, has_truth)  # fmt: skip
+
+    out = [result(method.name, own, times)]
+    if walk is not None:
+        cfg = walk.config
+        out.append(result(f"{method.name} {WALK_SUFFIX}", after, walk_times, walk_checks=True,
+                          base_method=method.name, island=cfg.island, sequence=cfg.sequence,
+                          min_score=cfg.min_score))  # fmt: skip
+    return out
 
 
 def plot_precision_recall(results: Sequence[MethodResult], path: str | Path, title: str) -> None:
