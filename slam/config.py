@@ -173,6 +173,15 @@ class LoopConfig:
         moves landmarks between keyframes).
     link_search_keyframes : int
         Old keyframes on each side of the landmarks' anchor searched for the nearest one.
+    walk_decision : bool
+        Verify only the place the one-walk decision of :mod:`landmarks.recognition.walk` names
+        among the keyframes far enough back (the keyframe's likeness to every earlier keyframe,
+        normalized, in islands, against the keyframes walked since, ``walk_sequence`` keyframes
+        agreeing on one offset), instead of the ``max_places`` places its tentative matches rank
+        best.  The likeness is :func:`slam.loops.closing.region_profile` of the keyframes' own
+        regions (every region, not only the learned landmarks).
+    walk_sequence : int
+        Keyframes whose contrasts the decision averages along one offset.
     """
 
     enabled: bool = True
@@ -193,6 +202,8 @@ class LoopConfig:
     max_link_distance_m: float = 0.45
     max_link_angle_deg: float = 30.0
     link_search_keyframes: int = 6
+    walk_decision: bool = True
+    walk_sequence: int = 8
 
 
 @dataclass
@@ -375,6 +386,9 @@ class RunConfig:
                 if key not in known:
                     raise ValueError(f"{source}: unknown key {key!r} in [{section}]")
                 value = _checked(value, getattr(target, key), f"{source}: [{section}] {key}")
+                least = MINIMUM.get((section, key))
+                if least is not None and value < least:
+                    raise ValueError(f"{source}: [{section}] {key} must be >= {least}, got {_shown(value)}")
                 allowed = CHOICES.get((section, key))
                 if allowed is not None and value not in allowed:
                     choices = ", ".join(allowed)
@@ -403,6 +417,12 @@ CHOICES: dict[tuple[str, str], tuple[str, ...]] = {
     ("graph", "init"): ("auto", "chordal", "odometry"),
     ("graph", "optimizer"): ("batch", "isam2"),
     ("walls", "source"): ("floorplan", "depth"),
+}
+
+
+#: Settings with a least value, checked where the file is read.
+MINIMUM: dict[tuple[str, str], int | float] = {
+    ("loops", "walk_sequence"): 1,
 }
 
 

@@ -134,3 +134,43 @@ def test_corridor_walk_after_the_walk_checks(tmp_path, capsys):
     # not resolved: one revisit of 56 frames is about 11 independent blocks, and orb-bow's most
     # confident answers miss the true window by a frame (measured: higher in 81 % of the resamples)
     assert c["auc_pr_difference"] > 0.1 and c["auc_pr_higher_fraction"] > 0.7
+
+
+# -- in slam run: the place loop closing verifies -------------------------------------------------
+def test_region_profile_sums_each_regions_best_likeness_above_t_a():
+    from slam.loops.closing import region_profile
+
+    e = np.eye(3)
+    keyframes = [e[[0]], np.zeros((0, 3)), np.array([e[1], 0.9 * e[0] + np.sqrt(0.19) * e[2]])]
+    # query region 0 is keyframe 0's region (1.0) and near keyframe 2's second (0.9); region 1 is
+    # keyframe 2's first; keyframe 1 has no regions
+    profile = region_profile(np.array([e[0], e[1]]), keyframes, 0.8)
+    assert profile == pytest.approx([0.2, 0.0, 0.1 + 0.2])
+    assert region_profile(np.zeros((0, 3)), keyframes, 0.8) == pytest.approx([0, 0, 0])
+
+
+def test_walk_sequence_below_one_is_refused_naming_the_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[loops]\nwalk_sequence = 0\n")
+    code = main(["run", "synthetic:hallway?size=small&laps=2&resolution=80x60&seed=1", "--out",
+                 str(tmp_path / "map.db"), "--config", str(bad)])  # fmt: skip
+    assert code == 2 and f"{bad}: [loops] walk_sequence must be >= 1, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_slam_run_closes_more_with_the_walk_decision(tmp_path, capsys):
+    """The small hallway with the decision (the default) and without: both right, more closures
+    with it (measured, docs/results/loop-walk.md: 52 against 42, precision 1.000, 3 of 3)."""
+    spec = "synthetic:hallway?size=small&laps=2&seed=0"
+    off = tmp_path / "off.toml"
+    off.write_text("[loops]\nwalk_decision = false\n")
+    figures = {}
+    for name, extra in (("on", []), ("off", ["--config", str(off)])):
+        code = main(["run", spec, "--out", str(tmp_path / f"{name}.db"), "--json", "--quiet", *extra])
+        out = capsys.readouterr()
+        assert code == 0, out.err
+        figures[name] = json.loads(out.out)
+    for f in figures.values():
+        assert f["loop_precision"] == 1.0 and f["revisited_stretches_closed"] == f["revisited_stretches"] == 3
+    assert figures["on"]["loop_closures_accepted"] >= figures["off"]["loop_closures_accepted"] + 5
+    assert figures["on"]["ate_optimized_m"] <= 0.1 * figures["on"]["ate_odometry_m"]

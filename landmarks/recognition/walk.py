@@ -132,9 +132,11 @@ class WalkDecision:
     def __len__(self) -> int:
         return len(self._contrasts)
 
-    def decide(self, profile: Sequence[float]) -> PlaceAnswer:
+    def decide(self, profile: Sequence[float], allowed: np.ndarray | None = None) -> PlaceAnswer:
         """The answer for the next frame ``t = len(self)``, given its ``t`` scores against frames
-        ``0 .. t-1``; the place is a frame index."""
+        ``0 .. t-1``; the place is a frame index.  ``allowed`` (bool per earlier frame): the frames
+        that may be the answer besides the ``exclude`` rule (a SLAM run's own rule of "far enough
+        back"); the profile still covers every frame, the recent ones included."""
         cfg = self.config
         t = len(self._contrasts)
         profile = np.asarray(profile, dtype=float)
@@ -160,6 +162,12 @@ class WalkDecision:
             ok = (j >= 0) & (j < len(earlier))
             total[ok] += earlier[j[ok]]
         score = total / cfg.sequence
+        if allowed is not None:
+            allowed = np.asarray(allowed, dtype=bool)
+            if allowed.shape != (t,):
+                raise ValueError(f"frame {t}: allowed needs one flag per earlier frame, got shape "
+                                 f"{allowed.shape}")  # fmt: skip
+            score[~allowed[:candidates]] = 0.0
         best = int(np.argmax(score))
         if score[best] <= 0:
             return PlaceAnswer(None, 0.0, [], evidence)

@@ -7,8 +7,12 @@ every hypothesis it made, accepted or not, with the reason; the pipeline writes 
 
 from __future__ import annotations
 
+import numpy as np
+
 from geometry.camera import PinholeCamera
 from landmarks import LocationDatabase
+from landmarks.recognition.place import PlaceAnswer
+from landmarks.recognition.walk import WalkDecision, WalkDecisionConfig
 from slam.config import LoopConfig
 from slam.loops.detection import detect_loop
 from slam.loops.revisits import LookAway, look_away_angle_deg
@@ -32,6 +36,14 @@ class LoopCloser:
         self.config = config
         self.hypotheses: list[LoopHypothesis] = []
         self.look_away = LookAway(look_away_angle_deg(camera, config.look_away_fov_fraction))
+        self.walk: WalkDecision | None = None
+        self.walk_answers: list[PlaceAnswer] = []  # per keyframe, with ``walk_decision``
+        self._regions: list[np.ndarray] = []  # per keyframe: its regions' descriptors
+        if config.walk_decision:
+            try:  # "recent" is the path and look-away rules' business, not a count of keyframes
+                self.walk = WalkDecision(WalkDecisionConfig(sequence=config.walk_sequence, exclude=0))
+            except ValueError as exc:
+                raise ValueError(f"[loops] walk_sequence: {exc}") from None
 
     def query(
         self, obs: KeyframeObservation, database: LocationDatabase, keyframes: list[Keyframe]
@@ -46,6 +58,16 @@ class LoopCloser:
         for k in keyframes[len(self.look_away.first) :]:
             self.look_away.add(k.odometry_pose)
         query = obs.keyframe.id
+        near = None
+        if self.walk is not None:
+            answer = self._walk_answer(obs, keyframes, query)
+            if answer.place is None:
+                return None
+            place, reach = int(answer.place), self.config.link_search_keyframes
+
+            def near(k: int) -> bool:
+                return abs(k - place) <= reach
+
         hyp = detect_loop(
             obs.keyframe.id,
             obs.image,
@@ -57,7 +79,42 @@ class LoopCloser:
             self.camera,
             self.config,
             lambda k: self.look_away.out_of_view(k, query),
+            near,
         )
         if hyp is not None:
             self.hypotheses.append(hyp)
         return hyp
+
+    def _walk_answer(self, obs: KeyframeObservation, keyframes: list[Keyframe], query: int) -> PlaceAnswer:
+        """The walk decision of keyframe ``query`` among the keyframes far enough back."""
+        assert self.walk is not None
+        dims = obs.descriptors.shape[1:] if obs.descriptors.ndim == 2 else (0,)
+        while len(self._regions) < query:  # a keyframe that asked nothing: no regions to compare
+            self._regions.append(np.zeros((0, *dims)))
+            self.walk_answers.append(self.walk.decide(np.zeros(len(self.walk))))
+        here, cfg = keyframes[query].path_length, self.config
+        old = np.array([here - keyframes[k].path_length >= cfg.min_separation_m
+                        or self.look_away.out_of_view(k, query)
+                        for k in range(query)], dtype=bool)  # fmt: skip
+        profile = region_profile(obs.descriptors, self._regions, cfg.min_similarity)
+        answer = self.walk.decide(profile, old)
+        self._regions.append(np.asarray(obs.descriptors, dtype=np.float32))
+        self.walk_answers.append(answer)
+        return answer
+
+
+def region_profile(query: np.ndarray, keyframes: list[np.ndarray], min_similarity: float) -> np.ndarray:
+    """Per earlier keyframe, how far the query's regions are alike: for each query region, its
+    best similarity (the NCC of unit descriptor rows) to that keyframe's regions above
+    ``min_similarity`` (T_A), summed.  The walk decision's profile: every region of every
+    keyframe counts, learned or not, so that the keyframes just walked are in it too."""
+    out = np.zeros(len(keyframes))
+    sizes = np.array([len(d) for d in keyframes], dtype=int)
+    if not len(query) or not sizes.sum():
+        return out
+    stacked = np.concatenate([d for d in keyframes if len(d)]).astype(np.float32)
+    sim = np.asarray(query, dtype=np.float32) @ stacked.T
+    starts = np.concatenate([[0], np.cumsum(sizes[sizes > 0])[:-1]])
+    best = np.maximum.reduceat(sim, starts, axis=1)  # (query regions, keyframes with regions)
+    out[sizes > 0] = np.clip(best - min_similarity, 0.0, None).sum(axis=0)
+    return out

@@ -132,6 +132,7 @@ def detect_loop(
     camera: PinholeCamera,
     cfg: LoopConfig,
     out_of_view: Callable[[int], bool] | None = None,
+    near: Callable[[int], bool] | None = None,
 ) -> LoopHypothesis | None:
     """Find, verify and solve the best loop closure of keyframe ``query_id``; None if no candidate.
 
@@ -140,11 +141,15 @@ def detect_loop(
     to move landmark points between nearby old keyframes, and to bound the drift.
     ``out_of_view(k)``: whether the camera looked away from keyframe ``k`` since (a keyframe
     is a candidate when it is ``min_separation_m`` back along the path, or out of view since).
+    ``near(k)``: whether keyframe ``k`` is near the place the walk decision named (default: every
+    keyframe is; ``[loops] walk_decision``).
     """
     if not len(database) or not len(descriptors):
         return None
     ctx = LoopContext(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg, out_of_view)
-    old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
+    old = np.array(
+        [ctx.is_old(lm.keyframe) and (near is None or near(lm.keyframe)) for lm in database.landmarks]
+    )
     if not old.any():
         return None
     best: LoopHypothesis | None = None
