@@ -109,9 +109,10 @@ def test_demo_meets_the_foundation_targets(tmp_path):
         assert key in s
     assert s["loop_precision"] == 1.0 and s["loop_closures_accepted"] >= 10
     # Every revisited stretch closed on the Intel Xeon and the AMD EPYC Zen 4 VMs (5 of 5); on the
-    # AMD EPYC Zen 3 VM the same code closes 4 of 5: the stretch of keyframes 243-270 sees doors
-    # and two posters whose second-lap views match their first-lap landmarks at NCC 0.72-0.86, and
-    # its first accepted closure falls at keyframe 272, two past its end (README, docs/benchmarks.md).
+    # AMD EPYC Zen 3 and Zen 2 VMs the code before the walk decision closed 4 of 5: the stretch of
+    # keyframes 243-270 sees doors and two posters whose second-lap views match their first-lap
+    # landmarks at NCC 0.72-0.86. With the walk decision ([loops] walk_decision, 2026-12-24) the
+    # Zen 2 VM closes 5 of 5 (docs/results/loop-walk.md); one of slack for other CPUs.
     assert s["revisited_stretches"] == 5 and s["revisited_stretches_closed"] >= 4
     assert s["ate_odometry_m"] >= 0.5  # the drift is real ...
     assert s["ate_optimized_m"] <= 0.1 * s["ate_odometry_m"]  # ... and closing loops removes it

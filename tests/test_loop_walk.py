@@ -160,7 +160,7 @@ def test_walk_sequence_below_one_is_refused_naming_the_file(tmp_path, capsys):
 @pytest.mark.slow
 def test_slam_run_closes_more_with_the_walk_decision(tmp_path, capsys):
     """The small hallway with the decision (the default) and without: both right, more closures
-    with it (measured, docs/results/loop-walk.md: 52 against 42, precision 1.000, 3 of 3)."""
+    with it (measured, docs/results/loop-walk.md: 46 against 42, precision 1.000, 3 of 3)."""
     spec = "synthetic:hallway?size=small&laps=2&seed=0"
     off = tmp_path / "off.toml"
     off.write_text("[loops]\nwalk_decision = false\n")
@@ -172,5 +172,7 @@ def test_slam_run_closes_more_with_the_walk_decision(tmp_path, capsys):
         figures[name] = json.loads(out.out)
     for f in figures.values():
         assert f["loop_precision"] == 1.0 and f["revisited_stretches_closed"] == f["revisited_stretches"] == 3
-    assert figures["on"]["loop_closures_accepted"] >= figures["off"]["loop_closures_accepted"] + 5
+    assert figures["on"]["loop_closures_accepted"] >= figures["off"]["loop_closures_accepted"] + 3
+    # the look-alike places are still found in the same order: the same landmarks marked repeating
+    assert figures["on"]["distinctive_landmarks"] <= figures["off"]["distinctive_landmarks"] + 1
     assert figures["on"]["ate_optimized_m"] <= 0.1 * figures["on"]["ate_odometry_m"]

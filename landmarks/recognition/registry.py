@@ -6,7 +6,8 @@ Which recognizer does what, in one place:
   front end's (:class:`slam.frontend.Frontend`), whose landmarks were seen in three consecutive
   keyframes and triangulated, and :mod:`slam.loops.detection` verifies a candidate place patch by
   patch and solves its pose by PnP.  A SLAM run needs a relative pose, not only a place label,
-  so it cannot use a recognizer that only names places.
+  so it cannot use a recognizer that only names places.  It does use their one-walk decision
+  (:mod:`landmarks.recognition.walk`) to choose the place it verifies.
 - ``slam loops`` (place recognition scored as Table 1 of seed 001, Fraundorfer, Bischof and
   Ober's natural salient patches) runs every method below, or
   those named by ``--method``, on the same images, and compares each with the ``"orb-bow"``

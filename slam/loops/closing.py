@@ -60,13 +60,12 @@ class LoopCloser:
         query = obs.keyframe.id
         near = None
         if self.walk is not None:
-            answer = self._walk_answer(obs, keyframes, query)
-            if answer.place is None:
-                return None
-            place, reach = int(answer.place), self.config.link_search_keyframes
+            answer = self._walk_answer(obs, database, keyframes, query)
+            if answer.place is not None:
+                place, reach = int(answer.place), self.config.link_search_keyframes
 
-            def near(k: int) -> bool:
-                return abs(k - place) <= reach
+                def near(k: int) -> bool:
+                    return abs(k - place) <= reach
 
         hyp = detect_loop(
             obs.keyframe.id,
@@ -85,7 +84,8 @@ class LoopCloser:
             self.hypotheses.append(hyp)
         return hyp
 
-    def _walk_answer(self, obs: KeyframeObservation, keyframes: list[Keyframe], query: int) -> PlaceAnswer:
+    def _walk_answer(self, obs: KeyframeObservation, database: LocationDatabase, keyframes: list[Keyframe],
+                     query: int) -> PlaceAnswer:  # fmt: skip
         """The walk decision of keyframe ``query`` among the keyframes far enough back."""
         assert self.walk is not None
         dims = obs.descriptors.shape[1:] if obs.descriptors.ndim == 2 else (0,)
@@ -96,24 +96,34 @@ class LoopCloser:
         old = np.array([here - keyframes[k].path_length >= cfg.min_separation_m
                         or self.look_away.out_of_view(k, query)
                         for k in range(query)], dtype=bool)  # fmt: skip
-        profile = region_profile(obs.descriptors, self._regions, cfg.min_similarity)
+        profile = region_profile(obs.descriptors, self._regions, cfg.min_similarity, database.descriptor,
+                                 database.alphas)  # fmt: skip
         answer = self.walk.decide(profile, old)
-        self._regions.append(np.asarray(obs.descriptors, dtype=np.float32))
+        self._regions.append(np.asarray(obs.descriptors, dtype=float))
         self.walk_answers.append(answer)
         return answer
 
 
-def region_profile(query: np.ndarray, keyframes: list[np.ndarray], min_similarity: float) -> np.ndarray:
+def region_profile(
+    query: np.ndarray,
+    keyframes: list[np.ndarray],
+    min_similarity: float,
+    descriptor: str = "patch",
+    alphas: np.ndarray | None = None,
+) -> np.ndarray:
     """Per earlier keyframe, how far the query's regions are alike: for each query region, its
-    best similarity (the NCC of unit descriptor rows) to that keyframe's regions above
-    ``min_similarity`` (T_A), summed.  The walk decision's profile: every region of every
-    keyframe counts, learned or not, so that the keyframes just walked are in it too."""
+    best similarity (:func:`landmarks.classify.descriptor_similarities` of the run's descriptor,
+    the NCC scale) to that keyframe's regions above ``min_similarity`` (T_A), summed.  The walk
+    decision's profile: every region of every keyframe counts, learned or not, so that the
+    keyframes just walked are in it too."""
+    from landmarks.classify import descriptor_similarities
+
     out = np.zeros(len(keyframes))
     sizes = np.array([len(d) for d in keyframes], dtype=int)
     if not len(query) or not sizes.sum():
         return out
-    stacked = np.concatenate([d for d in keyframes if len(d)]).astype(np.float32)
-    sim = np.asarray(query, dtype=np.float32) @ stacked.T
+    stacked = np.concatenate([d for d in keyframes if len(d)])
+    sim = descriptor_similarities(np.asarray(query, dtype=float), stacked, descriptor, alphas)
     starts = np.concatenate([[0], np.cumsum(sizes[sizes > 0])[:-1]])
     best = np.maximum.reduceat(sim, starts, axis=1)  # (query regions, keyframes with regions)
     out[sizes > 0] = np.clip(best - min_similarity, 0.0, None).sum(axis=0)

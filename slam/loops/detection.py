@@ -141,19 +141,25 @@ def detect_loop(
     to move landmark points between nearby old keyframes, and to bound the drift.
     ``out_of_view(k)``: whether the camera looked away from keyframe ``k`` since (a keyframe
     is a candidate when it is ``min_separation_m`` back along the path, or out of view since).
-    ``near(k)``: whether keyframe ``k`` is near the place the walk decision named (default: every
-    keyframe is; ``[loops] walk_decision``).
+    ``near(k)``: whether keyframe ``k`` is near the place the walk decision named
+    (``[loops] walk_decision``): after the places the tentative matches rank best, when none was
+    accepted nor found to be a look-alike (whose landmarks then repeat: the order keeps finding
+    them), that place is verified too.
     """
     if not len(database) or not len(descriptors):
         return None
     ctx = LoopContext(query_id, image, database, keyframe_poses, keyframe_path, camera, cfg, out_of_view)
-    old = np.array(
-        [ctx.is_old(lm.keyframe) and (near is None or near(lm.keyframe)) for lm in database.landmarks]
-    )
+    old = np.array([ctx.is_old(lm.keyframe) for lm in database.landmarks])
     if not old.any():
         return None
+    ranked = ranked_places(database, descriptors, cfg, old)
+    tried = [{m.landmark_index for m in c} for _, c in ranked]
+    if near is not None:
+        there = old & np.array([near(lm.keyframe) for lm in database.landmarks])
+        named = ranked_places(database, descriptors, cfg, there)[:1] if there.any() else []
+        ranked += [(s, c) for s, c in named if {m.landmark_index for m in c} not in tried]
     best: LoopHypothesis | None = None
-    for score, candidates in ranked_places(database, descriptors, cfg, old):
+    for score, candidates in ranked:
         hyp = _verify_place(ctx, patches, candidates, score)
         if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
             best = hyp
