@@ -85,6 +85,10 @@ def test_islands_and_contrast_on_hand_examples():
     # the present, does not (median 0.6)
     c = contrast(np.array([0.5, 0.1, 0.3, 0.1, 0.6, 0.9]), 0, 4)
     assert c == pytest.approx([0.2, 0.0, 0.0, 0.0])
+    # the sorted-suffix medians are numpy's, exactly
+    x = np.random.default_rng(4).random(61)
+    brute = [max(0.0, x[j] - float(np.median(x[j + 3 :]))) for j in range(50)]
+    assert np.array_equal(contrast(x, 2, 50), brute)
 
 
 def test_bad_profiles_are_refused_with_the_frame():

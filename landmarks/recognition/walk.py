@@ -38,6 +38,7 @@ which data each one was chosen, and how it does on walks no setting was chosen o
 
 from __future__ import annotations
 
+from bisect import insort
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -102,13 +103,23 @@ def contrast(islands: np.ndarray, island: int, candidates: int) -> np.ndarray:
     the frames walked since (``j + island + 1`` up to the query), floored at 0.
 
     ``islands`` holds one value per earlier frame, the last one being the frame just before the
-    query, so the frames since ``j`` always include the recent past the query still sees.
+    query, so the frames since ``j`` always include the recent past the query still sees.  The
+    medians of every suffix come from one sorted list grown from the end (the same values as
+    ``np.median`` of each suffix, without its quadratic cost on long walks).
     """
     n = len(islands)
     out = np.zeros(max(0, min(candidates, n)))
+    if not len(out):
+        return out
+    median_from = np.zeros(n)  # median_from[j]: the median of islands[j:]
+    ordered: list[float] = []
+    for j in range(n - 1, -1, -1):
+        insort(ordered, float(islands[j]))
+        m = len(ordered)
+        median_from[j] = ordered[m // 2] if m % 2 else 0.5 * (ordered[m // 2 - 1] + ordered[m // 2])
     for j in range(len(out)):
-        since = islands[j + island + 1 :]
-        out[j] = max(0.0, islands[j] - float(np.median(since))) if len(since) else 0.0
+        since = j + island + 1
+        out[j] = max(0.0, islands[j] - median_from[since]) if since < n else 0.0
     return out
 
 
