@@ -180,3 +180,17 @@ def test_slam_run_closes_more_with_the_walk_decision(tmp_path, capsys):
     # the look-alike places are still found in the same order: the same landmarks marked repeating
     assert figures["on"]["distinctive_landmarks"] <= figures["off"]["distinctive_landmarks"] + 1
     assert figures["on"]["ate_optimized_m"] <= 0.1 * figures["on"]["ate_odometry_m"]
+
+
+def test_a_walks_checked_figures_are_their_own_row_in_batch_tables():
+    from slam.batch.table import rows
+
+    figures = {"auc_pr": 0.1, "recall_at_100_precision": 0.0, "pr_curve": {"threshold": [1.0]},
+               "seconds": 0.3}  # fmt: skip
+    after = {**figures, "auc_pr": 0.9, "walk_checks": True}
+    record = {"job": "walk", "kind": "loops", "status": "ok",
+              "output": {"methods": {"orb-bow": {**figures, "after_walk_checks": after}}}}  # fmt: skip
+    table = rows(record)
+    assert [r["method"] for r in table] == ["orb-bow", "orb-bow +walk"]
+    assert [r["auc_pr"] for r in table] == [0.1, 0.9]
+    assert not any(k.startswith("after_walk_checks") or k.startswith("pr_curve") for r in table for k in r)

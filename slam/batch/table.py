@@ -61,7 +61,12 @@ def rows(record: dict) -> list[dict[str, Any]]:
         extra = {k: v for k, v in trajectory.items() if k.startswith("rpe_")}
         return [{**base, **_flat(figures), **extra, "map": record.get("map")}]
     out = []
+    methods = []
     for method, result in (output.get("methods") or {}).items():
+        methods.append((method, {k: v for k, v in result.items() if k != "after_walk_checks"}))
+        if "after_walk_checks" in result:  # a walk: the same recognizer after the walk checks, its own row
+            methods.append((f"{method} +walk", result["after_walk_checks"]))
+    for method, result in methods:
         by_t = result.get("by_images_per_location") or {None: result}
         for t, figures in by_t.items():
             figures = {k: v for k, v in figures.items() if k not in _CURVES and k != "by_images_per_location"}
