@@ -41,7 +41,6 @@ from __future__ import annotations
 from bisect import insort
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
@@ -187,20 +186,6 @@ class WalkDecision:
         evidence.update(recognized=bool(score[best] >= cfg.min_score),
                         contrast=float(self._contrasts[t][best]))  # fmt: skip
         return PlaceAnswer(best, float(score[best]), ranking, evidence)
-
-
-class ScoresRecognizer(Protocol):
-    """A recognizer that can score a described query against named places (what the walk needs)."""
-
-    name: str
-
-    def describe(self, image: np.ndarray): ...
-
-    def scores(self, described, places: Sequence[Hashable]) -> np.ndarray: ...
-
-    def add(self, image: np.ndarray, place: Hashable, *, described=None) -> None: ...
-
-    def query(self, image: np.ndarray, allowed=None, *, described=None) -> PlaceAnswer: ...
 
 
 def supports_walk_decision(recognizer: object) -> bool:

@@ -14,7 +14,7 @@ from landmarks import LocationDatabase
 from landmarks.recognition.place import PlaceAnswer
 from landmarks.recognition.walk import WalkDecision, WalkDecisionConfig
 from slam.config import LoopConfig
-from slam.loops.detection import detect_loop
+from slam.loops.detection import LoopContext, detect_loop
 from slam.loops.revisits import LookAway, look_away_angle_deg
 from slam.types import Keyframe, KeyframeObservation, LoopHypothesis
 
@@ -37,7 +37,6 @@ class LoopCloser:
         self.hypotheses: list[LoopHypothesis] = []
         self.look_away = LookAway(look_away_angle_deg(camera, config.look_away_fov_fraction))
         self.walk: WalkDecision | None = None
-        self.walk_answers: list[PlaceAnswer] = []  # per keyframe, with ``walk_decision``
         self._regions: list[np.ndarray] = []  # per keyframe: its regions' descriptors
         if config.walk_decision:
             try:  # "recent" is the path and look-away rules' business, not a count of keyframes
@@ -58,50 +57,41 @@ class LoopCloser:
         for k in keyframes[len(self.look_away.first) :]:
             self.look_away.add(k.odometry_pose)
         query = obs.keyframe.id
+        poses = [k.odometry_pose for k in keyframes]
+        paths = [k.path_length for k in keyframes]
+
+        def out_of_view(k: int) -> bool:
+            return self.look_away.out_of_view(k, query)
+
         near = None
         if self.walk is not None:
-            answer = self._walk_answer(obs, database, keyframes, query)
+            ctx = LoopContext(query, obs.image, database, poses, paths, self.camera, self.config, out_of_view)
+            answer = self._walk_answer(obs, ctx)
             if answer.place is not None:
                 place, reach = int(answer.place), self.config.link_search_keyframes
 
                 def near(k: int) -> bool:
                     return abs(k - place) <= reach
 
-        hyp = detect_loop(
-            obs.keyframe.id,
-            obs.image,
-            obs.patches,
-            obs.descriptors,
-            database,
-            [k.odometry_pose for k in keyframes],
-            [k.path_length for k in keyframes],
-            self.camera,
-            self.config,
-            lambda k: self.look_away.out_of_view(k, query),
-            near,
-        )
+        hyp = detect_loop(query, obs.image, obs.patches, obs.descriptors, database, poses, paths, self.camera,
+                          self.config, out_of_view, near)  # fmt: skip
         if hyp is not None:
             self.hypotheses.append(hyp)
         return hyp
 
-    def _walk_answer(self, obs: KeyframeObservation, database: LocationDatabase, keyframes: list[Keyframe],
-                     query: int) -> PlaceAnswer:  # fmt: skip
-        """The walk decision of keyframe ``query`` among the keyframes far enough back."""
+    def _walk_answer(self, obs: KeyframeObservation, ctx: LoopContext) -> PlaceAnswer:
+        """The walk decision of keyframe ``ctx.query_id`` among the keyframes far enough back."""
         assert self.walk is not None
         dims = obs.descriptors.shape[1:] if obs.descriptors.ndim == 2 else (0,)
-        while len(self._regions) < query:  # a keyframe that asked nothing: no regions to compare
+        while len(self._regions) < ctx.query_id:  # a keyframe that asked nothing: no regions to compare
             self._regions.append(np.zeros((0, *dims)))
-            self.walk_answers.append(self.walk.decide(np.zeros(len(self.walk))))
-        here, cfg = keyframes[query].path_length, self.config
-        old = np.array([here - keyframes[k].path_length >= cfg.min_separation_m
-                        or self.look_away.out_of_view(k, query)
-                        for k in range(query)], dtype=bool)  # fmt: skip
-        profile = region_profile(obs.descriptors, self._regions, cfg.min_similarity, database.descriptor,
-                                 database.alphas)  # fmt: skip
-        answer = self.walk.decide(profile, old)
+            self.walk.decide(np.zeros(len(self.walk)))
+        old = np.array([ctx.is_old(k) for k in range(ctx.query_id)], dtype=bool)
+        db = ctx.database
+        profile = region_profile(obs.descriptors, self._regions, self.config.min_similarity, db.descriptor,
+                                 db.alphas)  # fmt: skip
         self._regions.append(np.asarray(obs.descriptors, dtype=float))
-        self.walk_answers.append(answer)
-        return answer
+        return self.walk.decide(profile, old)
 
 
 def region_profile(

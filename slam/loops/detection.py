@@ -153,18 +153,24 @@ def detect_loop(
     if not old.any():
         return None
     ranked = ranked_places(database, descriptors, cfg, old)
-    tried = [{m.landmark_index for m in c} for _, c in ranked]
-    if near is not None:
-        there = old & np.array([near(lm.keyframe) for lm in database.landmarks])
-        named = ranked_places(database, descriptors, cfg, there)[:1] if there.any() else []
-        ranked += [(s, c) for s, c in named if {m.landmark_index for m in c} not in tried]
     best: LoopHypothesis | None = None
     for score, candidates in ranked:
-        hyp = _verify_place(ctx, patches, candidates, score)
-        if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
-            best = hyp
+        best = _better(best, _verify_place(ctx, patches, candidates, score))
         if best.accepted or best.look_alike:
-            break
+            return best
+    if near is not None:  # the walk decision's place, unless the ranking held it already
+        there = old & np.array([near(lm.keyframe) for lm in database.landmarks])
+        tried = [{m.landmark_index for m in c} for _, c in ranked]
+        for score, candidates in ranked_places(database, descriptors, cfg, there)[:1] if there.any() else []:
+            if {m.landmark_index for m in candidates} not in tried:
+                best = _better(best, _verify_place(ctx, patches, candidates, score))
+    return best
+
+
+def _better(best: LoopHypothesis | None, hyp: LoopHypothesis) -> LoopHypothesis:
+    """The hypothesis to keep: accepted first, then more PnP inliers (the earlier on a tie)."""
+    if best is None or (hyp.accepted, hyp.num_inliers) > (best.accepted, best.num_inliers):
+        return hyp
     return best
 
 
