@@ -174,12 +174,13 @@ class LoopConfig:
     link_search_keyframes : int
         Old keyframes on each side of the landmarks' anchor searched for the nearest one.
     walk_decision : bool
-        Verify first the place the one-walk decision of :mod:`landmarks.recognition.walk` names
-        among the keyframes far enough back (the keyframe's likeness to every earlier keyframe,
-        normalized, in islands, against the keyframes walked since, ``walk_sequence`` keyframes
-        agreeing on one offset), then the ``max_places`` places its tentative matches rank best.
-        The likeness is :func:`slam.loops.closing.region_profile` of the keyframes' own regions
-        (every region, not only the learned landmarks).
+        When none of the ``max_places`` places the tentative matches rank best is accepted nor a
+        look-alike, also verify the place the one-walk decision of
+        :mod:`landmarks.recognition.walk` names among the keyframes far enough back (the
+        keyframe's likeness to every earlier keyframe, normalized, in islands, against the
+        keyframes walked since, ``walk_sequence`` keyframes agreeing on one offset).  The likeness
+        is :func:`slam.loops.closing.region_profile` of the keyframes' own regions (every region,
+        not only the learned landmarks).
     walk_sequence : int
         Keyframes whose contrasts the decision averages along one offset.
     """
