@@ -171,7 +171,7 @@ def test_the_common_closure_noise_is_the_median_closures_and_leaves_a_clean_opti
     assert len(pcm.outliers) == 0 and abs(pcm.final_error - plain.final_error) < 1e-9 * plain.final_error
 
 
-def test_small_graphs_take_their_marginals_from_one_dense_inverse():
+def test_small_graphs_take_their_marginals_from_one_sparse_factorization():
     import gtsam
 
     from slam.backend import consensus
@@ -181,8 +181,8 @@ def test_small_graphs_take_their_marginals_from_one_dense_inverse():
     values = P.optimize(pg).values
     graph = P.build_graph(pg)
     edges = pg.loop_closures[::7]
-    assert len(pg.keys) * pg.dim <= consensus.DENSE_COVARIANCE_MAX
-    A, e, S = consensus._linearized_dense(pg, graph, values, edges)
+    assert len(pg.keys) * pg.dim <= consensus.SPARSE_COVARIANCE_MAX
+    A, e, S = consensus._linearized_sparse(pg, graph, values, edges)
     marginals = gtsam.Marginals(graph, values)
     for i, k in enumerate(edges.tolist()):
         A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)

@@ -4,7 +4,7 @@ PCM's clique (:mod:`slam.backend.pcm`) is a seed: a pairwise test cannot refute 
 whose own covariance is loose, nor keep every true pair where the odometry's first-order
 propagation is poor.  :func:`consensus` settles the set on the map itself: the closures that fit
 the optimum of odometry and the set, and, for those kept, the innovation of each suspect against
-the optimum without it.  Only gtsam and numpy are imported (``slam optimize`` loads this).
+the optimum without it.  Only gtsam and numpy are imported at load (``slam optimize`` loads this).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import numpy as np
 from slam.backend.g2o import PoseGraph, build_graph, gtsam_pose, levenberg_marquardt, residual_chi2
 from slam.backend.robust import linearized_with_marginal
 
-#: graphs of at most this many scalar unknowns get their marginals from one dense inverse
-#: (:func:`_linearized_dense`, 200 MB at the limit) rather than a Bayes-tree query per edge
-DENSE_COVARIANCE_MAX = 5000
+#: graphs of at most this many scalar unknowns get their marginals from one sparse LU
+#: factorization (:func:`_linearized_sparse`) rather than a Bayes-tree query per edge
+SPARSE_COVARIANCE_MAX = 5000
 
 
 def common_closure_noise(pg: PoseGraph) -> PoseGraph:
@@ -65,6 +65,7 @@ def consensus(
     outlier_ratio: float | None = 5.0,
     admit: bool = False,
     gate_start: bool = False,
+    growth_iterations: int = 1,
 ) -> tuple[np.ndarray, gtsam.Values, int]:
     """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``;
     the kept closures, the optimum, the LM iterations spent.
@@ -87,7 +88,11 @@ def consensus(
     Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
     the seed's) whose residual is within ``bound`` there; repeat until the set stops changing.
     Each round brings back the true closures the seed or the start left out, and the map they
-    straighten lets more fit in the next.  With ``admit``, the closures outside whose
+    straighten lets more fit in the next.  While the set changes, a round's map is
+    ``growth_iterations`` LM iterations from the last (a set that will change again needs no
+    converged optimum; on a 10,000-pose grid the set grew by a few closures a round for some
+    30 rounds); once it stops changing, LM converges and the set is looked at again, so the
+    set returned fits its converged optimum as before.  With ``admit``, the closures outside whose
     *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
     small to hold the map together, but a random false closure with a loose covariance has a small
     innovation too, so it is off by default.
@@ -116,14 +121,18 @@ def consensus(
         if np.median(r2) >= bound:
             fitting[:] = True  # a start most of the seed misfits is no judge of it
     kept, iterations = seed[fitting], 0
+    growing = False  # the set changed in the last round: its map need only be near the optimum
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
-        values, n = levenberg_marquardt(graph, values, max_iterations)
+        values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
         iterations += n
         r2 = residual_chi2(pg, values)
         grown = loops[((r2[loops] < bound) | admitted[loops]) & ~banned[loops]]
         if not np.array_equal(grown, kept):
-            kept = grown
+            kept, growing = grown, True
+            continue
+        if growing:  # settled on a map not yet converged: converge, then look again
+            growing = False
             continue
         outside = loops[~banned[loops] & ~np.isin(loops, kept)]
         # the seed's closures the start gate dropped answer to the innovation test, as any
@@ -198,8 +207,8 @@ def _linearized(
     same columns was slower.
     """
     d = pg.dim
-    if len(pg.keys) * d <= DENSE_COVARIANCE_MAX:
-        return _linearized_dense(pg, graph, values, edges)
+    if len(pg.keys) * d <= SPARSE_COVARIANCE_MAX:
+        return _linearized_sparse(pg, graph, values, edges)
     marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
@@ -209,29 +218,42 @@ def _linearized(
     return A, e, S
 
 
-def _linearized_dense(
+def _linearized_sparse(
     pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_linearized` from the whole covariance, the inverse of the dense information
-    matrix of ``graph`` at ``values``: on a small graph one inversion costs less than a
-    Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)."""
+    """:func:`_linearized` from one sparse LU factorization of the information matrix of ``graph``
+    at ``values``, solved for the columns of the edges' poses only: on a graph of a few thousand
+    unknowns that costs less than a Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)
+    and far less than the whole dense inverse (4 s on CSAIL's 3135 unknowns, one core)."""
+    import scipy.sparse as sp  # here: ``slam optimize`` without pcm does not load scipy
+    import scipy.sparse.linalg as spl
+
     d = pg.dim
-    H, _ = graph.linearize(values).hessian()  # dense, poses in key order, ``d`` rows each
+    n = len(pg.keys) * d
+    # gtsam's triplets (1-based; the last column is the right-hand side), poses in key order
+    rows, cols, vals = graph.linearize(values).sparseJacobian_()
+    keep = cols <= n
+    J = sp.csc_matrix((vals[keep], (rows[keep] - 1, cols[keep] - 1)), shape=(int(rows.max()), n))
     try:
-        L = np.linalg.cholesky(H)
-    except np.linalg.LinAlgError as exc:  # as gtsam.Marginals: poses left free by the kept set
+        lu = spl.splu((J.T @ J).tocsc())
+    except RuntimeError as exc:  # as gtsam.Marginals: poses left free by the kept set
         raise RuntimeError("indeterminate system") from exc
-    inverse = np.linalg.inv(L)
-    covariance = inverse.T @ inverse
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
-    index = np.empty((len(edges), 2 * d), int)
+    pose_pairs = np.empty((len(edges), 2), int)
     for i, k in enumerate(edges.tolist()):
         factor = pg.graph.at(k)
         A[i], e[i] = factor.linearize(values).jacobian()
-        a, b = np.searchsorted(pg.keys, factor.keys())
-        index[i] = np.r_[a * d : (a + 1) * d, b * d : (b + 1) * d]
-    return A, e, covariance[index[:, :, None], index[:, None, :]]
+        pose_pairs[i] = np.searchsorted(pg.keys, factor.keys())
+    involved, slot = np.unique(pose_pairs, return_inverse=True)
+    columns = (involved[:, None] * d + np.arange(d)).ravel()
+    unit = np.zeros((n, len(columns)))
+    unit[columns, np.arange(len(columns))] = 1.0
+    solved = lu.solve(unit)[columns]  # the covariance's rows and columns of the involved poses
+    if not np.isfinite(solved).all():
+        raise RuntimeError("indeterminate system")
+    local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
+    return A, e, solved[local[:, :, None], local[:, None, :]]
 
 
 def _innovations(

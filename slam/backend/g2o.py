@@ -20,7 +20,7 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
-from geometry.se3 import invert_rigid
+from geometry.se3 import chart_coordinates, invert_rigid
 from slam.backend.robust import noise_model
 from slam.errors import PoseGraphError
 
@@ -488,8 +488,13 @@ def build_graph(
 
 
 def residual_chi2(pg: PoseGraph, values: gtsam.Values) -> np.ndarray:
-    """Squared Mahalanobis residual of every edge at ``values`` (twice its gtsam error)."""
-    return 2.0 * np.array([pg.graph.at(k).error(values) for k in range(pg.graph.size())])
+    """Squared Mahalanobis residual of every edge at ``values`` (twice its gtsam error), from the
+    poses in numpy: ``xi = Local(Z, T_a^-1 T_b)``, ``xi^T Lambda xi`` (the robust methods ask
+    for it every round, and a factor at a time it cost 70 ms on a 20,000-edge graph)."""
+    T = poses(values, pg.is3d)
+    a, b = np.searchsorted(pg.keys, pg.edges[:, 0]), np.searchsorted(pg.keys, pg.edges[:, 1])
+    xi = chart_coordinates(invert_rigid(pg.measurements) @ invert_rigid(T[a]) @ T[b])
+    return np.einsum("ki,kij,kj->k", xi, pg.information, xi)
 
 
 def levenberg_marquardt(

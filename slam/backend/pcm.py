@@ -17,7 +17,7 @@ section 5).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
 what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
 innovation fits its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure
-numpy here, but for the compiled kernel.
+numpy here, but for the compiled loops of both pairwise tests (:mod:`slam.backend.pcm_kernel`).
 """
 
 from __future__ import annotations
@@ -155,38 +155,30 @@ def _pairwise(
     """The pairwise test of :func:`pcm_consistency` over closures ``a -> b`` (indices into the
     odometry poses ``P``) measuring ``Z``; ``step_var``, ``loop_var``: the rotation and translation
     variances of the odometry steps and of the closures.  ``chain``: the odometry chain of every
-    pose, when there are several (a pair not closing one cycle over two chains passes)."""
+    pose, when there are several (a pair not closing one cycle over two chains passes).
+
+    The pairs are evaluated by :func:`slam.backend.pcm_kernel.per_axis_consistency` (compiled: a
+    city-sized graph has 1e8 of them); ``block`` is kept for callers and no longer needed, the
+    compiled loop allocating nothing per pair.
+    """
+    from slam.backend.pcm_kernel import per_axis_consistency
+
     n = P.shape[-1] - 1
     cum_r, cum_t = (np.concatenate([[0.0], np.cumsum(v)]) for v in step_var)
-    a, b, Z = a.copy(), b.copy(), Z.copy()
+    a, b, Z = np.asarray(a).copy(), np.asarray(b).copy(), Z.copy()
     flip = a > b
     Z[flip], a[flip], b[flip] = invert_rigid(Z[flip]), b[flip], a[flip]
-    var_r, var_t = loop_var
     D = P[a] @ Z @ invert_rigid(P[b])
-    R, tD, p = D[:, :n, :n], D[:, :n, n], P[a][:, :n, n]
-    # |t|^2 = |R_i R_j^T (p_i - t_j) + c_i|^2, expanded into products of per-closure terms
-    c = tD - p
-    h = np.einsum("kji,kj->ki", R, c)
-    Rf, ph = R.reshape(len(R), -1), np.einsum("ki,kj->kij", p, h).reshape(len(R), -1)
-    v = np.einsum("kji,kj->ki", R, tD)
+    chain = np.zeros(len(P), np.int64) if chain is None else np.asarray(chain, np.int64)
     m = len(a)
     ok = np.zeros((m, m), bool)
-    rows = max(1, block // max(m, 1))
-    for s in range(0, m, rows):
-        i = slice(s, s + rows)
-        theta2 = np.arccos(np.clip((Rf[i] @ Rf.T - (1 if n == 3 else 0)) / 2, -1.0, 1.0)) ** 2
-        t2 = ((p[i] ** 2).sum(1) + (c[i] ** 2).sum(1))[:, None] + (tD**2).sum(1)[None] - 2 * p[i] @ tD.T
-        t2 += 2 * (ph[i] @ Rf.T - h[i] @ v.T)
-        vr = var_r[i, None] + var_r[None] + np.abs(cum_r[b[i], None] - cum_r[b][None])
-        vr += np.abs(cum_r[a[i], None] - cum_r[a][None])
-        vt = var_t[i, None] + var_t[None] + np.abs(cum_t[b[i], None] - cum_t[b][None])
-        vt += np.abs(cum_t[a[i], None] - cum_t[a][None])
-        ok[i] = theta2 / vr + np.maximum(t2, 0.0) / vt < bound
-        if chain is not None:
-            ca, cb = chain[a], chain[b]
-            ok[i] |= (ca[i, None] != ca[None]) | (cb[i, None] != cb[None])
-    ok &= ok.T
-    np.fill_diagonal(ok, False)
+    if m >= 2:
+        per_axis_consistency(
+            np.ascontiguousarray(D[:, :n, :n]), np.ascontiguousarray(D[:, :n, n]),
+            np.ascontiguousarray(P[a][:, :n, n]), np.asarray(loop_var[0], float),
+            np.asarray(loop_var[1], float), cum_r, cum_t, a.astype(np.int64), b.astype(np.int64),
+            chain[a], chain[b], float(bound), ok,
+        )  # fmt: skip
     return ok
 
 

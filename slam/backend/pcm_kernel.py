@@ -1,18 +1,22 @@
-"""The compiled inner loop of PCM's pairwise test: one Mahalanobis distance per pair of closures.
+"""The compiled inner loops of PCM's two pairwise tests: one statistic per pair of closures.
 
 PCM tests every pair of loop closures, ``m (m - 1) / 2`` cycles: 1.3e8 on a 10,000-pose city grid
-with 50 % false closures.  Each needs a small covariance (3x3 or 6x6) assembled from prefix sums
-and solved; numpy would allocate a temporary per operation per block of pairs and ran about 20x
-slower than this loop (figures: ``docs/results/robust.md``).  numba compiles it once and
-caches the machine code beside this file; the rows run on all cores.
+with 50 % false closures.  numpy would allocate temporaries per operation per block of pairs; these
+loops allocate nothing per pair (the adjoint test ran about 20x faster than numpy, the per-axis one
+6x: 15 s -> 2.4 s on the city grid with 30 %; ``docs/results/robust.md``).  numba compiles them once
+and caches the machine code beside this file; the rows run on all cores.
 
-The quantities are prepared by :func:`slam.backend.pcm.pairwise_consistent`, which documents
-them; this module only evaluates, for every pair ``i < j``::
+:func:`pairwise_statistics`, the adjoint test, is prepared by
+:func:`slam.backend.pcm.pairwise_consistent`, which documents the quantities; for every pair
+``i < j`` it evaluates::
 
     E = D_i D_j^-1                      (rotation R_i R_j^T, translation t_i - R_i R_j^T t_j)
     xi = tangent of E                   (gtsam's order: 2D [x, y, theta], 3D [omega, t])
     S = U_i + U_j - 2 (Q[hi] - Q[lo])   (hi = min(b_i, b_j), lo = max(a_i, a_j), if hi > lo)
     consistent = xi^T S^-1 xi < bound
+
+:func:`per_axis_consistency`, the default test, is documented by
+:func:`slam.backend.pcm.pcm_consistency` and below.
 """
 
 from __future__ import annotations
@@ -209,3 +213,122 @@ def _rows_2d(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
         z1 = x1 - l10 * x0
         z2 = x2 - l20 * x0 - l21 * z1
         consistent[i, j] = x0 * x0 / d0 + z1 * z1 / d1 + z2 * z2 / d2 < bound
+
+
+@njit(parallel=True, cache=True)
+def per_axis_consistency(
+    R: np.ndarray,
+    t: np.ndarray,
+    p: np.ndarray,
+    var_r: np.ndarray,
+    var_t: np.ndarray,
+    cum_r: np.ndarray,
+    cum_t: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    chain_a: np.ndarray,
+    chain_b: np.ndarray,
+    bound: float,
+    consistent: np.ndarray,
+) -> None:
+    """Fill the symmetric boolean ``consistent`` (m, m) (diagonal left as is) with the per-axis
+    test of :func:`slam.backend.pcm.pcm_consistency`, for every pair ``i < j``::
+
+        E = D_i D_j^-1                        (rotation R_E, translation t_E; angle theta)
+        t_i = R_E p_i + t_E - p_i             (the cycle's translation seen from a_i; t_j alike)
+        var = var_i + var_j + |cum[b_i] - cum[b_j]| + |cum[a_i] - cum[a_j]|   (rotation, translation)
+        consistent = theta^2 / var_r + |t|^2 / var_t < bound, seen from a_i and from a_j
+
+    ``D = (R, t)`` are the closures' world corrections (k = 2 or 3), ``p`` the positions of their
+    first ends ``a`` (``a < b``), ``cum_r``, ``cum_t`` prefix sums of the odometry steps' variances.
+    A pair whose ends lie on different odometry chains (``chain_a``, ``chain_b``) closes no
+    testable cycle and counts as consistent.
+    """
+    m = R.shape[0]
+    angle = np.empty(m)  # 2D: each correction's angle, so that a pair's is a difference
+    for i in range(m):
+        angle[i] = math.atan2(R[i, 1, 0], R[i, 0, 0])
+    for r in prange((m + 1) // 2):  # rows r and m - 1 - r: equal work per task
+        _per_axis_row(r, R, t, p, angle, var_r, var_t, cum_r, cum_t, a, b, chain_a, chain_b, bound,
+                      consistent)  # fmt: skip
+        if m - 1 - r != r:
+            _per_axis_row(m - 1 - r, R, t, p, angle, var_r, var_t, cum_r, cum_t, a, b, chain_a, chain_b,
+                          bound, consistent)  # fmt: skip
+    _mirror_upper(consistent)
+
+
+@njit(cache=True)
+def _per_axis_row(
+    i, R, t, p, angle, var_r, var_t, cum_r, cum_t, a, b, chain_a, chain_b, bound, consistent
+) -> None:
+    """The pairs ``(i, j)``, ``j > i``, of :func:`per_axis_consistency`."""
+    m, k = R.shape[0], R.shape[1]
+    if k == 2:
+        _per_axis_row_2d(i, R, t, p, angle, var_r, var_t, cum_r, cum_t, a, b, chain_a, chain_b, bound,
+                         consistent)  # fmt: skip
+        return
+    RE = np.empty((k, k))
+    tE = np.empty(k)
+    for j in range(i + 1, m):
+        if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
+            consistent[i, j] = True
+            continue
+        for r in range(k):
+            for c in range(k):
+                v = 0.0
+                for q in range(k):
+                    v += R[i, r, q] * R[j, c, q]
+                RE[r, c] = v
+        for r in range(k):
+            v = t[i, r]
+            for c in range(k):
+                v -= RE[r, c] * t[j, c]
+            tE[r] = v
+        if k == 2:
+            theta = math.atan2(RE[1, 0], RE[0, 0])
+        else:
+            theta = math.acos(min(1.0, max(-1.0, 0.5 * (RE[0, 0] + RE[1, 1] + RE[2, 2] - 1.0))))
+        vr = var_r[i] + var_r[j] + abs(cum_r[b[i]] - cum_r[b[j]]) + abs(cum_r[a[i]] - cum_r[a[j]])
+        vt = var_t[i] + var_t[j] + abs(cum_t[b[i]] - cum_t[b[j]]) + abs(cum_t[a[i]] - cum_t[a[j]])
+        rotation = theta * theta / vr
+        ti = 0.0
+        tj = 0.0
+        for r in range(k):
+            ui = tE[r] - p[i, r]
+            uj = tE[r] - p[j, r]
+            for c in range(k):
+                ui += RE[r, c] * p[i, c]
+                uj += RE[r, c] * p[j, c]
+            ti += ui * ui
+            tj += uj * uj
+        consistent[i, j] = rotation + max(ti, tj) / vt < bound
+
+
+@njit(cache=True)
+def _per_axis_row_2d(
+    i, R, t, p, angle, var_r, var_t, cum_r, cum_t, a, b, chain_a, chain_b, bound, consistent
+) -> None:
+    """:func:`_per_axis_row` in 2D, in scalars."""
+    m = R.shape[0]
+    ci, si = R[i, 0, 0], R[i, 1, 0]
+    pix, piy = p[i, 0], p[i, 1]
+    for j in range(i + 1, m):
+        if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
+            consistent[i, j] = True
+            continue
+        cj, sj = R[j, 0, 0], R[j, 1, 0]
+        c, s = ci * cj + si * sj, si * cj - ci * sj  # rotation of E = R_i R_j^T
+        ex = t[i, 0] - (c * t[j, 0] - s * t[j, 1])
+        ey = t[i, 1] - (s * t[j, 0] + c * t[j, 1])
+        theta = abs(angle[i] - angle[j])  # E's angle, wrapped into [0, pi]
+        if theta > math.pi:
+            theta = 2.0 * math.pi - theta
+        vr = var_r[i] + var_r[j] + abs(cum_r[b[i]] - cum_r[b[j]]) + abs(cum_r[a[i]] - cum_r[a[j]])
+        vt = var_t[i] + var_t[j] + abs(cum_t[b[i]] - cum_t[b[j]]) + abs(cum_t[a[i]] - cum_t[a[j]])
+        uix = c * pix - s * piy + ex - pix
+        uiy = s * pix + c * piy + ey - piy
+        pjx, pjy = p[j, 0], p[j, 1]
+        ujx = c * pjx - s * pjy + ex - pjx
+        ujy = s * pjx + c * pjy + ey - pjy
+        translation = max(uix * uix + uiy * uiy, ujx * ujx + ujy * ujy)
+        consistent[i, j] = theta * theta / vr + translation / vt < bound
