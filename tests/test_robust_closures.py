@@ -180,14 +180,15 @@ def test_small_graphs_take_their_marginals_from_one_sparse_factorization():
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     values = P.optimize(pg).values
     graph = P.build_graph(pg)
-    edges = pg.loop_closures[::7]
     assert len(pg.keys) * pg.dim <= consensus.SPARSE_COVARIANCE_MAX
-    A, e, S = consensus._linearized_sparse(pg, graph, values, edges)
     marginals = gtsam.Marginals(graph, values)
-    for i, k in enumerate(edges.tolist()):
-        A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)
-        assert np.allclose(A[i], A_ref) and np.allclose(e[i], e_ref)
-        np.testing.assert_allclose(S[i], S_ref, rtol=1e-8, atol=1e-12 * np.abs(S_ref).max())
+    # a few edges: sparse solves for their poses; all of them: most poses, one dense inverse
+    for edges in (pg.loop_closures[::7], pg.loop_closures):
+        A, e, S = consensus._linearized_sparse(pg, graph, values, edges)
+        for i, k in enumerate(edges.tolist()):
+            A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)
+            assert np.allclose(A[i], A_ref) and np.allclose(e[i], e_ref)
+            np.testing.assert_allclose(S[i], S_ref, rtol=1e-8, atol=1e-12 * np.abs(S_ref).max())
 
 
 def test_the_adjoint_test_holds_smallgrid3d_where_the_per_axis_one_bends_it():

@@ -224,7 +224,9 @@ def _linearized_sparse(
     """:func:`_linearized` from one sparse LU factorization of the information matrix of ``graph``
     at ``values``, solved for the columns of the edges' poses only: on a graph of a few thousand
     unknowns that costs less than a Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)
-    and far less than the whole dense inverse (4 s on CSAIL's 3135 unknowns, one core)."""
+    and far less than the whole dense inverse (4 s on CSAIL's 3135 unknowns, one core).  Where
+    the edges touch most poses, most of the inverse is wanted and one dense inversion is cheaper
+    than as many sparse solves."""
     import scipy.sparse as sp  # here: ``slam optimize`` without pcm does not load scipy
     import scipy.sparse.linalg as spl
 
@@ -234,10 +236,7 @@ def _linearized_sparse(
     rows, cols, vals = graph.linearize(values).sparseJacobian_()
     keep = cols <= n
     J = sp.csc_matrix((vals[keep], (rows[keep] - 1, cols[keep] - 1)), shape=(int(rows.max()), n))
-    try:
-        lu = spl.splu((J.T @ J).tocsc())
-    except RuntimeError as exc:  # as gtsam.Marginals: poses left free by the kept set
-        raise RuntimeError("indeterminate system") from exc
+    H = (J.T @ J).tocsc()
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
     pose_pairs = np.empty((len(edges), 2), int)
@@ -247,9 +246,16 @@ def _linearized_sparse(
         pose_pairs[i] = np.searchsorted(pg.keys, factor.keys())
     involved, slot = np.unique(pose_pairs, return_inverse=True)
     columns = (involved[:, None] * d + np.arange(d)).ravel()
-    unit = np.zeros((n, len(columns)))
-    unit[columns, np.arange(len(columns))] = 1.0
-    solved = lu.solve(unit)[columns]  # the covariance's rows and columns of the involved poses
+    try:
+        if 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion is cheaper
+            L = np.linalg.inv(np.linalg.cholesky(H.toarray()))
+            solved = (L.T @ L)[columns[:, None], columns[None, :]]
+        else:
+            unit = np.zeros((n, len(columns)))
+            unit[columns, np.arange(len(columns))] = 1.0
+            solved = spl.splu(H).solve(unit)[columns]  # the rows and columns of the involved poses
+    except (RuntimeError, np.linalg.LinAlgError) as exc:  # as gtsam.Marginals: poses left free
+        raise RuntimeError("indeterminate system") from exc
     if not np.isfinite(solved).all():
         raise RuntimeError("indeterminate system")
     local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
