@@ -95,7 +95,12 @@ def consensus(
     set returned fits its converged optimum as before.  With ``admit``, the closures outside whose
     *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
     small to hold the map together, but a random false closure with a loose covariance has a small
-    innovation too, so it is off by default.
+    innovation too, so it is off by default.  Whenever the set holds fewer than half the closures,
+    admission by innovation is on regardless: the median closure's noise that
+    :func:`common_closure_noise` gives every closure presumes the true closures are the majority,
+    so such a set is missing true ones (a drifting grid whose clique keeps 22 of 173; a city grid
+    whose growth one false closure in the clique stopped at 46 %), and on the common noise a false
+    closure is as tight as a true one, so its innovation tells.
 
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
@@ -135,9 +140,12 @@ def consensus(
             growing = False
             continue
         outside = loops[~banned[loops] & ~np.isin(loops, kept)]
+        # a set of fewer than half the closures misses true ones (common_closure_noise's premise:
+        # true closures are the majority): look for them by innovation, as with ``admit``
+        minority = 2 * len(kept) < len(loops)
         # the seed's closures the start gate dropped answer to the innovation test, as any
         # closure outside does with ``admit``
-        candidates = outside if admit else np.intersect1d(outside, seed[~fitting])
+        candidates = outside if admit or minority else np.intersect1d(outside, seed[~fitting])
         # with the relative rule, the admission's bound is relative too
         relative = outlier_ratio is not None and len(kept) >= 10
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
