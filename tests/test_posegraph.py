@@ -179,13 +179,15 @@ def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
     pg = loaded("smallGrid3D")
     clique = pg.loop_closures[P.max_clique(P.pcm_consistency(pg))]
     clean = P.optimize(pg)
-    by_residual, admitting = P.optimize(pg, robust="pcm"), P.optimize(pg, robust="pcm", pcm_admit=True)
+    default, admitting = P.optimize(pg, robust="pcm"), P.optimize(pg, robust="pcm", pcm_admit=True)
     extent = P.map_extent(clean.values, True)
-    # Measured: the clique keeps 22 of 173 closures; by residual alone the set stays small (149
-    # rejected, 35.7 % of the extent off); admitting by innovation keeps 170, 0.58 % off.
-    assert len(clique) < 30 and len(by_residual.outliers) > 100 and len(admitting.outliers) <= 5
-    assert P.position_rmse(admitting.values, clean.values, True) < 0.01 * extent
-    assert P.position_rmse(by_residual.values, clean.values, True) > 0.1 * extent
+    # Measured: the clique keeps 22 of 173 closures; by residual alone the set stayed that small
+    # (149 rejected, 35.7 % of the extent off).  A set of fewer than half the closures now admits
+    # by innovation by default (4 rejected), as pcm_admit does always (3 rejected, 0.58 % off).
+    assert len(clique) < 30
+    for result in (default, admitting):
+        assert len(result.outliers) <= 5
+        assert P.position_rmse(result.values, clean.values, True) < 0.01 * extent
 
 
 @pytest.mark.skipif(
