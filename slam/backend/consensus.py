@@ -95,12 +95,15 @@ def consensus(
     set returned fits its converged optimum as before.  With ``admit``, the closures outside whose
     *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
     small to hold the map together, but a random false closure with a loose covariance has a small
-    innovation too, so it is off by default.  Whenever the set holds fewer than half the closures,
-    admission by innovation is on regardless: the median closure's noise that
-    :func:`common_closure_noise` gives every closure presumes the true closures are the majority,
-    so such a set is missing true ones (a drifting grid whose clique keeps 22 of 173; a city grid
-    whose growth one false closure in the clique stopped at 46 %), and on the common noise a false
-    closure is as tight as a true one, so its innovation tells.
+    innovation too, so it is off by default.  Whenever the set settles on fewer than half the
+    closures, it is missing true ones: the median closure's noise that :func:`common_closure_noise`
+    gives every closure presumes the true closures are the majority (a drifting grid whose clique
+    keeps 22 of 173; a city grid whose growth one false closure in the clique stopped at 46 %).
+    Such a set first asks its suspects (below: a false closure holding the true ones out goes,
+    and a leave-one-out test costs less than an admission round), then admits by innovation
+    regardless of ``admit``, against the chi-square bound rather than the relative rule (the
+    residuals of a set missing true closures are no measure of the ones it misses); on the common
+    noise a false closure is as tight as a true one, so its innovation still refutes it.
 
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
@@ -127,6 +130,7 @@ def consensus(
             fitting[:] = True  # a start most of the seed misfits is no judge of it
     kept, iterations = seed[fitting], 0
     growing = False  # the set changed in the last round: its map need only be near the optimum
+    asked = False  # a minority set's suspects were asked on this map and none was refuted
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
@@ -134,44 +138,81 @@ def consensus(
         r2 = residual_chi2(pg, values)
         grown = loops[((r2[loops] < bound) | admitted[loops]) & ~banned[loops]]
         if not np.array_equal(grown, kept):
-            kept, growing = grown, True
+            kept, growing, asked = grown, True, False
             continue
         if growing:  # settled on a map not yet converged: converge, then look again
             growing = False
             continue
-        outside = loops[~banned[loops] & ~np.isin(loops, kept)]
         # a set of fewer than half the closures misses true ones (common_closure_noise's premise:
-        # true closures are the majority): look for them by innovation, as with ``admit``
+        # true closures are the majority): look for them by innovation, as with ``admit``, once its
+        # suspects have been asked (a false closure holding them out goes first, and costs less)
         minority = 2 * len(kept) < len(loops)
+        if minority and not asked:
+            kept, values, refuted, n = _leave_one_out(
+                pg, odometry, kept, values, _suspects(pg, graph, values, kept, r2, suspects), bound,
+                outlier_ratio, max_iterations,
+            )  # fmt: skip
+            iterations += n
+            if len(refuted):
+                banned[refuted] = True
+                continue
+            asked = True
+        outside = loops[~banned[loops] & ~np.isin(loops, kept)]
         # the seed's closures the start gate dropped answer to the innovation test, as any
         # closure outside does with ``admit``
         candidates = outside if admit or minority else np.intersect1d(outside, seed[~fitting])
-        # with the relative rule, the admission's bound is relative too
-        relative = outlier_ratio is not None and len(kept) >= 10
+        # with the relative rule, the admission's bound is relative too, but for a minority set:
+        # the residuals of a set missing true closures are no measure of the ones it misses
+        relative = outlier_ratio is not None and len(kept) >= 10 and not minority
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
         joining = _admissible(pg, graph, values, candidates, r2, ceiling)
         if len(joining):
-            admitted[joining] = True
+            admitted[joining], asked = True, False
             kept = np.union1d(kept, joining)
             continue
-        dropped = False
-        for c in _suspects(pg, graph, values, kept, r2, suspects):
-            without = kept[kept != c]
-            rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
-            alone, n = levenberg_marquardt(rest, values, max_iterations)
-            iterations += n
-            innovation = _innovations(pg, rest, alone, np.array([c]), +1.0)
-            if not len(innovation):
-                continue
-            refuted = innovation[0] > bound
-            if outlier_ratio is not None and len(without) >= 10:
-                others = max(2.0 * pg.graph.at(k).error(alone) for k in without.tolist())
-                refuted |= innovation[0] > outlier_ratio * others
-            if refuted:
-                banned[c], kept, values, dropped = True, without, alone, True
-        if not dropped:
+        if asked:  # a minority set whose suspects were asked on this map: nothing is left to ask
             break
+        kept, values, refuted, n = _leave_one_out(
+            pg, odometry, kept, values, _suspects(pg, graph, values, kept, r2, suspects), bound,
+            outlier_ratio, max_iterations,
+        )  # fmt: skip
+        iterations += n
+        if not len(refuted):
+            break
+        banned[refuted] = True
     return kept, values, iterations
+
+
+def _leave_one_out(
+    pg: PoseGraph,
+    odometry: np.ndarray,
+    kept: np.ndarray,
+    values: gtsam.Values,
+    suspects: np.ndarray,
+    bound: float,
+    outlier_ratio: float | None,
+    max_iterations: int,
+) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
+    """The prune of :func:`consensus`: each of ``suspects`` left out of ``kept`` in turn, refuted
+    by its innovation at the optimum without it; the kept closures and their optimum after the
+    refuted ones go, the refuted ones, the LM iterations spent."""
+    refuted, iterations = [], 0
+    for c in suspects.tolist():
+        without = kept[kept != c]
+        rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
+        alone, n = levenberg_marquardt(rest, values, max_iterations)
+        iterations += n
+        innovation = _innovations(pg, rest, alone, np.array([c]), +1.0)
+        if not len(innovation):
+            continue
+        out = innovation[0] > bound
+        if outlier_ratio is not None and len(without) >= 10:
+            others = max(2.0 * pg.graph.at(k).error(alone) for k in without.tolist())
+            out |= innovation[0] > outlier_ratio * others
+        if out:
+            refuted.append(c)
+            kept, values = without, alone
+    return kept, values, np.array(refuted, int), iterations
 
 
 def _joins_chains(pg: PoseGraph, closures: np.ndarray) -> np.ndarray:
