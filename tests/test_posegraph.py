@@ -183,7 +183,7 @@ def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
     extent = P.map_extent(clean.values, True)
     # Measured: the clique keeps 22 of 173 closures; by residual alone the set stayed that small
     # (149 rejected, 35.7 % of the extent off).  A set of fewer than half the closures now admits
-    # by innovation by default (4 rejected), as pcm_admit does always (3 rejected, 0.58 % off).
+    # by innovation by default, as pcm_admit does always (both: 3 rejected, 0.58 % off).
     assert len(clique) < 30
     for result in (default, admitting):
         assert len(result.outliers) <= 5

@@ -225,7 +225,7 @@ def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     """smallGrid3D drifts: the per-axis clique keeps 22 of its 173 true closures and the growth by
     residual stops there (35.7 % of the extent under 30 % false closures before this rule).  A set
     of fewer than half the closures admits by innovation: within 1 % of the extent, >= 95 % of the
-    true closures kept, no false one (measured 0.61 %, 0.977, none)."""
+    true closures kept, no false one (measured 0.58 %, 0.983, none)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     clean = P.optimize(pg)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
