@@ -59,6 +59,24 @@ def _rotation_vector(R: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, inline="always")
+def _cycle(R: np.ndarray, t: np.ndarray, i: int, j: int, RE: np.ndarray, tE: np.ndarray) -> None:
+    """``E = D_i D_j^-1`` of the world corrections ``D = (R, t)``: its rotation ``R_i R_j^T`` to
+    ``RE``, its translation ``t_i - RE t_j`` to ``tE``."""
+    k = R.shape[1]
+    for r in range(k):
+        for c in range(k):
+            v = 0.0
+            for q in range(k):
+                v += R[i, r, q] * R[j, c, q]
+            RE[r, c] = v
+    for r in range(k):
+        v = t[i, r]
+        for c in range(k):
+            v -= RE[r, c] * t[j, c]
+        tE[r] = v
+
+
+@njit(cache=True, inline="always")
 def _mahalanobis(S: np.ndarray, x: np.ndarray, d: int) -> float:
     """``x^T S^-1 x`` by an in-place Cholesky factorization of the symmetric ``S`` (d x d);
     infinity when ``S`` is not positive definite."""
@@ -137,24 +155,19 @@ def _rows(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
     S = np.empty((d, d))
     x = np.empty(d)
     RE = np.empty((k, k))
+    tE = np.empty(k)
     for j in range(i + 1, m):
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        for r in range(k):
-            for c in range(k):
-                v = 0.0
-                for p in range(k):
-                    v += R[i, r, p] * R[j, c, p]
-                RE[r, c] = v
+        _cycle(R, t, i, j, RE, tE)
         if k == 2:
-            x[0] = t[i, 0] - (RE[0, 0] * t[j, 0] + RE[0, 1] * t[j, 1])
-            x[1] = t[i, 1] - (RE[1, 0] * t[j, 0] + RE[1, 1] * t[j, 1])
+            x[0], x[1] = tE[0], tE[1]
             x[2] = math.atan2(RE[1, 0], RE[0, 0])
         else:
             _rotation_vector(RE, x)
             for r in range(3):
-                x[3 + r] = t[i, r] - (RE[r, 0] * t[j, 0] + RE[r, 1] * t[j, 1] + RE[r, 2] * t[j, 2])
+                x[3 + r] = tE[r]
         lo = max(a[i], a[j])
         hi = min(b[i], b[j])
         for r in range(d):
@@ -273,17 +286,7 @@ def _per_axis_row(
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        for r in range(k):
-            for c in range(k):
-                v = 0.0
-                for q in range(k):
-                    v += R[i, r, q] * R[j, c, q]
-                RE[r, c] = v
-        for r in range(k):
-            v = t[i, r]
-            for c in range(k):
-                v -= RE[r, c] * t[j, c]
-            tE[r] = v
+        _cycle(R, t, i, j, RE, tE)
         if k == 2:
             theta = math.atan2(RE[1, 0], RE[0, 0])
         else:
