@@ -77,6 +77,14 @@ def _cycle(R: np.ndarray, t: np.ndarray, i: int, j: int, RE: np.ndarray, tE: np.
 
 
 @njit(cache=True, inline="always")
+def _cycle_2d(R: np.ndarray, t: np.ndarray, i: int, j: int) -> tuple[float, float, float, float]:
+    """:func:`_cycle` in 2D, in scalars: cosine and sine of ``R_i R_j^T``, then ``t_i - R_E t_j``."""
+    ci, si, cj, sj = R[i, 0, 0], R[i, 1, 0], R[j, 0, 0], R[j, 1, 0]
+    c, s = ci * cj + si * sj, si * cj - ci * sj
+    return c, s, t[i, 0] - (c * t[j, 0] - s * t[j, 1]), t[i, 1] - (s * t[j, 0] + c * t[j, 1])
+
+
+@njit(cache=True, inline="always")
 def _mahalanobis(S: np.ndarray, x: np.ndarray, d: int) -> float:
     """``x^T S^-1 x`` by an in-place Cholesky factorization of the symmetric ``S`` (d x d);
     infinity when ``S`` is not positive definite."""
@@ -160,14 +168,10 @@ def _rows(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        _cycle(R, t, i, j, RE, tE)
-        if k == 2:
-            x[0], x[1] = tE[0], tE[1]
-            x[2] = math.atan2(RE[1, 0], RE[0, 0])
-        else:
-            _rotation_vector(RE, x)
-            for r in range(3):
-                x[3 + r] = tE[r]
+        _cycle(R, t, i, j, RE, tE)  # 3D here: 2D went to _rows_2d
+        _rotation_vector(RE, x)
+        for r in range(3):
+            x[3 + r] = tE[r]
         lo = max(a[i], a[j])
         hi = min(b[i], b[j])
         for r in range(d):
@@ -184,15 +188,11 @@ def _rows_2d(i, R, t, U, Q, a, b, chain_a, chain_b, bound, consistent) -> None:
     """:func:`_rows` in 2D, written out in scalars: the covariance's six entries, its LDL^T
     factorization and the forward substitution (a city-sized graph has 1e8 pairs)."""
     m = R.shape[0]
-    ci, si = R[i, 0, 0], R[i, 1, 0]
     for j in range(i + 1, m):
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        cj, sj = R[j, 0, 0], R[j, 1, 0]
-        c, s = ci * cj + si * sj, si * cj - ci * sj  # rotation of E = R_i R_j^T
-        x0 = t[i, 0] - (c * t[j, 0] - s * t[j, 1])
-        x1 = t[i, 1] - (s * t[j, 0] + c * t[j, 1])
+        c, s, x0, x1 = _cycle_2d(R, t, i, j)
         x2 = math.atan2(s, c)
         s00 = U[i, 0, 0] + U[j, 0, 0]
         s10 = U[i, 1, 0] + U[j, 1, 0]
@@ -286,11 +286,8 @@ def _per_axis_row(
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        _cycle(R, t, i, j, RE, tE)
-        if k == 2:
-            theta = math.atan2(RE[1, 0], RE[0, 0])
-        else:
-            theta = math.acos(min(1.0, max(-1.0, 0.5 * (RE[0, 0] + RE[1, 1] + RE[2, 2] - 1.0))))
+        _cycle(R, t, i, j, RE, tE)  # 3D here: 2D went to _per_axis_row_2d
+        theta = math.acos(min(1.0, max(-1.0, 0.5 * (RE[0, 0] + RE[1, 1] + RE[2, 2] - 1.0))))
         vr = var_r[i] + var_r[j] + abs(cum_r[b[i]] - cum_r[b[j]]) + abs(cum_r[a[i]] - cum_r[a[j]])
         vt = var_t[i] + var_t[j] + abs(cum_t[b[i]] - cum_t[b[j]]) + abs(cum_t[a[i]] - cum_t[a[j]])
         rotation = theta * theta / vr
@@ -313,16 +310,12 @@ def _per_axis_row_2d(
 ) -> None:
     """:func:`_per_axis_row` in 2D, in scalars."""
     m = R.shape[0]
-    ci, si = R[i, 0, 0], R[i, 1, 0]
     pix, piy = p[i, 0], p[i, 1]
     for j in range(i + 1, m):
         if chain_a[i] != chain_a[j] or chain_b[i] != chain_b[j]:
             consistent[i, j] = True
             continue
-        cj, sj = R[j, 0, 0], R[j, 1, 0]
-        c, s = ci * cj + si * sj, si * cj - ci * sj  # rotation of E = R_i R_j^T
-        ex = t[i, 0] - (c * t[j, 0] - s * t[j, 1])
-        ey = t[i, 1] - (s * t[j, 0] + c * t[j, 1])
+        c, s, ex, ey = _cycle_2d(R, t, i, j)
         theta = abs(angle[i] - angle[j])  # E's angle, wrapped into [0, pi]
         if theta > math.pi:
             theta = 2.0 * math.pi - theta
