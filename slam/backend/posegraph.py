@@ -14,7 +14,8 @@ bounds are :mod:`slam.backend.robust`'s, which a run's graph uses too:
   default each covariance's per-axis variances summed along the cycle, or with
   ``pcm_propagation="adjoint"`` every covariance propagated to first order; :func:`max_clique`);
   from a start over odometry and the seed, the set then grows to every closure that fits the
-  optimum and loses those whose leave-one-out innovation is too large
+  optimum (and, while it holds fewer than half the closures, to those whose innovation fits) and
+  loses those whose leave-one-out innovation is too large
   (:func:`slam.backend.consensus.consensus`), all with one noise model for every closure, the
   median closure's (:func:`slam.backend.consensus.common_closure_noise`); LM on odometry and the
   set with each closure's own;
