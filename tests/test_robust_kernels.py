@@ -106,7 +106,7 @@ def test_the_compiled_per_axis_test_is_the_test_pair_by_pair(dim):
     bound = chi2_bound(0.99, 3 if dim == 2 else 6)
     for chain in (np.zeros(n, int), (np.arange(n) >= 25).astype(int)):
         expected = _per_axis_by_pair(P_, step_var, a, b, Z, loop_var, bound, chain)
-        got = _pairwise(P_, step_var, a, b, Z, loop_var, bound, 0, chain if chain.any() else None)
+        got = _pairwise(P_, step_var, a, b, Z, loop_var, bound, chain if chain.any() else None)
         assert 0.1 < expected.mean() < 0.9  # both kinds of pair are in the test
         np.testing.assert_array_equal(got, expected)
 

@@ -61,7 +61,9 @@ def pcm_consistency(
     The full first-order propagation (adjoints) is not used: it lets random closures through on
     files whose stated covariances are far looser than their errors, and long chains' lever arms
     inflate it more.
-    Vectorized per block of rows (about ``block`` pairs at a time), so memory stays bounded.
+    The pairs are evaluated by a compiled loop (:func:`slam.backend.pcm_kernel.per_axis_consistency`)
+    that allocates nothing per pair; ``block``, the rows' batch of the numpy version it replaced,
+    has no effect and is accepted so that calls passing it still work.
     """
     if propagation == "adjoint":
         return adjoint_consistency(pg, probability)
@@ -80,7 +82,7 @@ def pcm_consistency(
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
     return _pairwise(
         _compose(steps), _variances(np.linalg.inv(pg.information[step])), a, b, pg.measurements[loops],
-        _variances(np.linalg.inv(pg.information[loops])), chi2_bound(probability, pg.dim), block,
+        _variances(np.linalg.inv(pg.information[loops])), chi2_bound(probability, pg.dim),
     )  # fmt: skip
 
 
@@ -99,7 +101,8 @@ def consistent_closures(
     cycle would cross between chains differently (a closure inside one session and a
     relocalization, two closures between different pairs of sessions) cannot be tested and counts
     as consistent.  Measurements are ``a_T_b`` (4x4), covariances 6x6 in gtsam's Pose3 tangent
-    order, as :class:`slam.types.Factor` holds them.
+    order, as :class:`slam.types.Factor` holds them.  ``block`` has no effect (as in
+    :func:`pcm_consistency`).
     """
     closures = [k for k, f in enumerate(factors) if f.active and f.kind in kinds]
     if len(closures) < 2:
@@ -117,10 +120,7 @@ def consistent_closures(
     b = np.array([factors[k].keys[1] for k in closures])
     Z = np.stack([factors[k].measurement for k in closures])
     cov = np.stack([factors[k].covariance for k in closures])
-    ok = _pairwise(
-        _compose(steps), _variances(step_cov), a, b, Z, _variances(cov), bound, block,
-        None if linked.all() else chain,
-    )  # fmt: skip
+    ok = _pairwise(_compose(steps), _variances(step_cov), a, b, Z, _variances(cov), bound, chain)
     return [closures[i] for i in max_clique(ok).tolist()]
 
 
@@ -149,18 +149,14 @@ def _pairwise(
     Z: np.ndarray,
     loop_var: tuple[np.ndarray, np.ndarray],
     bound: float,
-    block: int,
     chain: np.ndarray | None = None,
 ) -> np.ndarray:
     """The pairwise test of :func:`pcm_consistency` over closures ``a -> b`` (indices into the
     odometry poses ``P``) measuring ``Z``; ``step_var``, ``loop_var``: the rotation and translation
     variances of the odometry steps and of the closures.  ``chain``: the odometry chain of every
-    pose, when there are several (a pair not closing one cycle over two chains passes).
-
-    The pairs are evaluated by :func:`slam.backend.pcm_kernel.per_axis_consistency` (compiled: a
-    city-sized graph has 1e8 of them); ``block`` is kept for callers and no longer needed, the
-    compiled loop allocating nothing per pair.
-    """
+    pose, when there are several (a pair not closing one cycle over two chains passes).  The
+    pairs are evaluated by :func:`slam.backend.pcm_kernel.per_axis_consistency` (compiled: a
+    city-sized graph has 1e8 of them)."""
     from slam.backend.pcm_kernel import per_axis_consistency
 
     n = P.shape[-1] - 1

@@ -85,6 +85,13 @@ def _cycle_2d(R: np.ndarray, t: np.ndarray, i: int, j: int) -> tuple[float, floa
 
 
 @njit(cache=True, inline="always")
+def _cycle_variance(var: np.ndarray, cum: np.ndarray, a: np.ndarray, b: np.ndarray, i: int, j: int) -> float:
+    """The per-axis test's variance of the cycle of closures ``i`` and ``j``: theirs, plus the
+    odometry steps' between their ends (``cum``: the steps' prefix sums)."""
+    return var[i] + var[j] + abs(cum[b[i]] - cum[b[j]]) + abs(cum[a[i]] - cum[a[j]])
+
+
+@njit(cache=True, inline="always")
 def _mahalanobis(S: np.ndarray, x: np.ndarray, d: int) -> float:
     """``x^T S^-1 x`` by an in-place Cholesky factorization of the symmetric ``S`` (d x d);
     infinity when ``S`` is not positive definite."""
@@ -288,8 +295,8 @@ def _per_axis_row(
             continue
         _cycle(R, t, i, j, RE, tE)  # 3D here: 2D went to _per_axis_row_2d
         theta = math.acos(min(1.0, max(-1.0, 0.5 * (RE[0, 0] + RE[1, 1] + RE[2, 2] - 1.0))))
-        vr = var_r[i] + var_r[j] + abs(cum_r[b[i]] - cum_r[b[j]]) + abs(cum_r[a[i]] - cum_r[a[j]])
-        vt = var_t[i] + var_t[j] + abs(cum_t[b[i]] - cum_t[b[j]]) + abs(cum_t[a[i]] - cum_t[a[j]])
+        vr = _cycle_variance(var_r, cum_r, a, b, i, j)
+        vt = _cycle_variance(var_t, cum_t, a, b, i, j)
         rotation = theta * theta / vr
         ti = 0.0
         tj = 0.0
@@ -319,8 +326,8 @@ def _per_axis_row_2d(
         theta = abs(angle[i] - angle[j])  # E's angle, wrapped into [0, pi]
         if theta > math.pi:
             theta = 2.0 * math.pi - theta
-        vr = var_r[i] + var_r[j] + abs(cum_r[b[i]] - cum_r[b[j]]) + abs(cum_r[a[i]] - cum_r[a[j]])
-        vt = var_t[i] + var_t[j] + abs(cum_t[b[i]] - cum_t[b[j]]) + abs(cum_t[a[i]] - cum_t[a[j]])
+        vr = _cycle_variance(var_r, cum_r, a, b, i, j)
+        vt = _cycle_variance(var_t, cum_t, a, b, i, j)
         uix = c * pix - s * piy + ex - pix
         uiy = s * pix + c * piy + ey - piy
         pjx, pjy = p[j, 0], p[j, 1]
