@@ -192,16 +192,17 @@ def test_small_graphs_take_their_marginals_from_one_sparse_factorization():
 
 
 def test_the_adjoint_test_holds_smallgrid3d_where_the_per_axis_one_bends_it():
-    """smallGrid3D states covariances close to its errors and drifts: the per-axis test's clique
-    bends the map by about a third of its extent under 30 % false closures of unit information
-    (measured 34 %), the full first-order propagation keeps it near 1 %."""
+    """smallGrid3D states covariances close to its errors and drifts: decided on its own
+    covariances, the per-axis test's clique bends the map by a sixth of its extent under 30 % false
+    closures of unit information (measured 15 %; 34 % before the consensus's restart), the full
+    first-order propagation keeps it near 1 %."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, True)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
     per_axis = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
     adjoint = P.optimize(dirty, robust="pcm", pcm_propagation="adjoint", pcm_closure_noise="own")
-    assert P.position_rmse(per_axis.values, clean.values, True) > 0.2 * extent
+    assert P.position_rmse(per_axis.values, clean.values, True) > 0.1 * extent
     assert P.position_rmse(adjoint.values, clean.values, True) < 0.02 * extent
     assert len(np.setdiff1d(adjoint.outliers, injected)) <= 0.1 * len(pg.loop_closures)
 
@@ -233,3 +234,32 @@ def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     assert P.position_rmse(result.values, clean.values, True) < 0.01 * P.map_extent(clean.values, True)
     assert len(np.setdiff1d(result.outliers, injected)) <= 0.05 * len(pg.loop_closures)
     assert np.isin(injected, result.outliers).all()
+
+
+def test_a_consensus_grown_from_a_bent_start_restarts_from_its_own_closures():
+    """A start built through false closures can hold the growth in a local minimum they made.
+    Seeded with intel's true closures but started from the chordal estimate through every
+    closure (30 % false ones), the set settled at 770 of 785 and 2.3 % of the extent; LM from its
+    own closures' initialization, once, at the first settled set: all 785 and 0.014 % (measured)."""
+    from slam.backend.consensus import common_closure_noise, consensus
+    from slam.backend.robust import chi2_bound
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "intel.g2o")
+    clean = P.optimize(pg)
+    extent = P.map_extent(clean.values, False)
+    dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
+    decide = common_closure_noise(dirty)
+    odometry, loops = np.flatnonzero(decide.odometry), decide.loop_closures
+    true = loops[~np.isin(loops, injected)]
+    bent, _ = P.initialize(decide)  # through every closure, the false ones too
+    bound = chi2_bound(0.99, decide.dim)
+
+    def reinitialize(closures):
+        return P.initialize(decide, edges=np.sort(np.concatenate([odometry, closures])))[0]
+
+    stuck, stuck_values, _ = consensus(decide, true, bent, bound)
+    kept, values, _ = consensus(decide, true, bent, bound, reinitialize=reinitialize)
+    assert np.array_equal(kept, true)
+    assert P.position_rmse(values, clean.values, False) < 0.001 * extent
+    assert P.position_rmse(stuck_values, clean.values, False) > 0.01 * extent  # the minimum is real
+    assert len(stuck) < len(true)

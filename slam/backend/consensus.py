@@ -9,6 +9,8 @@ the optimum without it.  Only gtsam and numpy are imported at load (``slam optim
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import gtsam
 import numpy as np
 
@@ -66,6 +68,7 @@ def consensus(
     admit: bool = False,
     gate_start: bool = False,
     growth_iterations: int = 1,
+    reinitialize: Callable[[np.ndarray], gtsam.Values] | None = None,
 ) -> tuple[np.ndarray, gtsam.Values, int]:
     """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``;
     the kept closures, the optimum, the LM iterations spent.
@@ -88,10 +91,11 @@ def consensus(
     Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
     the seed's) whose residual is within ``bound`` there; repeat until the set stops changing.
     Each round brings back the true closures the seed or the start left out, and the map they
-    straighten lets more fit in the next.  While the set changes, a round's map is
-    ``growth_iterations`` LM iterations from the last (a set that will change again needs no
-    converged optimum; on a 10,000-pose grid the set grew by a few closures a round for some
-    30 rounds); once it stops changing, LM converges and the set is looked at again, so the
+    straighten lets more fit in the next.  While the set changes, and in the first round, a
+    round's map is ``growth_iterations`` LM iterations from the last (a set that will change again
+    needs no converged optimum; on a 10,000-pose grid the set grew by a few closures a round for
+    some 30 rounds, and LM through a seed's false closures, which leave at the first rounds, took
+    100 iterations on parking-garage); once it stops changing, LM converges and the set is looked at again, so the
     set returned fits its converged optimum as before.  With ``admit``, the closures outside whose
     *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
     small to hold the map together, but a random false closure with a loose covariance has a small
@@ -104,6 +108,13 @@ def consensus(
     regardless of ``admit``, against the chi-square bound rather than the relative rule (the
     residuals of a set missing true closures are no measure of the ones it misses); on the common
     noise a false closure is as tight as a true one, so its innovation still refutes it.
+
+    Restart (with ``reinitialize``, the initialization over odometry and the closures it is
+    given): the start was built through the seed, and the seed's false closures bent it; the set
+    that first settles on a map grown from there can sit in a local minimum they made, so, once,
+    LM also runs from ``reinitialize(kept)`` and the lower cost goes on.  (torus3D with 30 % false
+    closures: that set's cost 11,435 from the start, 8,630 from its own initialization; the map
+    bent by 4.7 % of the extent before, 1.4 % after.)
 
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
@@ -129,7 +140,8 @@ def consensus(
         if np.median(r2) >= bound:
             fitting[:] = True  # a start most of the seed misfits is no judge of it
     kept, iterations = seed[fitting], 0
-    growing = False  # the set changed in the last round: its map need only be near the optimum
+    growing = True  # the set changes (or has changed): its map need only be near the optimum
+    restart = reinitialize  # once, at the first settled set
     asked = False  # a minority set's suspects were asked on this map and none was refuted
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
@@ -143,6 +155,12 @@ def consensus(
         if growing:  # settled on a map not yet converged: converge, then look again
             growing = False
             continue
+        if restart is not None:  # the seed's false closures bent the start: try one they did not
+            fresh, n = levenberg_marquardt(graph, restart(kept), max_iterations)
+            iterations, restart = iterations + n, None
+            if graph.error(fresh) < graph.error(values):
+                values = fresh
+                continue
         # a set of fewer than half the closures misses true ones (common_closure_noise's premise:
         # true closures are the majority): look for them by innovation, as with ``admit``, once its
         # suspects have been asked (a false closure holding them out goes first, and costs less)

@@ -178,7 +178,9 @@ def optimize(
     ----------
     robust : ``none``, ``huber``, ``cauchy``, ``gnc``, ``pcm`` or ``auto`` (see the module
         docstring; ``auto``: :func:`choose_robust`).
-    init : for :func:`initialize` over all edges; ``pcm``: over odometry and the clique's closures;
+    init : for :func:`initialize` over all edges; ``pcm``: over odometry and the clique's closures,
+        and once more over the consensus's first settled set (the restart of
+        :func:`~slam.backend.consensus.consensus`);
         ``gnc`` with ``auto``: odometry, its known inliers.  A chordal estimate through unvetted
         closures is bent by the false ones, and GNC then keeps a wrong set: started from odometry
         it does not (figures: ``docs/benchmarks.md`` section 5).
@@ -238,6 +240,7 @@ def optimize(
         kept, values, iterations = consensus(
             decide, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
             gate_start=pcm_propagation == "adjoint",
+            reinitialize=lambda closures: initialize(decide, init, np.union1d(odometry, closures))[0],
         )  # fmt: skip
         if decide is not pg:  # the kept closures with their own covariances
             values, more = levenberg_marquardt(
