@@ -88,26 +88,26 @@ def consensus(
     the growth settles, those dropped at the start whose *innovation* there is within ``bound``
     come back (:func:`_admissible`).
 
-    Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only
-    the seed's) whose residual is within ``bound`` there; repeat until the set stops changing.
-    Each round brings back the true closures the seed or the start left out, and the map they
-    straighten lets more fit in the next.  While the set changes, and in the first round, a
-    round's map is ``growth_iterations`` LM iterations from the last (a set that will change again
-    needs no converged optimum; on a 10,000-pose grid the set grew by a few closures a round for
-    some 30 rounds, and LM through a seed's false closures, which leave at the first rounds, took
-    100 iterations on parking-garage); once it stops changing, LM converges and the set is looked at again, so the
-    set returned fits its converged optimum as before.  With ``admit``, the closures outside whose
-    *innovation* (below) is within the bound join too (:func:`_admissible`): it rescues a seed too
-    small to hold the map together, but a random false closure with a loose covariance has a small
-    innovation too, so it is off by default.  Whenever the set settles on fewer than half the
-    closures, it is missing true ones: the median closure's noise that :func:`common_closure_noise`
-    gives every closure presumes the true closures are the majority (a drifting grid whose clique
-    keeps 22 of 173; a city grid whose growth one false closure in the clique stopped at 46 %).
-    Such a set first asks its suspects (below: a false closure holding the true ones out goes,
-    and a leave-one-out test costs less than an admission round), then admits by innovation
-    regardless of ``admit``, against the chi-square bound rather than the relative rule (the
-    residuals of a set missing true closures are no measure of the ones it misses); on the common
-    noise a false closure is as tight as a true one, so its innovation still refutes it.
+    Grow: optimize odometry and the kept closures, then keep exactly the closures (any, not only the
+    seed's) whose residual is within ``bound`` there; repeat until the set stops changing.  Each
+    round brings back the true closures the seed or the start left out, and the map they straighten
+    lets more fit in the next.  While the set changes, and in the first round, a round's map is
+    ``growth_iterations`` LM iterations from the last (a set that will change again needs no
+    converged optimum; on a 10,000-pose grid the set grew by a few closures a round for some 30
+    rounds, and LM through a seed's false closures, which leave at the first rounds, took 100
+    iterations on parking-garage); once it stops changing, LM converges and the set is looked at
+    again, so the set returned fits its converged optimum as before.  With ``admit``, the closures
+    outside whose *innovation* (below) is within the bound join too (:func:`_admissible`): it
+    rescues a seed too small to hold the map together, but a random false closure with a loose
+    covariance has a small innovation too, so it is off by default.  Whenever the set settles on
+    fewer than half the closures, it is missing true ones: the median closure's noise that
+    :func:`common_closure_noise` gives every closure presumes the true closures are the majority (a
+    drifting grid whose clique keeps 22 of 173; a city grid whose growth one false closure in the
+    clique stopped at 46 %).  Such a set first asks its suspects (below: a false closure holding the
+    true ones out goes, and a leave-one-out test costs less than an admission round), then admits by
+    innovation regardless of ``admit``, against the chi-square bound rather than the relative rule
+    (the residuals of a set missing true closures are no measure of the ones it misses); on the
+    common noise a false closure is as tight as a true one, so its innovation still refutes it.
 
     Restart (with ``reinitialize``, the initialization over odometry and the closures it is
     given): the start was built through the seed, and the seed's false closures bent it; the set
@@ -296,6 +296,7 @@ def _linearized_sparse(
     than as many sparse solves."""
     import scipy.sparse as sp  # here: ``slam optimize`` without pcm does not load scipy
     import scipy.sparse.linalg as spl
+    from scipy.linalg import lapack
 
     d = pg.dim
     n = len(pg.keys) * d
@@ -315,8 +316,13 @@ def _linearized_sparse(
     columns = (involved[:, None] * d + np.arange(d)).ravel()
     try:
         if 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion is cheaper
-            L = np.linalg.inv(np.linalg.cholesky(H.toarray()))
-            solved = (L.T @ L)[columns[:, None], columns[None, :]]
+            factor, info = lapack.dpotrf(H.toarray(), lower=1)
+            if info == 0:
+                inverse, info = lapack.dpotri(factor, lower=1)  # the lower triangle of H^-1
+            if info != 0:
+                raise np.linalg.LinAlgError(f"dpotrf/dpotri: info {info}")
+            inverse = np.tril(inverse) + np.tril(inverse, -1).T
+            solved = inverse[columns[:, None], columns[None, :]]
         else:
             unit = np.zeros((n, len(columns)))
             unit[columns, np.arange(len(columns))] = 1.0
