@@ -263,3 +263,25 @@ def test_a_consensus_grown_from_a_bent_start_restarts_from_its_own_closures():
     assert P.position_rmse(values, clean.values, False) < 0.001 * extent
     assert P.position_rmse(stuck_values, clean.values, False) > 0.01 * extent  # the minimum is real
     assert len(stuck) < len(true)
+
+
+def test_the_per_axis_test_runs_on_a_graph_of_two_odometry_chains(tmp_path):
+    """A file of two sessions joined only by closures (ais2klinik is one): the per-axis test as on
+    one chain for pairs within the first, and pairs whose cycle would cross the break pass."""
+    from slam.backend.pcm import pcm_consistency
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "intel.g2o")
+    odometry = np.flatnonzero(pg.odometry)
+    cut = odometry[len(odometry) // 2]
+    split = tmp_path / "intel-two-sessions.g2o"
+    P.save_g2o(split, P.build_graph(pg, np.setdiff1d(np.arange(len(pg.edges)), [cut])), pg.initial)
+    two = P.load_g2o(split)
+    assert two.odometry_chain[-1] == 1 and len(two.loop_closures) == len(pg.loop_closures)
+    whole, parts = pcm_consistency(pg), pcm_consistency(two)
+    break_at = pg.edges[cut].max()
+    ends = pg.edges[pg.loop_closures]
+    before = (ends < break_at).all(axis=1)
+    across = (ends.min(axis=1) < break_at) & (ends.max(axis=1) >= break_at)
+    assert np.array_equal(parts[np.ix_(before, before)], whole[np.ix_(before, before)])
+    assert parts[np.ix_(before, across)].all()
+    assert not whole[np.ix_(before, before)].all()  # the test refuses pairs there: it is a test

@@ -61,6 +61,9 @@ def pcm_consistency(
     The full first-order propagation (adjoints) is not used: it lets random closures through on
     files whose stated covariances are far looser than their errors, and long chains' lever arms
     inflate it more.
+    Where the odometry breaks (a file of sessions joined only by closures: no edge between two
+    consecutive ids), a pair whose cycle would cross the break is not one cycle and passes, as in
+    :func:`adjoint_consistency`.
     The pairs are evaluated by a compiled loop (:func:`slam.backend.pcm_kernel.per_axis_consistency`)
     that allocates nothing per pair; ``block``, the rows' batch of the numpy version it replaced,
     has no effect and is accepted so that calls passing it still work.
@@ -70,19 +73,25 @@ def pcm_consistency(
     if propagation != "per-axis":
         raise ValueError(f"unknown propagation {propagation!r} (per-axis, adjoint)")
     keys = pg.keys
+    if (np.diff(keys) != 1).any():
+        raise ValueError(f"{pg.path}: PCM needs consecutive vertex ids (the odometry between them)")
     odo = np.flatnonzero(pg.odometry)
     step = np.full(len(keys) - 1, -1)
     step[np.minimum(pg.edges[odo, 0], pg.edges[odo, 1])[::-1] - keys[0]] = odo[::-1]
-    if (np.diff(keys) != 1).any() or (step < 0).any():
-        raise ValueError(f"{pg.path}: PCM needs an unbroken odometry chain over consecutive ids")
-    steps = pg.measurements[step]
-    back = pg.edges[step, 0] > pg.edges[step, 1]
+    missing = step < 0  # where the chain breaks: an identity step the chain numbers skip over
+    steps = pg.measurements[np.where(missing, 0, step)]
+    steps[missing] = np.eye(steps.shape[-1])
+    back = ~missing & (pg.edges[step, 0] > pg.edges[step, 1])
     steps[back] = invert_rigid(steps[back])
+    step_var = _variances(np.linalg.inv(pg.information[np.where(missing, 0, step)]))
+    for v in step_var:
+        v[missing] = 0.0
     loops = pg.loop_closures
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
     return _pairwise(
-        _compose(steps), _variances(np.linalg.inv(pg.information[step])), a, b, pg.measurements[loops],
+        _compose(steps), step_var, a, b, pg.measurements[loops],
         _variances(np.linalg.inv(pg.information[loops])), chi2_bound(probability, pg.dim),
+        pg.odometry_chain if missing.any() else None,
     )  # fmt: skip
 
 

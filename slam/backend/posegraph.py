@@ -267,9 +267,12 @@ def optimize(
 def choose_robust(pg: PoseGraph) -> tuple[str, str]:
     """The method ``robust="auto"`` takes for ``pg``, and why, in words.
 
-    ``pcm`` wherever it applies: its pairwise test needs an unbroken odometry chain, and
-    its consistency matrix holds a byte per pair of closures, so beyond
-    :data:`PCM_MAX_CLOSURES` (2 GiB) ``gnc`` takes over; ``none`` without loop closures.  PCM
+    ``pcm`` wherever it applies: on an odometry chain broken into sessions joined only by
+    closures, its pairwise test cannot test the pairs whose cycle crosses a break (they pass), and
+    the consensus it seeds held ais2klinik no better than GNC (7.6 % of the extent with 0.57 of the
+    true closures, against GNC's 9.3 % with 0.997, 30 % false closures), so ``gnc`` takes such a
+    graph; its consistency matrix holds a byte per pair of closures, so beyond
+    :data:`PCM_MAX_CLOSURES` (2 GiB) ``gnc`` takes over too; ``none`` without loop closures.  PCM
     is the choice because it met "within 1 % of the extent" on the shared graphs with false
     closures of the files' own information where GNC did not, and at a fraction of GNC's time
     (figures: ``docs/benchmarks.md`` section 5, ``docs/results/robust.md``).
@@ -278,7 +281,7 @@ def choose_robust(pg: PoseGraph) -> tuple[str, str]:
     if closures == 0:
         return "none", "no loop closures"
     if not _unbroken_odometry(pg):
-        return "gnc", f"{closures} loop closures and no unbroken odometry chain for PCM's pairwise test"
+        return "gnc", f"{closures} loop closures on an odometry chain broken into sessions"
     if closures > PCM_MAX_CLOSURES:
         return "gnc", f"{closures} loop closures: PCM's pairwise matrix would exceed 2 GiB"
     return "pcm", f"{closures} loop closures on {int(pg.odometry.sum())} odometry steps"
