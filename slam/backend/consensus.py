@@ -156,11 +156,17 @@ def consensus(
             growing = False
             continue
         if restart is not None:  # the seed's false closures bent the start: try one they did not
-            fresh, n = levenberg_marquardt(graph, restart(kept), max_iterations)
-            iterations, restart = iterations + n, None
-            if graph.error(fresh) < graph.error(values):
-                values = fresh
-                continue
+            try:
+                start = restart(kept)
+            except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
+                start = None
+            restart = None
+            if start is not None:
+                fresh, n = levenberg_marquardt(graph, start, max_iterations)
+                iterations += n
+                if graph.error(fresh) < graph.error(values):
+                    values = fresh
+                    continue
         # a set of fewer than half the closures misses true ones (common_closure_noise's premise:
         # true closures are the majority): look for them by innovation, as with ``admit``, once its
         # suspects have been asked (a false closure holding them out goes first, and costs less)
