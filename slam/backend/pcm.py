@@ -75,23 +75,15 @@ def pcm_consistency(
     keys = pg.keys
     if (np.diff(keys) != 1).any():
         raise ValueError(f"{pg.path}: PCM needs consecutive vertex ids (the odometry between them)")
-    odo = np.flatnonzero(pg.odometry)
-    step = np.full(len(keys) - 1, -1)
-    step[np.minimum(pg.edges[odo, 0], pg.edges[odo, 1])[::-1] - keys[0]] = odo[::-1]
-    missing = step < 0  # where the chain breaks: an identity step the chain numbers skip over
-    steps = pg.measurements[np.where(missing, 0, step)]
-    steps[missing] = np.eye(steps.shape[-1])
-    back = ~missing & (pg.edges[step, 0] > pg.edges[step, 1])
-    steps[back] = invert_rigid(steps[back])
-    step_var = _variances(np.linalg.inv(pg.information[np.where(missing, 0, step)]))
-    for v in step_var:
-        v[missing] = 0.0
+    steps, edge, _ = _odometry_steps(pg)
+    cov = np.zeros((len(steps), pg.dim, pg.dim))  # no variance where the chain breaks
+    cov[edge >= 0] = np.linalg.inv(pg.information[edge[edge >= 0]])
     loops = pg.loop_closures
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
     return _pairwise(
-        _compose(steps), step_var, a, b, pg.measurements[loops],
+        _compose(steps), _variances(cov), a, b, pg.measurements[loops],
         _variances(np.linalg.inv(pg.information[loops])), chi2_bound(probability, pg.dim),
-        pg.odometry_chain if missing.any() else None,
+        pg.odometry_chain,
     )  # fmt: skip
 
 
@@ -131,6 +123,22 @@ def consistent_closures(
     cov = np.stack([factors[k].covariance for k in closures])
     ok = _pairwise(_compose(steps), _variances(step_cov), a, b, Z, _variances(cov), bound, chain)
     return [closures[i] for i in max_clique(ok).tolist()]
+
+
+def _odometry_steps(pg: PoseGraph) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The odometry from each vertex to the next (``keys`` order): the step, the identity where
+    the chain breaks (no edge between two consecutive ids: sessions joined only by closures); the
+    edge that measures it, -1 where none (the first of several); and whether that edge runs
+    backwards, its measurement inverted into the step."""
+    odo = np.flatnonzero(pg.odometry)
+    edge = np.full(len(pg.keys) - 1, -1)
+    edge[np.searchsorted(pg.keys, pg.edges[odo].min(axis=1))[::-1]] = odo[::-1]
+    measured = edge >= 0
+    steps = np.tile(np.eye(pg.measurements.shape[-1]), (len(edge), 1, 1))
+    steps[measured] = pg.measurements[edge[measured]]
+    backward = measured & (pg.edges[edge, 0] > pg.edges[edge, 1])
+    steps[backward] = invert_rigid(steps[backward])
+    return steps, edge, backward
 
 
 def _compose(steps: np.ndarray) -> np.ndarray:
@@ -201,19 +209,13 @@ def adjoint_consistency(pg: PoseGraph, probability: float = 0.99) -> np.ndarray:
     break count as consistent.
     """
     keys = pg.keys
-    odo = np.flatnonzero(pg.odometry)
-    lo = np.searchsorted(keys, np.minimum(pg.edges[odo, 0], pg.edges[odo, 1]))
-    size = pg.measurements.shape[-1]
-    steps = np.tile(np.eye(size), (len(keys) - 1, 1, 1))
-    step_cov = np.zeros((len(keys) - 1, pg.dim, pg.dim))
-    forward = pg.edges[odo, 0] < pg.edges[odo, 1]
-    Z = pg.measurements[odo]
-    cov = np.linalg.inv(pg.information[odo])
-    Z[~forward], cov[~forward] = invert_rigid(Z[~forward]), _inverse_covariance(Z[~forward], cov[~forward])
-    steps[lo], step_cov[lo] = Z, cov
+    steps, edge, backward = _odometry_steps(pg)
+    linked = edge >= 0
+    step_cov = np.zeros((len(steps), pg.dim, pg.dim))
+    step_cov[linked] = np.linalg.inv(pg.information[edge[linked]])
+    step_cov[backward] = _inverse_covariance(pg.measurements[edge[backward]], step_cov[backward])
     loops = pg.loop_closures
     a, b = np.searchsorted(keys, pg.edges[loops, 0]), np.searchsorted(keys, pg.edges[loops, 1])
-    linked = np.diff(pg.odometry_chain) == 0
     return pairwise_consistent(
         steps, step_cov, linked, a, b, pg.measurements[loops], np.linalg.inv(pg.information[loops]),
         chi2_bound(probability, pg.dim),
