@@ -141,7 +141,6 @@ def consensus(
             fitting[:] = True  # a start most of the seed misfits is no judge of it
     kept, iterations = seed[fitting], 0
     growing = True  # the set changes (or has changed): its map need only be near the optimum
-    restart = reinitialize  # once, at the first settled set
     asked = False  # a minority set's suspects were asked on this map and none was refuted
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
@@ -155,12 +154,12 @@ def consensus(
         if growing:  # settled on a map not yet converged: converge, then look again
             growing = False
             continue
-        if restart is not None:  # the seed's false closures bent the start: try one they did not
+        if reinitialize is not None:  # once: the seed's false closures bent the start, try one they did not
             try:
-                start = restart(kept)
+                start = reinitialize(kept)
             except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
                 start = None
-            restart = None
+            reinitialize = None
             if start is not None:
                 fresh, n = levenberg_marquardt(graph, start, max_iterations)
                 iterations += n
