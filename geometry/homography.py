@@ -241,7 +241,7 @@ def _refine(src: np.ndarray, dst: np.ndarray, use: np.ndarray, iterations: int) 
     return h
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ransac(
     src: np.ndarray, dst: np.ndarray, threshold: float, confidence: float, max_iterations: int, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:

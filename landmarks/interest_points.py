@@ -85,9 +85,28 @@ def interest_points(image: np.ndarray, params: InterestPointParams | None = None
     # order: argpartition alone picks among ties and orders its result by the sort's SIMD
     # implementation (AVX2 and AVX-512 builds of numpy differ), and the clustering's kNN graph
     # follows the order of the points.
-    kth = np.partition(flat, flat.size - n)[flat.size - n]
+    kth = _nth_largest(flat, n)
     above = np.flatnonzero(flat > kth)
     idx = np.concatenate([above, np.flatnonzero(flat == kth)[: n - above.size]])
     idx.sort()
     ys, xs = np.unravel_index(idx, v.shape)
     return np.stack([xs, ys], axis=1).astype(float)
+
+
+def _nth_largest(values: np.ndarray, n: int) -> float:
+    """The ``n``-th largest of ``values`` (1-D), exactly.
+
+    A partition of the whole image (3 x 10^5 values) is most of the detector's selection time;
+    every value at least the n-th largest is above a bound taken from a 1-in-16 sample at twice the
+    rank, so only those (a few times n) are partitioned.  When the bound lets fewer than n through
+    (a sample unlike the image), the whole array is.
+    """
+    stride = 16
+    sample = values[::stride]
+    rank = min(len(sample), 2 * n // stride + 1)
+    if len(values) > 4 * n and rank < len(sample):
+        bound = np.partition(sample, len(sample) - rank)[len(sample) - rank]
+        above = values[values >= bound]
+        if len(above) >= n:
+            return float(np.partition(above, len(above) - n)[len(above) - n])
+    return float(np.partition(values, len(values) - n)[len(values) - n])

@@ -86,7 +86,7 @@ def _window(img: np.ndarray, cx: float, cy: float, size: int, out: np.ndarray) -
     return math.sqrt(s2 / (size * size))
 
 
-@njit(cache=True, fastmath={"reassoc", "contract"})
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
 def ncc_search(
     ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, radius: int
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -220,6 +220,7 @@ def verify_match(
         return _ncc_search(ref, wide, pts, params.window, r)
 
     best_D = float("inf")
+    measured = False  # whether (shift, ncc) were measured at the current G
     for _ in range(params.max_iterations):
         shift, ncc = measure(G)
         ok = ncc >= params.min_ncc
@@ -227,13 +228,15 @@ def verify_match(
             return failed
         D = float(np.linalg.norm(shift[ok], axis=1).sum())
         if D >= best_D * 0.98 or D < 0.05 * ok.sum():
+            measured = True
             break
         best_D = D
         H = _fit_update(pts[ok], pts[ok] + shift[ok], params.min_homography_points)
         if H is None:
             return failed
         G = G @ H
-    shift, ncc = measure(G)
+    if not measured:  # the rounds ran out after an update: measure where it left G
+        shift, ncc = measure(G)
     residual = np.linalg.norm(shift, axis=1)
     good = (ncc >= params.min_ncc) & (residual <= params.max_residual)
     n = int(good.sum())

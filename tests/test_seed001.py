@@ -99,6 +99,83 @@ def test_mst_clusters_do_not_depend_on_the_order_of_the_points():
         assert as_sets(shuffled, mst_clusters(shuffled)) == reference
 
 
+def _scipy_zahn_clusters(points: np.ndarray, params: ZahnParams) -> list[np.ndarray]:
+    """The clusters by scipy's spanning tree and components: edges weighted by their rank in
+    (length, lower node, higher node) order, so the forest is unique and has the tie rule."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+    from landmarks.mst_kernel import nearest_neighbours
+
+    canonical = np.lexsort(points.T[::-1])
+    points, n, k = points[canonical], len(points), params.knn
+    dist, nbr = nearest_neighbours(points, k)
+    rows = np.repeat(np.arange(n), k)
+    lo, hi = np.minimum(rows, nbr.ravel()), np.maximum(rows, nbr.ravel())
+    edge, first = np.unique(lo * n + hi, return_index=True)
+    length = dist.ravel()[first]
+    by_length = np.lexsort((edge, length))
+    rank = np.empty(len(edge))
+    rank[by_length] = np.arange(1, len(edge) + 1)
+    mst = minimum_spanning_tree(coo_matrix((rank, (edge // n, edge % n)), shape=(n, n))).tocoo()
+    threshold = params.inconsistency_factor * dist.mean(axis=1)
+    keep = length[by_length[mst.data.astype(int) - 1]] <= np.maximum(threshold[mst.row], threshold[mst.col])
+    forest = coo_matrix((np.ones(keep.sum()), (mst.row[keep], mst.col[keep])), shape=(n, n))
+    _, labels = connected_components(forest, directed=False)
+    order = np.argsort(labels, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(labels[order])) + 1)
+    return [canonical[c] for c in groups if len(c) >= params.min_cluster_size]
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.3])
+def test_mst_clusters_are_kruskals_forest_as_scipy_builds_it(jitter):
+    # The compiled Kruskal must give scipy's minimum spanning forest and components exactly,
+    # ties included: grid points (many equal lengths) and points off the grid.
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        pts = np.unique(rng.integers(0, 50, size=(rng.integers(20, 900), 2)), axis=0).astype(float)
+        pts += jitter * rng.random(pts.shape)
+        params = ZahnParams(knn=int(rng.integers(3, 12)), inconsistency_factor=float(rng.uniform(0.8, 1.5)))
+        got, want = mst_clusters(pts, params), _scipy_zahn_clusters(pts, params)
+        assert len(got) == len(want), trial
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.3])
+def test_nearest_neighbours_are_exact_with_ties_in_index_order(jitter):
+    from scipy.spatial.distance import cdist
+
+    from landmarks.mst_kernel import nearest_neighbours
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        pts = np.unique(rng.integers(0, 40, size=(rng.integers(12, 600), 2)), axis=0).astype(float)
+        pts += jitter * rng.random(pts.shape)
+        if trial % 3 == 0:
+            pts[: len(pts) // 2] *= 8.0  # a sparse part beside a dense one: rings of other sizes
+        k = int(rng.integers(1, 11))
+        d2 = cdist(pts, pts, "sqeuclidean")
+        np.fill_diagonal(d2, np.inf)
+        idx = np.broadcast_to(np.arange(len(pts)), d2.shape)
+        want = np.lexsort((idx, d2), axis=1)[:, :k]  # by distance, then by index
+        dist, nbr = nearest_neighbours(pts, k)
+        np.testing.assert_array_equal(nbr, want)
+        np.testing.assert_allclose(dist, np.sqrt(np.take_along_axis(d2, want, axis=1)), rtol=1e-12)
+
+
+def test_the_nth_largest_cornerness_is_exact_whatever_the_sample():
+    from landmarks.interest_points import _nth_largest
+
+    rng = np.random.default_rng(3)
+    ramp = np.zeros(50_000, np.float32)
+    ramp[-600:] = np.arange(600)  # the largest all in one place: a 1-in-16 sample holds few of them
+    cases = [rng.random(307_200).astype(np.float32), np.round(rng.random(100_000), 2), ramp]
+    for values in cases:
+        for n in (1, 7, 500, 3000, 12_000):
+            assert _nth_largest(values, n) == np.partition(values, len(values) - n)[len(values) - n], n
+
+
 def test_interest_points_break_ties_in_raster_order():
     img = np.full((60, 80), 100, np.uint8)
     img[20:40:4, 20:60:4] = 200  # 50 identical dots: many pixels share each cornerness value

@@ -9,22 +9,14 @@ section 9).  The result is the same, in the same order, as detecting one after a
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
 
 from landmarks.kadir_brady import KadirBradyParams
+from landmarks.threads import map_in_threads
 from landmarks.types import Patch, Region
-
-#: threads of the detection (the development machine's cores)
-WORKERS = 2
-
-_POOL: list[ThreadPoolExecutor] = []
-# a forked child has the pool object but not its threads: it makes its own
-os.register_at_fork(after_in_child=_POOL.clear)
 
 
 def detect_one(
@@ -43,11 +35,6 @@ def detect_at_scales(
     grey: np.ndarray, detectors: Sequence[tuple[str, int]], kadir_brady: KadirBradyParams | None = None
 ) -> list[tuple[list[Region], list[Patch]]]:
     """:func:`detect_one` of every ``(detector, factor)``, in the order given."""
-    if len(detectors) < 2:
-        return [detect_one(grey, d, f, kadir_brady) for d, f in detectors]
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=WORKERS, thread_name_prefix="detect"))
     # the largest image first: the other thread takes the smaller ones meanwhile
     order = sorted(range(len(detectors)), key=lambda i: -detectors[i][1])
-    futures = {i: _POOL[0].submit(detect_one, grey, *detectors[i], kadir_brady) for i in order}
-    return [futures[i].result() for i in range(len(detectors))]
+    return map_in_threads(detect_one, [(grey, d, f, kadir_brady) for d, f in detectors], first=order)

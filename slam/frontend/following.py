@@ -23,6 +23,7 @@ from geometry.camera import PinholeCamera
 from geometry.homography import ransac_homography
 from landmarks import MatchResult, Patch, verify_match
 from landmarks.classify import descriptor_similarities
+from landmarks.threads import map_in_threads
 from slam.config import FrontendConfig
 
 
@@ -65,9 +66,8 @@ def _mapped_centroid(patch_to_image: np.ndarray, corners: np.ndarray) -> np.ndar
     return c[:2] / c[2]
 
 
-def match_among_regions(
+def regions_to_try(
     cand: Candidate,
-    grey: np.ndarray,
     patches: list[Patch],
     descriptors: np.ndarray,
     taken: set[int],
@@ -75,28 +75,67 @@ def match_among_regions(
     cfg: FrontendConfig,
     focal_px: float,
     alphas: np.ndarray | None = None,
-) -> tuple[MatchResult | None, int | None]:
-    """The candidate's verified match among the two regions most similar to it (at least
-    ``track_similarity``, not ``taken``, and with a prediction ``guess`` within ``track_gate_deg``
-    of it), and that region; ``taken`` receives it."""
+) -> list[int]:
+    """Of the two regions most similar to the candidate, those at least ``track_similarity``
+    similar, not ``taken``, and (with a prediction ``guess``) within ``track_gate_deg`` of it."""
     if not len(descriptors):
-        return None, None
+        return []
     if guess is not None:
         gate_px = np.tan(np.radians(cfg.track_gate_deg)) * focal_px
         known = np.isfinite(guess[:, 0])
         centre = guess[known].mean(axis=0)
     sim = descriptor_similarities(descriptors, cand.descriptor[None], cfg.descriptor, alphas)[:, 0]
+    tries = []
     for j in np.argsort(-sim, kind="stable")[:2]:
         if sim[j] < cfg.track_similarity or int(j) in taken:
             continue
         G = patches[j].image_T_patch
         if guess is not None and np.hypot(*(_mapped_centroid(G, cand.corners[known]) - centre)) > gate_px:
             continue
-        res = verify_match(cand.pixels, grey, G, corners=cand.corners)
-        if res.verified:
-            taken.add(int(j))
-            return res, int(j)
-    return None, None
+        tries.append(int(j))
+    return tries
+
+
+def match_among_regions(
+    cands: list[Candidate],
+    guesses: list[np.ndarray | None],
+    grey: np.ndarray,
+    patches: list[Patch],
+    descriptors: np.ndarray,
+    taken: set[int],
+    cfg: FrontendConfig,
+    focal_px: float,
+    alphas: np.ndarray | None = None,
+) -> list[tuple[MatchResult | None, int | None]]:
+    """Each candidate's verified match among its :func:`regions_to_try`, in turn, and that
+    region (None, None where none verified); ``taken`` receives them.
+
+    A candidate takes its first region that verifies and that no candidate before it took: the
+    result of trying them one after another.  The verifications themselves are independent, so
+    they all run first, on two threads; the few that a sequential search would have skipped (a
+    second region after a first that verified, a region an earlier candidate took) cost less than
+    the wait.
+    """
+    tries = [
+        regions_to_try(c, patches, descriptors, taken, g, cfg, focal_px, alphas)
+        for c, g in zip(cands, guesses, strict=True)
+    ]
+    jobs = [
+        (c.pixels, grey, patches[j].image_T_patch, None, c.corners)
+        for c, js in zip(cands, tries, strict=True)
+        for j in js
+    ]
+    results = iter(map_in_threads(verify_match, jobs))
+    out: list[tuple[MatchResult | None, int | None]] = []
+    for js in tries:
+        found: tuple[MatchResult | None, int | None] = (None, None)
+        for j in js:
+            res = next(results)
+            if found[0] is None and j not in taken and res.verified:
+                taken.add(j)
+                found = (res, j)
+        out.append(found)
+    return out
 
 
 def match_by_flow(
@@ -128,6 +167,7 @@ def match_by_flow(
     )
     ends = np.cumsum([len(r[2]) for r in requests])[:-1]
     moved_each = np.split(moved.reshape(-1, 2), ends)
+    flowed, jobs = [], []
     for (i, ok, _, _), to, st in zip(requests, moved_each, np.split(status.ravel(), ends), strict=True):
         good = st == 1
         if good.sum() < min_points:
@@ -135,7 +175,10 @@ def match_by_flow(
         H, _ = ransac_homography(cands[i].corners[ok][good], to[good], 2.0)
         if H is None:
             continue
-        res = verify_match(cands[i].pixels, grey, H, corners=cands[i].corners)
+        flowed.append(i)
+        jobs.append((cands[i].pixels, grey, H, None, cands[i].corners))
+    # the candidates' verifications are independent (each its own homography and corners)
+    for i, res in zip(flowed, map_in_threads(verify_match, jobs), strict=True):
         if res.verified:
             out[i] = res
     return out

@@ -368,33 +368,35 @@ class Frontend:
         its regions, else by optical flow; ``taken`` receives the regions that matched."""
         cfg = self.cfg.frontend
         grey = np.asarray(image, dtype=np.float32)  # once per keyframe, not per verification
-        found: list[tuple[MatchResult | None, int | None]] = []
-        lost: list[int] = []
+        found: list[tuple[MatchResult | None, int | None]] = [(None, None)] * len(self._tracks)
+        in_view: list[int] = []
         guesses: list[np.ndarray | None] = []
         cands = []
-        for track in self._tracks:
+        for i, track in enumerate(self._tracks):
             cand = Candidate(
                 track.patch.pixels, track.corners, track.descriptor, track.views[max(track.views)]
             )
             kf_T_anchor = invert(kf.odometry_pose) @ self.keyframes[track.anchor].odometry_pose
             guess = predicted_corners(track.anchor_points, kf_T_anchor, self.camera, cand.last)
             if guess is not None and not self.camera.contains(guess).any():
-                found.append((None, None))
-                continue
-            res, j = match_among_regions(
-                cand, grey, patches, descriptors, taken, guess, cfg, self.camera.K[0, 0], self.database.alphas
-            )
-            found.append((res, j))
-            if res is None and self._prev_image is not None:
-                lost.append(len(found) - 1)
-                cands.append(cand)
-                guesses.append(guess)
-        if lost:
-            assert self._prev_image is not None
-            flowed = match_by_flow(cands, guesses, self._prev_image, image, grey, cfg.min_landmark_points)
-            for i, res in zip(lost, flowed, strict=True):
+                continue  # predicted out of view: not followed
+            in_view.append(i)
+            cands.append(cand)
+            guesses.append(guess)
+        among = match_among_regions(
+            cands, guesses, grey, patches, descriptors, taken, cfg, self.camera.K[0, 0], self.database.alphas
+        )
+        lost = [k for k, (res, _) in enumerate(among) if res is None]
+        for i, match in zip(in_view, among, strict=True):
+            found[i] = match
+        if lost and self._prev_image is not None:
+            flowed = match_by_flow(
+                [cands[k] for k in lost], [guesses[k] for k in lost], self._prev_image, image, grey,
+                cfg.min_landmark_points,
+            )  # fmt: skip
+            for k, res in zip(lost, flowed, strict=True):
                 if res is not None:
-                    found[i] = (res, None)
+                    found[in_view[k]] = (res, None)
         return found
 
     def finish(self) -> None:

@@ -1,0 +1,152 @@
+"""The compiled parts of Zahn's clustering: the k-nearest-neighbour graph, Kruskal's spanning
+forest and its consistent components.
+
+:func:`landmarks.mst_clustering.mst_clusters` puts the interest points in a canonical order, finds
+every point's k nearest neighbours (:func:`nearest_neighbours`, a bucket grid: interest points
+are dense at the scale of their neighbours; about twice as fast as scipy's kd-tree there, and
+equidistant neighbours chosen by index, not by the tree's traversal) and orders the graph's edges
+by (length, lower node, higher node).  Going through them in that order with a union-find
+structure gives the minimum spanning forest with exactly that tie rule (Kruskal, 1956: an edge
+joins the forest when its ends are not yet connected); a second union-find joins only the forest's
+consistent edges, and its sets are the clusters.  scipy's ``minimum_spanning_tree`` on
+rank-weighted edges and ``connected_components`` compute the same forest and components (a test
+holds them equal), but building and converting the sparse matrices cost four times this loop.
+
+Kruskal, "On the shortest spanning subtree of a graph", Proc. AMS 7(1), 1956.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def _find(parent: np.ndarray, a: int) -> int:
+    """Root of ``a``'s set, halving the path on the way (Tarjan)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True, nogil=True)
+def consistent_components(
+    lo: np.ndarray, hi: np.ndarray, length: np.ndarray, limit: np.ndarray, n: int
+) -> np.ndarray:
+    """Component label (n,) of every node in the minimum spanning forest without its inconsistent
+    edges.
+
+    Edges ``(lo[e], hi[e])`` of ``length[e]``, sorted by (length, lo, hi), are taken in turn
+    (duplicates allowed: a repeat finds its ends connected); a forest edge is consistent when its
+    length is at most ``limit`` at one of its ends (``limit`` = factor x the node's threshold:
+    an edge is cut only when inconsistent at both).
+    Labels number the components by their smallest node, as ``connected_components`` does.
+    """
+    tree = np.arange(n)
+    kept = np.arange(n)
+    for e in range(len(lo)):
+        a, b = lo[e], hi[e]
+        ra, rb = _find(tree, a), _find(tree, b)
+        if ra == rb:
+            continue
+        tree[max(ra, rb)] = min(ra, rb)
+        if length[e] <= max(limit[a], limit[b]):
+            ka, kb = _find(kept, a), _find(kept, b)
+            kept[max(ka, kb)] = min(ka, kb)
+    labels = np.empty(n, np.int64)
+    label_of_root = np.full(n, -1)
+    count = 0
+    for i in range(n):
+        r = _find(kept, i)
+        if label_of_root[r] < 0:
+            label_of_root[r] = count
+            count += 1
+        labels[i] = label_of_root[r]
+    return labels
+
+
+@njit(cache=True, inline="always")
+def _before(d: float, j: int, other_d: float, other_j: int) -> bool:
+    """Whether neighbour ``j`` at squared distance ``d`` comes before ``other_j`` at ``other_d``."""
+    return d < other_d or (d == other_d and j < other_j)
+
+
+@njit(cache=True, nogil=True)
+def nearest_neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (n, k) and indices (n, k) of every point's k nearest other points, nearest first,
+    equal distances in the order of the points' indices.
+
+    A bucket grid of about one point per cell, searched ring by ring around each point until the
+    next ring cannot hold anything nearer than the k-th found (exact).  Interest points are dense
+    and evenly spread at the scale of their neighbours, where this visits a few dozen points per
+    query; and the rule for ties makes the graph a function of the points alone.
+    """
+    n = len(points)
+    xmin, ymin = points[:, 0].min(), points[:, 1].min()
+    width = max(points[:, 0].max() - xmin, 1e-9)
+    height = max(points[:, 1].max() - ymin, 1e-9)
+    cell = max(np.sqrt(width * height / n), 1e-9)
+    gw, gh = int(width / cell) + 1, int(height / cell) + 1
+    cx = np.empty(n, np.int64)
+    cy = np.empty(n, np.int64)
+    count = np.zeros(gw * gh + 1, np.int64)
+    for i in range(n):
+        cx[i] = min(int((points[i, 0] - xmin) / cell), gw - 1)
+        cy[i] = min(int((points[i, 1] - ymin) / cell), gh - 1)
+        count[cy[i] * gw + cx[i] + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    members = np.empty(n, np.int64)
+    for i in range(n):  # in index order: each cell's points ascending
+        c = cy[i] * gw + cx[i]
+        members[fill[c]] = i
+        fill[c] += 1
+    dist = np.empty((n, k))
+    nbr = np.empty((n, k), np.int64)
+    best_d = np.empty(k)
+    best_j = np.empty(k, np.int64)
+    for i in range(n):
+        x, y = points[i, 0], points[i, 1]
+        found = 0
+        ring = 0
+        while True:
+            for gy in range(cy[i] - ring, cy[i] + ring + 1):
+                if gy < 0 or gy >= gh:
+                    continue
+                on_edge_row = gy == cy[i] - ring or gy == cy[i] + ring
+                step = 1 if on_edge_row else 2 * ring
+                gx = cx[i] - ring
+                while gx <= cx[i] + ring:
+                    if 0 <= gx < gw:
+                        c = gy * gw + gx
+                        for m in range(start[c], start[c + 1]):
+                            j = members[m]
+                            if j == i:
+                                continue
+                            dx, dy = points[j, 0] - x, points[j, 1] - y
+                            d = dx * dx + dy * dy
+                            if found == k and _before(best_d[k - 1], best_j[k - 1], d, j):
+                                continue
+                            # insert (d, j) in (distance, index) order
+                            p = found if found < k else k - 1
+                            while p > 0 and _before(d, j, best_d[p - 1], best_j[p - 1]):
+                                if p < k:
+                                    best_d[p] = best_d[p - 1]
+                                    best_j[p] = best_j[p - 1]
+                                p -= 1
+                            best_d[p] = d
+                            best_j[p] = j
+                            if found < k:
+                                found += 1
+                    gx += step if ring > 0 else 1
+            # the next ring's points are more than ``ring * cell`` away (less a margin for the
+            # rounding of their cell numbers)
+            reach = ring * cell * (1.0 - 1e-9)
+            if (found == k and reach * reach > best_d[k - 1]) or (ring > gw and ring > gh):
+                break
+            ring += 1
+        for q in range(k):
+            dist[i, q] = np.sqrt(best_d[q])
+            nbr[i, q] = best_j[q]
+    return dist, nbr
