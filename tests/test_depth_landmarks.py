@@ -162,12 +162,12 @@ def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
     assert s["odometry"] == "rgbd"
-    # measured: 57 landmarks over 40 keyframes, all placed from depth (58 before the compiled RANSAC)
+    # measured: 58 landmarks over 40 keyframes, all placed from depth (57 before the compiled kNN graph)
     assert s["landmarks"] >= 50, s["frontend_stats"]
     assert s["frontend_stats"]["placed_from_depth"] >= s["landmarks"]
     assert s["revisited_stretches"] >= 1 and s["revisited_stretches_closed"] >= 1
     assert s["loop_closures_accepted"] >= 1 and s["loop_precision"] == 1.0
-    # measured 0.0469 -> 0.0274 m with 6 closures (a constant pose scores 0.079 m: the camera mostly turns)
+    # measured 0.0469 -> 0.0269 m with 9 closures (a constant pose scores 0.079 m: the camera mostly turns)
     assert s["ate_optimized_m"] < s["ate_odometry_m"]
     m = load_map(out)
     kept = {f.hypothesis for f in m.factors if f.kind == "loop" and f.active}
@@ -176,7 +176,8 @@ def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_
         h = m.hypotheses[i]
         true = invert(m.keyframes[h.match].gt_pose) @ m.keyframes[h.query].gt_pose
         dist, angle = pose_distance(true, h.relative_pose)
-        # measured: at most 7.9 cm and 4.5 deg (the odometry over such spans: 5-8.5 cm, 2.0-2.3 deg)
+        # measured: at most 9.8 cm and 4.5 deg (7.9 cm before the compiled kNN graph; the odometry over
+        # such spans: 5-8.5 cm, 2.0-2.3 deg)
         assert dist < 0.10 and angle < 6.0, (h.query, h.match, dist, angle)
 
 

@@ -81,7 +81,9 @@ class StageTimer:
     """Wraps functions with timers; nested calls are subtracted from their caller's own time.
 
     Per thread (the pipeline reads frames and runs the odometry in a background thread,
-    ``slam.io.prefetch``): ``threads[label]`` names the thread a stage ran in.
+    ``slam.io.prefetch``, and verifies on a helper thread too, ``landmarks.threads``):
+    ``threads[label]`` names the thread a stage last ran in, ``per_thread[label][name]`` its own
+    time in each thread and ``calls_per_thread`` its calls there.
     """
 
     def __init__(self) -> None:
@@ -89,6 +91,8 @@ class StageTimer:
         self.exclusive: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
         self.threads: dict[str, str] = {}
+        self.per_thread: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
+        self.calls_per_thread: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._local = threading.local()  # .stack: time spent in wrapped callees, per open call
         self._saved: list[tuple[object, str, Callable]] = []
 
@@ -106,7 +110,10 @@ class StageTimer:
                 self.inclusive[label] += dt
                 self.exclusive[label] += dt - inner
                 self.calls[label] += 1
-                self.threads[label] = threading.current_thread().name
+                name = threading.current_thread().name
+                self.threads[label] = name
+                self.per_thread[label][name] += dt - inner
+                self.calls_per_thread[label][name] += 1
                 if stack:
                     stack[-1] += dt
 

@@ -11,6 +11,11 @@ its stages wrapped by timers where the pipeline looks them up (as ``bench_pipeli
   ``bench_pipeline.py``
 - tracking         ``Frontend.learn`` (following and learning landmark candidates; its
   verification is counted under verification)
+
+Tracking's verifications run on the main thread and a helper thread (``landmarks.threads``):
+their rows are split by thread, and only the main thread's share counts towards the main
+thread's time (the helper's overlaps it; the main thread's wait for the helper's last call shows
+under tracking's own time).
 - other            the rest of the main thread's time: waiting for frames, triangulation, the
                    database, the map file, the evaluation
 
@@ -51,6 +56,16 @@ METHODS = [
     ("slam.visual_odometry.tracking", "KeyframeTracker", "track", "odometry"),
     ("slam.frontend.tracker", "Frontend", "learn", "tracking (own time)"),
 ]
+
+
+MAIN, FRAMES, HELPER = "main", "frame", "helper"
+
+
+def thread_group(name: str) -> str:
+    """The main thread, the frame thread (``slam.io.prefetch``) or a helper (``landmarks.threads``)."""
+    if name == "MainThread":
+        return MAIN
+    return HELPER if name.startswith("salient") else FRAMES
 
 
 class MethodTimer(StageTimer):
@@ -95,9 +110,8 @@ def main() -> None:
         spec = str(path)
         odometry = open_sequence(spec).metadata.get("odometry")
         totals: list[float] = []
-        stage: dict[str, list[float]] = defaultdict(list)
-        calls: dict[str, int] = {}
-        thread: dict[str, str] = {}
+        stage: dict[tuple[str, str], list[float]] = defaultdict(list)  # (label, thread group)
+        calls: dict[tuple[str, str], int] = defaultdict(int)
         baselines: dict[str, list[float]] = defaultdict(list)
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.repeats):
@@ -107,9 +121,12 @@ def main() -> None:
                 total, timer, summary = timed_run(spec, Path(tmp) / f"{name}{r}.db")
                 totals.append(total)
                 for label in dict.fromkeys([s[-1] for s in STAGES] + [m[-1] for m in METHODS]):
-                    stage[label].append(timer.exclusive.get(label, 0.0))
-                    calls[label] = timer.calls.get(label, 0)
-                    thread[label] = timer.threads.get(label, "MainThread")
+                    own: dict[str, float] = defaultdict(float)
+                    for thread_name, seconds in timer.per_thread.get(label, {}).items():
+                        own[thread_group(thread_name)] += seconds
+                        calls[label, thread_group(thread_name)] = timer.calls_per_thread[label][thread_name]
+                    for group in own or {MAIN: 0.0}:
+                        stage[label, group].append(own.get(group, 0.0))
         t = median(totals)
         keyframes = summary["keyframes"]
         print(f"\n{name}: {spec}")
@@ -118,18 +135,20 @@ def main() -> None:
         accounted = 0.0
         labels = [m[-1] for m in METHODS[:1]] + [s[-1] for s in STAGES] + [m[-1] for m in METHODS[1:]]
         for label in dict.fromkeys(labels):  # a label may time several functions: once
-            own = median(stage[label])
-            overlapped = thread[label] != "MainThread"
-            accounted += 0.0 if overlapped else own
-            shown = f"{label} (frame thread, overlapped)" if overlapped else label
-            rows.append([shown, calls[label], own, 1000 * own / n, 1000 * own / max(keyframes, 1)])
+            for group in (MAIN, FRAMES, HELPER):
+                if (label, group) not in stage:
+                    continue
+                own = median(stage[label, group])
+                accounted += own if group == MAIN else 0.0
+                shown = label if group == MAIN else f"{label} ({group} thread, overlapped)"
+                rows.append([shown, calls[label, group], own, 1000 * own / n, 1000 * own / max(keyframes, 1)])
         other = t - accounted
         rest = "other (waiting for frames, triangulation, DB, map I/O, eval)"
         rows.append([rest, "", other, 1000 * other / n, ""])
         rows.append(["whole slam run", "", t, 1000 * t / n, 1000 * t / max(keyframes, 1)])
         print(table(["stage", "calls", "s", "ms a frame", "ms a keyframe"], rows))
-        odometry_in_main = 0.0 if thread["odometry"] != "MainThread" else median(stage["odometry"])
-        front = accounted - median(stage["optimization"]) - odometry_in_main
+        odometry_in_main = median(stage["odometry", MAIN]) if ("odometry", MAIN) in stage else 0.0
+        front = accounted - median(stage["optimization", MAIN]) - odometry_in_main
         print(f"front end (detection .. tracking, loop query and verification): "
               f"{1000 * front / max(keyframes, 1):.0f} ms a keyframe")  # fmt: skip
         print(f"real-time factor of the whole run (sequence s / wall s): {duration / t:.3f}")

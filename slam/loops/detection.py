@@ -28,6 +28,7 @@ import numpy as np
 from geometry.camera import PinholeCamera
 from geometry.se3 import invert, make_pose, pose_distance
 from landmarks import Landmark, LocationDatabase, Patch, TentativeMatch, verify_match
+from landmarks.threads import map_in_threads
 from slam.config import LoopConfig
 from slam.types import LoopHypothesis
 
@@ -244,12 +245,19 @@ def verify_geometry(
     used_queries: set[int] = set()
     used: set[int] = set()
     pts3d, pix = [], []
-    for m in candidates:
+    # The verifications are independent: all run first, on two threads, and are taken in order
+    # (the result of verifying one after another; the few a sequential pass would skip, of a
+    # landmark or region already matched, cost less than the wait).
+    tried = [m for m in candidates if len(db.landmarks[m.landmark_index].points_3d)]
+    jobs = []
+    for m in tried:
         lm = db.landmarks[m.landmark_index]
-        if m.query_index in used_queries or lm.id in used or not len(lm.points_3d):
-            continue
         guess = patches[m.query_index].image_T_patch @ lm.view_transforms[m.view]
-        res = verify_match(lm.patch.pixels, ctx.image, guess, corners=lm.points_patch)
+        jobs.append((lm.patch.pixels, ctx.image, guess, None, lm.points_patch))
+    for m, res in zip(tried, map_in_threads(verify_match, jobs), strict=True):
+        lm = db.landmarks[m.landmark_index]
+        if m.query_index in used_queries or lm.id in used:
+            continue
         if res.verified:
             used_queries.add(m.query_index)
             used.add(lm.id)
@@ -260,6 +268,7 @@ def verify_geometry(
     # as doors included, now at a predicted position) are looked for where a first pose puts them.
     first = _solve_pnp(np.concatenate(pts3d), np.concatenate(pix), ctx.camera, cfg) if pts3d else None
     if first is not None:
+        guided: list[tuple[Landmark, np.ndarray]] = []
         for lm in db.landmarks:
             if lm.id in used or not len(lm.points_3d) or abs(lm.keyframe - ref) > cfg.link_search_keyframes:
                 continue
@@ -272,9 +281,12 @@ def verify_geometry(
             if inside.sum() < 6:
                 continue
             G, _ = cv2.findHomography(lm.points_patch[inside], uv[inside], 0)
-            if G is None:
-                continue
-            res = verify_match(lm.patch.pixels, ctx.image, G, corners=lm.points_patch)
+            if G is not None:
+                guided.append((lm, G))
+        found = map_in_threads(
+            verify_match, [(lm.patch.pixels, ctx.image, G, None, lm.points_patch) for lm, G in guided]
+        )
+        for (lm, _), res in zip(guided, found, strict=True):
             if res.verified:
                 used.add(lm.id)
                 pts3d.append(ctx.points_in(ref, lm, res.point_indices))
