@@ -95,7 +95,8 @@ def detect_regions(image: np.ndarray, method: str = "mst-laf", params: object | 
 def extract_patches(image: np.ndarray, regions: list[Region], patch_size: int = 60) -> list[Patch]:
     """Normalize each region's local affine frame into an upright ``patch_size`` square."""
     g = grey(image)
-    return [normalize(g, r, patch_size) for r in regions]
+    g_float = g.astype(np.float32)  # once, not per patch
+    return [normalize(g, r, patch_size, image_float=g_float) for r in regions]
 
 
 def describe_regions(

@@ -98,14 +98,21 @@ def patch_frame(region: Region, patch_size: int = 60, rotation: float = 0.0) -> 
     return image_T_patch
 
 
-def resample(image: np.ndarray, image_T_patch: np.ndarray, patch_size: int = 60) -> np.ndarray:
-    """The patch (float32) seen through ``image_T_patch``, low-passed when it shrinks the image."""
-    src = image
+def resample(
+    image: np.ndarray, image_T_patch: np.ndarray, patch_size: int = 60, image_float: np.ndarray | None = None
+) -> np.ndarray:
+    """The patch (float32) seen through ``image_T_patch``, low-passed when it shrinks the image.
+
+    ``image_float``: ``image`` as float32, when the caller resamples many patches of one image
+    (converting the whole image costs more than the warp of a patch).
+    """
     zoom_out = np.sqrt(abs(np.linalg.det(image_T_patch[:2, :2])))
     if zoom_out > 1.5:  # anti-alias before shrinking a large region
-        src = cv2.GaussianBlur(image, (0, 0), 0.5 * zoom_out)
+        src = cv2.GaussianBlur(image, (0, 0), 0.5 * zoom_out).astype(np.float32)
+    else:
+        src = image.astype(np.float32) if image_float is None else image_float
     return cv2.warpAffine(
-        src.astype(np.float32),
+        src,
         image_T_patch[:2],
         (patch_size, patch_size),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -113,15 +120,24 @@ def resample(image: np.ndarray, image_T_patch: np.ndarray, patch_size: int = 60)
     )
 
 
-def normalize(image: np.ndarray, region: Region, patch_size: int = 60, orientation: str = "upright") -> Patch:
-    """Resample ``region`` into a ``patch_size`` square in which its ellipse is the inscribed circle."""
+def normalize(
+    image: np.ndarray,
+    region: Region,
+    patch_size: int = 60,
+    orientation: str = "upright",
+    image_float: np.ndarray | None = None,
+) -> Patch:
+    """Resample ``region`` into a ``patch_size`` square in which its ellipse is the inscribed circle.
+
+    ``image_float``: ``image`` as float32, if the caller has it (:func:`resample`).
+    """
     if orientation not in ORIENTATIONS:
         raise ValueError(f"unknown orientation {orientation!r}; choose one of {ORIENTATIONS}")
     image_T_patch = patch_frame(region, patch_size)
-    pixels = resample(image, image_T_patch, patch_size)
+    pixels = resample(image, image_T_patch, patch_size, image_float)
     if orientation == "gradient":
         image_T_patch = patch_frame(region, patch_size, dominant_orientation(pixels))
-        pixels = resample(image, image_T_patch, patch_size)
+        pixels = resample(image, image_T_patch, patch_size, image_float)
     return Patch(pixels=pixels, image_T_patch=image_T_patch)
 
 

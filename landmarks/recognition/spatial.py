@@ -63,7 +63,11 @@ def _second_nearest(dist: np.ndarray, nearest: np.ndarray, centres_b: np.ndarray
         return np.full(len(dist), np.inf)
     if centres_b is not None and distinct_radius > 0:
         # the same structure found by two detectors or at two scales is not a rival match
-        near = np.linalg.norm(centres_b[nearest][:, None] - centres_b[None], axis=2) < distinct_radius
+        # the norm's arithmetic (squares summed in axis order, then the root) on the two
+        # coordinates apart: numpy's reduction over an axis of length 2 is most of its time
+        dx = centres_b[nearest, 0][:, None] - centres_b[None, :, 0]
+        dy = centres_b[nearest, 1][:, None] - centres_b[None, :, 1]
+        near = np.sqrt(dx * dx + dy * dy) < distinct_radius
     else:
         near = np.zeros(dist.shape, dtype=bool)
         near[np.arange(len(dist)), nearest] = True
