@@ -127,14 +127,20 @@ def _scipy_zahn_clusters(points: np.ndarray, params: ZahnParams) -> list[np.ndar
     return [canonical[c] for c in groups if len(c) >= params.min_cluster_size]
 
 
+def _pixel_points(rng: np.random.Generator, span: int, fewest: int, most: int, jitter: float) -> np.ndarray:
+    """Distinct points of a ``span`` x ``span`` pixel grid (many equal distances), moved by up to
+    ``jitter`` pixels."""
+    pts = np.unique(rng.integers(0, span, size=(rng.integers(fewest, most), 2)), axis=0).astype(float)
+    return pts + jitter * rng.random(pts.shape)
+
+
 @pytest.mark.parametrize("jitter", [0.0, 0.3])
 def test_mst_clusters_are_kruskals_forest_as_scipy_builds_it(jitter):
     # The compiled Kruskal must give scipy's minimum spanning forest and components exactly,
     # ties included: grid points (many equal lengths) and points off the grid.
     rng = np.random.default_rng(7)
     for trial in range(40):
-        pts = np.unique(rng.integers(0, 50, size=(rng.integers(20, 900), 2)), axis=0).astype(float)
-        pts += jitter * rng.random(pts.shape)
+        pts = _pixel_points(rng, 50, 20, 900, jitter)
         params = ZahnParams(knn=int(rng.integers(3, 12)), inconsistency_factor=float(rng.uniform(0.8, 1.5)))
         got, want = mst_clusters(pts, params), _scipy_zahn_clusters(pts, params)
         assert len(got) == len(want), trial
@@ -150,8 +156,7 @@ def test_nearest_neighbours_are_exact_with_ties_in_index_order(jitter):
 
     rng = np.random.default_rng(11)
     for trial in range(30):
-        pts = np.unique(rng.integers(0, 40, size=(rng.integers(12, 600), 2)), axis=0).astype(float)
-        pts += jitter * rng.random(pts.shape)
+        pts = _pixel_points(rng, 40, 12, 600, jitter)
         if trial % 3 == 0:
             pts[: len(pts) // 2] *= 8.0  # a sparse part beside a dense one: rings of other sizes
         k = int(rng.integers(1, 11))
