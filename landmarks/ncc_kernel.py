@@ -13,8 +13,8 @@ It computes what the OpenCV calls did: windows sampled bilinearly with the borde
 ``(x - (size - 1) / 2 + j, y - (size - 1) / 2 + i)``), rounded to float32;
 ``TM_CCOEFF_NORMED`` with OpenCV's guard, and 0 for a window flatter than quantization noise
 (:data:`FLAT_VARIANCE`); the first maximum in row order.  The
-sums are in float64, OpenCV's in float32, so scores agree to about 1e-6 (a tie between two
-shifts may then break the other way).
+window sums are in float64 and the cross sums in float32 (OpenCV's are all float32, in another
+order), so scores agree to about 1e-4 (a tie between two shifts may then break the other way).
 """
 
 from __future__ import annotations
@@ -55,7 +55,16 @@ def _window(img: np.ndarray, cx: float, cy: float, size: int, out: np.ndarray) -
     # arithmetic as _sample without them
     inside = fx0 >= 0 and fy0 >= 0 and fx0 + size + 1 < w and fy0 + size + 1 < h
     s1 = 0.0
-    if inside:
+    if inside and fx0 == x0 and fy0 == y0:
+        # on the pixel grid (Harris corners are): the bilinear weights are 1 and 0, the samples
+        # the pixels themselves
+        r0, c0 = int(fy0), int(fx0)
+        for i in range(size):
+            for j in range(size):
+                v = img[r0 + i, c0 + j]
+                out[i, j] = v
+                s1 += v
+    elif inside:
         for i in range(size):
             y = y0 + i
             fy = math.floor(y)
@@ -84,6 +93,42 @@ def _window(img: np.ndarray, cx: float, cy: float, size: int, out: np.ndarray) -
             d = out[i, j] - mean
             s2 += d * d
     return math.sqrt(s2 / (size * size))
+
+
+@njit(cache=True, inline="always", fastmath={"reassoc", "contract"})
+def _cross_row(area: np.ndarray, centred: np.ndarray, v: int, size: int, span: int, out: np.ndarray) -> None:
+    """``out[u]`` <- the cross-correlation of ``centred`` with ``area`` shifted by ``(u, v)``.
+
+    Nine shifts at a time (the search's 2 x 4 + 1) in nine scalar sums: independent chains the
+    processor overlaps, 2.5x faster than one array of sums updated in memory.  Still float32:
+    the rounding moves scores by up to 1e-4 against that array's, and both stay within 1.3e-4
+    of float64 sums (these closer: 6.5e-5 at most on 1880 calls recorded from the TUM run).
+    """
+    u0 = 0
+    while u0 + 9 <= span:
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = a8 = np.float32(0.0)
+        for i in range(size):
+            row = area[v + i, u0:]
+            for j in range(size):
+                c = centred[i, j]
+                a0 += row[j] * c
+                a1 += row[j + 1] * c
+                a2 += row[j + 2] * c
+                a3 += row[j + 3] * c
+                a4 += row[j + 4] * c
+                a5 += row[j + 5] * c
+                a6 += row[j + 6] * c
+                a7 += row[j + 7] * c
+                a8 += row[j + 8] * c
+        out[u0], out[u0 + 1], out[u0 + 2], out[u0 + 3], out[u0 + 4] = a0, a1, a2, a3, a4
+        out[u0 + 5], out[u0 + 6], out[u0 + 7], out[u0 + 8] = a5, a6, a7, a8
+        u0 += 9
+    for u in range(u0, span):
+        a = np.float32(0.0)
+        for i in range(size):
+            for j in range(size):
+                a += area[v + i, u + j] * centred[i, j]
+        out[u] = a
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})
@@ -138,16 +183,9 @@ def ncc_search(
         for i in range(size):
             for j in range(size):
                 centred[i, j] = tmpl[i, j] - t_mean
-        # the cross-correlation of every shift, the shifts of a row in the innermost loop
-        # (contiguous: the compiler vectorises it)
+        # the cross-correlation of every shift
         for v in range(span):
-            for u in range(span):
-                crossed[v, u] = 0.0
-            for i in range(size):
-                for j in range(size):
-                    c = centred[i, j]
-                    for u in range(span):
-                        crossed[v, u] += area[v + i, u + j] * c
+            _cross_row(area, centred, v, size, span, crossed[v])
         best, bx, by = -np.inf, 0, 0
         for v in range(span):
             for u in range(span):

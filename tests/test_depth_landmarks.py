@@ -264,6 +264,7 @@ def test_compiled_correlation_equals_opencv_on_textured_windows():
     wide = cv2.warpAffine(ref, M, (68, 68), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     wide += rng.normal(0, 2.0, wide.shape).astype(np.float32)
     pts = rng.uniform(12, 48, (40, 2))
+    pts[20:] = np.rint(pts[20:])  # on the pixel grid (Harris corners): the kernel copies, not samples
     shift, score = ncc_search(ref, wide, pts, 5, 4)
     for k, (x, y) in enumerate(pts):
         tmpl = cv2.getRectSubPix(ref, (11, 11), (float(x), float(y)))
