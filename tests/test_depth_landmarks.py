@@ -162,7 +162,7 @@ def test_tum_hand_held_piece_learns_depth_landmarks_and_closes_its_revisits(tmp_
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
     assert s["odometry"] == "rgbd"
-    # measured: 58 landmarks over 40 keyframes, all placed from depth (57 before the compiled kNN graph)
+    # measured: 57 landmarks over 40 keyframes, all placed from depth (58 for a while in between)
     assert s["landmarks"] >= 50, s["frontend_stats"]
     assert s["frontend_stats"]["placed_from_depth"] >= s["landmarks"]
     assert s["revisited_stretches"] >= 1 and s["revisited_stretches_closed"] >= 1
