@@ -44,6 +44,23 @@ def test_an_exception_of_a_call_is_raised_to_the_caller():
         map_in_threads(fail_on_three, [(i,) for i in range(6)])
 
 
+def test_a_call_inside_a_call_runs_without_waiting_for_itself():
+    # the helper thread running an outer call must not queue the inner calls behind itself
+    def inner(x: int) -> int:
+        time.sleep(0.005)
+        return x + 1
+
+    def outer(x: int) -> list[int]:
+        return map_in_threads(inner, [(x,), (x + 10,), (x + 20,)])
+
+    done: list[list[list[int]]] = []
+    worker = threading.Thread(target=lambda: done.append(map_in_threads(outer, [(i,) for i in range(6)])), daemon=True)
+    worker.start()
+    worker.join(timeout=30)
+    assert not worker.is_alive(), "nested map_in_threads deadlocked"
+    assert done == [[[i + 1, i + 11, i + 21] for i in range(6)]]
+
+
 def test_threaded_verification_equals_one_by_one():
     # the verification's compiled RANSAC seeds its generator per call: threads do not change it
     from landmarks import verify_match
