@@ -54,7 +54,11 @@ def test_a_call_inside_a_call_runs_without_waiting_for_itself():
         return map_in_threads(inner, [(x,), (x + 10,), (x + 20,)])
 
     done: list[list[list[int]]] = []
-    worker = threading.Thread(target=lambda: done.append(map_in_threads(outer, [(i,) for i in range(6)])), daemon=True)
+
+    def run() -> None:
+        done.append(map_in_threads(outer, [(i,) for i in range(6)]))
+
+    worker = threading.Thread(target=run, daemon=True)
     worker.start()
     worker.join(timeout=30)
     assert not worker.is_alive(), "nested map_in_threads deadlocked"
