@@ -72,6 +72,23 @@ def _before(d: float, j: int, other_d: float, other_j: int) -> bool:
     return d < other_d or (d == other_d and j < other_j)
 
 
+@njit(cache=True, inline="always")
+def _offer(d: float, j: int, best_d: np.ndarray, best_j: np.ndarray, found: int) -> int:
+    """Neighbour ``j`` at squared distance ``d`` into the best so far (``found`` of them, at most
+    ``len(best_d)``), kept in (distance, index) order; returns how many are kept now."""
+    k = len(best_d)
+    if found == k and _before(best_d[k - 1], best_j[k - 1], d, j):
+        return found
+    p = found if found < k else k - 1
+    while p > 0 and _before(d, j, best_d[p - 1], best_j[p - 1]):
+        best_d[p] = best_d[p - 1]
+        best_j[p] = best_j[p - 1]
+        p -= 1
+    best_d[p] = d
+    best_j[p] = j
+    return min(found + 1, k)
+
+
 @njit(cache=True, nogil=True)
 def nearest_neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Distances (n, k) and indices (n, k) of every point's k nearest other points, nearest first,
@@ -111,35 +128,17 @@ def nearest_neighbours(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarr
         found = 0
         ring = 0
         while True:
-            for gy in range(cy[i] - ring, cy[i] + ring + 1):
-                if gy < 0 or gy >= gh:
-                    continue
-                on_edge_row = gy == cy[i] - ring or gy == cy[i] + ring
-                step = 1 if on_edge_row else 2 * ring
-                gx = cx[i] - ring
-                while gx <= cx[i] + ring:
+            for gy in range(max(cy[i] - ring, 0), min(cy[i] + ring + 1, gh)):
+                # a ring's cells: whole rows at its top and bottom, the two ends of the rows between
+                step = 1 if gy == cy[i] - ring or gy == cy[i] + ring else 2 * ring
+                for gx in range(cx[i] - ring, cx[i] + ring + 1, step):
                     if 0 <= gx < gw:
                         c = gy * gw + gx
                         for m in range(start[c], start[c + 1]):
                             j = members[m]
-                            if j == i:
-                                continue
-                            dx, dy = points[j, 0] - x, points[j, 1] - y
-                            d = dx * dx + dy * dy
-                            if found == k and _before(best_d[k - 1], best_j[k - 1], d, j):
-                                continue
-                            # insert (d, j) in (distance, index) order
-                            p = found if found < k else k - 1
-                            while p > 0 and _before(d, j, best_d[p - 1], best_j[p - 1]):
-                                if p < k:
-                                    best_d[p] = best_d[p - 1]
-                                    best_j[p] = best_j[p - 1]
-                                p -= 1
-                            best_d[p] = d
-                            best_j[p] = j
-                            if found < k:
-                                found += 1
-                    gx += step if ring > 0 else 1
+                            if j != i:
+                                dx, dy = points[j, 0] - x, points[j, 1] - y
+                                found = _offer(dx * dx + dy * dy, j, best_d, best_j, found)
             # the next ring's points are more than ``ring * cell`` away (less a margin for the
             # rounding of their cell numbers)
             reach = ring * cell * (1.0 - 1e-9)
