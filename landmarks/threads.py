@@ -19,7 +19,8 @@ from typing import TypeVar
 #: worker threads (the development machine's cores)
 WORKERS = 2
 
-_PREFIX = "salient-helper"
+#: the helper threads' name prefix (benchmarks tell their time apart by it)
+THREAD_PREFIX = "salient-helper"
 _POOL: list[ThreadPoolExecutor] = []
 # a forked child has the pool object but not its threads: it makes its own
 os.register_at_fork(after_in_child=_POOL.clear)
@@ -39,12 +40,12 @@ def map_in_threads(
     Fewer than two calls run in the calling thread alone.  An exception of a call is raised here
     once the calls started are done.
     """
-    if len(arguments) < 2 or WORKERS < 2 or threading.current_thread().name.startswith(_PREFIX):
+    if len(arguments) < 2 or WORKERS < 2 or threading.current_thread().name.startswith(THREAD_PREFIX):
         # a call made from a helper runs there alone: the helper would otherwise wait for work
         # queued behind itself
         return [call(*a) for a in arguments]
     if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=WORKERS - 1, thread_name_prefix=_PREFIX))
+        _POOL.append(ThreadPoolExecutor(max_workers=WORKERS - 1, thread_name_prefix=THREAD_PREFIX))
     order = iter(range(len(arguments)) if first is None else first)
     taking = threading.Lock()
     results: dict[int, R] = {}

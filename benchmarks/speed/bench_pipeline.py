@@ -82,15 +82,14 @@ class StageTimer:
 
     Per thread (the pipeline reads frames and runs the odometry in a background thread,
     ``slam.io.prefetch``, and verifies on a helper thread too, ``landmarks.threads``):
-    ``threads[label]`` names the thread a stage last ran in, ``per_thread[label][name]`` its own
-    time in each thread and ``calls_per_thread`` its calls there.
+    ``per_thread[label][name]`` is a stage's own time in each thread and ``calls_per_thread`` its
+    calls there.
     """
 
     def __init__(self) -> None:
         self.inclusive: dict[str, float] = defaultdict(float)
         self.exclusive: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        self.threads: dict[str, str] = {}
         self.per_thread: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
         self.calls_per_thread: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
         self._local = threading.local()  # .stack: time spent in wrapped callees, per open call
@@ -111,7 +110,6 @@ class StageTimer:
                 self.exclusive[label] += dt - inner
                 self.calls[label] += 1
                 name = threading.current_thread().name
-                self.threads[label] = name
                 self.per_thread[label][name] += dt - inner
                 self.calls_per_thread[label][name] += 1
                 if stack:

@@ -43,6 +43,7 @@ from _common import SHARED_DATA, environment, median, table
 from bench_pipeline import STAGES as PIPELINE_STAGES
 from bench_pipeline import StageTimer, slam_run
 
+from landmarks.threads import THREAD_PREFIX
 from slam.io import open_sequence
 
 DATASETS = {
@@ -65,7 +66,7 @@ def thread_group(name: str) -> str:
     """The main thread, the frame thread (``slam.io.prefetch``) or a helper (``landmarks.threads``)."""
     if name == "MainThread":
         return MAIN
-    return HELPER if name.startswith("salient") else FRAMES
+    return HELPER if name.startswith(THREAD_PREFIX) else FRAMES
 
 
 class MethodTimer(StageTimer):
