@@ -18,6 +18,11 @@ from collections.abc import Callable, Sequence
 from importlib import metadata
 from pathlib import Path
 
+from slam.runtime import keep_freed_memory
+
+MEMORY_KEPT = keep_freed_memory()
+"""Whether glibc keeps freed memory for reuse, as the ``slam`` command has it (slam/runtime.py)."""
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 """The checkout (``benchmarks/..``)."""
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
@@ -38,6 +43,7 @@ def environment() -> str:
         f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}",
         ", ".join(versions),
         "BLAS/threading environment: " + (", ".join(f"{k}={v}" for k, v in blas.items()) or "none set"),
+        "freed memory kept for reuse (slam.runtime): " + ("yes" if MEMORY_KEPT else "no"),
         "code: " + _git_state(),
     ]
     return "\n".join(lines)

@@ -31,4 +31,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[test,ray]'
+# numba compiles its kernels at their first call (~40 s) and caches them beside their modules:
+# here, once, instead of in the first run
+.venv/bin/python -m slam.warmup
 echo "setup: ready (.venv/bin/slam)"

@@ -14,6 +14,14 @@ def shared_dataset(name: str) -> Path:
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _freed_memory_kept():
+    """As the ``slam`` command runs: glibc keeps freed memory for reuse (slam/runtime.py)."""
+    from slam.runtime import keep_freed_memory
+
+    keep_freed_memory()
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _single_threaded_blas():
     """As the ``slam`` command runs (slam/cli.py): one BLAS thread for the small products."""
     from threadpoolctl import threadpool_limits

@@ -80,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     import numpy  # noqa: F401
     from threadpoolctl import threadpool_limits
 
+    from slam.runtime import keep_freed_memory
+
+    keep_freed_memory()  # numpy's image-sized temporaries reused, not faulted in again (slam/runtime.py)
+
     try:
         # The work is many small matrix products (descriptor matching, patch verification):
         # threaded BLAS gains nothing on them and, when the cores are busy, its waiting threads

@@ -1,0 +1,55 @@
+"""slam.runtime: freed memory kept for reuse, as the slam command runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+
+import pytest
+
+from slam.runtime import ENVIRONMENT, keep_freed_memory
+
+_FAULTS = """
+import json, resource, sys
+import numpy as np
+from slam.runtime import keep_freed_memory
+kept = keep_freed_memory() if sys.argv[1] == "keep" else False
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+image = np.ones((720, 960), np.float32)
+for _ in range(3):
+    (image * 2.0 + 1.0).sum()  # image-sized temporaries, freed at once
+before = faults()
+for _ in range(20):
+    (image * 2.0 + 1.0).sum()
+print(json.dumps({"kept": kept, "faults": faults() - before}))
+"""
+
+
+def _faults(mode: str) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ENVIRONMENT}
+    command = [sys.executable, "-c", _FAULTS, mode]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the thresholds are glibc's")
+@pytest.mark.skipif("GLIBC_TUNABLES" in os.environ, reason="glibc tunables set: the defaults are not glibc's")
+def test_kept_memory_is_reused_without_page_faults():
+    default, kept = _faults("default"), _faults("keep")
+    assert kept["kept"] is True
+    # each 2.7 MB temporary is ~700 pages: faulted in again every time by default, reused when kept
+    if default["faults"] < 20 * 100:
+        pytest.skip(f"only {default['faults']} page faults with glibc's defaults here (huge pages?)")
+    assert kept["faults"] < default["faults"] / 10
+
+
+def test_a_users_own_glibc_settings_are_left_alone(monkeypatch):
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+    assert keep_freed_memory() is False
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_")
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=131072")
+    assert keep_freed_memory() is False
