@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from landmarks.sift_kernel import sift_descriptors
+
 
 @dataclass(frozen=True)
 class PatchDescriptorParams:
@@ -44,13 +46,11 @@ def patch_contrast(pixels: np.ndarray) -> float:
     return float(np.std(pixels))
 
 
-_SIFT = None
-
-
 def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
     """Gradient-orientation histogram (SIFT, Lowe, IJCV 2004) of one normalized patch, unit norm.
 
-    One 128-D SIFT descriptor (OpenCV's) at the centre of the patch, covering it, in the patch's
+    One 128-D SIFT descriptor (OpenCV's, computed by :func:`landmarks.sift_kernel.sift_descriptors`
+    for many patches at once) at the centre of the patch, covering it, in the patch's
     own upright frame: the region's normalization (its local affine frame, seed 001) has already
     removed scale, shear and rotation, as for affine-covariant regions described by SIFT
     (Mikolajczyk & Schmid, IJCV 2004).  The square root of the L1-normalized histogram
@@ -59,23 +59,21 @@ def describe_patch_sift(pixels: np.ndarray) -> np.ndarray:
     tolerate the illumination and exposure changes between two walks far better than raw grey
     values do (docs/results/loops.md).
     """
-    global _SIFT
-    if _SIFT is None:
-        _SIFT = cv2.SIFT_create()
-    n = pixels.shape[0]
-    img = np.clip(pixels, 0, 255).astype(np.uint8)
+    return _root_sift([pixels])[0]
+
+
+def _root_sift(pixels: Sequence[np.ndarray]) -> np.ndarray:
     # OpenCV's 4x4 grid has cells of 3 * size / 2 pixels (SIFT_DESCR_SCL_FCTR times the
-    # keypoint's scale, size / 2): size = n / 6 spreads the grid over the n-pixel patch.  (A size
-    # of 2n/3 would make the grid four times the patch and leave 12 of its 16 cells empty.)
-    _, d = _SIFT.compute(img, [cv2.KeyPoint((n - 1) / 2.0, (n - 1) / 2.0, n / 6.0, 0.0)])
-    if d is None:
-        return np.zeros(128)
-    v = d[0].astype(np.float64)
-    total = v.sum()
-    return np.sqrt(v / total) if total > 0 else v
+    # keypoint's scale, size / 2): size = n / 6 spreads the grid over the n-pixel patch
+    # (landmarks.sift_kernel; a size of 2n/3 would make the grid four times the patch and leave
+    # 12 of its 16 cells empty).
+    v = sift_descriptors(pixels).astype(np.float64)
+    total = v.sum(axis=1, keepdims=True)
+    return np.sqrt(v / np.where(total > 0, total, 1.0))
 
 
 PATCH_DESCRIPTORS = {"patch": (describe_patch, 225), "sift": (describe_patch_sift, 128)}
+_BATCHED = {"sift": _root_sift}  # descriptors computed for all the patches at once
 
 
 def describe_patches(pixels: Sequence[np.ndarray], method: str = "patch") -> np.ndarray:
@@ -87,4 +85,6 @@ def describe_patches(pixels: Sequence[np.ndarray], method: str = "patch") -> np.
         raise ValueError(f"{method!r} is not a patch descriptor; choose 'patch' or 'sift'") from None
     if not len(pixels):
         return np.zeros((0, width))
+    if method in _BATCHED:
+        return _BATCHED[method](pixels)
     return np.stack([describe(p) for p in pixels])

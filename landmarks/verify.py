@@ -104,7 +104,7 @@ def patch_corners(pixels: np.ndarray, params: VerifyParams = VerifyParams()) -> 
     mask = np.zeros(pixels.shape, np.uint8)
     mask[margin:-margin, margin:-margin] = 1
     pts = cv2.goodFeaturesToTrack(
-        pixels.astype(np.float32),
+        np.asarray(pixels, dtype=np.float32),
         maxCorners=params.max_corners,
         qualityLevel=params.corner_quality,
         minDistance=3,
@@ -206,7 +206,7 @@ def verify_match(
     """
     params = params or VerifyParams()
     size = reference_patch.shape[0]
-    ref = reference_patch.astype(np.float32)
+    ref = np.ascontiguousarray(reference_patch, dtype=np.float32)  # read only: no copy of a float32 patch
     img = np.asarray(image, dtype=np.float32)  # no copy of an image that is float32 already
     pts = patch_corners(ref, params) if corners is None else np.asarray(corners, float)
     G = _coarse_align(ref, img, np.asarray(patch_to_image, dtype=np.float64), params.search_radius)

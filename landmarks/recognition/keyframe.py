@@ -56,6 +56,7 @@ from landmarks.recognition.spatial import (
     mutual_ratio_matches,
     nearest_by_group,
 )
+from landmarks.threads import map_in_threads
 from landmarks.types import Landmark, Patch, Region
 
 
@@ -272,8 +273,8 @@ class KeyframeRecognizer:
         """Regions of every configured detector, normalized patches and unit descriptors.
 
         The detectors (one per image scale) run on two threads
-        (:func:`landmarks.recognition.multiscale.detect_at_scales`): the same regions as one after
-        another.
+        (:func:`landmarks.recognition.multiscale.detect_at_scales`), and the descriptors of two
+        halves of the patches: the same regions and descriptors as one after another.
         """
         grey = to_grey(image)
         fixed = self._fixed if self._fixed is not None and self._fixed.shape == grey.shape else None
@@ -290,7 +291,12 @@ class KeyframeRecognizer:
                     continue
                 regions.append(r)
                 patches.append(p)
-        desc = describe_patches([p.pixels for p in patches], self.config.descriptor)
+        # the descriptors of two halves of the patches on two threads (the SIFT kernel and OpenCV's
+        # blur release the GIL)
+        pixels = [p.pixels for p in patches]
+        half = (len(pixels) + 1) // 2
+        halves = [(pixels[:half], self.config.descriptor), (pixels[half:], self.config.descriptor)]
+        desc = np.vstack(map_in_threads(describe_patches, halves))
         centres = np.array([r.center for r in regions], dtype=float).reshape(-1, 2)
         frames = np.array([p.image_T_patch for p in patches], dtype=float).reshape(-1, 3, 3)
         return RegionSet(regions, patches, desc, centres, frames, float(np.hypot(*grey.shape[:2])))
