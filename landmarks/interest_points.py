@@ -98,15 +98,18 @@ def _nth_largest(values: np.ndarray, n: int) -> float:
 
     A partition of the whole image (3 x 10^5 values) is most of the detector's selection time;
     every value at least the n-th largest is above a bound taken from a 1-in-16 sample at twice the
-    rank, so only those (a few times n) are partitioned.  When the bound lets fewer than n through
-    (a sample unlike the image), the whole array is.
+    rank, so only those (a few times n) are partitioned; a bound of 0 lets only the positive values
+    through.  When fewer than n pass (a sample unlike the image), the whole array is partitioned.
     """
     stride = 16
     sample = values[::stride]
     rank = min(len(sample), 2 * n // stride + 1)
     if len(values) > 4 * n and rank < len(sample):
         bound = np.partition(sample, len(sample) - rank)[len(sample) - rank]
-        above = values[values >= bound]
+        # Flat images (upsampled ones most) have most cornerness at 0, the bound too: the
+        # positive values then hold the n-th largest whenever there are n of them; a partition
+        # of the whole array among hundreds of thousands of equal zeros is slow.
+        above = values[values > 0] if bound == 0 else values[values >= bound]
         if len(above) >= n:
             return float(np.partition(above, len(above) - n)[len(above) - n])
     return float(np.partition(values, len(values) - n)[len(values) - n])

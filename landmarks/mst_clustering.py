@@ -40,12 +40,13 @@ class ZahnParams:
 def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[np.ndarray]:
     """Indices of the points of each cluster of at least ``min_cluster_size`` points.
 
-    The tree is built on the k-nearest-neighbour graph (:mod:`landmarks.mst_kernel`: a bucket
-    grid, then Kruskal's algorithm, compiled), which keeps the cost O(n log n) for thousands of
-    points.  On real interest points, which come in tight groups, that graph is not connected, so
-    the result is a spanning forest that lacks the long bridging edges of the exact MST; those
-    would be cut by the rule anyway, so the clusters are those of the exact MST with the same tie
-    rule, but for rare differences on very dense point sets (docs/benchmarks.md).  Ties, everyday
+    The tree is built on the k-nearest-neighbour graph (:mod:`landmarks.mst_kernel`: an image of
+    the points' indices on the pixel grid, a bucket grid elsewhere, then Kruskal's algorithm,
+    compiled), which keeps the cost O(n log n) for thousands of points.  On real interest points,
+    which come in tight groups, that graph is not connected, so the result is a spanning forest
+    that lacks the long bridging edges of the exact MST; those would be cut by the rule anyway, so
+    the clusters are those of the exact MST with the same tie rule, but for rare differences on
+    very dense point sets (docs/benchmarks.md).  Ties, everyday
     on the pixel grid, are broken by the points' canonical (x, y) order: among equidistant k-th
     neighbours the first, among equally long edges the one of the first nodes.
     """
@@ -69,17 +70,30 @@ def mst_clusters(points: np.ndarray, params: ZahnParams | None = None) -> list[n
     # distances with ties broken by the canonical node order, whatever the sort does.
     lo, hi = np.minimum(rows, nbr.ravel()), np.maximum(rows, nbr.ravel())
     length = dist.ravel()
-    lengths = np.unique(length)
-    if len(lengths) * n * n < 2**62:
-        # one integer per edge, (length rank, lo, hi) in mixed radix: sorting it is a plain SIMD
-        # integer sort, 5x faster than the three-key lexsort (the pixel grid has few distinct
-        # lengths: a few hundred among 10^5 edges)
-        packed = np.sort((np.searchsorted(lengths, length) * n + lo) * n + hi)
-        lo, hi, length = packed // n % n, packed % n, lengths[packed // (n * n)]
+    # the edges' order by length as integers: on the pixel grid the squared lengths themselves
+    # (exact integers), elsewhere the rank among the distinct lengths
+    bits = max(n - 1, 1).bit_length()
+    room = 2.0 ** (62 - 2 * bits) if 2 * bits < 62 else 0.0  # the key's share of an int64's 62 bits
+    on_grid = bool(np.all(points == np.floor(points))) and float(length.max()) ** 2 < room
+    if on_grid:
+        key = np.rint(length * length).astype(np.int64)
+    else:
+        lengths = np.unique(length)
+        key = np.searchsorted(lengths, length)
+    if key.max() < room:
+        # one integer per edge, (key, lo, hi) in bit fields: sorting it is a plain SIMD integer
+        # sort, 5x faster than the three-key lexsort (the pixel grid has few distinct lengths: a
+        # few hundred among 10^5 edges)
+        packed = np.sort((key << (2 * bits)) | (lo << bits) | hi)
+        mask = (1 << bits) - 1
+        lo, hi, key = (packed >> bits) & mask, packed & mask, packed >> (2 * bits)
+        length = np.sqrt(key) if on_grid else lengths[key]
     else:
         order = np.lexsort((hi, lo, length))
         lo, hi, length = lo[order], hi[order], length[order]
     labels = consistent_components(lo, hi, length, params.inconsistency_factor * threshold, n)
-    order = np.argsort(labels, kind="stable")
+    # most components are a few points: only the points of the large ones are grouped
+    members = np.flatnonzero(np.bincount(labels)[labels] >= params.min_cluster_size)
+    order = members[np.argsort(labels[members], kind="stable")]
     splits = np.flatnonzero(np.diff(labels[order])) + 1
-    return [canonical[c] for c in np.split(order, splits) if len(c) >= params.min_cluster_size]
+    return [canonical[c] for c in np.split(order, splits)] if len(order) else []

@@ -169,15 +169,48 @@ def test_nearest_neighbours_are_exact_with_ties_in_index_order(jitter):
         np.testing.assert_allclose(dist, np.sqrt(np.take_along_axis(d2, want, axis=1)), rtol=1e-12)
 
 
+def test_pixel_grid_neighbours_are_exact_in_any_order_and_leave_the_rest_to_the_buckets():
+    from scipy.spatial.distance import cdist
+
+    from landmarks.mst_kernel import _pixel_neighbours
+
+    rng = np.random.default_rng(5)
+    pts = _pixel_points(rng, 60, 700, 701, 0.0)
+    pts = np.vstack([pts, [[400.0, 400.0]]])[rng.permutation(len(pts) + 1)]  # shuffled, one far away
+    k = 6
+    dist, nbr = np.zeros((len(pts), k)), np.zeros((len(pts), k), np.int64)
+    todo = _pixel_neighbours(pts, k, dist, nbr)
+    far = int(np.flatnonzero(pts[:, 0] == 400.0)[0])
+    assert todo[far] and todo.sum() < 5  # the isolated point is left to the bucket grid
+    d2 = cdist(pts, pts, "sqeuclidean")
+    np.fill_diagonal(d2, np.inf)
+    want = np.lexsort((np.broadcast_to(np.arange(len(pts)), d2.shape), d2), axis=1)[:, :k]
+    np.testing.assert_array_equal(nbr[~todo], want[~todo])
+    np.testing.assert_allclose(dist[~todo], np.sqrt(np.take_along_axis(d2, want, axis=1)[~todo]), rtol=1e-15)
+    # off the grid, or two points on one pixel: nothing is searched here
+    assert _pixel_neighbours(pts + 0.5 * (np.arange(len(pts)) == 0)[:, None], k, dist, nbr).all()
+    twice = np.vstack([pts, pts[:1]])
+    assert _pixel_neighbours(twice, k, np.zeros((len(twice), k)), np.zeros((len(twice), k), np.int64)).all()
+
+
+def test_grid_points_far_apart_keep_their_clusters():
+    # squared lengths past an int64's share of the edge key take the rank path, not an overflow
+    grid = np.array([(x, y) for x in range(10) for y in range(10)], float)
+    far = np.vstack([grid, [[4e9, 0.0], [4e9 + 1, 0.0]]])
+    sizes = sorted(len(c) for c in mst_clusters(far, ZahnParams(knn=3, min_cluster_size=2)))
+    assert sizes == [2, 100]
+
+
 def test_the_nth_largest_cornerness_is_exact_whatever_the_sample():
     from landmarks.interest_points import _nth_largest
 
     rng = np.random.default_rng(3)
     ramp = np.zeros(50_000, np.float32)
     ramp[-600:] = np.arange(600)  # the largest all in one place: a 1-in-16 sample holds few of them
-    cases = [rng.random(307_200).astype(np.float32), np.round(rng.random(100_000), 2), ramp]
+    flat = np.where(rng.random(200_000) < 0.06, rng.random(200_000), 0.0)  # mostly 0, as upsampled images
+    cases = [rng.random(307_200).astype(np.float32), np.round(rng.random(100_000), 2), ramp, flat, -flat]
     for values in cases:
-        for n in (1, 7, 500, 3000, 12_000):
+        for n in (1, 7, 500, 3000, 12_000, 15_000):
             assert _nth_largest(values, n) == np.partition(values, len(values) - n)[len(values) - n], n
 
 
