@@ -194,6 +194,21 @@ def test_an_indefinite_information_matrix_is_repaired_with_one_warning(tmp_path)
         P.load_g2o(path, strict=True)
 
 
+@pytest.mark.parametrize("zero", ["0", "-0"])
+def test_a_zero_information_entry_that_gtsam_refuses_is_repaired_too(tmp_path, zero):
+    # gtsam.readG2o raises on some matrices that are not positive definite ("-0" on the diagonal,
+    # found by the fuzz test); it reads them as the identity, and the repaired matrix replaces it
+    path = tmp_path / "zero.g2o"
+    path.write_text(V2 + f"EDGE_SE2 0 1 1 0.1 0.05 {zero} 0 0 500 0 5000\n" + GOOD + CLOSURE)
+    with pytest.warns(RepairedInformationWarning, match=rf"{path}:4: 1 information matrix"):
+        pg = P.load_g2o(path)
+    assert pg.repaired.tolist() == [0]
+    assert np.allclose(pg.graph.at(0).noiseModel().information(), pg.information[0])
+    assert np.allclose(pg.graph.at(1).noiseModel().information(), np.diag([100.0, 100.0, 1000.0]))
+    assert np.allclose(pg.graph.at(0).measured().translation(), [1.0, 0.1])
+    assert np.isfinite(P.optimize(pg).final_error)
+
+
 def test_non_finite_information_stays_an_error(tmp_path):
     path = tmp_path / "nan.g2o"
     path.write_text(V2 + INDEFINITE.replace("-50", "nan") + GOOD)

@@ -11,7 +11,7 @@ from geometry.se3 import planar_pose
 from geometry.walls import WallModel
 from landmarks import Landmark, Patch, Region
 from slam.frontend import Keyframe
-from slam.map.export import LANDMARK_COLOUR, LOOK_ALIKE_COLOUR, WALL_COLOUR, map_points
+from slam.map.export import LANDMARK_COLOUR, LOOK_ALIKE_COLOUR, MAX_WALL_POINTS, WALL_COLOUR, map_points
 from slam.map.store import MapData, load_map, save_map
 
 
@@ -153,3 +153,19 @@ def test_mesh_export_needs_an_rgbd_sequence_it_can_reopen(small_map, tmp_path):
     save_map(tmp_path / "gone.db", data)
     res = slam("export", str(tmp_path / "gone.db"), "--mesh", str(tmp_path / "m.ply"))
     assert res.returncode == 2 and "no such file or directory" in res.stderr, res.stderr
+
+
+def test_walls_far_beyond_the_floorplan_give_points_or_none_but_no_error():
+    from types import SimpleNamespace
+
+    walls = WallModel.from_dict({"walls": [
+        {"start": [1.3407807929942597e154, 0.0], "end": [0.0, 0.0], "height": 1.0, "name": "far"},  # fuzz's
+        {"start": [-1.7e308, 0.0], "end": [1.7e308, 0.0], "height": 2.0, "name": "past float range"},
+        {"start": [0.0, 2.0], "end": [2.0, 2.0], "height": 1.0, "name": "sound"},
+    ]})  # fmt: skip
+    data = SimpleNamespace(landmarks=[], walls=walls, optimized_poses=[np.eye(4)], keyframes=[])
+    points, _, counts = map_points(data)
+    assert np.isfinite(points).all()
+    # the far wall is sampled coarsely (at most the cap), the one past float range not at all
+    sound = 41 * 21  # 2 m x 1 m every 5 cm
+    assert sound < counts["wall_points"] <= sound + MAX_WALL_POINTS

@@ -173,6 +173,8 @@ def load_g2o(path: str | Path, strict: bool = False) -> PoseGraph:
         line = vline[first[v]] if len(vid) else eline[np.argmax((ia == v) | (ib == v))]
         raise fail(line, f"vertex {keys[v]} is not connected to vertex {keys[0]} ({pieces} pieces)")
 
+    if len(repaired):  # gtsam refuses some such matrices: it reads them as the identity, replaced below
+        clean = _gtsam_copy(is3d, vid, vval, eid, evals, repaired)
     if clean is not None:  # gtsam.readG2o drops every edge after a comment or FIX: it reads a clean copy
         with tempfile.TemporaryDirectory() as tmp:
             source = Path(tmp) / "clean.g2o"
@@ -223,6 +225,22 @@ def load_g2o(path: str | Path, strict: bool = False) -> PoseGraph:
 
 
 _Rows = tuple[np.ndarray, np.ndarray, np.ndarray]  # integer ids, floats, line numbers (from 1)
+
+
+def _gtsam_copy(
+    is3d: bool, vid: np.ndarray, vval: np.ndarray, eid: np.ndarray, evals: np.ndarray, identity: np.ndarray
+) -> str:
+    """The file's vertices and edges as g2o lines for ``gtsam.readG2o``, the information of the
+    edges ``identity`` replaced by the identity (each number written to read back exactly)."""
+    d = 6 if is3d else 3
+    vtag, etag = ("VERTEX_SE3:QUAT", "EDGE_SE3:QUAT") if is3d else ("VERTEX_SE2", "EDGE_SE2")
+    rows, cols = np.triu_indices(d)
+    values = evals.copy()
+    values[identity, values.shape[1] - len(rows) :] = (rows == cols).astype(float)
+    lines = [f"{vtag} {int(i)} " + " ".join(map(repr, v.tolist())) for i, v in zip(vid, vval, strict=True)]
+    for (a, b), v in zip(eid, values, strict=True):
+        lines.append(f"{etag} {int(a)} {int(b)} " + " ".join(map(repr, v.tolist())))
+    return "\n".join(lines) + "\n"
 
 
 def _scan_plain(text: str, lines: list[str]) -> tuple[bool, None, _Rows, _Rows] | None:

@@ -72,7 +72,9 @@ def map_points(data, wall_step_m: float = 0.05) -> tuple[np.ndarray, np.ndarray,
         counts["landmark_points"] += len(p)
     for w in data.walls.walls if data.walls else []:
         a, b = np.asarray(w.start, float), np.asarray(w.end, float)
-        length = float(np.linalg.norm(b - a))
+        length = w.length  # by hypot: no overflow of the squares for absurd coordinates
+        if not (np.isfinite(length) and np.isfinite(w.height)):
+            continue  # a wall longer than floats reach has no points to draw
         step = max(wall_step_m, np.sqrt(length * abs(w.height) / MAX_WALL_POINTS))
         n_len = max(2, min(int(np.ceil(length / step)) + 1, MAX_WALL_POINTS // 2))
         n_up = max(2, min(int(np.ceil(abs(w.height) / step)) + 1, MAX_WALL_POINTS // n_len))
