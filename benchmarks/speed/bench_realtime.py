@@ -19,6 +19,10 @@ under tracking's own time).
 - other            the rest of the main thread's time: waiting for frames, triangulation, the
                    database, the map file, the evaluation
 
+and, keyframe by keyframe, the front end's wall time on the main thread (``Frontend.observe`` of
+the keyframe, the loop query, ``Frontend.learn``; the waits for the helper thread included): its
+median and slowest keyframe.
+
 Baselines in the same run: the sequence's own duration (real time), and, on TUM, Open3D's dense
 RGB-D odometry (``rgbd-dense``) over the same frames beside the feature odometry (``rgbd``),
 each iterated alone.  The real-time factor is the sequence's duration over the wall time
@@ -32,13 +36,16 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _common.py, from any directory
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np
 from _common import SHARED_DATA, environment, median, table
 from bench_pipeline import STAGES as PIPELINE_STAGES
 from bench_pipeline import StageTimer, slam_run
@@ -82,6 +89,37 @@ class MethodTimer(StageTimer):
             setattr(cls, attr, self.wrap(label, fn))
 
 
+class KeyframeClock(MethodTimer):
+    """Wall seconds of the front end's work for each keyframe on the main thread, as the pipeline
+    (``slam.pipeline.map_keyframes``) does it: ``Frontend.observe`` of the frame that becomes a
+    keyframe, the loop query (``LoopCloser.query``) and ``Frontend.learn``; waits for the helper
+    thread included.  Its wrappers take the place of StageTimer's (labelled by method name)."""
+
+    METHODS = (
+        ("slam.frontend.tracker", "Frontend", "observe", "observe"),
+        ("slam.loops.closing", "LoopCloser", "query", "query"),
+        ("slam.frontend.tracker", "Frontend", "learn", "learn"),
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.keyframes: list[float] = []
+
+    def wrap(self, label: str, fn: Callable) -> Callable:
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            result = fn(*args, **kwargs)
+            dt = time.perf_counter() - t0
+            if threading.current_thread().name == "MainThread":
+                if label == "observe" and result is not None:  # the frame became a keyframe
+                    self.keyframes.append(dt)
+                elif label != "observe" and self.keyframes:
+                    self.keyframes[-1] += dt
+            return result
+
+        return timed
+
+
 def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
     """Wall seconds to produce every frame with ``odometry`` alone; frames; sequence duration."""
     seq = open_sequence(spec, odometry=odometry)
@@ -90,11 +128,16 @@ def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
     return time.perf_counter() - t0, len(stamps), stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
 
 
-def timed_run(spec: str, out: Path) -> tuple[float, MethodTimer, dict]:
+def timed_run(spec: str, out: Path) -> tuple[float, MethodTimer, dict, KeyframeClock]:
     timer = MethodTimer()
     timer.install_methods(METHODS)
-    total, _, summary, _ = slam_run(spec, out, True, timer=timer, stages=STAGES)
-    return total, timer, summary
+    clock = KeyframeClock()
+    clock.install_methods(list(KeyframeClock.METHODS))
+    try:
+        total, _, summary, _ = slam_run(spec, out, True, timer=timer, stages=STAGES)
+    finally:
+        clock.uninstall()
+    return total, timer, summary, clock
 
 
 def main() -> None:
@@ -114,13 +157,15 @@ def main() -> None:
         stage: dict[tuple[str, str], list[float]] = defaultdict(list)  # (label, thread group)
         calls: dict[tuple[str, str], int] = defaultdict(int)
         baselines: dict[str, list[float]] = defaultdict(list)
+        per_keyframe: list[list[float]] = []  # each run's front-end wall seconds, keyframe by keyframe
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.repeats):
                 for odo in [odometry, "rgbd-dense"] if name == "tum" else [odometry]:
                     seconds, n, duration = iterate(spec, odo)
                     baselines[odo].append(seconds)
-                total, timer, summary = timed_run(spec, Path(tmp) / f"{name}{r}.db")
+                total, timer, summary, clock = timed_run(spec, Path(tmp) / f"{name}{r}.db")
                 totals.append(total)
+                per_keyframe.append(clock.keyframes)
                 for label in dict.fromkeys([s[-1] for s in STAGES] + [m[-1] for m in METHODS]):
                     own: dict[str, float] = defaultdict(float)
                     for thread_name, seconds in timer.per_thread.get(label, {}).items():
@@ -152,6 +197,12 @@ def main() -> None:
         front = accounted - median(stage["optimization", MAIN]) - odometry_in_main
         print(f"front end (detection .. tracking, loop query and verification): "
               f"{1000 * front / max(keyframes, 1):.0f} ms a keyframe")  # fmt: skip
+        walls = [1000 * float(np.median(k)) for k in per_keyframe if k]
+        if walls:
+            worst = max(1000 * max(k) for k in per_keyframe if k)
+            print(f"front end wall time a keyframe on the main thread (observe, loop query, learn; "
+                  f"waits for the helper included): median {median(walls):.0f} ms, "
+                  f"slowest {worst:.0f} ms")  # fmt: skip
         print(f"real-time factor of the whole run (sequence s / wall s): {duration / t:.3f}")
         for odo, secs in baselines.items():
             s = median(secs)

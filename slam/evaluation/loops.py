@@ -323,6 +323,25 @@ def _fit(method: Recognizer, images: list[np.ndarray]) -> None:
         raise LoopDataError(f"{method.name}: cannot learn from the {n} training images: {exc}") from exc
 
 
+def learn_places(
+    factory: Factory, ref: Sequence[np.ndarray], location_size: int, images_per_location: int
+) -> Recognizer:
+    """A new recognizer that learned the reference traversal's places as Table 1 has them: blocks
+    of ``location_size`` frames, ``images_per_location`` from the middle of each, added in order
+    (``end_segment`` between frames that do not follow each other)."""
+    method = factory()
+    blocks = place_blocks(len(ref), location_size)
+    train = [(p, f) for p, block in enumerate(blocks) for f in training_frames(block, images_per_location)]
+    _fit(method, [ref[f] for _, f in train])
+    last = None
+    for p, f in train:
+        if last is not None and f != last + 1 and hasattr(method, "end_segment"):
+            method.end_segment()
+        method.add(ref[f], p)
+        last = f
+    return method
+
+
 def evaluate_two_traversals(
     factory: Factory,
     ref: Sequence[np.ndarray],
@@ -336,15 +355,7 @@ def evaluate_two_traversals(
         raise LoopDataError(f"images per location must be >= 1, got {images_per_location}")
     blocks = place_blocks(len(ref), location_size)
     t0 = time.perf_counter()
-    method = factory()
-    train = [(p, f) for p, block in enumerate(blocks) for f in training_frames(block, images_per_location)]
-    _fit(method, [ref[f] for _, f in train])
-    last = None
-    for p, f in train:
-        if last is not None and f != last + 1 and hasattr(method, "end_segment"):
-            method.end_segment()
-        method.add(ref[f], p)
-        last = f
+    method = learn_places(factory, ref, location_size, images_per_location)
     setup = time.perf_counter() - t0
     answers, flags, times = [], [], []
     for q, image in enumerate(query):
