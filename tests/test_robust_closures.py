@@ -135,8 +135,8 @@ def test_auto_says_what_it_picks():
 @pytest.mark.parametrize("name", ["intel", "CSAIL"])
 def test_auto_holds_the_map_with_30_percent_false_closures_of_unit_information(name):
     """Issue 27's recipe: random pairs, random relative poses, unit information, 30 %.  Decided on
-    each closure's own covariance, intel's map bent by 1.1-1.8 % (false closures fitting their loose
-    sigma); decided on the common one, 2e-6 % (measured, seeds 0 and 1)."""
+    each closure's own covariance, intel's map bent by 1.0-1.1 % (false closures fitting their loose
+    sigma kept); decided on the common one, 2e-6 % (measured, seeds 0 and 1)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / f"{name}.g2o")
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, False)
@@ -149,8 +149,9 @@ def test_auto_holds_the_map_with_30_percent_false_closures_of_unit_information(n
         assert P.position_rmse(result.values, clean.values, False) <= 0.01 * extent
         assert P.position_rmse(plain.values, clean.values, False) > 0.02 * extent  # the damage is real
     own = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
-    if name == "intel":  # seed 1: the loose false closures the own covariances let in
-        assert P.position_rmse(own.values, clean.values, False) > 0.01 * extent
+    if name == "intel":  # seed 1: the loose false closures the own covariances let in (4 of them)
+        assert not np.isin(injected, own.outliers).all()
+        assert P.position_rmse(own.values, clean.values, False) > 0.005 * extent
 
 
 def test_the_common_closure_noise_is_the_median_closures_and_leaves_a_clean_optimum():
@@ -285,3 +286,26 @@ def test_the_per_axis_test_runs_on_a_graph_of_two_odometry_chains(tmp_path):
     assert np.array_equal(parts[np.ix_(before, before)], whole[np.ix_(before, before)])
     assert parts[np.ix_(before, across)].all()
     assert not whole[np.ix_(before, before)].all()  # the test refuses pairs there: it is a test
+
+
+def test_suspects_left_out_together_are_refuted_as_one_at_a_time():
+    """The prune leaves its suspects out together (one re-optimization) rather than one at a time:
+    with five false closures of the common noise kept among smallGrid3D's true ones, a group of
+    them and three true closures refutes exactly the false ones, as the one-at-a-time test does."""
+    from slam.backend.consensus import _leave_one_out, _leave_out, common_closure_noise
+    from slam.backend.robust import chi2_bound
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
+    dirty, injected = P.inject_outliers(pg, 5 / len(pg.loop_closures), seed=3, information="unit")
+    decide = common_closure_noise(dirty)
+    odometry, loops = np.flatnonzero(decide.odometry), decide.loop_closures
+    values = P.optimize(decide).values  # every closure kept: the false ones bend the map
+    true = loops[~np.isin(loops, injected)]
+    suspects = np.concatenate([injected, true[[0, 40, 80]]])
+    bound = chi2_bound(0.99, decide.dim)
+    group = _leave_out(decide, odometry, loops, values, suspects, bound, 5.0, 100)
+    single = _leave_one_out(decide, odometry, loops, values, suspects, bound, 5.0, 100)
+    assert np.array_equal(np.sort(group[2]), np.sort(injected))
+    assert np.array_equal(np.sort(single[2]), np.sort(injected))
+    assert np.array_equal(group[0], true) and np.array_equal(single[0], true)
+    assert group[3] < single[3]  # fewer LM iterations: one re-optimization, not eight

@@ -14,7 +14,7 @@ time <= 20x clean).
 
     python benchmarks/studies/bench_robust.py [--graphs intel ...] [--fractions 0.1 0.3 0.5]
         [--seeds 0 1 2] [--methods auto] [--information unit] [--pcm-propagation per-axis]
-        [--out rows.jsonl]
+        [--blas-threads 1] [--out rows.jsonl]
 
 Run alone: the ratios are times, and two processes on 2 cores disturb each other.  The default
 sweep (8 graphs x 3 fractions x 3 seeds, ``auto``) takes about 10 minutes.
@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _co
 
 import numpy as np
 from _common import SHARED_DATA, environment, median, table
+from threadpoolctl import threadpool_limits
 
 from slam.backend import posegraph as P
 
@@ -99,6 +100,9 @@ def main() -> None:
     parser.add_argument("--information", default="unit", choices=["unit", "file"])
     parser.add_argument("--pcm-propagation", default="per-axis", choices=["per-axis", "adjoint"])
     parser.add_argument("--repeats", type=int, default=3, help="of the clean optimization")
+    parser.add_argument(
+        "--blas-threads", type=int, default=1, help="1 as `slam optimize` runs (0: the library's default)"
+    )
     parser.add_argument("--out", type=Path, help="write every case as a JSON line")
     parser.add_argument("--from", dest="from_", type=Path, help="only summarize an --out file")
     args = parser.parse_args()
@@ -106,7 +110,10 @@ def main() -> None:
         print(summary([json.loads(line) for line in args.from_.read_text().splitlines() if line]))
         return
     warnings.filterwarnings("ignore", module="slam")
+    if args.blas_threads:  # the dense marginals of small graphs are BLAS calls: threads change their time
+        threadpool_limits(args.blas_threads, "blas")
     print(environment())
+    print(f"BLAS threads: {args.blas_threads or 'library default'}")
     names = args.graphs or sorted(p.stem for p in DATA.glob("*.g2o"))
     rows = []
     sink = args.out.open("w") if args.out else None

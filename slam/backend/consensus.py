@@ -120,10 +120,17 @@ def consensus(
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
     covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
     measurement, against the same chi-square bound.  The ``suspects`` kept closures of largest
-    linearized deleted residual (:func:`_suspects`) get this exact test, a re-optimization without
-    each; a failing one is dropped for good and the growth resumes; it stops when no suspect
-    fails.  ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the
-    largest residual of the others at the optimum without it (``None``: off): for files whose
+    linearized deleted residual (:func:`_suspects`) get this exact test together, one
+    re-optimization without them all (:func:`_leave_out`); a failing one is dropped for good and
+    the growth resumes; it stops when no suspect fails.  While every suspect of a round fails, the
+    next round asks twice as many (an admission that let in many false closures, as a minority
+    set's can, costs a few rounds, not one per closure); a wider round that refutes none is asked
+    again at ``suspects``, so the stopping rule is the same, and the closures a wider round refuted
+    are heard once more on the final map by the same rule (a wide group reaches down the ranking
+    while other false closures may still bend the map: on smallGrid3D with 50 %, a true closure's
+    innovation there was 43 against the bound 16.8).
+    ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the
+    largest residual of the closures left at the optimum without the suspects (``None``: off): for files whose
     covariances are far looser than their errors, where the chi-square bound cannot refute a
     false closure that bent the map (parking-garage with 30 % false closures, seed 2:
     innovation 0.82 against the bound 16.8, the true closures' residuals at most 0.017).  Its
@@ -131,7 +138,7 @@ def consensus(
     """
     odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
     banned = np.zeros(len(pg.edges), bool)
-    admitted = np.zeros(len(pg.edges), bool)  # by innovation: only the leave-one-out test drops them
+    admitted = np.zeros(len(pg.edges), bool)  # by innovation: only the prune drops them
     seed = np.asarray(seed)
     fitting = np.ones(len(seed), bool)
     if gate_start and len(seed):
@@ -142,6 +149,8 @@ def consensus(
     kept, iterations = seed[fitting], 0
     growing = True  # the set changes (or has changed): its map need only be near the optimum
     asked = False  # a minority set's suspects were asked on this map and none was refuted
+    ask = suspects  # how many suspects the next prune leaves out
+    doubtful = np.zeros(len(pg.edges), bool)  # refuted by a wide group: heard again when the prune ends
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
@@ -171,7 +180,7 @@ def consensus(
         # suspects have been asked (a false closure holding them out goes first, and costs less)
         minority = 2 * len(kept) < len(loops)
         if minority and not asked:
-            kept, values, refuted, n = _leave_one_out(
+            kept, values, refuted, n = _leave_out(
                 pg, odometry, kept, values, _suspects(pg, graph, values, kept, r2, suspects), bound,
                 outlier_ratio, max_iterations,
             )  # fmt: skip
@@ -190,20 +199,77 @@ def consensus(
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
         joining = _admissible(pg, graph, values, candidates, r2, ceiling)
         if len(joining):
-            admitted[joining], asked = True, False
+            # the set changed: its next maps need only be near the optimum, as in the growth (LM
+            # through the false closures a minority set's admission lets in took 60 iterations)
+            admitted[joining], asked, growing = True, False, True
             kept = np.union1d(kept, joining)
             continue
         if asked:  # a minority set whose suspects were asked on this map: nothing is left to ask
             break
-        kept, values, refuted, n = _leave_one_out(
-            pg, odometry, kept, values, _suspects(pg, graph, values, kept, r2, suspects), bound,
-            outlier_ratio, max_iterations,
-        )  # fmt: skip
+        asking = _suspects(pg, graph, values, kept, r2, ask)
+        kept, values, refuted, n = _leave_out(
+            pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+        )
         iterations += n
-        if not len(refuted):
+        if len(refuted):
+            banned[refuted] = True
+            doubtful[refuted] = len(asking) > suspects
+            # every suspect refuted: more false closures are likely left, ask twice as many
+            ask = 2 * ask if len(refuted) == len(asking) else suspects
+            continue
+        if ask > suspects:  # a wide group refuted none: the first size asks once more
+            ask = suspects
+            continue
+        # the prune ends.  A wide group reaches down the ranking while false closures may still
+        # bend the map, and a true closure there can misfit it: those it refuted are heard once
+        # more on this map, by the rule that refuted them
+        heard = _admissible(pg, graph, values, np.flatnonzero(doubtful), r2, ceiling)
+        doubtful[:] = False
+        if not len(heard):
             break
-        banned[refuted] = True
+        banned[heard], admitted[heard] = False, True
+        kept = np.union1d(kept, heard)
     return kept, values, iterations
+
+
+def _leave_out(
+    pg: PoseGraph,
+    odometry: np.ndarray,
+    kept: np.ndarray,
+    values: gtsam.Values,
+    suspects: np.ndarray,
+    bound: float,
+    outlier_ratio: float | None,
+    max_iterations: int,
+) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
+    """The prune of :func:`consensus`: ``suspects`` left out of ``kept`` together, each refuted by its
+    innovation at the optimum without them; the kept closures and a start for their optimum, the
+    refuted ones, the LM iterations spent.
+
+    One re-optimization for the group rather than one per suspect: leaving the others out too only
+    loosens the map around them, which lowers their innovations, so the group test refutes no closure
+    that a test one at a time would keep for want of the others.  Where the group leaves poses free
+    (no marginals), its suspects are asked one at a time (:func:`_leave_one_out`).
+    """
+    without = np.setdiff1d(kept, suspects)
+    rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
+    alone, iterations = levenberg_marquardt(rest, values, max_iterations)
+    innovation = _innovations(pg, rest, alone, suspects, +1.0)
+    if not len(innovation):
+        if len(suspects) == 1:
+            return kept, values, suspects[:0], iterations
+        kept, values, refuted, n = _leave_one_out(
+            pg, odometry, kept, values, suspects, bound, outlier_ratio, max_iterations
+        )
+        return kept, values, refuted, iterations + n
+    out = innovation > bound
+    if outlier_ratio is not None and len(without) >= 10:
+        out |= innovation > outlier_ratio * residual_chi2(pg, alone)[without].max()
+    refuted = suspects[out]
+    if not len(refuted):
+        return kept, values, refuted, iterations
+    # the optimum without every suspect is the nearer start for the set without the refuted ones
+    return np.setdiff1d(kept, refuted), alone, refuted, iterations
 
 
 def _leave_one_out(
@@ -216,25 +282,16 @@ def _leave_one_out(
     outlier_ratio: float | None,
     max_iterations: int,
 ) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
-    """The prune of :func:`consensus`: each of ``suspects`` left out of ``kept`` in turn, refuted
-    by its innovation at the optimum without it; the kept closures and their optimum after the
-    refuted ones go, the refuted ones, the LM iterations spent."""
+    """:func:`_leave_out` of each of ``suspects`` in turn, a refuted one gone before the next is
+    asked; the kept closures and their optimum after the refuted ones go, the refuted ones, the LM
+    iterations spent."""
     refuted, iterations = [], 0
     for c in suspects.tolist():
-        without = kept[kept != c]
-        rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
-        alone, n = levenberg_marquardt(rest, values, max_iterations)
+        kept, values, out, n = _leave_out(
+            pg, odometry, kept, values, np.array([c]), bound, outlier_ratio, max_iterations
+        )
         iterations += n
-        innovation = _innovations(pg, rest, alone, np.array([c]), +1.0)
-        if not len(innovation):
-            continue
-        out = innovation[0] > bound
-        if outlier_ratio is not None and len(without) >= 10:
-            others = max(2.0 * pg.graph.at(k).error(alone) for k in without.tolist())
-            out |= innovation[0] > outlier_ratio * others
-        if out:
-            refuted.append(c)
-            kept, values = without, alone
+        refuted.extend(out.tolist())
     return kept, values, np.array(refuted, int), iterations
 
 
@@ -319,25 +376,32 @@ def _linearized_sparse(
         pose_pairs[i] = np.searchsorted(pg.keys, factor.keys())
     involved, slot = np.unique(pose_pairs, return_inverse=True)
     columns = (involved[:, None] * d + np.arange(d)).ravel()
+    # each edge's 2d unknowns: the rows and columns of its block of H^-1
+    unknowns = (pose_pairs[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
     try:
         if 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion is cheaper
             factor, info = lapack.dpotrf(H.toarray(), lower=1)
             if info == 0:
-                inverse, info = lapack.dpotri(factor, lower=1)  # the lower triangle of H^-1
+                inverse, info = lapack.dpotri(factor, lower=1, overwrite_c=1)  # H^-1's lower triangle
             if info != 0:
                 raise np.linalg.LinAlgError(f"dpotrf/dpotri: info {info}")
-            inverse = np.tril(inverse) + np.tril(inverse, -1).T
-            solved = inverse[columns[:, None], columns[None, :]]
+            # the edges' blocks read from the lower triangle (H^-1 is symmetric)
+            i, j = unknowns[:, :, None], unknowns[:, None, :]
+            S = inverse[np.maximum(i, j), np.minimum(i, j)]
         else:
             unit = np.zeros((n, len(columns)))
             unit[columns, np.arange(len(columns))] = 1.0
-            solved = spl.splu(H).solve(unit)[columns]  # the rows and columns of the involved poses
+            # H is symmetric positive definite: a symmetric ordering and no pivoting (SuperLU's
+            # advice for such matrices) fill less than the default's column ordering
+            lu = spl.splu(H, "MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            solved = lu.solve(unit)[columns]  # the rows and columns of the involved poses
+            local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
+            S = solved[local[:, :, None], local[:, None, :]]
     except (RuntimeError, np.linalg.LinAlgError) as exc:  # as gtsam.Marginals: poses left free
         raise RuntimeError("indeterminate system") from exc
-    if not np.isfinite(solved).all():
+    if not np.isfinite(S).all():
         raise RuntimeError("indeterminate system")
-    local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
-    return A, e, solved[local[:, :, None], local[:, None, :]]
+    return A, e, S
 
 
 def _innovations(

@@ -37,7 +37,7 @@ import gtsam
 import numpy as np
 
 from geometry.compat import renamed_attributes
-from slam.backend.consensus import common_closure_noise, consensus
+from slam.backend.consensus import SPARSE_COVARIANCE_MAX, common_closure_noise, consensus
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
@@ -168,7 +168,7 @@ def optimize(
     gnc_lm_iterations: int = 5,
     pcm_suspects: int = 3,
     pcm_outlier_ratio: float | None = 5.0,
-    pcm_admit: bool = False,
+    pcm_admit: bool | None = None,
     pcm_propagation: str = "per-axis",
     pcm_closure_noise: str = "common",
 ) -> Result:
@@ -194,9 +194,14 @@ def optimize(
         (GNC steps) x this x (one dense solve): fewer iterations are proportionally faster.  The
         value also changes which closures GNC keeps, for the better on some graphs and the worse
         on others; no value is uniformly better (figures: ``docs/benchmarks.md`` section 5).
-    pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test per
-        pruning round of ``pcm``, the relative rejection rule of that test, and whether closures
-        may join by their innovation (see :func:`slam.backend.consensus.consensus`).
+    pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test in
+        the first pruning round of ``pcm``, the relative rejection rule of that test, and whether
+        closures outside may join by their innovation (see
+        :func:`slam.backend.consensus.consensus`).  ``pcm_admit=None``: where the closures are
+        decided on the common noise (a false closure is then as tight as a true one, so its
+        innovation refutes it) and the graph's marginals come from one sparse factorization (at
+        most :data:`~slam.backend.consensus.SPARSE_COVARIANCE_MAX` unknowns; on larger graphs each
+        closure's innovation is a Bayes-tree query, 0.1-0.7 s on torus3D).
     pcm_propagation : the pairwise test's covariance (:func:`pcm_consistency`): ``per-axis`` or
         ``adjoint`` (the full first-order propagation; the seed then goes through the start gate
         of :func:`~slam.backend.consensus.consensus`, as it was measured).
@@ -237,6 +242,8 @@ def optimize(
             build_graph(pg, np.sort(np.concatenate([odometry, kept]))), estimate, max_iterations
         )
     elif robust == "pcm":
+        if pcm_admit is None:
+            pcm_admit = pcm_closure_noise == "common" and len(pg.keys) * pg.dim <= SPARSE_COVARIANCE_MAX
         kept, values, iterations = consensus(
             decide, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
             gate_start=pcm_propagation == "adjoint",
