@@ -8,9 +8,9 @@ for each ``--methods``.  Reported per case: position RMSE against the clean opti
 alignment) in % of the map's extent, precision and recall of the rejected closures against the
 injected ones, recall of the true closures (kept / true), seconds, and the ratio to the clean
 optimization (``optimize(pg)`` of the file without injection, ``robust="none"``, timed in the same
-run, median of ``--repeats``).  A summary gives, per graph and method, the worst case over
-fractions and seeds against issue 27's criteria (RMSE <= 1 %, true-closure recall >= 0.95,
-time <= 20x clean).
+run, median of at least ``--repeats`` runs, as many as fit in 2 s).  A summary gives, per graph and
+method, the worst case over fractions and seeds against issue 27's criteria (RMSE <= 1 %,
+true-closure recall >= 0.95, time <= 20x clean).
 
     python benchmarks/studies/bench_robust.py [--graphs intel ...] [--fractions 0.1 0.3 0.5]
         [--seeds 0 1 2] [--methods auto] [--information unit] [--pcm-propagation per-axis]
@@ -40,10 +40,12 @@ from slam.backend import posegraph as P
 DATA = SHARED_DATA / "pose-graphs"
 
 
-def clean_reference(pg: P.PoseGraph, repeats: int) -> tuple[P.Result, float]:
-    """The clean optimum and the median seconds of ``optimize(pg)``."""
+def clean_reference(pg: P.PoseGraph, repeats: int, budget_s: float = 2.0) -> tuple[P.Result, float]:
+    """The clean optimum and the median seconds of ``optimize(pg)``, over at least ``repeats`` runs
+    and as many more as fit in ``budget_s`` (a 0.02 s optimization's median of three moved by 2x
+    between runs, and every ratio with it)."""
     seconds, result = [], None
-    for _ in range(repeats):
+    while len(seconds) < repeats or (sum(seconds) < budget_s and len(seconds) < 200):
         t0 = time.perf_counter()
         result = P.optimize(pg)
         seconds.append(time.perf_counter() - t0)
@@ -99,7 +101,7 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["auto"], choices=P.ROBUST)
     parser.add_argument("--information", default="unit", choices=["unit", "file"])
     parser.add_argument("--pcm-propagation", default="per-axis", choices=["per-axis", "adjoint"])
-    parser.add_argument("--repeats", type=int, default=3, help="of the clean optimization")
+    parser.add_argument("--repeats", type=int, default=3, help="clean runs, at least (more in 2 s)")
     parser.add_argument(
         "--blas-threads", type=int, default=1, help="1 as `slam optimize` runs (0: the library's default)"
     )

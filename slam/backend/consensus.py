@@ -125,10 +125,12 @@ def consensus(
     the growth resumes; it stops when no suspect fails.  While every suspect of a round fails, the
     next round asks twice as many (an admission that let in many false closures, as a minority
     set's can, costs a few rounds, not one per closure); a wider round that refutes none is asked
-    again at ``suspects``, so the stopping rule is the same, and the closures a wider round refuted
-    are heard once more on the final map by the same rule (a wide group reaches down the ranking
-    while other false closures may still bend the map: on smallGrid3D with 50 %, a true closure's
-    innovation there was 43 against the bound 16.8).
+    again at ``suspects``, so the stopping rule is the same, and the closures a group refuted are
+    heard once more on the final map by the same rule: a group is judged on a map without all its
+    suspects, where other false closures may still bend the map (a wide group reaches down the
+    ranking: on smallGrid3D with 50 %, a true closure's innovation there was 43 against the bound
+    16.8) and where the relative rule's largest residual is smaller for the true closures left out
+    with it (CSAIL with 50 %: a true closure refuted so).
     ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the
     largest residual of the closures left at the optimum without the suspects (``None``: off): for files whose
     covariances are far looser than their errors, where the chi-square bound cannot refute a
@@ -150,7 +152,8 @@ def consensus(
     growing = True  # the set changes (or has changed): its map need only be near the optimum
     asked = False  # a minority set's suspects were asked on this map and none was refuted
     ask = suspects  # how many suspects the next prune leaves out
-    doubtful = np.zeros(len(pg.edges), bool)  # refuted by a wide group: heard again when the prune ends
+    doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
+    heard_once = np.zeros(len(pg.edges), bool)
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
@@ -213,17 +216,19 @@ def consensus(
         iterations += n
         if len(refuted):
             banned[refuted] = True
-            doubtful[refuted] = len(asking) > suspects
+            doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
             # every suspect refuted: more false closures are likely left, ask twice as many
             ask = 2 * ask if len(refuted) == len(asking) else suspects
             continue
         if ask > suspects:  # a wide group refuted none: the first size asks once more
             ask = suspects
             continue
-        # the prune ends.  A wide group reaches down the ranking while false closures may still
-        # bend the map, and a true closure there can misfit it: those it refuted are heard once
-        # more on this map, by the rule that refuted them
+        # the prune ends.  A group is judged on a map without all of its suspects, and false
+        # closures may still bend it: a true closure can misfit it (a wide group reaches down the
+        # ranking), and the relative rule's largest residual is the smaller for the true closures
+        # left out with it.  Those a group refuted are heard once more on this map, by that rule.
         heard = _admissible(pg, graph, values, np.flatnonzero(doubtful), r2, ceiling)
+        heard_once |= doubtful  # refuted again, a closure stays out: the loop ends
         doubtful[:] = False
         if not len(heard):
             break
@@ -247,9 +252,11 @@ def _leave_out(
     refuted ones, the LM iterations spent.
 
     One re-optimization for the group rather than one per suspect: leaving the others out too only
-    loosens the map around them, which lowers their innovations, so the group test refutes no closure
-    that a test one at a time would keep for want of the others.  Where the group leaves poses free
-    (no marginals), its suspects are asked one at a time (:func:`_leave_one_out`).
+    loosens the map around them, which lowers their innovations, and leaves out with them the false
+    suspects that would bend the map a true one is judged on.  The relative rule's largest residual,
+    though, is the smaller for the true suspects left out: the suspects only it refutes are asked
+    one at a time (:func:`_leave_one_out`), as are all of them where the group leaves poses free
+    (no marginals).
     """
     without = np.setdiff1d(kept, suspects)
     rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
@@ -263,9 +270,20 @@ def _leave_out(
         )
         return kept, values, refuted, iterations + n
     out = innovation > bound
+    relative = np.zeros_like(out)
     if outlier_ratio is not None and len(without) >= 10:
-        out |= innovation > outlier_ratio * residual_chi2(pg, alone)[without].max()
-    refuted = suspects[out]
+        relative = ~out & (innovation > outlier_ratio * residual_chi2(pg, alone)[without].max())
+    if len(suspects) > 1 and relative.any():
+        # the relative rule's largest residual is the smaller for the true suspects left out too
+        # (CSAIL with 50 %: a true closure refuted so): what it alone refutes is asked one at a time
+        refuted = suspects[out]
+        if len(refuted):  # the optimum without every suspect: the nearer start without the refuted
+            kept, values = np.setdiff1d(kept, refuted), alone
+        kept, values, more, n = _leave_one_out(
+            pg, odometry, kept, values, suspects[relative], bound, outlier_ratio, max_iterations
+        )
+        return kept, values, np.concatenate([refuted, more]), iterations + n
+    refuted = suspects[out | relative]
     if not len(refuted):
         return kept, values, refuted, iterations
     # the optimum without every suspect is the nearer start for the set without the refuted ones
