@@ -154,6 +154,7 @@ def consensus(
     ask = suspects  # how many suspects the next prune leaves out
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
     heard_once = np.zeros(len(pg.edges), bool)
+    memo: dict = {}  # the admission and the prune of one map share its factorization (_linearized_sparse)
     for _ in range(4 * len(loops) + 10):
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
@@ -183,10 +184,10 @@ def consensus(
         # suspects have been asked (a false closure holding them out goes first, and costs less)
         minority = 2 * len(kept) < len(loops)
         if minority and not asked:
+            asking = _suspects(pg, graph, values, kept, r2, suspects, memo=memo)
             kept, values, refuted, n = _leave_out(
-                pg, odometry, kept, values, _suspects(pg, graph, values, kept, r2, suspects), bound,
-                outlier_ratio, max_iterations,
-            )  # fmt: skip
+                pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+            )
             iterations += n
             if len(refuted):
                 banned[refuted] = True
@@ -200,7 +201,7 @@ def consensus(
         # the residuals of a set missing true closures are no measure of the ones it misses
         relative = outlier_ratio is not None and len(kept) >= 10 and not minority
         ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
-        joining = _admissible(pg, graph, values, candidates, r2, ceiling)
+        joining = _admissible(pg, graph, values, candidates, r2, ceiling, memo=memo)
         if len(joining):
             # the set changed: its next maps need only be near the optimum, as in the growth (LM
             # through the false closures a minority set's admission lets in took 60 iterations)
@@ -209,7 +210,7 @@ def consensus(
             continue
         if asked:  # a minority set whose suspects were asked on this map: nothing is left to ask
             break
-        asking = _suspects(pg, graph, values, kept, r2, ask)
+        asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
         kept, values, refuted, n = _leave_out(
             pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
         )
@@ -227,7 +228,7 @@ def consensus(
         # closures may still bend it: a true closure can misfit it (a wide group reaches down the
         # ranking), and the relative rule's largest residual is the smaller for the true closures
         # left out with it.  Those a group refuted are heard once more on this map, by that rule.
-        heard = _admissible(pg, graph, values, np.flatnonzero(doubtful), r2, ceiling)
+        heard = _admissible(pg, graph, values, np.flatnonzero(doubtful), r2, ceiling, memo=memo)
         heard_once |= doubtful  # refuted again, a closure stays out: the loop ends
         doubtful[:] = False
         if not len(heard):
@@ -327,6 +328,7 @@ def _admissible(
     r2: np.ndarray,
     bound: float,
     screen: int = 200,
+    memo: dict | None = None,
 ) -> np.ndarray:
     """Of the ``screen`` closures of ``outside`` with the smallest residual, those whose innovation
     at ``values`` (the optimum of ``graph``) is within ``bound``.
@@ -338,12 +340,16 @@ def _admissible(
     if not len(outside):
         return outside
     candidates = outside[np.argsort(r2[outside], kind="stable")[:screen]]
-    innovations = _innovations(pg, graph, values, candidates, +1.0)
+    innovations = _innovations(pg, graph, values, candidates, +1.0, memo)
     return np.sort(candidates[innovations < bound]) if len(innovations) else outside[:0]
 
 
 def _linearized(
-    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
+    pg: PoseGraph,
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    edges: np.ndarray,
+    memo: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Whitened Jacobians ``A`` (k, d, 2d), residuals ``e`` (k, d) of ``edges`` at ``values``, and
     the joint marginal covariances ``S`` (k, 2d, 2d) of their two poses under ``graph`` (``values``
@@ -355,7 +361,7 @@ def _linearized(
     """
     d = pg.dim
     if len(pg.keys) * d <= SPARSE_COVARIANCE_MAX:
-        return _linearized_sparse(pg, graph, values, edges)
+        return _linearized_sparse(pg, graph, values, edges, memo)
     marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
@@ -366,25 +372,33 @@ def _linearized(
 
 
 def _linearized_sparse(
-    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray
+    pg: PoseGraph,
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    edges: np.ndarray,
+    memo: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`_linearized` from one sparse LU factorization of the information matrix of ``graph``
     at ``values``, solved for the columns of the edges' poses only: on a graph of a few thousand
     unknowns that costs less than a Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)
     and far less than the whole dense inverse (4 s on CSAIL's 3135 unknowns, one core).  Where
     the edges touch most poses, most of the inverse is wanted and one dense inversion is cheaper
-    than as many sparse solves."""
+    than as many sparse solves.  ``memo`` keeps the last dense inverse with its graph and values,
+    for the next call on the same pair (the admission and then the prune of one map)."""
     import scipy.sparse as sp  # here: ``slam optimize`` without pcm does not load scipy
     import scipy.sparse.linalg as spl
     from scipy.linalg import lapack
 
     d = pg.dim
     n = len(pg.keys) * d
-    # gtsam's triplets (1-based; the last column is the right-hand side), poses in key order
-    rows, cols, vals = graph.linearize(values).sparseJacobian_()
-    keep = cols <= n
-    J = sp.csc_matrix((vals[keep], (rows[keep] - 1, cols[keep] - 1)), shape=(int(rows.max()), n))
-    H = (J.T @ J).tocsc()
+
+    def information() -> sp.csc_matrix:
+        # gtsam's triplets (1-based; the last column is the right-hand side), poses in key order
+        rows, cols, vals = graph.linearize(values).sparseJacobian_()
+        keep = cols <= n
+        J = sp.csc_matrix((vals[keep], (rows[keep] - 1, cols[keep] - 1)), shape=(int(rows.max()), n))
+        return (J.T @ J).tocsc()
+
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
     pose_pairs = np.empty((len(edges), 2), int)
@@ -396,13 +410,19 @@ def _linearized_sparse(
     columns = (involved[:, None] * d + np.arange(d)).ravel()
     # each edge's 2d unknowns: the rows and columns of its block of H^-1
     unknowns = (pose_pairs[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
+    known = memo is not None and memo.get("graph") is graph and memo.get("values") is values
     try:
-        if 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion is cheaper
-            factor, info = lapack.dpotrf(H.toarray(), lower=1)
-            if info == 0:
-                inverse, info = lapack.dpotri(factor, lower=1, overwrite_c=1)  # H^-1's lower triangle
-            if info != 0:
-                raise np.linalg.LinAlgError(f"dpotrf/dpotri: info {info}")
+        if known or 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion
+            if known:
+                inverse = memo["inverse"]
+            else:
+                factor, info = lapack.dpotrf(information().toarray(), lower=1)
+                if info == 0:
+                    inverse, info = lapack.dpotri(factor, lower=1, overwrite_c=1)  # H^-1's lower half
+                if info != 0:
+                    raise np.linalg.LinAlgError(f"dpotrf/dpotri: info {info}")
+                if memo is not None:
+                    memo.update(graph=graph, values=values, inverse=inverse)
             # the edges' blocks read from the lower triangle (H^-1 is symmetric)
             i, j = unknowns[:, :, None], unknowns[:, None, :]
             S = inverse[np.maximum(i, j), np.minimum(i, j)]
@@ -411,7 +431,9 @@ def _linearized_sparse(
             unit[columns, np.arange(len(columns))] = 1.0
             # H is symmetric positive definite: a symmetric ordering and no pivoting (SuperLU's
             # advice for such matrices) fill less than the default's column ordering
-            lu = spl.splu(H, "MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            lu = spl.splu(
+                information(), "MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+            )
             solved = lu.solve(unit)[columns]  # the rows and columns of the involved poses
             local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
             S = solved[local[:, :, None], local[:, None, :]]
@@ -423,7 +445,12 @@ def _linearized_sparse(
 
 
 def _innovations(
-    pg: PoseGraph, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, edges: np.ndarray, sign: float
+    pg: PoseGraph,
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    edges: np.ndarray,
+    sign: float,
+    memo: dict | None = None,
 ) -> np.ndarray:
     """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearized`).
 
@@ -433,7 +460,7 @@ def _innovations(
     if not len(edges):
         return np.zeros(0)
     try:
-        A, e, S = _linearized(pg, graph, values, edges)
+        A, e, S = _linearized(pg, graph, values, edges, memo)
     except RuntimeError:  # gtsam: an indeterminate system, poses left free by the kept closures
         return np.zeros(0)
     M = np.eye(pg.dim) + sign * A @ S @ np.swapaxes(A, 1, 2)
@@ -448,6 +475,7 @@ def _suspects(
     r2: np.ndarray,
     count: int,
     screen: int = 100,
+    memo: dict | None = None,
 ) -> np.ndarray:
     """Of the ``screen`` closures of ``kept`` with the largest residual (``r2``: every edge's
     squared residual at ``values``), the ``count`` with the largest linearized deleted residual.
@@ -462,5 +490,5 @@ def _suspects(
     if count <= 0 or not len(kept):
         return kept[:0]
     kept = kept[np.argsort(-r2[kept], kind="stable")[:screen]]
-    deleted = _innovations(pg, graph, values, kept, -1.0)
+    deleted = _innovations(pg, graph, values, kept, -1.0, memo)
     return kept[np.argsort(-deleted, kind="stable")[:count]] if len(deleted) else kept[:0]
