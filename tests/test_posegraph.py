@@ -179,15 +179,17 @@ def test_pcm_admits_by_innovation_where_the_clique_leaves_the_map_loose(loaded):
     pg = loaded("smallGrid3D")
     clique = pg.loop_closures[P.max_clique(P.pcm_consistency(pg))]
     clean = P.optimize(pg)
-    default, admitting = P.optimize(pg, robust="pcm"), P.optimize(pg, robust="pcm", pcm_admit=True)
+    default, by_residual = P.optimize(pg, robust="pcm"), P.optimize(pg, robust="pcm", pcm_admit=False)
     extent = P.map_extent(clean.values, True)
     # Measured: the clique keeps 22 of 173 closures; by residual alone the set stayed that small
-    # (149 rejected, 35.7 % of the extent off).  A set of fewer than half the closures now admits
-    # by innovation by default, as pcm_admit does always (both: 3 rejected, 0.58 % off).
+    # (149 rejected, 35.7 % of the extent off).  A set of fewer than half the closures admits by
+    # innovation even with pcm_admit=False (3 rejected, 0.43 % off); a graph this small admits by
+    # innovation by default (2 rejected, 0.36 % off).
     assert len(clique) < 30
-    for result in (default, admitting):
+    for result in (default, by_residual):
         assert len(result.outliers) <= 5
         assert P.position_rmse(result.values, clean.values, True) < 0.01 * extent
+    assert len(default.outliers) <= len(by_residual.outliers)
 
 
 @pytest.mark.skipif(

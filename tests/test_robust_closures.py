@@ -226,14 +226,15 @@ def test_slam_optimize_robust_auto_reports_its_choice(tmp_path):
 def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     """smallGrid3D drifts: the per-axis clique keeps 22 of its 173 true closures and the growth by
     residual stops there (35.7 % of the extent under 30 % false closures before this rule).  A set
-    of fewer than half the closures admits by innovation: within 1 % of the extent, >= 95 % of the
-    true closures kept, no false one (measured 0.58 %, 0.983, none)."""
+    of fewer than half the closures admits by innovation: within 1 % of the extent, >= 97 % of the
+    true closures kept, no false one (measured 0.36 %, 0.988, none; 0.58 %, 0.983 before the
+    prune's suspects were left out together and small graphs admitted by innovation)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     clean = P.optimize(pg)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
     result = P.optimize(dirty, robust="pcm")
     assert P.position_rmse(result.values, clean.values, True) < 0.01 * P.map_extent(clean.values, True)
-    assert len(np.setdiff1d(result.outliers, injected)) <= 0.05 * len(pg.loop_closures)
+    assert len(np.setdiff1d(result.outliers, injected)) <= 0.03 * len(pg.loop_closures)
     assert np.isin(injected, result.outliers).all()
 
 
