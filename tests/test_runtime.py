@@ -53,3 +53,30 @@ def test_a_users_own_glibc_settings_are_left_alone(monkeypatch):
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_")
     monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=131072")
     assert keep_freed_memory() is False
+
+
+_SCIPY_BLAS = """
+import json, sys
+from slam.cli import main
+main(["optimize", sys.argv[1], "--out", sys.argv[2]])
+import scipy.linalg  # after the command: scipy's own OpenBLAS loads now
+from threadpoolctl import threadpool_info
+scipys = [i for i in threadpool_info() if "scipy_openblas-" in i["filepath"]]
+print(json.dumps({i["filepath"]: i["num_threads"] for i in scipys}))
+"""
+
+
+def test_scipy_blas_loaded_by_a_command_runs_on_one_thread_as_numpys(tmp_path):
+    # threadpoolctl reaches the libraries loaded when the limit is taken; scipy's OpenBLAS, which
+    # `slam optimize --robust pcm` loads for its marginals, reads the environment the command set
+    graph = tmp_path / "tiny.g2o"
+    graph.write_text(
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nVERTEX_SE2 2 2 0 0\n"
+        "EDGE_SE2 0 1 1 0 0 100 0 0 100 0 100\nEDGE_SE2 1 2 1 0 0 100 0 0 100 0 100\n"
+        "EDGE_SE2 0 2 2 0 0 100 0 0 100 0 100\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OPENBLAS", "OMP_"))}
+    command = [sys.executable, "-c", _SCIPY_BLAS, str(graph), str(tmp_path / "out.g2o")]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
+    threads = json.loads(out.stdout.strip().splitlines()[-1])
+    assert threads and set(threads.values()) == {1}

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: _co
 
 import numpy as np
 from _common import SHARED_DATA, environment, median, table
-from threadpoolctl import threadpool_limits
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from slam.backend import posegraph as P
 
@@ -113,9 +113,14 @@ def main() -> None:
         return
     warnings.filterwarnings("ignore", module="slam")
     if args.blas_threads:  # the dense marginals of small graphs are BLAS calls: threads change their time
+        # scipy's own OpenBLAS: loaded first, or the limit misses it
+        import scipy.linalg
+        import scipy.sparse.linalg  # noqa: F401
+
         threadpool_limits(args.blas_threads, "blas")
     print(environment())
-    print(f"BLAS threads: {args.blas_threads or 'library default'}")
+    libraries = (f"{i['filepath'].split('/')[-1]} {i['num_threads']}" for i in threadpool_info())
+    print("BLAS threads: " + ", ".join(libraries))
     names = args.graphs or sorted(p.stem for p in DATA.glob("*.g2o"))
     rows = []
     sink = args.out.open("w") if args.out else None

@@ -121,22 +121,23 @@ def consensus(
     covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
     measurement, against the same chi-square bound.  The ``suspects`` kept closures of largest
     linearized deleted residual (:func:`_suspects`) get this exact test together, one
-    re-optimization without them all (:func:`_leave_out`); a failing one is dropped for good and
-    the growth resumes; it stops when no suspect fails.  While every suspect of a round fails, the
-    next round asks twice as many (an admission that let in many false closures, as a minority
-    set's can, costs a few rounds, not one per closure); a wider round that refutes none is asked
-    again at ``suspects``, so the stopping rule is the same, and the closures a group refuted are
-    heard once more on the final map by the same rule: a group is judged on a map without all its
-    suspects, where other false closures may still bend the map (a wide group reaches down the
-    ranking: on smallGrid3D with 50 %, a true closure's innovation there was 43 against the bound
-    16.8) and where the relative rule's largest residual is smaller for the true closures left out
-    with it (CSAIL with 50 %: a true closure refuted so).
-    ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the
-    largest residual of the closures left at the optimum without the suspects (``None``: off): for files whose
-    covariances are far looser than their errors, where the chi-square bound cannot refute a
-    false closure that bent the map (parking-garage with 30 % false closures, seed 2:
-    innovation 0.82 against the bound 16.8, the true closures' residuals at most 0.017).  Its
-    default, 5, was chosen on that file: no value follows from the graph yet (issue 27).
+    re-optimization without them all (:func:`_leave_out`); a failing one is dropped (for good, but
+    for the hearing below) and the growth resumes; it stops when no suspect fails.  While every
+    suspect of a round fails, the next round asks twice as many (an admission that let in many false
+    closures, as a minority set's can, costs a few rounds, not one per closure); a wider round that
+    refutes none is asked again at ``suspects`` on the same map, so the stopping rule is the same.
+    When the prune ends, the closures a group refuted are heard once more on the final map, by the
+    admission's innovation test: a group is judged on a map without all its suspects, where other
+    false closures may still bend the map (a wide group reaches down the ranking: on smallGrid3D
+    with 50 %, a true closure's innovation there was 43 against the bound 16.8).
+    ``outlier_ratio`` also drops a suspect whose innovation exceeds that many times the largest
+    residual of the closures left at the optimum without the suspects (``None``: off): for files
+    whose covariances are far looser than their errors, where the chi-square bound cannot refute a
+    false closure that bent the map (parking-garage with 30 % false closures, seed 2: innovation
+    0.82 against the bound 16.8, the true closures' residuals at most 0.017).  What this rule alone
+    refutes in a group is asked one at a time, since the true suspects left out make that largest
+    residual smaller. Its default, 5, was chosen on that file: no value follows from the graph yet
+    (issue 27).
     """
     odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
     banned = np.zeros(len(pg.edges), bool)
@@ -156,6 +157,7 @@ def consensus(
     heard_once = np.zeros(len(pg.edges), bool)
     memo: dict = {}  # the admission and the prune of one map share its factorization (_linearized_sparse)
     for _ in range(4 * len(loops) + 10):
+        memo.clear()  # a new graph: the last one's inverse is of no use (up to 200 MB)
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         values, n = levenberg_marquardt(graph, values, growth_iterations if growing else max_iterations)
         iterations += n
@@ -191,6 +193,7 @@ def consensus(
             iterations += n
             if len(refuted):
                 banned[refuted] = True
+                doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
                 continue
             asked = True
         outside = loops[~banned[loops] & ~np.isin(loops, kept)]
@@ -208,27 +211,31 @@ def consensus(
             admitted[joining], asked, growing = True, False, True
             kept = np.union1d(kept, joining)
             continue
-        if asked:  # a minority set whose suspects were asked on this map: nothing is left to ask
-            break
-        asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
-        kept, values, refuted, n = _leave_out(
-            pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
-        )
-        iterations += n
-        if len(refuted):
-            banned[refuted] = True
-            doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
-            # every suspect refuted: more false closures are likely left, ask twice as many
-            ask = 2 * ask if len(refuted) == len(asking) else suspects
-            continue
-        if ask > suspects:  # a wide group refuted none: the first size asks once more
-            ask = suspects
-            continue
+        # a minority set whose suspects were asked on this map has nothing left to ask
+        if not asked:
+            asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
+            kept, values, refuted, n = _leave_out(
+                pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+            )
+            iterations += n
+            if not len(refuted) and ask > suspects:  # a wide group refuted none: ask the first size
+                ask = suspects
+                asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
+                kept, values, refuted, n = _leave_out(
+                    pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+                )
+                iterations += n
+            if len(refuted):
+                banned[refuted] = True
+                doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
+                # every suspect refuted: more false closures are likely left, ask twice as many
+                ask = 2 * ask if len(refuted) == len(asking) else suspects
+                continue
         # the prune ends.  A group is judged on a map without all of its suspects, and false
         # closures may still bend it: a true closure can misfit it (a wide group reaches down the
-        # ranking), and the relative rule's largest residual is the smaller for the true closures
-        # left out with it.  Those a group refuted are heard once more on this map, by that rule.
-        heard = _admissible(pg, graph, values, np.flatnonzero(doubtful), r2, ceiling, memo=memo)
+        # ranking).  Those a group refuted are heard once more on this map, by the admission's rule.
+        again = np.flatnonzero(doubtful)
+        heard = _admissible(pg, graph, values, again, r2, ceiling, screen=len(again), memo=memo)
         heard_once |= doubtful  # refuted again, a closure stays out: the loop ends
         doubtful[:] = False
         if not len(heard):
@@ -259,6 +266,8 @@ def _leave_out(
     one at a time (:func:`_leave_one_out`), as are all of them where the group leaves poses free
     (no marginals).
     """
+    if not len(suspects):  # none ranked (the map's marginals were indeterminate)
+        return kept, values, suspects, 0
     without = np.setdiff1d(kept, suspects)
     rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
     alone, iterations = levenberg_marquardt(rest, values, max_iterations)

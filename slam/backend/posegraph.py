@@ -194,12 +194,13 @@ def optimize(
         (GNC steps) x this x (one dense solve): fewer iterations are proportionally faster.  The
         value also changes which closures GNC keeps, for the better on some graphs and the worse
         on others; no value is uniformly better (figures: ``docs/benchmarks.md`` section 5).
-    pcm_suspects, pcm_outlier_ratio, pcm_admit : closures given the exact leave-one-out test in
-        the first pruning round of ``pcm``, the relative rejection rule of that test, and whether
-        closures outside may join by their innovation (see
-        :func:`slam.backend.consensus.consensus`).  ``pcm_admit=None``: where the closures are
-        decided on the common noise (a false closure is then as tight as a true one, so its
-        innovation refutes it) and the graph's marginals come from one sparse factorization (at
+    pcm_suspects, pcm_outlier_ratio, pcm_admit :
+        closures left out together for the exact test of a pruning round of ``pcm`` (twice as many
+        after a round that refuted all of them), the relative rejection rule of that test, and
+        whether closures outside may join by their innovation (see
+        :func:`slam.backend.consensus.consensus`). ``pcm_admit=None`` admits by innovation where the
+        closures are decided on the common noise (a false closure is then as tight as a true one, so
+        its innovation refutes it) and the graph's marginals come from one sparse factorization (at
         most :data:`~slam.backend.consensus.SPARSE_COVARIANCE_MAX` unknowns; on larger graphs each
         closure's innovation is a Bayes-tree query, 0.1-0.7 s on torus3D).
     pcm_propagation : the pairwise test's covariance (:func:`pcm_consistency`): ``per-axis`` or

@@ -84,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
 
     keep_freed_memory()  # numpy's image-sized temporaries reused, not faulted in again (slam/runtime.py)
 
+    # scipy's OpenBLAS is a library of its own, loaded only by the commands that need it (after the
+    # limit below is taken, which reaches loaded libraries only): it reads the environment as it loads
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         # The work is many small matrix products (descriptor matching, patch verification):
         # threaded BLAS gains nothing on them and, when the cores are busy, its waiting threads
