@@ -293,7 +293,7 @@ def test_suspects_left_out_together_are_refuted_as_one_at_a_time():
     """The prune leaves its suspects out together (one re-optimization) rather than one at a time:
     with five false closures of the common noise kept among smallGrid3D's true ones, a group of
     them and three true closures refutes exactly the false ones, as the one-at-a-time test does."""
-    from slam.backend.consensus import _leave_one_out, _leave_out, common_closure_noise
+    from slam.backend.consensus import _leave_out, common_closure_noise
     from slam.backend.robust import chi2_bound
 
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
@@ -305,7 +305,7 @@ def test_suspects_left_out_together_are_refuted_as_one_at_a_time():
     suspects = np.concatenate([injected, true[[0, 40, 80]]])
     bound = chi2_bound(0.99, decide.dim)
     group = _leave_out(decide, odometry, loops, values, suspects, bound, 5.0, 100)
-    single = _leave_one_out(decide, odometry, loops, values, suspects, bound, 5.0, 100)
+    single = _leave_out(decide, odometry, loops, values, suspects, bound, 5.0, 100, one_at_a_time=True)
     assert np.array_equal(np.sort(group[2]), np.sort(injected))
     assert np.array_equal(np.sort(single[2]), np.sort(injected))
     assert np.array_equal(group[0], true) and np.array_equal(single[0], true)

@@ -156,6 +156,18 @@ def consensus(
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
     heard_once = np.zeros(len(pg.edges), bool)
     memo: dict = {}  # the admission and the prune of one map share its factorization (_linearized_sparse)
+
+    def prune(kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2, count: int):
+        """``count`` suspects of ``kept`` left out together (:func:`_leave_out`), the refuted ones
+        banned (and, refuted by a group, to be heard again); also returns how many were asked."""
+        asking = _suspects(pg, graph, values, kept, r2, count, memo=memo)
+        kept, values, refuted, n = _leave_out(
+            pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+        )
+        banned[refuted] = True
+        doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
+        return kept, values, refuted, n, len(asking)
+
     for _ in range(4 * len(loops) + 10):
         memo.clear()  # a new graph: the last one's inverse is of no use (up to 200 MB)
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
@@ -186,14 +198,9 @@ def consensus(
         # suspects have been asked (a false closure holding them out goes first, and costs less)
         minority = 2 * len(kept) < len(loops)
         if minority and not asked:
-            asking = _suspects(pg, graph, values, kept, r2, suspects, memo=memo)
-            kept, values, refuted, n = _leave_out(
-                pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
-            )
+            kept, values, refuted, n, _ = prune(kept, values, graph, r2, suspects)
             iterations += n
             if len(refuted):
-                banned[refuted] = True
-                doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
                 continue
             asked = True
         outside = loops[~banned[loops] & ~np.isin(loops, kept)]
@@ -213,23 +220,15 @@ def consensus(
             continue
         # a minority set whose suspects were asked on this map has nothing left to ask
         if not asked:
-            asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
-            kept, values, refuted, n = _leave_out(
-                pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
-            )
+            kept, values, refuted, n, asked_count = prune(kept, values, graph, r2, ask)
             iterations += n
             if not len(refuted) and ask > suspects:  # a wide group refuted none: ask the first size
                 ask = suspects
-                asking = _suspects(pg, graph, values, kept, r2, ask, memo=memo)
-                kept, values, refuted, n = _leave_out(
-                    pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
-                )
+                kept, values, refuted, n, asked_count = prune(kept, values, graph, r2, ask)
                 iterations += n
             if len(refuted):
-                banned[refuted] = True
-                doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
                 # every suspect refuted: more false closures are likely left, ask twice as many
-                ask = 2 * ask if len(refuted) == len(asking) else suspects
+                ask = 2 * ask if len(refuted) == asked_count else suspects
                 continue
         # the prune ends.  A group is judged on a map without all of its suspects, and false
         # closures may still bend it: a true closure can misfit it (a wide group reaches down the
@@ -254,18 +253,28 @@ def _leave_out(
     bound: float,
     outlier_ratio: float | None,
     max_iterations: int,
+    one_at_a_time: bool = False,
 ) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
     """The prune of :func:`consensus`: ``suspects`` left out of ``kept`` together, each refuted by its
     innovation at the optimum without them; the kept closures and a start for their optimum, the
-    refuted ones, the LM iterations spent.
+    refuted ones, the LM iterations spent.  ``one_at_a_time``: each suspect left out in turn, a
+    refuted one gone before the next is asked.
 
     One re-optimization for the group rather than one per suspect: leaving the others out too only
     loosens the map around them, which lowers their innovations, and leaves out with them the false
     suspects that would bend the map a true one is judged on.  The relative rule's largest residual,
     though, is the smaller for the true suspects left out: the suspects only it refutes are asked
-    one at a time (:func:`_leave_one_out`), as are all of them where the group leaves poses free
-    (no marginals).
+    one at a time, as are all of them where the group leaves poses free (no marginals).
     """
+    if one_at_a_time:
+        refuted, iterations = [], 0
+        for c in suspects.tolist():
+            kept, values, out, n = _leave_out(
+                pg, odometry, kept, values, np.array([c]), bound, outlier_ratio, max_iterations
+            )
+            iterations += n
+            refuted.extend(out.tolist())
+        return kept, values, np.array(refuted, int), iterations
     if not len(suspects):  # none ranked (the map's marginals were indeterminate)
         return kept, values, suspects, 0
     without = np.setdiff1d(kept, suspects)
@@ -275,8 +284,8 @@ def _leave_out(
     if not len(innovation):
         if len(suspects) == 1:
             return kept, values, suspects[:0], iterations
-        kept, values, refuted, n = _leave_one_out(
-            pg, odometry, kept, values, suspects, bound, outlier_ratio, max_iterations
+        kept, values, refuted, n = _leave_out(
+            pg, odometry, kept, values, suspects, bound, outlier_ratio, max_iterations, one_at_a_time=True
         )
         return kept, values, refuted, iterations + n
     out = innovation > bound
@@ -289,8 +298,9 @@ def _leave_out(
         refuted = suspects[out]
         if len(refuted):  # the optimum without every suspect: the nearer start without the refuted
             kept, values = np.setdiff1d(kept, refuted), alone
-        kept, values, more, n = _leave_one_out(
-            pg, odometry, kept, values, suspects[relative], bound, outlier_ratio, max_iterations
+        one = suspects[relative]
+        kept, values, more, n = _leave_out(
+            pg, odometry, kept, values, one, bound, outlier_ratio, max_iterations, one_at_a_time=True
         )
         return kept, values, np.concatenate([refuted, more]), iterations + n
     refuted = suspects[out | relative]
@@ -298,29 +308,6 @@ def _leave_out(
         return kept, values, refuted, iterations
     # the optimum without every suspect is the nearer start for the set without the refuted ones
     return np.setdiff1d(kept, refuted), alone, refuted, iterations
-
-
-def _leave_one_out(
-    pg: PoseGraph,
-    odometry: np.ndarray,
-    kept: np.ndarray,
-    values: gtsam.Values,
-    suspects: np.ndarray,
-    bound: float,
-    outlier_ratio: float | None,
-    max_iterations: int,
-) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
-    """:func:`_leave_out` of each of ``suspects`` in turn, a refuted one gone before the next is
-    asked; the kept closures and their optimum after the refuted ones go, the refuted ones, the LM
-    iterations spent."""
-    refuted, iterations = [], 0
-    for c in suspects.tolist():
-        kept, values, out, n = _leave_out(
-            pg, odometry, kept, values, np.array([c]), bound, outlier_ratio, max_iterations
-        )
-        iterations += n
-        refuted.extend(out.tolist())
-    return kept, values, np.array(refuted, int), iterations
 
 
 def _joins_chains(pg: PoseGraph, closures: np.ndarray) -> np.ndarray:
