@@ -157,7 +157,9 @@ def consensus(
     heard_once = np.zeros(len(pg.edges), bool)
     memo: dict = {}  # the admission and the prune of one map share its factorization (_linearized_sparse)
 
-    def prune(kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2, count: int):
+    def prune(
+        kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2: np.ndarray, count: int
+    ) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int, int]:
         """``count`` suspects of ``kept`` left out together (:func:`_leave_out`), the refuted ones
         banned (and, refuted by a group, to be heard again); also returns how many were asked."""
         asking = _suspects(pg, graph, values, kept, r2, count, memo=memo)
@@ -165,7 +167,7 @@ def consensus(
             pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
         )
         banned[refuted] = True
-        doubtful[refuted] = len(asking) > 1 and ~heard_once[refuted]
+        doubtful[refuted] = (len(asking) > 1) & ~heard_once[refuted]
         return kept, values, refuted, n, len(asking)
 
     for _ in range(4 * len(loops) + 10):
