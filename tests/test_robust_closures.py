@@ -175,17 +175,17 @@ def test_the_common_closure_noise_is_the_median_closures_and_leaves_a_clean_opti
 def test_small_graphs_take_their_marginals_from_one_sparse_factorization():
     import gtsam
 
-    from slam.backend import consensus
+    from slam.backend import innovation
     from slam.backend.robust import linearized_with_marginal
 
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     values = P.optimize(pg).values
     graph = P.build_graph(pg)
-    assert len(pg.keys) * pg.dim <= consensus.SPARSE_COVARIANCE_MAX
+    assert len(pg.keys) * pg.dim <= innovation.SPARSE_COVARIANCE_MAX
     marginals = gtsam.Marginals(graph, values)
     # a few edges: sparse solves for their poses; all of them: most poses, one dense inverse
     for edges in (pg.loop_closures[::7], pg.loop_closures):
-        A, e, S = consensus._linearized_sparse(pg, graph, values, edges)
+        A, e, S = innovation.linearized_sparse(pg, graph, values, edges)
         for i, k in enumerate(edges.tolist()):
             A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)
             assert np.allclose(A[i], A_ref) and np.allclose(e[i], e_ref)
@@ -226,15 +226,16 @@ def test_slam_optimize_robust_auto_reports_its_choice(tmp_path):
 def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     """smallGrid3D drifts: the per-axis clique keeps 22 of its 173 true closures and the growth by
     residual stops there (35.7 % of the extent under 30 % false closures before this rule).  A set
-    of fewer than half the closures admits by innovation: within 1 % of the extent, >= 97 % of the
-    true closures kept, no false one (measured 0.36 %, 0.988, none; 0.58 %, 0.983 before the
-    prune's suspects were left out together and small graphs admitted by innovation)."""
+    of fewer than half the closures admits by innovation: within 0.5 % of the extent, >= 98 % of
+    the true closures kept, no false one (measured 0.167 %, 0.994, none; 0.36 %, 0.988 before the prune
+    took the bound on the largest of the kept closures; 0.58 %, 0.983 before its suspects were left
+    out together and small graphs admitted by innovation)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     clean = P.optimize(pg)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
     result = P.optimize(dirty, robust="pcm")
-    assert P.position_rmse(result.values, clean.values, True) < 0.01 * P.map_extent(clean.values, True)
-    assert len(np.setdiff1d(result.outliers, injected)) <= 0.03 * len(pg.loop_closures)
+    assert P.position_rmse(result.values, clean.values, True) < 0.005 * P.map_extent(clean.values, True)
+    assert len(np.setdiff1d(result.outliers, injected)) <= 0.02 * len(pg.loop_closures)
     assert np.isin(injected, result.outliers).all()
 
 
@@ -259,8 +260,10 @@ def test_a_consensus_grown_from_a_bent_start_restarts_from_its_own_closures():
     def reinitialize(closures):
         return P.initialize(decide, edges=np.sort(np.concatenate([odometry, closures])))[0]
 
-    stuck, stuck_values, _ = consensus(decide, true, bent, bound)
-    kept, values, _ = consensus(decide, true, bent, bound, reinitialize=reinitialize)
+    # without the probe: it lets in one false closure here that no test refutes (innovation 2.7 in
+    # a loose part of the map), and this test is of the restart alone
+    stuck, stuck_values, _ = consensus(decide, true, bent, bound, probe=False)
+    kept, values, _ = consensus(decide, true, bent, bound, reinitialize=reinitialize, probe=False)
     assert np.array_equal(kept, true)
     assert P.position_rmse(values, clean.values, False) < 0.001 * extent
     assert P.position_rmse(stuck_values, clean.values, False) > 0.01 * extent  # the minimum is real
@@ -310,3 +313,80 @@ def test_suspects_left_out_together_are_refuted_as_one_at_a_time():
     assert np.array_equal(np.sort(single[2]), np.sort(injected))
     assert np.array_equal(group[0], true) and np.array_equal(single[0], true)
     assert group[3] < single[3]  # fewer LM iterations: one re-optimization, not eight
+
+
+def test_larger_graphs_take_joint_marginals_a_chunk_of_edges_at_a_time():
+    """One Bayes-tree query over the poses of many edges gives each edge's joint marginal, as the
+    query of its two poses does (parking-garage: 9,966 unknowns, three chunks)."""
+    import gtsam
+
+    from slam.backend import innovation
+    from slam.backend.robust import linearized_with_marginal
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "parking-garage.g2o")
+    values = P.optimize(pg).values
+    graph = P.build_graph(pg)
+    edges = pg.loop_closures[: 2 * innovation.JOINT_MARGINAL_EDGES + 7]
+    assert len(pg.keys) * pg.dim > innovation.SPARSE_COVARIANCE_MAX
+    A, e, S = innovation.linearized(pg, graph, values, edges)
+    marginals = gtsam.Marginals(graph, values)
+    for i, k in enumerate(edges.tolist()):
+        A_ref, e_ref, S_ref = linearized_with_marginal(pg.graph.at(k), values, marginals)
+        assert np.allclose(A[i], A_ref) and np.allclose(e[i], e_ref)
+        np.testing.assert_allclose(S[i], S_ref, rtol=1e-5, atol=1e-8 * np.abs(S_ref).max())
+
+
+def test_the_prune_bound_holds_the_largest_of_the_kept_closures_as_one_bound_holds_one():
+    from scipy.stats import chi2
+
+    from slam.backend.robust import chi2_bound, family_bound
+
+    bound = chi2_bound(0.99, 6)
+    assert family_bound(bound, 6, 1) == bound
+    bounds = [family_bound(bound, 6, n) for n in (2, 10, 173, 4049)]
+    assert np.all(np.diff(bounds) > 0) and bounds[0] > bound
+    for n, b in zip((2, 10, 173, 4049), bounds, strict=True):
+        assert chi2.cdf(b, 6) ** n == pytest.approx(0.99, rel=1e-9)  # P(the largest of n below it)
+    # 4,049 true closures: 1 % are above the per-closure bound, their largest rarely above this one
+    draws = np.random.default_rng(0).chisquare(6, size=(200, 4049))
+    assert (draws.max(axis=1) > bounds[-1]).mean() < 0.05 and (draws > bound).mean() > 0.009
+
+
+def test_a_probe_brings_back_true_closures_the_map_relaxed_away_from():
+    """smallGrid3D without the 72 true closures that touch poses 50-79: the map relaxes, and every
+    one of them misfits it (squared residuals up to 1,800 against the bound 16.8).  Heard under
+    Cauchy's kernel with 17 false closures of unit information, all but a few fit the probe's map
+    and no false one does (measured 2 and none, three LM iterations)."""
+    from slam.backend.consensus import _probe, common_closure_noise
+    from slam.backend.g2o import levenberg_marquardt, residual_chi2
+    from slam.backend.robust import chi2_bound
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
+    clean = P.optimize(pg)
+    dirty, injected = P.inject_outliers(pg, 0.1, seed=0, information="unit")
+    decide = common_closure_noise(dirty)
+    odometry, loops = np.flatnonzero(decide.odometry), pg.loop_closures
+    away = ((decide.edges[loops] >= 50) & (decide.edges[loops] < 80)).any(axis=1)
+    kept, outside = loops[~away], loops[away]
+    bound = chi2_bound(0.99, decide.dim)
+    relaxed, _ = levenberg_marquardt(
+        P.build_graph(decide, np.sort(np.concatenate([odometry, kept]))), clean.values, 100
+    )
+    assert (residual_chi2(decide, relaxed)[outside] > bound).all()
+    probe, iterations = _probe(decide, odometry, kept, np.union1d(outside, injected), relaxed, bound, 3)
+    r2 = residual_chi2(decide, probe)
+    assert iterations <= 3
+    assert (r2[outside] > bound).sum() <= 5 and (r2[injected] > bound).all()
+
+
+def test_pcm_holds_torus3d_by_the_closures_it_probes():
+    """torus3D with 10 % false closures: the growth by residual left 602 true closures outside
+    (1.05 % of the extent) before the probe; now within 0.5 %, >= 98 % of the true closures kept,
+    no false one (measured 0.10 %, 0.997)."""
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "torus3D.g2o")
+    clean = P.optimize(pg)
+    dirty, injected = P.inject_outliers(pg, 0.1, seed=0, information="unit")
+    result = P.optimize(dirty, robust="pcm")
+    assert P.position_rmse(result.values, clean.values, True) < 0.005 * P.map_extent(clean.values, True)
+    assert len(np.setdiff1d(result.outliers, injected)) <= 0.02 * len(pg.loop_closures)
+    assert np.isin(injected, result.outliers).all()

@@ -15,11 +15,16 @@ import gtsam
 import numpy as np
 
 from slam.backend.g2o import PoseGraph, build_graph, gtsam_pose, levenberg_marquardt, residual_chi2
-from slam.backend.robust import linearized_with_marginal
+from slam.backend.innovation import SPARSE_COVARIANCE_MAX, innovations
+from slam.backend.robust import family_bound
 
-#: graphs of at most this many scalar unknowns get their marginals from one sparse LU
-#: factorization (:func:`_linearized_sparse`) rather than a Bayes-tree query per edge
-SPARSE_COVARIANCE_MAX = 5000
+#: the closures outside a settled set heard by one probe (:func:`_probe`), those of smallest residual
+PROBE_SCREEN = 200
+
+#: a probe's LM iterations at most (:func:`_probe`): where the closures outside agree it converges in
+#: about this many (torus3D: 5); where they are nearly all false it goes on for 30 (intel) and finds
+#: few; with one, smallGrid3D's probes stopped short and its growth kept 32 % of the true closures
+PROBE_ITERATIONS = 5
 
 
 def common_closure_noise(pg: PoseGraph) -> PoseGraph:
@@ -69,6 +74,7 @@ def consensus(
     gate_start: bool = False,
     growth_iterations: int = 1,
     reinitialize: Callable[[np.ndarray], gtsam.Values] | None = None,
+    probe: bool = True,
 ) -> tuple[np.ndarray, gtsam.Values, int]:
     """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``;
     the kept closures, the optimum, the LM iterations spent.
@@ -116,16 +122,34 @@ def consensus(
     closures: that set's cost 11,435 from the start, 8,630 from its own initialization; the map
     bent by 4.7 % of the extent before, 1.4 % after.)
 
+    Probe (with ``probe``, on graphs of more than
+    :data:`~slam.backend.innovation.SPARSE_COVARIANCE_MAX` unknowns without ``admit``, for sets that
+    are no minority): a closure outside the set does not pull the map, and the map relaxes away from
+    where it would fit; a part of the map whose true closures are all outside misfits each of them,
+    although they agree with one another.  So, when the prune ends, the :data:`PROBE_SCREEN`
+    closures outside of smallest residual (not refuted) are heard under a redescending kernel
+    (:func:`_probe`) at the admission's bound (the relative rule's too, for a set the prune has
+    cleared): those that fit the probe's map join, the growth, from there, judges them again on the
+    Gaussian map, and the prune asks its suspects again; when it ends, the set is probed again,
+    until a probe brings in none.  (torus3D with 10 % false closures: 602 true
+    closures were outside at squared residuals 17-148, and the map bent by 1.05 % of the extent;
+    after the probes 12 are, at 0.1 %.)  It stands in for the admission by innovation, which on such
+    graphs costs a Bayes-tree query per 50 closures; where the map is loose, a false closure can fit
+    the probe's map as it fits the Gaussian one once in (intel with 30 %, seed 0: one, innovation
+    2.7, bending the map by 0.2 % of the extent), which no test here refutes.
+
     Prune: a false closure that joined bends the map until it fits.  Its *innovation* tells: the
     closure's squared Mahalanobis distance from the optimum without it, under the closure's
     covariance plus that of the prediction (the joint marginal of its two poses), as an EKF gates a
-    measurement, against the same chi-square bound.  The ``suspects`` kept closures of largest
-    linearized deleted residual (:func:`_suspects`) get this exact test together, one
-    re-optimization without them all (:func:`_leave_out`); a failing one is dropped (for good, but
-    for the hearing below) and the growth resumes; it stops when no suspect fails.  While every
-    suspect of a round fails, the next round asks twice as many (an admission that let in many false
-    closures, as a minority set's can, costs a few rounds, not one per closure); a wider round that
-    refutes none is asked again at ``suspects`` on the same map, so the stopping rule is the same.
+    measurement, against the chi-square bound on the largest of as many statistics as closures
+    kept (:func:`~slam.backend.robust.family_bound`: the suspects are the largest of them all).  The
+    ``suspects`` kept closures of largest linearized deleted residual (:func:`_suspects`) get this
+    exact test together, one re-optimization without them all (:func:`_leave_out`); a failing one
+    is dropped (for good, but for the hearing below) and the growth resumes; it stops when no
+    suspect fails.  While every suspect of a round fails, the next round asks twice as many (an
+    admission that let in many false closures, as a minority set's can, costs a few rounds, not one
+    per closure); a wider round that refutes none is asked again at ``suspects`` on the same map,
+    so the stopping rule is the same.
     When the prune ends, the closures a group refuted are heard once more on the final map, by the
     admission's innovation test: a group is judged on a map without all its suspects, where other
     false closures may still bend the map (a wide group reaches down the ranking: on smallGrid3D
@@ -155,7 +179,8 @@ def consensus(
     ask = suspects  # how many suspects the next prune leaves out
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
     heard_once = np.zeros(len(pg.edges), bool)
-    memo: dict = {}  # the admission and the prune of one map share its factorization (_linearized_sparse)
+    probed = False  # the closures outside were heard under a redescending kernel (_probe)
+    memo: dict = {}  # the admission and the prune of one map share its factorization (linearized_sparse)
 
     def prune(
         kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2: np.ndarray, count: int
@@ -164,7 +189,14 @@ def consensus(
         banned (and, refuted by a group, to be heard again); also returns how many were asked."""
         asking = _suspects(pg, graph, values, kept, r2, count, memo=memo)
         kept, values, refuted, n = _leave_out(
-            pg, odometry, kept, values, asking, bound, outlier_ratio, max_iterations
+            pg,
+            odometry,
+            kept,
+            values,
+            asking,
+            family_bound(bound, pg.dim, len(kept)),
+            outlier_ratio,
+            max_iterations,
         )
         banned[refuted] = True
         doubtful[refuted] = (len(asking) > 1) & ~heard_once[refuted]
@@ -195,10 +227,14 @@ def consensus(
                 if graph.error(fresh) < graph.error(values):
                     values = fresh
                     continue
+        minority = 2 * len(kept) < len(loops)
+        # with the relative rule, the admission's bound is relative too, but for a minority set:
+        # the residuals of a set missing true closures are no measure of the ones it misses
+        relative = outlier_ratio is not None and len(kept) >= 10 and not minority
+        ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
         # a set of fewer than half the closures misses true ones (common_closure_noise's premise:
         # true closures are the majority): look for them by innovation, as with ``admit``, once its
         # suspects have been asked (a false closure holding them out goes first, and costs less)
-        minority = 2 * len(kept) < len(loops)
         if minority and not asked:
             kept, values, refuted, n, _ = prune(kept, values, graph, r2, suspects)
             iterations += n
@@ -209,10 +245,6 @@ def consensus(
         # the seed's closures the start gate dropped answer to the innovation test, as any
         # closure outside does with ``admit``
         candidates = outside if admit or minority else np.intersect1d(outside, seed[~fitting])
-        # with the relative rule, the admission's bound is relative too, but for a minority set:
-        # the residuals of a set missing true closures are no measure of the ones it misses
-        relative = outlier_ratio is not None and len(kept) >= 10 and not minority
-        ceiling = min(bound, outlier_ratio * r2[kept].max()) if relative else bound
         joining = _admissible(pg, graph, values, candidates, r2, ceiling, memo=memo)
         if len(joining):
             # the set changed: its next maps need only be near the optimum, as in the growth (LM
@@ -240,7 +272,26 @@ def consensus(
         heard_once |= doubtful  # refuted again, a closure stays out: the loop ends
         doubtful[:] = False
         if not len(heard):
-            break
+            # the probe stands in for the admission by innovation where that is dear (a graph too
+            # large for one factorization, a set that is no minority: a minority set admits by
+            # innovation anyway), once the prune has ended: the relative rule's ceiling is then that
+            # of a set the prune cleared (parking-garage with 50 %: probed before, at the bound the
+            # seed's false closures set, a hundred false closures fit).  Where marginals are cheap the
+            # admission is the better judge: it hears each closure on the map without it
+            large = len(pg.keys) * pg.dim > SPARSE_COVARIANCE_MAX
+            if not (probe and not probed and large and not minority and not admit):
+                break
+            probed = True
+            outside = loops[~banned[loops] & ~np.isin(loops, kept)]
+            heard = outside[np.argsort(r2[outside], kind="stable")[:PROBE_SCREEN]]
+            probed_map, n = _probe(pg, odometry, kept, heard, values, ceiling, PROBE_ITERATIONS)
+            iterations += n
+            fits = heard[residual_chi2(pg, probed_map)[heard] < ceiling]
+            if not len(fits):
+                break
+            # the set grows from the probe's map; once the prune ends again, probe again
+            kept, values, growing, probed = np.union1d(kept, fits), probed_map, True, False
+            continue
         banned[heard], admitted[heard] = False, True
         kept = np.union1d(kept, heard)
     return kept, values, iterations
@@ -282,7 +333,7 @@ def _leave_out(
     without = np.setdiff1d(kept, suspects)
     rest = build_graph(pg, np.sort(np.concatenate([odometry, without])))
     alone, iterations = levenberg_marquardt(rest, values, max_iterations)
-    innovation = _innovations(pg, rest, alone, suspects, +1.0)
+    innovation = innovations(pg, rest, alone, suspects, +1.0)
     if not len(innovation):
         if len(suspects) == 1:
             return kept, values, suspects[:0], iterations
@@ -312,6 +363,39 @@ def _leave_out(
     return np.setdiff1d(kept, refuted), alone, refuted, iterations
 
 
+def _probe(
+    pg: PoseGraph,
+    odometry: np.ndarray,
+    kept: np.ndarray,
+    outside: np.ndarray,
+    values: gtsam.Values,
+    bound: float,
+    iterations: int,
+) -> tuple[gtsam.Values, int]:
+    """The map of odometry, ``kept`` and the closures ``outside`` under Cauchy's kernel at the
+    chi-square ``bound`` (on the whitened residual norm, ``sqrt(bound)``), at most ``iterations`` LM
+    iterations from ``values``; and the iterations spent.
+
+    A closure outside the set does not pull the map, so the map relaxes away from where it would
+    fit: a part of the map whose true closures are all outside misfits each of them although they
+    agree with one another (torus3D with 10 % false closures: 602 true closures outside at squared
+    residuals 17-148, and the optimum with all of them in is the clean one, three LM iterations
+    away).  Under a redescending kernel the closures that agree pull together, while a random
+    false closure's pull fades as ``bound / r`` with its residual ``r``; those that fit the probe's
+    map go on to the growth, where the Gaussian optimum judges them again.  The consensus gives it
+    :data:`PROBE_ITERATIONS`: LM under the kernel with many random closures converges slowly, and
+    each iteration costs the fill of their random pairs (intel with 30 % false closures: 30
+    iterations, 0.8 s a probe converged, 5x the rest of the consensus).
+    """
+    if not len(outside):
+        return values, 0
+    graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
+    heard = build_graph(pg, outside, kernel="cauchy", kernel_parameter=float(np.sqrt(bound)))
+    for i in range(1, heard.size()):  # factor 0 is the gauge prior, already in ``graph``
+        graph.add(heard.at(i))
+    return levenberg_marquardt(graph, values, iterations)
+
+
 def _joins_chains(pg: PoseGraph, closures: np.ndarray) -> np.ndarray:
     """Which ``closures`` join two odometry chains (a file of sessions with no odometry between)."""
     chain = pg.odometry_chain[np.searchsorted(pg.keys, pg.edges[closures])]
@@ -338,131 +422,8 @@ def _admissible(
     if not len(outside):
         return outside
     candidates = outside[np.argsort(r2[outside], kind="stable")[:screen]]
-    innovations = _innovations(pg, graph, values, candidates, +1.0, memo)
-    return np.sort(candidates[innovations < bound]) if len(innovations) else outside[:0]
-
-
-def _linearized(
-    pg: PoseGraph,
-    graph: gtsam.NonlinearFactorGraph,
-    values: gtsam.Values,
-    edges: np.ndarray,
-    memo: dict | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Whitened Jacobians ``A`` (k, d, 2d), residuals ``e`` (k, d) of ``edges`` at ``values``, and
-    the joint marginal covariances ``S`` (k, 2d, 2d) of their two poses under ``graph`` (``values``
-    its optimum), blocks in each factor's key order.
-
-    ``gtsam.Marginals`` answers each joint marginal from the Bayes tree of one factorization of
-    ``graph``, which is why it is used: a sparse LU of the information matrix solving for the
-    same columns was slower.
-    """
-    d = pg.dim
-    if len(pg.keys) * d <= SPARSE_COVARIANCE_MAX:
-        return _linearized_sparse(pg, graph, values, edges, memo)
-    marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
-    A = np.empty((len(edges), d, 2 * d))
-    e = np.empty((len(edges), d))
-    S = np.empty((len(edges), 2 * d, 2 * d))
-    for i, k in enumerate(edges.tolist()):
-        A[i], e[i], S[i] = linearized_with_marginal(pg.graph.at(k), values, marginals)
-    return A, e, S
-
-
-def _linearized_sparse(
-    pg: PoseGraph,
-    graph: gtsam.NonlinearFactorGraph,
-    values: gtsam.Values,
-    edges: np.ndarray,
-    memo: dict | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_linearized` from one sparse LU factorization of the information matrix of ``graph``
-    at ``values``, solved for the columns of the edges' poses only: on a graph of a few thousand
-    unknowns that costs less than a Bayes-tree query per edge (about 2.5 ms each on smallGrid3D)
-    and far less than the whole dense inverse (4 s on CSAIL's 3135 unknowns, one core).  Where
-    the edges touch most poses, most of the inverse is wanted and one dense inversion is cheaper
-    than as many sparse solves.  ``memo`` keeps the last dense inverse with its graph and values,
-    for the next call on the same pair (the admission and then the prune of one map)."""
-    import scipy.sparse as sp  # here: ``slam optimize`` without pcm does not load scipy
-    import scipy.sparse.linalg as spl
-    from scipy.linalg import lapack
-
-    d = pg.dim
-    n = len(pg.keys) * d
-
-    def information() -> sp.csc_matrix:
-        # gtsam's triplets (1-based; the last column is the right-hand side), poses in key order
-        rows, cols, vals = graph.linearize(values).sparseJacobian_()
-        keep = cols <= n
-        J = sp.csc_matrix((vals[keep], (rows[keep] - 1, cols[keep] - 1)), shape=(int(rows.max()), n))
-        return (J.T @ J).tocsc()
-
-    A = np.empty((len(edges), d, 2 * d))
-    e = np.empty((len(edges), d))
-    pose_pairs = np.empty((len(edges), 2), int)
-    for i, k in enumerate(edges.tolist()):
-        factor = pg.graph.at(k)
-        A[i], e[i] = factor.linearize(values).jacobian()
-        pose_pairs[i] = np.searchsorted(pg.keys, factor.keys())
-    involved, slot = np.unique(pose_pairs, return_inverse=True)
-    columns = (involved[:, None] * d + np.arange(d)).ravel()
-    # each edge's 2d unknowns: the rows and columns of its block of H^-1
-    unknowns = (pose_pairs[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
-    known = memo is not None and memo.get("graph") is graph and memo.get("values") is values
-    try:
-        if known or 2 * len(columns) > n:  # most of the inverse is needed: one dense inversion
-            if known:
-                inverse = memo["inverse"]
-            else:
-                factor, info = lapack.dpotrf(information().toarray(), lower=1)
-                if info == 0:
-                    inverse, info = lapack.dpotri(factor, lower=1, overwrite_c=1)  # H^-1's lower half
-                if info != 0:
-                    raise np.linalg.LinAlgError(f"dpotrf/dpotri: info {info}")
-                if memo is not None:
-                    memo.update(graph=graph, values=values, inverse=inverse)
-            # the edges' blocks read from the lower triangle (H^-1 is symmetric)
-            i, j = unknowns[:, :, None], unknowns[:, None, :]
-            S = inverse[np.maximum(i, j), np.minimum(i, j)]
-        else:
-            unit = np.zeros((n, len(columns)))
-            unit[columns, np.arange(len(columns))] = 1.0
-            # H is symmetric positive definite: a symmetric ordering and no pivoting (SuperLU's
-            # advice for such matrices) fill less than the default's column ordering
-            lu = spl.splu(
-                information(), "MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
-            )
-            solved = lu.solve(unit)[columns]  # the rows and columns of the involved poses
-            local = (slot.reshape(-1, 2)[:, :, None] * d + np.arange(d)).reshape(len(edges), 2 * d)
-            S = solved[local[:, :, None], local[:, None, :]]
-    except (RuntimeError, np.linalg.LinAlgError) as exc:  # as gtsam.Marginals: poses left free
-        raise RuntimeError("indeterminate system") from exc
-    if not np.isfinite(S).all():
-        raise RuntimeError("indeterminate system")
-    return A, e, S
-
-
-def _innovations(
-    pg: PoseGraph,
-    graph: gtsam.NonlinearFactorGraph,
-    values: gtsam.Values,
-    edges: np.ndarray,
-    sign: float,
-    memo: dict | None = None,
-) -> np.ndarray:
-    """``e^T (I + sign * A S A^T)^-1 e`` for ``edges`` (see :func:`_linearized`).
-
-    ``sign`` +1: the innovation of an edge that is not in ``graph``; -1: the linearized deleted
-    residual of an edge that is.  Empty where ``graph`` leaves poses free (no marginals).
-    """
-    if not len(edges):
-        return np.zeros(0)
-    try:
-        A, e, S = _linearized(pg, graph, values, edges, memo)
-    except RuntimeError:  # gtsam: an indeterminate system, poses left free by the kept closures
-        return np.zeros(0)
-    M = np.eye(pg.dim) + sign * A @ S @ np.swapaxes(A, 1, 2)
-    return np.einsum("ki,ki->k", e, np.linalg.solve(M, e[..., None])[..., 0])
+    innovation = innovations(pg, graph, values, candidates, +1.0, memo)
+    return np.sort(candidates[innovation < bound]) if len(innovation) else outside[:0]
 
 
 def _suspects(
@@ -488,5 +449,5 @@ def _suspects(
     if count <= 0 or not len(kept):
         return kept[:0]
     kept = kept[np.argsort(-r2[kept], kind="stable")[:screen]]
-    deleted = _innovations(pg, graph, values, kept, -1.0, memo)
+    deleted = innovations(pg, graph, values, kept, -1.0, memo)
     return kept[np.argsort(-deleted, kind="stable")[:count]] if len(deleted) else kept[:0]

@@ -37,7 +37,7 @@ import gtsam
 import numpy as np
 
 from geometry.compat import renamed_attributes
-from slam.backend.consensus import SPARSE_COVARIANCE_MAX, common_closure_noise, consensus
+from slam.backend.consensus import common_closure_noise, consensus
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
@@ -51,6 +51,7 @@ from slam.backend.g2o import (
     se2_matrices,
     se3_matrices,
 )
+from slam.backend.innovation import SPARSE_COVARIANCE_MAX
 from slam.backend.pcm import max_clique, pcm_consistency
 from slam.backend.robust import (
     KERNELS,
@@ -201,8 +202,9 @@ def optimize(
         :func:`slam.backend.consensus.consensus`). ``pcm_admit=None`` admits by innovation where the
         closures are decided on the common noise (a false closure is then as tight as a true one, so
         its innovation refutes it) and the graph's marginals come from one sparse factorization (at
-        most :data:`~slam.backend.consensus.SPARSE_COVARIANCE_MAX` unknowns; on larger graphs each
-        closure's innovation is a Bayes-tree query, 0.1-0.7 s on torus3D).
+        most :data:`~slam.backend.innovation.SPARSE_COVARIANCE_MAX` unknowns; on larger graphs the
+        innovations cost a Bayes-tree query per 50 closures, about 1 s on torus3D, and the consensus
+        probes the closures outside instead).
     pcm_propagation : the pairwise test's covariance (:func:`pcm_consistency`): ``per-axis`` or
         ``adjoint`` (the full first-order propagation; the seed then goes through the start gate
         of :func:`~slam.backend.consensus.consensus`, as it was measured).

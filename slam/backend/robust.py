@@ -53,6 +53,24 @@ def chi2_bound(probability: float, dof: int) -> float:
     return bound
 
 
+def family_bound(bound: float, dof: int, tests: int) -> float:
+    """The chi-square bound on the largest of ``tests`` statistics (``dof`` degrees of freedom) that
+    holds them all with the probability ``bound`` holds one (Sidak's correction).
+
+    The prune of ``--robust pcm`` asks the closures of largest deleted residual among all it keeps
+    (:func:`slam.backend.consensus.consensus`): under the per-closure bound, 1 % of 4,000 true
+    closures are above a 99 % bound, and the prune refutes true closures round after round while its
+    ranking reaches into the distribution's tail (torus3D with 10 % false closures after the probe:
+    26 true closures in six rounds, no false one).
+    """
+    if tests <= 1:
+        return bound
+    from scipy.special import chdtrc, chdtri  # chi-square survival and its inverse, without scipy.stats
+
+    miss = chdtrc(dof, bound)  # the per-closure probability of a true closure above ``bound``
+    return float(chdtri(dof, -np.expm1(np.log1p(-miss) / tests)))
+
+
 def noise_model(kernel: str, parameter: float, gaussian: gtsam.noiseModel.Base) -> gtsam.noiseModel.Base:
     """A closure's noise model: ``gaussian`` wrapped in the M-estimator ``kernel`` (``huber`` or
     ``cauchy``, threshold ``parameter`` on the whitened residual norm), else ``gaussian`` itself
