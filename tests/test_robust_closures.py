@@ -223,6 +223,20 @@ def test_slam_optimize_robust_auto_reports_its_choice(tmp_path):
     assert P.load_g2o(out).loop_closures.size == summary["loop_closures"] - summary["outliers_rejected"]
 
 
+def assert_pcm_holds(name: str, fraction: float, of_extent: float, true_lost: float) -> None:
+    """``--robust pcm`` on the shared graph ``name`` with ``fraction`` false closures of unit
+    information (seed 0): within ``of_extent`` of the map's extent, at most ``true_lost`` of the true
+    closures rejected, every false one."""
+    pg = P.load_g2o(shared_dataset("pose-graphs") / f"{name}.g2o")
+    clean = P.optimize(pg)
+    dirty, injected = P.inject_outliers(pg, fraction, seed=0, information="unit")
+    result = P.optimize(dirty, robust="pcm")
+    extent = P.map_extent(clean.values, pg.is3d)
+    assert P.position_rmse(result.values, clean.values, pg.is3d) < of_extent * extent
+    assert len(np.setdiff1d(result.outliers, injected)) <= true_lost * len(pg.loop_closures)
+    assert np.isin(injected, result.outliers).all()
+
+
 def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     """smallGrid3D drifts: the per-axis clique keeps 22 of its 173 true closures and the growth by
     residual stops there (35.7 % of the extent under 30 % false closures before this rule).  A set
@@ -230,13 +244,7 @@ def test_a_minority_consensus_looks_for_the_true_closures_it_misses():
     the true closures kept, no false one (measured 0.167 %, 0.994, none; 0.36 %, 0.988 before the prune
     took the bound on the largest of the kept closures; 0.58 %, 0.983 before its suspects were left
     out together and small graphs admitted by innovation)."""
-    pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
-    clean = P.optimize(pg)
-    dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
-    result = P.optimize(dirty, robust="pcm")
-    assert P.position_rmse(result.values, clean.values, True) < 0.005 * P.map_extent(clean.values, True)
-    assert len(np.setdiff1d(result.outliers, injected)) <= 0.02 * len(pg.loop_closures)
-    assert np.isin(injected, result.outliers).all()
+    assert_pcm_holds("smallGrid3D", 0.3, of_extent=0.005, true_lost=0.02)
 
 
 def test_a_consensus_grown_from_a_bent_start_restarts_from_its_own_closures():
@@ -383,10 +391,4 @@ def test_pcm_holds_torus3d_by_the_closures_it_probes():
     """torus3D with 10 % false closures: the growth by residual left 602 true closures outside
     (1.05 % of the extent) before the probe; now within 0.5 %, >= 98 % of the true closures kept,
     no false one (measured 0.10 %, 0.997)."""
-    pg = P.load_g2o(shared_dataset("pose-graphs") / "torus3D.g2o")
-    clean = P.optimize(pg)
-    dirty, injected = P.inject_outliers(pg, 0.1, seed=0, information="unit")
-    result = P.optimize(dirty, robust="pcm")
-    assert P.position_rmse(result.values, clean.values, True) < 0.005 * P.map_extent(clean.values, True)
-    assert len(np.setdiff1d(result.outliers, injected)) <= 0.02 * len(pg.loop_closures)
-    assert np.isin(injected, result.outliers).all()
+    assert_pcm_holds("torus3D", 0.1, of_extent=0.005, true_lost=0.02)
