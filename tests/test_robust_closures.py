@@ -194,16 +194,16 @@ def test_small_graphs_take_their_marginals_from_one_sparse_factorization():
 
 def test_the_adjoint_test_holds_smallgrid3d_where_the_per_axis_one_bends_it():
     """smallGrid3D states covariances close to its errors and drifts: decided on its own
-    covariances, the per-axis test's clique bends the map by a sixth of its extent under 30 % false
-    closures of unit information (measured 15 %; 34 % before the consensus's restart), the full
-    first-order propagation keeps it near 1 %."""
+    covariances, the per-axis test's clique bends the map by over a twentieth of its extent under 30 %
+    false closures of unit information (measured 8.7 %; 15 % before the prune's bound on the largest,
+    34 % before the consensus's restart), the full first-order propagation keeps it near 1 %."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, True)
     dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
     per_axis = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
     adjoint = P.optimize(dirty, robust="pcm", pcm_propagation="adjoint", pcm_closure_noise="own")
-    assert P.position_rmse(per_axis.values, clean.values, True) > 0.1 * extent
+    assert P.position_rmse(per_axis.values, clean.values, True) > 0.05 * extent
     assert P.position_rmse(adjoint.values, clean.values, True) < 0.02 * extent
     assert len(np.setdiff1d(adjoint.outliers, injected)) <= 0.1 * len(pg.loop_closures)
 
