@@ -181,6 +181,8 @@ def consensus(
     heard_once = np.zeros(len(pg.edges), bool)
     probed = False  # the closures outside were heard under a redescending kernel (_probe)
     memo: dict = {}  # the admission and the prune of one map share its factorization (linearized_sparse)
+    # the probe stands in for the admission by innovation, on graphs too large for one factorization
+    may_probe = probe and not admit and len(pg.keys) * pg.dim > SPARSE_COVARIANCE_MAX
 
     def prune(
         kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2: np.ndarray, count: int
@@ -278,8 +280,7 @@ def consensus(
             # of a set the prune cleared (parking-garage with 50 %: probed before, at the bound the
             # seed's false closures set, a hundred false closures fit).  Where marginals are cheap the
             # admission is the better judge: it hears each closure on the map without it
-            large = len(pg.keys) * pg.dim > SPARSE_COVARIANCE_MAX
-            if not (probe and not probed and large and not minority and not admit):
+            if not may_probe or probed or minority:
                 break
             probed = True
             outside = loops[~banned[loops] & ~np.isin(loops, kept)]
