@@ -392,3 +392,65 @@ def test_pcm_holds_torus3d_by_the_closures_it_probes():
     (1.05 % of the extent) before the probe; now within 0.5 %, >= 98 % of the true closures kept,
     no false one (measured 0.10 %, 0.997)."""
     assert_pcm_holds("torus3D", 0.1, of_extent=0.005, true_lost=0.02)
+
+
+def test_a_closure_no_testable_pair_supports_is_refuted_and_only_within_its_chains(tmp_path):
+    """:func:`slam.backend.pcm.unsupported` counts only the pairs whose cycle closes within the
+    chains: on intel cut into two sessions, a closure consistent with none of the closures inside
+    the first session is refuted although every pair across the break passes (untested); a group
+    in which no closure has a consistent partner is not judged.  ``auto`` takes PCM there too."""
+    from slam.backend.pcm import unsupported
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "intel.g2o")
+    cut = np.flatnonzero(pg.odometry)[len(pg.keys) // 2]
+    split = tmp_path / "intel-two-sessions.g2o"
+    P.save_g2o(split, P.build_graph(pg, np.setdiff1d(np.arange(len(pg.edges)), [cut])), pg.initial)
+    two = P.load_g2o(split)
+    ends = two.edges[two.loop_closures]
+    before = np.flatnonzero((ends < pg.edges[cut].max()).all(axis=1))
+    consistent = np.ones((len(ends), len(ends)), bool)  # as the test leaves untested pairs
+    lone = before[3]
+    consistent[lone, before], consistent[before, lone] = False, False
+    assert unsupported(two, consistent).tolist() == [lone]
+    consistent[np.ix_(before, before)] = False  # nobody in the first session agrees with anybody
+    np.fill_diagonal(consistent, True)
+    assert len(unsupported(two, consistent)) == 0
+    assert len(unsupported(pg, np.ones_like(consistent))) == 0
+    said = f"{len(ends)} loop closures on {int(two.odometry.sum())} odometry steps in 2 sessions"
+    assert P.choose_robust(two) == ("pcm", said)
+
+
+def test_ais2klinik_refutes_the_false_closures_no_pair_supports_and_no_true_one():
+    """ais2klinik, two sessions joined only by closures, 30 % false closures of unit information:
+    each false closure is consistent with none of the closures it can be tested against (measured:
+    every one of the 484 injected, against 2-400 partners for each true closure); before this rule
+    three of them joined, each in a part of the map loose enough for its innovation to pass, and
+    bent it by 6.9 % of the extent."""
+    from slam.backend.consensus import common_closure_noise
+    from slam.backend.pcm import pcm_consistency, unsupported
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "ais2klinik.g2o")
+    dirty, injected = P.inject_outliers(pg, 0.3, seed=0, information="unit")
+    decide = common_closure_noise(dirty)
+    refuted = decide.loop_closures[unsupported(decide, pcm_consistency(decide))]
+    assert np.isin(refuted, injected).all()
+    assert len(refuted) >= 0.95 * len(injected)
+
+
+def test_marginals_gtsam_calls_indeterminate_come_from_a_sparse_factorization():
+    """ais2klinik's clean graph: gtsam's Cholesky calls the system indeterminate (poses tens of
+    metres uncertain beside a gauge of 1 mm), SuperLU's pivots do not; the innovations are finite
+    and a closure's deleted residual is at least its residual (its leverage is in [0, 1))."""
+    from slam.backend import innovation
+    from slam.backend.g2o import residual_chi2
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "ais2klinik.g2o")
+    values = P.optimize(pg).values
+    graph = P.build_graph(pg)
+    with pytest.raises(RuntimeError, match="Indeterminate"):
+        gtsam.Marginals(graph, values)
+    edges = pg.loop_closures[::80]
+    deleted = innovation.innovations(pg, graph, values, edges, -1.0)
+    r2 = residual_chi2(pg, values)[edges]
+    assert len(deleted) == len(edges) and np.isfinite(deleted).all()
+    assert (deleted >= r2 - 1e-9).all()

@@ -7,8 +7,10 @@ robust back ends' papers do, ``file`` a random true closure's), then ``optimize(
 for each ``--methods``.  Reported per case: position RMSE against the clean optimum (rigid
 alignment) in % of the map's extent, precision and recall of the rejected closures against the
 injected ones, recall of the true closures (kept / true), seconds, and the ratio to the clean
-optimization (``optimize(pg)`` of the file without injection, ``robust="none"``, timed in the same
-run, median of at least ``--repeats`` runs, as many as fit in 2 s).  A summary gives, per graph and
+optimization (``optimize(pg)`` of the file without injection, ``robust="none"``, timed right
+before and right after each case, the median of the runs that fit in 1 s each time, at least one:
+the VM's speed moves by 1.3-1.9x within minutes, and a clean time taken once per graph moved
+city10000's ratios by 1.8x between two sweeps of the same code).  A summary gives, per graph and
 method, the worst case over fractions and seeds against issue 27's criteria (RMSE <= 1 %,
 true-closure recall >= 0.95, time <= 20x clean).
 
@@ -52,11 +54,13 @@ def clean_reference(pg: P.PoseGraph, repeats: int, budget_s: float = 2.0) -> tup
     return result, median(seconds)
 
 
-def case(pg, clean, clean_s, name, fraction, seed, method, information, propagation) -> dict:
+def case(pg, clean, name, fraction, seed, method, information, propagation) -> dict:
     dirty, injected = P.inject_outliers(pg, fraction, seed=seed, information=information)
+    before = clean_reference(pg, 1, budget_s=1.0)[1]
     t0 = time.perf_counter()
     result = P.optimize(dirty, robust=method, pcm_propagation=propagation)
     seconds = time.perf_counter() - t0
+    clean_s = 0.5 * (before + clean_reference(pg, 1, budget_s=1.0)[1])
     rejected = np.asarray(result.outliers)
     caught = np.isin(rejected, injected).sum()
     true_total = len(pg.loop_closures)
@@ -85,7 +89,8 @@ def summary(rows: list[dict]) -> str:
         met = worst_rmse <= 1.0 and worst_recall >= 0.95 and worst_ratio <= 20.0
         out.append([
             graph, method, len(rs), f"{worst_rmse:.3g}", f"{min(r['precision'] for r in rs):.3f}",
-            f"{min(r['recall'] for r in rs):.3f}", f"{worst_recall:.3f}", f"{rs[0]['clean_seconds']:.2f}",
+            f"{min(r['recall'] for r in rs):.3f}", f"{worst_recall:.3f}",
+            f"{median([r['clean_seconds'] for r in rs]):.2f}",
             f"{max(r['seconds'] for r in rs):.2f}", f"{worst_ratio:.1f}", "yes" if met else "no",
         ])  # fmt: skip
     header = ["graph", "method", "cases", "max RMSE %", "min precision", "min recall",
@@ -101,7 +106,9 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["auto"], choices=P.ROBUST)
     parser.add_argument("--information", default="unit", choices=["unit", "file"])
     parser.add_argument("--pcm-propagation", default="per-axis", choices=["per-axis", "adjoint"])
-    parser.add_argument("--repeats", type=int, default=3, help="clean runs, at least (more in 2 s)")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="clean runs for the reference map, at least (more in 2 s)"
+    )
     parser.add_argument(
         "--blas-threads", type=int, default=1, help="1 as `slam optimize` runs (0: the library's default)"
     )
@@ -130,12 +137,12 @@ def main() -> None:
         pg = P.load_g2o(DATA / f"{name}.g2o")
         # warm: numba's cached kernel, gtsam's first calls
         P.optimize(pg, robust=args.methods[0], pcm_propagation=args.pcm_propagation)
-        clean, clean_s = clean_reference(pg, args.repeats)
+        clean, _ = clean_reference(pg, args.repeats)
         for fraction in args.fractions:
             for seed in args.seeds:
                 for method in args.methods:
                     r = case(
-                        pg, clean, clean_s, name, fraction, seed, method, args.information,
+                        pg, clean, name, fraction, seed, method, args.information,
                         args.pcm_propagation,
                     )  # fmt: skip
                     rows.append(r)

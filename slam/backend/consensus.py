@@ -75,12 +75,15 @@ def consensus(
     growth_iterations: int = 1,
     reinitialize: Callable[[np.ndarray], gtsam.Values] | None = None,
     probe: bool = True,
+    excluded: np.ndarray | None = None,
 ) -> tuple[np.ndarray, gtsam.Values, int]:
     """The closures that agree with the optimum they produce, grown from the PCM clique ``seed``;
     the kept closures, the optimum, the LM iterations spent.
 
     ``values`` is the start (an initialization over odometry and ``seed``); ``bound`` the
-    chi-square bound on a closure's squared Mahalanobis residual.
+    chi-square bound on a closure's squared Mahalanobis residual; ``excluded``: closures (edge
+    indices) refuted beforehand, which never join (those the pairwise test puts in no consistent
+    pair, :func:`slam.backend.pcm.unsupported`).
 
     Start (with ``gate_start``, for seeds that hold many false closures, as the adjoint test's
     do on graphs with loose covariances): the seed's closures that misfit the start already go
@@ -127,7 +130,8 @@ def consensus(
     are no minority): a closure outside the set does not pull the map, and the map relaxes away from
     where it would fit; a part of the map whose true closures are all outside misfits each of them,
     although they agree with one another.  So, when the prune ends, the :data:`PROBE_SCREEN`
-    closures outside of smallest residual (not refuted) are heard under a redescending kernel
+    closures outside of smallest residual (not refuted; twice as many after a probe all of whose
+    closures fit, as the prune asks twice as many suspects) are heard under a redescending kernel
     (:func:`_probe`) at the admission's bound (the relative rule's too, for a set the prune has
     cleared): those that fit the probe's map join, the growth, from there, judges them again on the
     Gaussian map, and the prune asks its suspects again; when it ends, the set is probed again,
@@ -165,8 +169,11 @@ def consensus(
     """
     odometry, loops = np.flatnonzero(pg.odometry), pg.loop_closures
     banned = np.zeros(len(pg.edges), bool)
+    if excluded is not None:
+        banned[excluded] = True
     admitted = np.zeros(len(pg.edges), bool)  # by innovation: only the prune drops them
     seed = np.asarray(seed)
+    seed = seed[~banned[seed]]
     fitting = np.ones(len(seed), bool)
     if gate_start and len(seed):
         r2 = residual_chi2(pg, values)[seed]
@@ -180,6 +187,7 @@ def consensus(
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
     heard_once = np.zeros(len(pg.edges), bool)
     probed = False  # the closures outside were heard under a redescending kernel (_probe)
+    screen = PROBE_SCREEN  # how many closures outside the next probe hears
     memo: dict = {}  # the admission and the prune of one map share its factorization (linearized_sparse)
     # the probe stands in for the admission by innovation, on graphs too large for one factorization
     may_probe = probe and not admit and len(pg.keys) * pg.dim > SPARSE_COVARIANCE_MAX
@@ -284,10 +292,12 @@ def consensus(
                 break
             probed = True
             outside = loops[~banned[loops] & ~np.isin(loops, kept)]
-            heard = outside[np.argsort(r2[outside], kind="stable")[:PROBE_SCREEN]]
+            heard = outside[np.argsort(r2[outside], kind="stable")[:screen]]
             probed_map, n = _probe(pg, odometry, kept, heard, values, ceiling, PROBE_ITERATIONS)
             iterations += n
             fits = heard[residual_chi2(pg, probed_map)[heard] < ceiling]
+            # every one heard fit: more are likely outside, the next probe hears twice as many
+            screen = 2 * screen if len(fits) == len(heard) else PROBE_SCREEN
             if not len(fits):
                 break
             # the set grows from the probe's map; once the prune ends again, probe again

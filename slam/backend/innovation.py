@@ -46,7 +46,13 @@ def linearized(
     d = pg.dim
     if len(pg.keys) * d <= SPARSE_COVARIANCE_MAX:
         return linearized_sparse(pg, graph, values, edges, memo)
-    marginals = gtsam.Marginals(graph, values)  # RuntimeError where the kept set leaves poses free
+    try:
+        marginals = gtsam.Marginals(graph, values)
+    except RuntimeError:
+        # gtsam's Cholesky also calls a system indeterminate that is only poorly conditioned (a
+        # 15,000-pose chain: poses tens of metres uncertain beside a gauge of 1 mm); SuperLU's
+        # pivots decide, and it raises where poses are free indeed
+        return linearized_sparse(pg, graph, values, edges, memo)
     A = np.empty((len(edges), d, 2 * d))
     e = np.empty((len(edges), d))
     S = np.empty((len(edges), 2 * d, 2 * d))

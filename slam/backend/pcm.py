@@ -330,3 +330,37 @@ def max_clique(adjacent: np.ndarray) -> np.ndarray:
         count -= conflict[v]
         count[v] = -1
     return np.flatnonzero(alive)
+
+
+def unsupported(pg: PoseGraph, consistent: np.ndarray) -> np.ndarray:
+    """The closures (indices into ``pg.loop_closures``) that the pairwise test ``consistent``
+    (:func:`pcm_consistency`) puts in no consistent pair although it could: each is consistent with
+    none of the closures it can be tested against, and some of those are consistent with another.
+
+    PCM's premise is that true closures agree with one another: a true closure passes the test
+    against a true partner with the bound's probability (0.99) where the propagated covariance is
+    right, so failing every one of ``n`` true partners is a chance of ``0.01^n``, and where the
+    propagation is too tight (rotation drift) a true closure still finds some partner (smallGrid3D,
+    whose clique keeps 22 of its 173 true closures: every true closure passes against 4 true ones
+    at least).  A random false closure agrees with none where the odometry is tight, and nothing
+    else may refute it where the map is loose: its innovation is small where the prediction is
+    uncertain, and once in, it bends the map (ais2klinik with 30 % false closures: three of them,
+    each consistent with none of the 545 closures between the same two sessions, bent the map by
+    6.9 % of its extent).  Only pairs whose cycle closes within the chains count (closures between
+    the same two odometry chains: the test passes the others untested); a closure none of whose
+    testable partners has a consistent partner of its own is not judged (two closures that
+    disagree: which one is false, no pair says).
+    """
+    loops = pg.loop_closures
+    chain = pg.odometry_chain[np.searchsorted(pg.keys, pg.edges[loops])]
+    group = np.unique(np.sort(chain, axis=1), axis=0, return_inverse=True)[1].ravel()
+    out = []
+    for g in range(int(group.max()) + 1 if len(group) else 0):
+        members = np.flatnonzero(group == g)
+        # the block of pairs that close within the chains (every pair where there is one chain)
+        block = consistent if len(members) == len(loops) else consistent[np.ix_(members, members)]
+        support = block.sum(axis=1) - np.diagonal(block)
+        supported = support > 0
+        if supported.any():
+            out.append(members[~supported])
+    return np.sort(np.concatenate(out)) if out else np.zeros(0, int)

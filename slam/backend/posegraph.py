@@ -52,7 +52,7 @@ from slam.backend.g2o import (
     se3_matrices,
 )
 from slam.backend.innovation import SPARSE_COVARIANCE_MAX
-from slam.backend.pcm import max_clique, pcm_consistency
+from slam.backend.pcm import max_clique, pcm_consistency, unsupported
 from slam.backend.robust import (
     KERNELS,
     M_ESTIMATORS,
@@ -227,8 +227,12 @@ def optimize(
         if pcm_closure_noise not in ("common", "own"):
             raise ValueError(f"unknown pcm_closure_noise {pcm_closure_noise!r} (common, own)")
         decide = common_closure_noise(pg) if pcm_closure_noise == "common" else pg
+        unsupported_closures = kept[:0]
         if len(kept) > 1:
-            kept = kept[max_clique(pcm_consistency(decide, probability, propagation=pcm_propagation))]
+            consistent = pcm_consistency(decide, probability, propagation=pcm_propagation)
+            unsupported_closures = kept[unsupported(decide, consistent)]
+            kept = kept[max_clique(consistent)]
+            del consistent  # m^2 bytes: 257 MB on city10000 with 50 % false closures
         edges = np.sort(np.concatenate([odometry, kept]))
     if robust == "gnc" and init == "auto":
         initial, used = pg.initial, "odometry"
@@ -249,14 +253,26 @@ def optimize(
             pcm_admit = pcm_closure_noise == "common" and len(pg.keys) * pg.dim <= SPARSE_COVARIANCE_MAX
         kept, values, iterations = consensus(
             decide, kept, initial, bound, max_iterations, pcm_suspects, pcm_outlier_ratio, pcm_admit,
-            gate_start=pcm_propagation == "adjoint",
+            gate_start=pcm_propagation == "adjoint", excluded=unsupported_closures,
             reinitialize=lambda closures: initialize(decide, init, np.union1d(odometry, closures))[0],
         )  # fmt: skip
+        final = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
         if decide is not pg:  # the kept closures with their own covariances
-            values, more = levenberg_marquardt(
-                build_graph(pg, np.sort(np.concatenate([odometry, kept]))), values, max_iterations
-            )
+            values, more = levenberg_marquardt(final, values, max_iterations)
             iterations += more
+        # the map the consensus grew is one start for the kept set; the start its plain optimization
+        # would take is another, and where the graph is loose LM stops far apart from the two at
+        # nearly the same cost (ais2klinik, the true closures exactly: 4.7 % of the extent apart,
+        # costs 86.46 and 86.41): the lower one is the answer
+        try:
+            start = initialize(pg, init, np.sort(np.concatenate([odometry, kept])))[0]
+        except RuntimeError:  # no chordal initialization over this set: keep the consensus's map
+            start = None
+        if start is not None:
+            fresh, more = levenberg_marquardt(final, start, max_iterations)
+            iterations += more
+            if final.error(fresh) < final.error(values):
+                values = fresh
     else:
         kernel = robust if robust in M_ESTIMATORS else "none"
         k = np.sqrt(bound) if kernel_parameter is None else kernel_parameter
@@ -277,24 +293,23 @@ def optimize(
 def choose_robust(pg: PoseGraph) -> tuple[str, str]:
     """The method ``robust="auto"`` takes for ``pg``, and why, in words.
 
-    ``pcm`` wherever it applies: on an odometry chain broken into sessions joined only by
-    closures, its pairwise test cannot test the pairs whose cycle crosses a break (they pass), and
-    the consensus it seeds held ais2klinik no better than GNC (7.6 % of the extent with 0.57 of the
-    true closures, against GNC's 9.3 % with 0.997, 30 % false closures), so ``gnc`` takes such a
-    graph; its consistency matrix holds a byte per pair of closures, so beyond
-    :data:`PCM_MAX_CLOSURES` (2 GiB) ``gnc`` takes over too; ``none`` without loop closures.  PCM
-    is the choice because it met "within 1 % of the extent" on the shared graphs with false
+    ``pcm`` wherever it applies, an odometry chain broken into sessions joined only by closures
+    included (ais2klinik with 10/30/50 % false closures, three seeds each: the clean optimum in 8
+    of the 9 cases, 6.75 % of the extent in the ninth, every true closure kept; GNC bent it by 9.3 %
+    at 30 %, keeping 14 false closures).  Its consistency matrix holds a byte per pair of closures,
+    so beyond :data:`PCM_MAX_CLOSURES` (2 GiB) ``gnc`` takes over; ``none`` without loop closures.
+    PCM is the choice because it met "within 1 % of the extent" on the shared graphs with false
     closures of the files' own information where GNC did not, and at a fraction of GNC's time
     (figures: ``docs/benchmarks.md`` section 5, ``docs/results/robust.md``).
     """
     closures = len(pg.loop_closures)
     if closures == 0:
         return "none", "no loop closures"
-    if not _unbroken_odometry(pg):
-        return "gnc", f"{closures} loop closures on an odometry chain broken into sessions"
     if closures > PCM_MAX_CLOSURES:
         return "gnc", f"{closures} loop closures: PCM's pairwise matrix would exceed 2 GiB"
-    return "pcm", f"{closures} loop closures on {int(pg.odometry.sum())} odometry steps"
+    sessions = int(pg.odometry_chain[-1]) + 1
+    chains = f" in {sessions} sessions" if sessions > 1 else ""
+    return "pcm", f"{closures} loop closures on {int(pg.odometry.sum())} odometry steps{chains}"
 
 
 def optimize_from(
