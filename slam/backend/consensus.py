@@ -224,19 +224,21 @@ def consensus(
             continue
         if growing:  # settled on a map not yet converged: converge, then look again
             growing = False
+            # once: the seed's false closures bent the start, try one they did not
+            if reinitialize is not None:
+                try:
+                    start = reinitialize(kept)
+                except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
+                    start = None
+                reinitialize = None
+                if start is not None:
+                    # converged from its own start and already below the grown map, it goes on: the
+                    # grown map need not be converged first (37 LM iterations on torus3D, seed 2)
+                    fresh, n = levenberg_marquardt(graph, start, max_iterations)
+                    iterations += n
+                    if graph.error(fresh) < graph.error(values):
+                        values = fresh
             continue
-        if reinitialize is not None:  # once: the seed's false closures bent the start, try one they did not
-            try:
-                start = reinitialize(kept)
-            except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
-                start = None
-            reinitialize = None
-            if start is not None:
-                fresh, n = levenberg_marquardt(graph, start, max_iterations)
-                iterations += n
-                if graph.error(fresh) < graph.error(values):
-                    values = fresh
-                    continue
         minority = 2 * len(kept) < len(loops)
         # with the relative rule, the admission's bound is relative too, but for a minority set:
         # the residuals of a set missing true closures are no measure of the ones it misses
@@ -358,15 +360,18 @@ def _leave_out(
         relative = ~out & (innovation > outlier_ratio * residual_chi2(pg, alone)[without].max())
     if len(suspects) > 1 and relative.any():
         # the relative rule's largest residual is the smaller for the true suspects left out too
-        # (CSAIL with 50 %: a true closure refuted so): what it alone refutes is asked one at a time
+        # (CSAIL with 50 %: a true closure refuted so): what it alone refutes is asked one at a time,
+        # each from the optimum without every suspect, the nearer start where it bent the map
+        # (city10000 with 50 %, seed 1: 14 LM iterations from the map with it)
         refuted = suspects[out]
-        if len(refuted):  # the optimum without every suspect: the nearer start without the refuted
-            kept, values = np.setdiff1d(kept, refuted), alone
-        one = suspects[relative]
-        kept, values, more, n = _leave_out(
-            pg, odometry, kept, values, one, bound, outlier_ratio, max_iterations, one_at_a_time=True
-        )
-        return kept, values, np.concatenate([refuted, more]), iterations + n
+        rest, start, more, n = _leave_out(
+            pg, odometry, np.setdiff1d(kept, refuted), alone, suspects[relative], bound, outlier_ratio,
+            max_iterations, one_at_a_time=True,
+        )  # fmt: skip
+        refuted = np.concatenate([refuted, more])
+        if not len(refuted):  # the map of the set as it was, the optimum its tests were made on
+            return kept, values, refuted, iterations + n
+        return rest, start, refuted, iterations + n
     refuted = suspects[out | relative]
     if not len(refuted):
         return kept, values, refuted, iterations
