@@ -454,3 +454,12 @@ def test_marginals_gtsam_calls_indeterminate_come_from_a_sparse_factorization():
     r2 = residual_chi2(pg, values)[edges]
     assert len(deleted) == len(edges) and np.isfinite(deleted).all()
     assert (deleted >= r2 - 1e-9).all()
+
+
+def test_pcm_holds_ais2klinik_two_sessions_joined_only_by_closures():
+    """ais2klinik (15,115 poses, two sessions) with 10 % false closures: within 0.1 % of the extent,
+    every true closure kept, every false one rejected (measured: the clean optimum).  Before the
+    unsupported closures were refuted, the marginals taken where gtsam's Cholesky gives up and the
+    kept set optimized from its own initialization too, PCM kept 0.57 of the true closures (7.6 %)
+    and GNC, then ``auto``'s choice here, bent the map by 9.3 % at 30 %."""
+    assert_pcm_holds("ais2klinik", 0.1, of_extent=0.001, true_lost=0.0)

@@ -224,21 +224,19 @@ def consensus(
             continue
         if growing:  # settled on a map not yet converged: converge, then look again
             growing = False
-            # once: the seed's false closures bent the start, try one they did not
-            if reinitialize is not None:
-                try:
-                    start = reinitialize(kept)
-                except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
-                    start = None
-                reinitialize = None
-                if start is not None:
-                    # converged from its own start and already below the grown map, it goes on: the
-                    # grown map need not be converged first (37 LM iterations on torus3D, seed 2)
-                    fresh, n = levenberg_marquardt(graph, start, max_iterations)
-                    iterations += n
-                    if graph.error(fresh) < graph.error(values):
-                        values = fresh
             continue
+        if reinitialize is not None:  # once: the seed's false closures bent the start, try one they did not
+            try:
+                start = reinitialize(kept)
+            except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
+                start = None
+            reinitialize = None
+            if start is not None:
+                fresh, n = levenberg_marquardt(graph, start, max_iterations)
+                iterations += n
+                if graph.error(fresh) < graph.error(values):
+                    values = fresh
+                    continue
         minority = 2 * len(kept) < len(loops)
         # with the relative rule, the admission's bound is relative too, but for a minority set:
         # the residuals of a set missing true closures are no measure of the ones it misses

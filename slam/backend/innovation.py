@@ -41,7 +41,9 @@ def linearized(
     Graphs of at most :data:`SPARSE_COVARIANCE_MAX` unknowns: :func:`linearized_sparse`.  On larger
     ones ``gtsam.Marginals`` answers from the Bayes tree of one factorization of ``graph``, one joint
     over the poses of :data:`JOINT_MARGINAL_EDGES` edges at a time (a sparse LU of the information
-    matrix solving for the same columns was slower: 12 s for 100 edges on torus3D).
+    matrix solving for the same columns was slower: 12 s for 100 edges on torus3D), or, where
+    gtsam's Cholesky calls the system indeterminate although it is only poorly conditioned
+    (ais2klinik's 15,115 poses, clean), :func:`linearized_sparse` (2.4 s for 100 edges there).
     """
     d = pg.dim
     if len(pg.keys) * d <= SPARSE_COVARIANCE_MAX:
