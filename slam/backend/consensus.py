@@ -10,6 +10,7 @@ the optimum without it.  Only gtsam and numpy are imported at load (``slam optim
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 
 import gtsam
 import numpy as np
@@ -226,17 +227,11 @@ def consensus(
             growing = False
             continue
         if reinitialize is not None:  # once: the seed's false closures bent the start, try one they did not
-            try:
-                start = reinitialize(kept)
-            except RuntimeError:  # no initialization over this set (gtsam's): keep the map grown
-                start = None
-            reinitialize = None
-            if start is not None:
-                fresh, n = levenberg_marquardt(graph, start, max_iterations)
-                iterations += n
-                if graph.error(fresh) < graph.error(values):
-                    values = fresh
-                    continue
+            start, reinitialize = partial(reinitialize, kept), None
+            values, n, restarted = restart(graph, values, start, max_iterations)
+            iterations += n
+            if restarted:
+                continue
         minority = 2 * len(kept) < len(loops)
         # with the relative rule, the admission's bound is relative too, but for a minority set:
         # the residuals of a set missing true closures are no measure of the ones it misses
@@ -306,6 +301,25 @@ def consensus(
         banned[heard], admitted[heard] = False, True
         kept = np.union1d(kept, heard)
     return kept, values, iterations
+
+
+def restart(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    start: Callable[[], gtsam.Values],
+    max_iterations: int,
+) -> tuple[gtsam.Values, int, bool]:
+    """The lower-cost optimum of ``graph`` of ``values`` (converged) and LM from ``start()``; the
+    LM iterations spent; whether the restart won.  ``start`` raising ``RuntimeError`` (gtsam: no
+    initialization over these edges) keeps ``values``."""
+    try:
+        initial = start()
+    except RuntimeError:
+        return values, 0, False
+    fresh, iterations = levenberg_marquardt(graph, initial, max_iterations)
+    if graph.error(fresh) < graph.error(values):
+        return fresh, iterations, True
+    return values, iterations, False
 
 
 def _leave_out(

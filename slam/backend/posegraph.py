@@ -37,7 +37,7 @@ import gtsam
 import numpy as np
 
 from geometry.compat import renamed_attributes
-from slam.backend.consensus import common_closure_noise, consensus
+from slam.backend.consensus import common_closure_noise, consensus, restart
 from slam.backend.g2o import (
     PoseGraph,
     PoseGraphError,
@@ -264,15 +264,9 @@ def optimize(
         # would take is another, and where the graph is loose LM stops far apart from the two at
         # nearly the same cost (ais2klinik, the true closures exactly: 4.7 % of the extent apart,
         # costs 86.46 and 86.41): the lower one is the answer
-        try:
-            start = initialize(pg, init, np.sort(np.concatenate([odometry, kept])))[0]
-        except RuntimeError:  # no chordal initialization over this set: keep the consensus's map
-            start = None
-        if start is not None:
-            fresh, more = levenberg_marquardt(final, start, max_iterations)
-            iterations += more
-            if final.error(fresh) < final.error(values):
-                values = fresh
+        final_edges = np.sort(np.concatenate([odometry, kept]))
+        values, more, _ = restart(final, values, lambda: initialize(pg, init, final_edges)[0], max_iterations)
+        iterations += more
     else:
         kernel = robust if robust in M_ESTIMATORS else "none"
         k = np.sqrt(bound) if kernel_parameter is None else kernel_parameter
