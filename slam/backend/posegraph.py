@@ -256,7 +256,8 @@ def optimize(
             gate_start=pcm_propagation == "adjoint", excluded=unsupported_closures,
             reinitialize=lambda closures: initialize(decide, init, np.union1d(odometry, closures))[0],
         )  # fmt: skip
-        final = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
+        final_edges = np.sort(np.concatenate([odometry, kept]))
+        final = build_graph(pg, final_edges)
         if decide is not pg:  # the kept closures with their own covariances
             values, more = levenberg_marquardt(final, values, max_iterations)
             iterations += more
@@ -264,7 +265,6 @@ def optimize(
         # would take is another, and where the graph is loose LM stops far apart from the two at
         # nearly the same cost (ais2klinik, the true closures exactly: 4.7 % of the extent apart,
         # costs 86.46 and 86.41): the lower one is the answer
-        final_edges = np.sort(np.concatenate([odometry, kept]))
         values, more, _ = restart(final, values, lambda: initialize(pg, init, final_edges)[0], max_iterations)
         iterations += more
     else:
