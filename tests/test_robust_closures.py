@@ -387,6 +387,33 @@ def test_a_probe_brings_back_true_closures_the_map_relaxed_away_from():
     assert (r2[outside] > bound).sum() <= 5 and (r2[injected] > bound).all()
 
 
+def test_a_probe_never_hears_again_the_closures_an_earlier_probe_brought_in(monkeypatch):
+    """intel with 30 % false closures (seed 1) decided on each closure's own covariance: the same 3
+    loose false closures fit every probe's map and left at every growth after it, and the consensus
+    went round until its cap (about 3,000 rounds, 400-550 s).  A closure a probe brought in has been
+    judged by the Gaussian map: later probes do not hear it, so the probes end (measured 4 of them,
+    3 s)."""
+    from slam.backend import consensus as C
+    from slam.backend.g2o import residual_chi2
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "intel.g2o")
+    dirty, injected = P.inject_outliers(pg, 0.3, seed=1, information="unit")
+    fits = []
+    probe = C._probe
+
+    def recording(pg_, odometry, kept, outside, values, bound, iterations):
+        probed = probe(pg_, odometry, kept, outside, values, bound, iterations)
+        fits.append(outside[residual_chi2(pg_, probed[0])[outside] < bound])
+        return probed
+
+    monkeypatch.setattr(C, "_probe", recording)
+    result = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
+    brought = np.concatenate(fits)
+    assert 1 <= len(fits) <= 10
+    assert len(np.unique(brought)) == len(brought)  # no closure brought in twice
+    assert np.isin(injected, result.outliers).mean() > 0.9
+
+
 def test_pcm_holds_torus3d_by_the_closures_it_probes():
     """torus3D with 10 % false closures: the growth by residual left 602 true closures outside
     (1.05 % of the extent) before the probe; now within 0.5 %, >= 98 % of the true closures kept,

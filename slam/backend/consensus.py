@@ -136,7 +136,8 @@ def consensus(
     (:func:`_probe`) at the admission's bound (the relative rule's too, for a set the prune has
     cleared): those that fit the probe's map join, the growth, from there, judges them again on the
     Gaussian map, and the prune asks its suspects again; when it ends, the set is probed again,
-    until a probe brings in none.  (torus3D with 10 % false closures: 602 true
+    until a probe brings in none (a closure a probe brought in is not heard by a later one: the
+    Gaussian map has judged it).  (torus3D with 10 % false closures: 602 true
     closures were outside at squared residuals 17-148, and the map bent by 1.05 % of the extent;
     after the probes 12 are, at 0.1 %.)  It stands in for the admission by innovation, which on such
     graphs costs a Bayes-tree query per 50 closures; where the map is loose, a false closure can fit
@@ -189,6 +190,7 @@ def consensus(
     heard_once = np.zeros(len(pg.edges), bool)
     probed = False  # the closures outside were heard under a redescending kernel (_probe)
     screen = PROBE_SCREEN  # how many closures outside the next probe hears
+    probe_joined = np.zeros(len(pg.edges), bool)  # brought in by a probe: judged by the Gaussian map
     memo: dict = {}  # the admission and the prune of one map share its factorization (linearized_sparse)
     # the probe stands in for the admission by innovation, on graphs too large for one factorization
     may_probe = probe and not admit and len(pg.keys) * pg.dim > SPARSE_COVARIANCE_MAX
@@ -286,7 +288,10 @@ def consensus(
             if not may_probe or probed or minority:
                 break
             probed = True
-            outside = loops[~banned[loops] & ~np.isin(loops, kept)]
+            # a closure a probe brought in and the Gaussian map then turned out is not heard again:
+            # each probe brings new closures or is the last (intel with 30 %, seed 1, on its own
+            # covariances: the same 3 false closures fit every probe and left every growth, 3,000 rounds)
+            outside = loops[~banned[loops] & ~probe_joined[loops] & ~np.isin(loops, kept)]
             heard = outside[np.argsort(r2[outside], kind="stable")[:screen]]
             probed_map, n = _probe(pg, odometry, kept, heard, values, ceiling, PROBE_ITERATIONS)
             iterations += n
@@ -295,6 +300,7 @@ def consensus(
             screen = 2 * screen if len(fits) == len(heard) else PROBE_SCREEN
             if not len(fits):
                 break
+            probe_joined[fits] = True
             # the set grows from the probe's map; once the prune ends again, probe again
             kept, values, growing, probed = np.union1d(kept, fits), probed_map, True, False
             continue
