@@ -414,6 +414,44 @@ def test_a_probe_never_hears_again_the_closures_an_earlier_probe_brought_in(monk
     assert np.isin(injected, result.outliers).mean() > 0.9
 
 
+def test_while_the_prune_refutes_all_it_asks_nothing_is_admitted(monkeypatch):
+    """smallGrid3D with 50 % false closures (seed 1): the first admission lets in 34 false closures
+    with the true ones, and the prune then refutes 3, 6, 12 in a row.  Between two such prunes an
+    admission ran on the map the false closures still bent, a converged optimization each (over
+    the nine cases of 10/30/50 %: 197 -> 167 innovation queries, 327 -> 300 LM runs, the same
+    closures kept; measured)."""
+    from slam.backend import consensus as C
+
+    pg = P.load_g2o(shared_dataset("pose-graphs") / "smallGrid3D.g2o")
+    clean = P.optimize(pg)
+    dirty, injected = P.inject_outliers(pg, 0.5, seed=1, information="unit")
+    calls, depth = [], [0]
+    leave_out, admissible = C._leave_out, C._admissible
+
+    def prune(pg_, odometry, kept, values, suspects, *args, **kwargs):
+        depth[0] += 1
+        try:
+            result = leave_out(pg_, odometry, kept, values, suspects, *args, **kwargs)
+        finally:
+            depth[0] -= 1
+        if not depth[0]:
+            calls.append(("prune", len(suspects), len(result[2])))
+        return result
+
+    def admit(pg_, graph, values, outside, *args, **kwargs):
+        calls.append(("admit", len(outside), 0))
+        return admissible(pg_, graph, values, outside, *args, **kwargs)
+
+    monkeypatch.setattr(C, "_leave_out", prune)
+    monkeypatch.setattr(C, "_admissible", admit)
+    result = P.optimize(dirty, robust="pcm")
+    all_refuted = [i for i, (kind, n, refuted) in enumerate(calls) if kind == "prune" and refuted == n > 0]
+    assert len(all_refuted) >= 3
+    assert all(calls[i + 1][0] == "prune" for i in all_refuted if i + 1 < len(calls))
+    assert np.isin(injected, result.outliers).all()
+    assert P.position_rmse(result.values, clean.values, True) <= 0.005 * P.map_extent(clean.values, True)
+
+
 def test_pcm_holds_torus3d_by_the_closures_it_probes():
     """torus3D with 10 % false closures: the growth by residual left 602 true closures outside
     (1.05 % of the extent) before the probe; now within 0.5 %, >= 98 % of the true closures kept,

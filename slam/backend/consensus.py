@@ -152,7 +152,8 @@ def consensus(
     ``suspects`` kept closures of largest linearized deleted residual (:func:`_suspects`) get this
     exact test together, one re-optimization without them all (:func:`_leave_out`); a failing one
     is dropped (for good, but for the hearing below) and the growth resumes; it stops when no
-    suspect fails.  While every suspect of a round fails, the next round asks twice as many (an
+    suspect fails.  While every suspect of a round fails, the next round asks twice as many, before
+    any admission (the false closures left bend the map toward what it would let in) (an
     admission that let in many false closures, as a minority set's can, costs a few rounds, not one
     per closure); a wider round that refutes none is asked again at ``suspects`` on the same map,
     so the stopping rule is the same.
@@ -185,6 +186,7 @@ def consensus(
     kept, iterations = seed[fitting], 0
     growing = True  # the set changes (or has changed): its map need only be near the optimum
     asked = False  # a minority set's suspects were asked on this map and none was refuted
+    pruning = False  # the last prune refuted every suspect it asked: more false closures are likely in
     ask = suspects  # how many suspects the next prune leaves out
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
     heard_once = np.zeros(len(pg.edges), bool)
@@ -215,6 +217,22 @@ def consensus(
         doubtful[refuted] = (len(asking) > 1) & ~heard_once[refuted]
         return kept, values, refuted, n, len(asking)
 
+    def ask_suspects(
+        kept: np.ndarray, values: gtsam.Values, graph: gtsam.NonlinearFactorGraph, r2: np.ndarray
+    ) -> tuple[np.ndarray, gtsam.Values, np.ndarray, int]:
+        """One round of the prune: ``ask`` suspects (again at ``suspects`` if a wider group refuted
+        none); the next round's size and ``pruning`` follow from how many were refuted."""
+        nonlocal ask, pruning
+        kept, values, refuted, n, asked_count = prune(kept, values, graph, r2, ask)
+        if not len(refuted) and ask > suspects:  # a wide group refuted none: ask the first size
+            ask = suspects
+            kept, values, refuted, m, asked_count = prune(kept, values, graph, r2, ask)
+            n += m
+        # every suspect refuted: more false closures are likely left, ask twice as many
+        pruning = len(refuted) > 0 and len(refuted) == asked_count
+        ask = 2 * ask if pruning else suspects
+        return kept, values, refuted, n
+
     for _ in range(4 * len(loops) + 10):
         memo.clear()  # a new graph: the last one's inverse is of no use (up to 200 MB)
         graph = build_graph(pg, np.sort(np.concatenate([odometry, kept])))
@@ -234,7 +252,17 @@ def consensus(
             iterations += n
             if restarted:
                 continue
+        # while the prune refutes every suspect it asks, it goes on before anything is admitted: the
+        # false closures left in bend the map toward what the admission would then let in, and each
+        # admission costs a converged optimization (smallGrid3D with 50 %: one between each two prunes)
+        asked_here = pruning  # this map's suspects asked, none refuted (a minority set's: asked)
+        if pruning:
+            kept, values, refuted, n = ask_suspects(kept, values, graph, r2)
+            iterations += n
+            if len(refuted):
+                continue
         minority = 2 * len(kept) < len(loops)
+        asked |= minority and asked_here
         # with the relative rule, the admission's bound is relative too, but for a minority set:
         # the residuals of a set missing true closures are no measure of the ones it misses
         relative = outlier_ratio is not None and len(kept) >= 10 and not minority
@@ -260,16 +288,10 @@ def consensus(
             kept = np.union1d(kept, joining)
             continue
         # a minority set whose suspects were asked on this map has nothing left to ask
-        if not asked:
-            kept, values, refuted, n, asked_count = prune(kept, values, graph, r2, ask)
+        if not asked and not asked_here:
+            kept, values, refuted, n = ask_suspects(kept, values, graph, r2)
             iterations += n
-            if not len(refuted) and ask > suspects:  # a wide group refuted none: ask the first size
-                ask = suspects
-                kept, values, refuted, n, asked_count = prune(kept, values, graph, r2, ask)
-                iterations += n
             if len(refuted):
-                # every suspect refuted: more false closures are likely left, ask twice as many
-                ask = 2 * ask if len(refuted) == asked_count else suspects
                 continue
         # the prune ends.  A group is judged on a map without all of its suspects, and false
         # closures may still bend it: a true closure can misfit it (a wide group reaches down the
