@@ -235,3 +235,31 @@ def test_pcm_over_two_sessions_tests_the_relocalizations_against_each_other(seco
     assert result.rejected_loops == [relocalizations[-1]]
     # measured: 0.05 m against the second odometry's 0.11 m (bias 0.001) and 0.22 m (-0.002)
     assert position_rmse(result.poses[n:], true) < 0.6 * position_rmse(second_odo, true)
+
+
+@pytest.mark.parametrize("second_yaw_bias", [0.001, -0.002])
+def test_a_relocalization_no_other_agrees_with_is_never_offered_back(second_yaw_bias, monkeypatch):
+    """Of the five relocalizations joining the sessions, the wrong one is consistent with none of
+    the other four, each of which agrees with another: ``pcm.unsupported``'s case, so the run never
+    re-admits it, as ``slam optimize`` never does (a loose map gives a false closure a small
+    innovation); the true ones the clique dropped are still offered and come back."""
+    import slam.backend.graph as G
+    from slam.backend.pcm import clique_and_unsupported
+
+    cfg = GraphConfig(robust_kernel="pcm")
+    _, _, factors, start = _two_sessions(second_yaw_bias, cfg)
+    relocalizations = [k for k, f in enumerate(factors) if f.kind == "relocalization"]
+    clique, unsupported = clique_and_unsupported(factors, cfg.outlier_chi2)
+    assert unsupported == [relocalizations[-1]]
+    offered = []
+    fitting = G._fitting
+
+    def recording(factors_, candidates, *args):
+        offered.extend(candidates)
+        return fitting(factors_, candidates, *args)
+
+    monkeypatch.setattr(G, "_fitting", recording)
+    result = G.optimize(factors, start, cfg)
+    assert relocalizations[-1] not in offered
+    assert set(relocalizations[:-1]) - set(clique) <= set(offered)
+    assert result.rejected_loops == [relocalizations[-1]]

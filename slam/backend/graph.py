@@ -31,7 +31,7 @@ from gtsam.symbol_shorthand import X
 
 from geometry.compat import renamed_attributes
 from geometry.se3 import relative, rotation_angle
-from slam.backend.pcm import consistent_closures
+from slam.backend.pcm import clique_and_unsupported
 from slam.backend.robust import KERNELS, gnc_optimizer, linearized_with_marginal, noise_model
 from slam.config import CHOICES, GraphConfig
 from slam.types import Factor
@@ -183,11 +183,15 @@ def _gnc_outliers(factors: list[Factor], values: gtsam.Values, cfg: GraphConfig)
     return [k for n, k in enumerate(active) if factors[k].kind in LOOP_KINDS and weights[n] < 0.5]
 
 
-def _pcm_outliers(factors: list[Factor], cfg: GraphConfig) -> list[int]:
+def _pcm_outliers(factors: list[Factor], cfg: GraphConfig) -> tuple[list[int], list[int]]:
     """Indices (into ``factors``) of the active loop closures outside PCM's largest consistent set,
-    pairs tested with the gate's bound ``cfg.outlier_chi2``."""
-    kept = set(consistent_closures(factors, cfg.outlier_chi2, LOOP_KINDS))
-    return [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS and f.active and k not in kept]
+    pairs tested with the gate's bound ``cfg.outlier_chi2``: those that may come back, and those no
+    testable pair supports (:func:`slam.backend.pcm.unsupported`), which never do: where the map is
+    loose, a false closure's innovation is small, and once in, it bends the map."""
+    clique, unsupported = clique_and_unsupported(factors, cfg.outlier_chi2, LOOP_KINDS)
+    kept, refuted = set(clique), set(unsupported)
+    outside = [k for k, f in enumerate(factors) if f.kind in LOOP_KINDS and f.active and k not in kept]
+    return [k for k in outside if k not in refuted], [k for k in outside if k in refuted]
 
 
 def _fitting(
@@ -267,10 +271,11 @@ def optimize(
     from odometry drops the closures it weighs below 0.5; ``pcm``: the closures outside PCM's
     largest consistent set leave, and each time the gated optimum is reached those of them whose
     innovation there is within ``cfg.outlier_chi2`` come back (PCM's pairwise test refuses true
-    pairs where drift exceeds the odometry noise model) and the graph is re-optimized from it.  The
-    gate runs in every case.  Re-admission is why the clique's refusals cost nothing: a true
-    closure the clique dropped fits the gated optimum and comes back, a false one does not fit it
-    and stays out (figures: ``docs/benchmarks.md`` section 5).
+    pairs where drift exceeds the odometry noise model) and the graph is re-optimized from it;
+    those no testable pair supports (:func:`slam.backend.pcm.unsupported`) never come back, as in
+    ``slam optimize``.  The gate runs in every case.  Re-admission is why the clique's refusals
+    cost nothing: a true closure the clique dropped fits the gated optimum and comes back, a false
+    one does not fit it and stays out (figures: ``docs/benchmarks.md`` section 5).
 
     ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
     ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);
@@ -297,8 +302,8 @@ def optimize(
             factors[k].active = False
             rejected.append(k)
     if cfg.robust_kernel == "pcm":
-        left_out = _pcm_outliers(factors, cfg)
-        for k in left_out:
+        left_out, refuted = _pcm_outliers(factors, cfg)
+        for k in left_out + refuted:
             factors[k].active = False
             rejected.append(k)
     if start is not None:

@@ -5,18 +5,19 @@ Map Merging", ICRA 2018): two loop closures are consistent when the cycle they c
 odometry between their ends is the identity within its uncertainty; true closures agree with one
 another, false ones with almost nothing, so a large clique of the consistency graph holds the true
 ones.  :func:`pcm_consistency` is the pairwise test on a g2o :class:`~slam.backend.g2o.PoseGraph`,
-:func:`max_clique` the clique, :func:`consistent_closures` both on a run's factors
-(``GraphConfig.robust_kernel = "pcm"``).  :func:`adjoint_consistency` is the test with the cycle's
-full first-order covariance (:func:`pairwise_consistent`, its loop compiled in
-:mod:`slam.backend.pcm_kernel`), for graphs with breaks in their odometry too; not the default
-(see its docstring).
+:func:`max_clique` the clique, :func:`unsupported` the closures no testable pair supports,
+:func:`clique_and_unsupported` both on a run's factors (``GraphConfig.robust_kernel = "pcm"``).
+:func:`adjoint_consistency` is the test with the cycle's full first-order covariance
+(:func:`pairwise_consistent`, its loop compiled in :mod:`slam.backend.pcm_kernel`), for graphs
+with breaks in their odometry too; not the default (see its docstring).
 
 The clique is only a seed where rotation drift is large: a test with 99 % bounds refuses some true
 pairs, and a clique must drop one closure of every refused pair (figures: ``docs/benchmarks.md``
 section 5).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
 what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
-innovation fits its optimum and keeps its outlier gate (:func:`slam.backend.graph.optimize`).  Pure
+innovation fits its optimum (never those no pair supports) and keeps its outlier gate
+(:func:`slam.backend.graph.optimize`).  Pure
 numpy here, but for the compiled loops of both pairwise tests (:mod:`slam.backend.pcm_kernel`).
 """
 
@@ -95,19 +96,28 @@ def consistent_closures(
 ) -> list[int]:
     """PCM on a run's factors: the indices (into ``factors``) of the active closures (``kinds``) in
     the largest consistent set (:func:`max_clique` of the pairwise test of :func:`pcm_consistency`
-    with the chi-square ``bound``).
+    with the chi-square ``bound``): the first answer of :func:`clique_and_unsupported`.  ``block``
+    has no effect (as in :func:`pcm_consistency`)."""
+    return clique_and_unsupported(factors, bound, kinds)[0]
+
+
+def clique_and_unsupported(
+    factors: Sequence[Factor], bound: float, kinds: tuple[str, ...] = ("loop", "relocalization")
+) -> tuple[list[int], list[int]]:
+    """PCM on a run's factors: the indices (into ``factors``) of the active closures (``kinds``) in
+    the largest consistent set, and of those no testable pair supports (:func:`unsupported`), from
+    one pairwise test with the chi-square ``bound``.
 
     ``Factor.keys`` are keyframe indices; the odometry factors between consecutive keys make the
     chains (one per session: a joined session has no odometry to the previous one).  A pair whose
     cycle would cross between chains differently (a closure inside one session and a
     relocalization, two closures between different pairs of sessions) cannot be tested and counts
     as consistent.  Measurements are ``a_T_b`` (4x4), covariances 6x6 in gtsam's Pose3 tangent
-    order, as :class:`slam.types.Factor` holds them.  ``block`` has no effect (as in
-    :func:`pcm_consistency`).
+    order, as :class:`slam.types.Factor` holds them.
     """
     closures = [k for k, f in enumerate(factors) if f.active and f.kind in kinds]
     if len(closures) < 2:
-        return closures
+        return closures, []
     n = 1 + max(key for f in factors for key in f.keys)
     steps, step_cov = np.tile(np.eye(4), (n - 1, 1, 1)), np.zeros((n - 1, 6, 6))
     linked = np.zeros(n - 1, bool)
@@ -122,7 +132,8 @@ def consistent_closures(
     Z = np.stack([factors[k].measurement for k in closures])
     cov = np.stack([factors[k].covariance for k in closures])
     ok = _pairwise(_compose(steps), _variances(step_cov), a, b, Z, _variances(cov), bound, chain)
-    return [closures[i] for i in max_clique(ok).tolist()]
+    refuted = unsupported_in_chains(np.stack([chain[a], chain[b]], axis=1), ok)
+    return [closures[i] for i in max_clique(ok).tolist()], [closures[i] for i in refuted.tolist()]
 
 
 def _odometry_steps(pg: PoseGraph) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -351,14 +362,19 @@ def unsupported(pg: PoseGraph, consistent: np.ndarray) -> np.ndarray:
     testable partners has a consistent partner of its own is not judged (two closures that
     disagree: which one is false, no pair says).
     """
-    loops = pg.loop_closures
-    chain = pg.odometry_chain[np.searchsorted(pg.keys, pg.edges[loops])]
-    group = np.unique(np.sort(chain, axis=1), axis=0, return_inverse=True)[1].ravel()
+    chain = pg.odometry_chain[np.searchsorted(pg.keys, pg.edges[pg.loop_closures])]
+    return unsupported_in_chains(chain, consistent)
+
+
+def unsupported_in_chains(chains: np.ndarray, consistent: np.ndarray) -> np.ndarray:
+    """:func:`unsupported` for closures whose ends lie on the odometry chains ``chains`` (k, 2):
+    the closures (indices into ``consistent``'s rows) that no testable pair supports."""
+    group = np.unique(np.sort(chains, axis=1), axis=0, return_inverse=True)[1].ravel()
     out = []
     for g in range(int(group.max()) + 1 if len(group) else 0):
         members = np.flatnonzero(group == g)
         # the block of pairs that close within the chains (every pair where there is one chain)
-        block = consistent if len(members) == len(loops) else consistent[np.ix_(members, members)]
+        block = consistent if len(members) == len(chains) else consistent[np.ix_(members, members)]
         support = block.sum(axis=1) - np.diagonal(block)
         supported = support > 0
         if supported.any():
