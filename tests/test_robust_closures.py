@@ -398,19 +398,22 @@ def test_a_probe_never_hears_again_the_closures_an_earlier_probe_brought_in(monk
 
     pg = P.load_g2o(shared_dataset("pose-graphs") / "intel.g2o")
     dirty, injected = P.inject_outliers(pg, 0.3, seed=1, information="unit")
-    fits = []
+    heard, fits = [], []
     probe = C._probe
 
     def recording(pg_, odometry, kept, outside, values, bound, iterations):
+        if np.isin(outside, np.concatenate([[], *fits])).any():
+            raise AssertionError("a probe heard again a closure an earlier probe brought in")
+        if len(heard) == 10:
+            raise AssertionError("more than 10 probes")  # the cycle ran to 3,000 rounds
         probed = probe(pg_, odometry, kept, outside, values, bound, iterations)
+        heard.append(outside)
         fits.append(outside[residual_chi2(pg_, probed[0])[outside] < bound])
         return probed
 
     monkeypatch.setattr(C, "_probe", recording)
     result = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
-    brought = np.concatenate(fits)
-    assert 1 <= len(fits) <= 10
-    assert len(np.unique(brought)) == len(brought)  # no closure brought in twice
+    assert len(heard) >= 2 and len(np.concatenate(fits)) >= 1  # the probes brought closures in
     assert np.isin(injected, result.outliers).mean() > 0.9
 
 

@@ -152,10 +152,10 @@ def consensus(
     ``suspects`` kept closures of largest linearized deleted residual (:func:`_suspects`) get this
     exact test together, one re-optimization without them all (:func:`_leave_out`); a failing one
     is dropped (for good, but for the hearing below) and the growth resumes; it stops when no
-    suspect fails.  While every suspect of a round fails, the next round asks twice as many, before
-    any admission (the false closures left bend the map toward what it would let in) (an
-    admission that let in many false closures, as a minority set's can, costs a few rounds, not one
-    per closure); a wider round that refutes none is asked again at ``suspects`` on the same map,
+    suspect fails.  While every suspect of a round fails, the next round asks twice as many, and
+    before any admission, since the false closures left bend the map toward what it would let in
+    (an admission that let in many false closures, as a minority set's can, costs a few rounds, not
+    one per closure); a wider round that refutes none is asked again at ``suspects`` on the same map,
     so the stopping rule is the same.
     When the prune ends, the closures a group refuted are heard once more on the final map, by the
     admission's innovation test: a group is judged on a map without all its suspects, where other
@@ -323,10 +323,11 @@ def consensus(
             if not len(fits):
                 break
             probe_joined[fits] = True
-            # the set grows from the probe's map; once the prune ends again, probe again
-            kept, values, growing, probed = np.union1d(kept, fits), probed_map, True, False
+            # the set grows from the probe's map; once the prune ends again, probe again (its
+            # suspects asked again: the set is a new one)
+            kept, values, growing, probed, asked = np.union1d(kept, fits), probed_map, True, False, False
             continue
-        banned[heard], admitted[heard] = False, True
+        banned[heard], admitted[heard], asked = False, True, False
         kept = np.union1d(kept, heard)
     return kept, values, iterations
 

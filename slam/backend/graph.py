@@ -14,8 +14,9 @@ treatment of loop closures in :mod:`slam.backend.robust`, which ``slam optimize`
   error above a chi-square bound is dropped and the graph re-optimized, until none is left;
 - with ``robust_kernel = "gnc"``, graduated non-convexity (``gtsam.GncLMOptimizer``, truncated
   least squares, prior and odometry known inliers) decides the closures first; with ``"pcm"``,
-  pairwise consistency maximization (:func:`slam.backend.pcm.consistent_closures`) does, and the
-  closures it left out whose innovation fits the optimum come back;
+  pairwise consistency maximization (:func:`slam.backend.pcm.clique_and_unsupported`) does, and
+  the closures it left out whose innovation fits the optimum come back (not those no testable pair
+  supports);
 - :func:`optimize_incremental` feeds the same factors to iSAM2 keyframe by keyframe, gating each
   loop closure with the same bound when it arrives.
 """
@@ -275,7 +276,9 @@ def optimize(
     those no testable pair supports (:func:`slam.backend.pcm.unsupported`) never come back, as in
     ``slam optimize``.  The gate runs in every case.  Re-admission is why the clique's refusals
     cost nothing: a true closure the clique dropped fits the gated optimum and comes back, a false
-    one does not fit it and stays out (figures: ``docs/benchmarks.md`` section 5).
+    one does not fit it and stays out (figures: ``docs/benchmarks.md`` section 5); a true closure
+    that agrees with none of the closures it can be tested against (drift beyond the odometry's
+    noise model on every pair) is lost (the demo and the TUM piece lose none).
 
     ``extra``: further factors, trusted (the wall-line factors, the wall-plane factors);
     ``start``: the initial estimate to use instead of ``cfg.init``'s (the wall-tracked poses);

@@ -12,7 +12,7 @@ The methods, by the names both :attr:`slam.config.GraphConfig.robust_kernel` and
   0.5 is an outlier;
 - ``pcm``: pairwise consistency maximization, the largest set of closures that agree pairwise
   with the odometry between them (:mod:`slam.backend.pcm`: :func:`~slam.backend.pcm.pcm_consistency`
-  for a g2o graph, :func:`~slam.backend.pcm.consistent_closures` for a run's factors);
+  for a g2o graph, :func:`~slam.backend.pcm.clique_and_unsupported` for a run's factors);
 - ``auto``: one of these, chosen by the graph (``pcm`` where it applies).
 
 Also here: chi-square bounds (:func:`chi2_bound`) and the linearized two-pose factor with the
