@@ -135,8 +135,9 @@ def test_auto_says_what_it_picks():
 @pytest.mark.parametrize("name", ["intel", "CSAIL"])
 def test_auto_holds_the_map_with_30_percent_false_closures_of_unit_information(name):
     """Issue 27's recipe: random pairs, random relative poses, unit information, 30 %.  Decided on
-    each closure's own covariance, intel's map bent by 1.0-1.1 % (false closures fitting their loose
-    sigma kept); decided on the common one, 2e-6 % (measured, seeds 0 and 1)."""
+    each closure's own covariance, intel's map bends by 2.5 % and 3.1 % (24 and 16 false closures
+    fitting their loose sigma kept); decided on the common one, 0.218 % (one false closure) and the
+    clean optimum (measured, seeds 0 and 1)."""
     pg = P.load_g2o(shared_dataset("pose-graphs") / f"{name}.g2o")
     clean = P.optimize(pg)
     extent = P.map_extent(clean.values, False)
@@ -149,7 +150,7 @@ def test_auto_holds_the_map_with_30_percent_false_closures_of_unit_information(n
         assert P.position_rmse(result.values, clean.values, False) <= 0.01 * extent
         assert P.position_rmse(plain.values, clean.values, False) > 0.02 * extent  # the damage is real
     own = P.optimize(dirty, robust="pcm", pcm_closure_noise="own")
-    if name == "intel":  # seed 1: the loose false closures the own covariances let in (4 of them)
+    if name == "intel":  # seed 1: the loose false closures the own covariances let in (16 of them)
         assert not np.isin(injected, own.outliers).all()
         assert P.position_rmse(own.values, clean.values, False) > 0.005 * extent
 
