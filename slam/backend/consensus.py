@@ -185,7 +185,7 @@ def consensus(
             fitting[:] = True  # a start most of the seed misfits is no judge of it
     kept, iterations = seed[fitting], 0
     growing = True  # the set changes (or has changed): its map need only be near the optimum
-    asked = False  # a minority set's suspects were asked on this map and none was refuted
+    asked = False  # this map's suspects were asked and none was refuted (reset when the set changes)
     pruning = False  # the last prune refuted every suspect it asked: more false closures are likely in
     ask = suspects  # how many suspects the next prune leaves out
     doubtful = np.zeros(len(pg.edges), bool)  # refuted by a group: heard again when the prune ends
@@ -255,14 +255,13 @@ def consensus(
         # while the prune refutes every suspect it asks, it goes on before anything is admitted: the
         # false closures left in bend the map toward what the admission would then let in, and each
         # admission costs a converged optimization (smallGrid3D with 50 %: one between each two prunes)
-        asked_here = pruning  # this map's suspects asked, none refuted (a minority set's: asked)
         if pruning:
             kept, values, refuted, n = ask_suspects(kept, values, graph, r2)
             iterations += n
             if len(refuted):
                 continue
+            asked = True
         minority = 2 * len(kept) < len(loops)
-        asked |= minority and asked_here
         # with the relative rule, the admission's bound is relative too, but for a minority set:
         # the residuals of a set missing true closures are no measure of the ones it misses
         relative = outlier_ratio is not None and len(kept) >= 10 and not minority
@@ -287,8 +286,8 @@ def consensus(
             admitted[joining], asked, growing = True, False, True
             kept = np.union1d(kept, joining)
             continue
-        # a minority set whose suspects were asked on this map has nothing left to ask
-        if not asked and not asked_here:
+        # a set whose suspects were asked on this map has nothing left to ask
+        if not asked:
             kept, values, refuted, n = ask_suspects(kept, values, graph, r2)
             iterations += n
             if len(refuted):

@@ -17,8 +17,8 @@ section 5).
 ``slam optimize --robust pcm`` therefore grows the set from the optimum of the clique and prunes
 what joined wrongly (:func:`slam.backend.posegraph.optimize`); a run re-admits the closures whose
 innovation fits its optimum (never those no pair supports) and keeps its outlier gate
-(:func:`slam.backend.graph.optimize`).  Pure
-numpy here, but for the compiled loops of both pairwise tests (:mod:`slam.backend.pcm_kernel`).
+(:func:`slam.backend.graph.optimize`).  Pure numpy here, but for the compiled loops of both
+pairwise tests (:mod:`slam.backend.pcm_kernel`).
 """
 
 from __future__ import annotations
