@@ -115,6 +115,41 @@ def patch_corners(pixels: np.ndarray, params: VerifyParams = VerifyParams()) -> 
     return np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
 
 
+def corner_strength(pixels: np.ndarray, corners: np.ndarray, window: int = VerifyParams.window) -> np.ndarray:
+    """How well each corner's correlation window can be placed: the smaller eigenvalue of the
+    structure tensor summed over the window.
+
+    A window matched between two views with independent noise of standard deviation sigma is
+    placed with covariance ``2 sigma^2 T^-1``, ``T`` the tensor (the Cramer-Rao bound of a
+    window's translation: Foerstner 1987, Shi & Tomasi 1994), so a corner whose smaller
+    eigenvalue is ``lambda`` is placed to ``sigma * sqrt(2 / lambda)`` along its weakest
+    direction.  Harris corners of a blurred or upsampled patch are found all the same
+    (``goodFeaturesToTrack``'s quality is relative to the patch's strongest corner), but seldom
+    pass :func:`verify_match`'s residual test.
+
+    Parameters
+    ----------
+    pixels : ndarray, shape (n, n)
+        The patch (grey levels).
+    corners : ndarray, shape (m, 2)
+        Corners (x, y) at least ``window`` pixels from the border (:func:`patch_corners`).
+    window : int
+        Half-size of the correlation window (:attr:`VerifyParams.window`).
+
+    Returns
+    -------
+    ndarray, shape (m,)
+        The eigenvalue at each corner, in grey levels squared (gradients by central differences).
+    """
+    side = 2 * window + 1
+    # OpenCV scales the [-1, 0, 1] derivatives by 1 / side (float input), i.e. the summed tensor
+    # by 1 / side^2 and the central differences' 1/2 by 2: undone here
+    strength = cv2.cornerMinEigenVal(np.ascontiguousarray(pixels, dtype=np.float32), side, ksize=1)
+    at = np.rint(np.asarray(corners).reshape(-1, 2)).astype(int)
+    c = np.clip(at, 0, np.array(strength.shape[::-1]) - 1)
+    return strength[c[:, 1], c[:, 0]].astype(np.float64) * (side * side / 4.0)
+
+
 def _ncc_search(ref: np.ndarray, wide: np.ndarray, pts: np.ndarray, half: int, radius: int):
     """Best-correlation displacement of each corner's window, to sub-pixel, and its NCC.
 

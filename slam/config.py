@@ -69,6 +69,15 @@ class FrontendConfig:
         Points triangulated from less parallax are too uncertain in depth and are dropped.
     min_landmark_points : int
         Landmarks need this many triangulated interior points.
+    min_corner_strength : float
+        A region becomes a landmark candidate only if ``min_landmark_points`` of its patch's Harris
+        corners are localizable (:func:`landmarks.verify.corner_strength`, grey levels squared):
+        verification wants each corner within 1 px (``VerifyParams.max_residual``), which at three
+        standard deviations of a match with noise sigma in both views needs the corner's smaller
+        structure-tensor eigenvalue ``lambda >= 18 sigma^2``; sigma = 3 grey levels gives 162.
+        Regions of a blurred frame or small regions upsampled into the 60x60 patch have Harris
+        corners all the same, but their candidates were seldom verified in the next keyframe and
+        their verifications were most of tracking's time.
     trifocal : str
         "poses": a candidate is learned only if its points in every three consecutive views
         satisfy the trifocal tensor of those views' odometry poses
@@ -118,6 +127,7 @@ class FrontendConfig:
     max_reprojection_px: float = 2.0
     min_parallax_deg: float = 3.0
     min_landmark_points: int = 6
+    min_corner_strength: float = 162.0
     trifocal: str = "poses"
     trifocal_threshold_px: float = 3.0
     landmark_depth: str = "auto"

@@ -14,6 +14,7 @@ import pytest
 
 from geometry.camera import PinholeCamera
 from geometry.se3 import planar_pose
+from landmarks.verify import corner_strength, patch_corners
 from slam.config import KeyframeConfig, RunConfig
 from slam.frontend import Frontend, KeyframeObservation, select_keyframe
 from slam.io.sequence import Frame
@@ -246,3 +247,20 @@ def test_mark_look_alike_place_flips_distinctive_and_counts(learned, hallway):
     result = fe.result(0, 0.0, [])
     assert sum(lm.distinctive for lm in result.landmarks) == len(source) - 2
     assert result.stats["look_alike_places"] == 2
+
+
+def test_every_candidate_has_corners_the_verification_can_place(learned, hallway):
+    """A region whose Harris corners are too weak to be placed within a pixel (blurred, or small
+    and upsampled into the patch) is not followed; with the bound at 0 every region is."""
+    fe = learned[3][0]
+    bound = fe.cfg.frontend.min_corner_strength
+    assert fe.stats["weak_corners_dropped"] > 0
+    for lm in fe.database.landmarks:
+        strength = corner_strength(lm.patch.pixels, patch_corners(lm.patch.pixels))
+        assert (strength >= bound).sum() >= fe.cfg.frontend.min_landmark_points
+    camera, frames = hallway
+    config = _config(3)
+    config.frontend.min_corner_strength = 0.0
+    every, _, _ = _observe_and_learn(camera, frames, config)
+    assert every.stats["weak_corners_dropped"] == 0
+    assert every.stats["candidates"] > fe.stats["candidates"]

@@ -11,6 +11,7 @@ from landmarks import (
     detect_regions,
     verify_match,
 )
+from landmarks.verify import corner_strength, patch_corners
 
 
 def test_detect_and_describe_entry_points():
@@ -67,3 +68,23 @@ def test_location_database_query():
     assert [(h.landmark_index, h.view) for h in hit] == [(5, 1)]
     with pytest.raises(ValueError, match="dimensions"):
         db.add(Landmark(id=9, keyframe=0, region=None, patch=None, descriptors=np.ones((1, 3))))
+
+
+def test_corner_strength_is_the_structure_tensors_smaller_eigenvalue_over_the_window():
+    rng = np.random.default_rng(3)
+    patch = cv2.GaussianBlur(rng.uniform(0, 255, (60, 60)).astype(np.float32), (0, 0), 1.5)
+    corners = patch_corners(patch)
+    # the definition, by numpy: central differences, summed over the 11x11 window of each corner
+    gy, gx = np.gradient(patch.astype(np.float64))
+    expected = []
+    for x, y in np.rint(corners).astype(int):
+        wx, wy = gx[y - 5 : y + 6, x - 5 : x + 6], gy[y - 5 : y + 6, x - 5 : x + 6]
+        t = np.array([[(wx * wx).sum(), (wx * wy).sum()], [(wx * wy).sum(), (wy * wy).sum()]])
+        expected.append(np.linalg.eigvalsh(t)[0])
+    np.testing.assert_allclose(corner_strength(patch, corners), expected, rtol=1e-4)
+    # grey levels squared: twice the contrast, four times the strength
+    np.testing.assert_allclose(corner_strength(2 * patch, corners), 4 * np.array(expected), rtol=1e-4)
+    # a blurred copy keeps its Harris corners (relative quality) but not their strength
+    blurred = cv2.GaussianBlur(patch, (0, 0), 3.0)
+    assert len(patch_corners(blurred)) >= 6
+    assert np.median(corner_strength(blurred, patch_corners(blurred))) < 0.1 * np.median(expected)

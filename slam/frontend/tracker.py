@@ -35,7 +35,7 @@ from landmarks.classify import descriptor_similarities
 from landmarks.gabor import fit_alphas
 from landmarks.patch_descriptor import describe_patches, patch_contrast
 from landmarks.trifocal_check import TrifocalCheckParams, check_views
-from landmarks.verify import patch_corners
+from landmarks.verify import corner_strength, patch_corners
 from slam.config import CHOICES, RunConfig
 from slam.frontend.following import Candidate, match_among_regions, match_by_flow, predicted_corners
 from slam.frontend.placement import PointSource, depth_placed, triangulated
@@ -148,6 +148,7 @@ class Frontend:
             "twins_dropped": 0,
             "flat_dropped": 0,
             "candidates": 0,
+            "weak_corners_dropped": 0,
             "track_extensions": 0,
             "triangulation_failed": 0,
             "look_alikes": 0,
@@ -291,6 +292,10 @@ class Frontend:
                 continue
             corners = patch_corners(patch.pixels)
             if len(corners) < cfg.min_landmark_points:
+                continue
+            strong = int((corner_strength(patch.pixels, corners) >= cfg.min_corner_strength).sum())
+            if strong < cfg.min_landmark_points:
+                self.stats["weak_corners_dropped"] += 1
                 continue
             survivors.append(
                 _Track(
