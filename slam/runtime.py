@@ -10,6 +10,8 @@ piece (docs/benchmarks.md, section 9).  :func:`keep_freed_memory` raises glibc's
 so that freed memory stays in the process and is reused; the process then holds up to
 ``TRIM_THRESHOLD`` more than it uses at a time.  The ``slam`` command, the test suite and the
 benchmarks call it; a program that uses the library can too.
+
+:func:`one_blas_thread` is the other setting: the BLAS libraries on one thread.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import ctypes
 import ctypes.util
 import os
 import platform
+from typing import Any
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's ``mallopt`` parameters (malloc.h)
 MMAP_THRESHOLD = 32 * 2**20
@@ -47,3 +50,20 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     # the mmap threshold first: setting either turns off glibc's own adjustment of both
     return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+
+
+def one_blas_thread() -> Any:
+    """A context in which the BLAS libraries run on one thread, as the ``slam`` command runs.
+
+    The pipeline's matrix products are many and small (descriptor matching, the location
+    database's exact search, patch verification) and its own threads (frames read ahead,
+    verifications on a helper) keep the cores busy: threaded BLAS gains nothing on such products,
+    and its threads waiting for a core made them up to 100 times slower (docs/benchmarks.md,
+    section 9).  Libraries loaded later (scipy's own OpenBLAS) read ``OPENBLAS_NUM_THREADS``,
+    set to 1 here unless the environment sets it.
+    """
+    import numpy  # noqa: F401  -- its BLAS loaded first: threadpoolctl limits only loaded libraries
+    from threadpoolctl import threadpool_limits
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return threadpool_limits(limits=1, user_api="blas")

@@ -23,12 +23,13 @@ def _freed_memory_kept():
 
 @pytest.fixture(scope="session", autouse=True)
 def _single_threaded_blas():
-    """As the ``slam`` command runs (slam/cli.py): one BLAS thread for the small products, scipy's
+    """As the ``slam`` command runs (slam/runtime.py): one BLAS thread for the small products, scipy's
     own OpenBLAS too (loaded first: the limit reaches loaded libraries only)."""
     import scipy.linalg  # noqa: F401
-    from threadpoolctl import threadpool_limits
 
-    with threadpool_limits(limits=1, user_api="blas"):
+    from slam.runtime import one_blas_thread
+
+    with one_blas_thread():
         yield
 
 

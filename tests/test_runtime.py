@@ -80,3 +80,26 @@ def test_scipy_blas_loaded_by_a_command_runs_on_one_thread_as_numpys(tmp_path):
     out = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
     threads = json.loads(out.stdout.strip().splitlines()[-1])
     assert threads and set(threads.values()) == {1}
+
+
+_ONE_THREAD = """
+import json
+import numpy, scipy.linalg
+from threadpoolctl import threadpool_info
+from slam.runtime import one_blas_thread
+def threads():
+    return sorted({i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"})
+before = threads()
+with one_blas_thread():
+    inside = threads()
+print(json.dumps({"before": before, "inside": inside, "after": threads()}))
+"""
+
+
+def test_one_blas_thread_limits_every_loaded_blas_and_restores_them(tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OPENBLAS", "OMP_"))}
+    env["OPENBLAS_NUM_THREADS"] = "2"  # the default on a 2-core machine, whatever this one has
+    command = [sys.executable, "-c", _ONE_THREAD]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
+    threads = json.loads(out.stdout.strip().splitlines()[-1])
+    assert threads == {"before": [2], "inside": [1], "after": [2]}

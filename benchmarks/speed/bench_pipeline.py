@@ -46,6 +46,7 @@ from _common import environment, median, table
 from slam.config import RunConfig
 from slam.io import open_sequence
 from slam.pipeline import run_sequence
+from slam.runtime import one_blas_thread
 
 STAGES = [
     ("slam.sim.hallway", "build_hallway_scene", "scene textures"),
@@ -159,6 +160,7 @@ def slam_run(
 ) -> tuple[float, StageTimer, dict, list[str]]:
     """One ``run_sequence`` of ``spec``: wall seconds, the timer, the summary, stages not found.
 
+    Run as ``slam run`` runs it: one BLAS thread (:func:`slam.runtime.one_blas_thread`).
     ``timer``: one with more wrapped already (``bench_realtime.py``); ``stages``: instead of
     :data:`STAGES`.  Whatever the timer wraps is restored afterwards.
     """
@@ -166,9 +168,10 @@ def slam_run(
     missing = timer.install(STAGES if stages is None else stages) if instrument else []
     try:
         seq = open_sequence(spec)
-        t0 = time.perf_counter()
-        result = run_sequence(seq, out, RunConfig())
-        total = time.perf_counter() - t0
+        with one_blas_thread():
+            t0 = time.perf_counter()
+            result = run_sequence(seq, out, RunConfig())
+            total = time.perf_counter() - t0
     finally:
         timer.uninstall()
     return total, timer, result.summary, missing

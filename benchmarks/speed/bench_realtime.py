@@ -52,6 +52,7 @@ from bench_pipeline import StageTimer, slam_run
 
 from landmarks.threads import THREAD_PREFIX
 from slam.io import open_sequence
+from slam.runtime import one_blas_thread
 
 DATASETS = {
     "tum": "rgbd_dataset_freiburg1_rpy-start",
@@ -121,10 +122,12 @@ class KeyframeClock(MethodTimer):
 
 
 def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
-    """Wall seconds to produce every frame with ``odometry`` alone; frames; sequence duration."""
+    """Wall seconds to produce every frame with ``odometry`` alone (one BLAS thread, as ``slam``
+    runs); frames; sequence duration."""
     seq = open_sequence(spec, odometry=odometry)
-    t0 = time.perf_counter()
-    stamps = [f.timestamp for f in seq]
+    with one_blas_thread():
+        t0 = time.perf_counter()
+        stamps = [f.timestamp for f in seq]
     return time.perf_counter() - t0, len(stamps), stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
 
 

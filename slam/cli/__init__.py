@@ -76,23 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     configure_logging(args)
-    # numpy (and its BLAS) is loaded first: threadpoolctl limits only the libraries already loaded
-    import numpy  # noqa: F401
-    from threadpoolctl import threadpool_limits
-
-    from slam.runtime import keep_freed_memory
+    from slam.runtime import keep_freed_memory, one_blas_thread
 
     keep_freed_memory()  # numpy's image-sized temporaries reused, not faulted in again (slam/runtime.py)
-
-    # scipy's OpenBLAS is a library of its own, loaded only by the commands that need it (after the
-    # limit below is taken, which reaches loaded libraries only): it reads the environment as it loads
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
-        # The work is many small matrix products (descriptor matching, patch verification):
-        # threaded BLAS gains nothing on them and, when the cores are busy, its waiting threads
-        # make them far slower (docs/benchmarks.md section 9, "Threaded BLAS on a busy 2-core
-        # machine").
-        with threadpool_limits(limits=1, user_api="blas"):
+        # many small matrix products on busy cores: one BLAS thread (slam/runtime.py)
+        with one_blas_thread():
             return args.func(args)
     except (UsageError, SequenceError, MapFileError, PoseGraphError, LoopDataError) as exc:
         # bad input, whichever stage found it: the message names the file and the problem
