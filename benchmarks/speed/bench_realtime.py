@@ -149,6 +149,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1, help="runs per dataset (median reported)")
     args = ap.parse_args()
     print(environment())
+    print("BLAS in the timed runs: one thread, as `slam` runs (slam.runtime.one_blas_thread)")
     for name in args.datasets:
         path = SHARED_DATA / DATASETS[name]
         if not path.is_dir():
