@@ -20,7 +20,10 @@ import ctypes
 import ctypes.util
 import os
 import platform
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from threadpoolctl import threadpool_limits
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's ``mallopt`` parameters (malloc.h)
 MMAP_THRESHOLD = 32 * 2**20
@@ -52,7 +55,7 @@ def keep_freed_memory() -> bool:
     return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
 
 
-def one_blas_thread() -> Any:
+def one_blas_thread() -> threadpool_limits:
     """A context in which the BLAS libraries run on one thread, as the ``slam`` command runs.
 
     The pipeline's matrix products are many and small (descriptor matching, the location
