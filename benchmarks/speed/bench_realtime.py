@@ -21,7 +21,9 @@ under tracking's own time).
 
 and, keyframe by keyframe, the front end's wall time on the main thread (``Frontend.observe`` of
 the keyframe, the loop query, ``Frontend.learn``; the waits for the helper thread included): its
-median and slowest keyframe.
+median and slowest keyframe; and its CPU time, the main thread's plus the helper threads' over
+the same calls (the helper works only for them): what the keyframe costs on one core (less the
+share of OpenCV's own worker threads, which some of its calls use and which are not counted).
 
 Baselines in the same run: the sequence's own duration (real time), and, on TUM, Open3D's dense
 RGB-D odometry (``rgbd-dense``) over the same frames beside the feature odometry (``rgbd``),
@@ -105,20 +107,39 @@ class KeyframeClock(MethodTimer):
     def __init__(self) -> None:
         super().__init__()
         self.keyframes: list[float] = []
+        self.cpu: list[float] = []  # the same calls' CPU seconds, main thread and helpers
 
     def wrap(self, label: str, fn: Callable) -> Callable:
         def timed(*args, **kwargs):
+            main = threading.current_thread().name == "MainThread"
+            c0 = front_end_cpu() if main else 0.0
             t0 = time.perf_counter()
             result = fn(*args, **kwargs)
             dt = time.perf_counter() - t0
-            if threading.current_thread().name == "MainThread":
+            if main:
+                dc = front_end_cpu() - c0
                 if label == "observe" and result is not None:  # the frame became a keyframe
                     self.keyframes.append(dt)
+                    self.cpu.append(dc)
                 elif label != "observe" and self.keyframes:
                     self.keyframes[-1] += dt
+                    self.cpu[-1] += dc
             return result
 
         return timed
+
+
+def front_end_cpu() -> float:
+    """CPU seconds so far of the calling thread and of the verification helpers
+    (``landmarks.threads``), which work only for the main thread's calls."""
+    total = time.thread_time()
+    for thread in threading.enumerate():
+        if thread.name.startswith(THREAD_PREFIX) and thread.ident is not None:
+            try:
+                total += time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+            except (OSError, ProcessLookupError):  # the thread ended meanwhile
+                pass
+    return total
 
 
 def iterate(spec: str, odometry: str) -> tuple[float, int, float]:
@@ -162,6 +183,7 @@ def main() -> None:
         calls: dict[tuple[str, str], int] = defaultdict(int)
         baselines: dict[str, list[float]] = defaultdict(list)
         per_keyframe: list[list[float]] = []  # each run's front-end wall seconds, keyframe by keyframe
+        cpu_per_keyframe: list[list[float]] = []  # and CPU seconds (main thread and helpers)
         with tempfile.TemporaryDirectory() as tmp:
             for r in range(args.repeats):
                 for odo in [odometry, "rgbd-dense"] if name == "tum" else [odometry]:
@@ -170,6 +192,7 @@ def main() -> None:
                 total, timer, summary, clock = timed_run(spec, Path(tmp) / f"{name}{r}.db")
                 totals.append(total)
                 per_keyframe.append(clock.keyframes)
+                cpu_per_keyframe.append(clock.cpu)
                 for label in dict.fromkeys([s[-1] for s in STAGES] + [m[-1] for m in METHODS]):
                     own: dict[str, float] = defaultdict(float)
                     for thread_name, seconds in timer.per_thread.get(label, {}).items():
@@ -207,6 +230,9 @@ def main() -> None:
             print(f"front end wall time a keyframe on the main thread (observe, loop query, learn; "
                   f"waits for the helper included): median {median(walls):.0f} ms, "
                   f"slowest {worst:.0f} ms")  # fmt: skip
+            cpus = [1000 * float(np.median(k)) for k in cpu_per_keyframe if k]
+            print(f"front end CPU time a keyframe (main thread and helper: on one core): "
+                  f"median {median(cpus):.0f} ms")  # fmt: skip
         print(f"real-time factor of the whole run (sequence s / wall s): {duration / t:.3f}")
         for odo, secs in baselines.items():
             s = median(secs)
