@@ -119,13 +119,15 @@ def corner_strength(pixels: np.ndarray, corners: np.ndarray, window: int = Verif
     """How well each corner's correlation window can be placed: the smaller eigenvalue of the
     structure tensor summed over the window.
 
-    A window matched between two views with independent noise of standard deviation sigma is
-    placed with covariance ``2 sigma^2 T^-1``, ``T`` the tensor (the Cramer-Rao bound of a
-    window's translation: Foerstner 1987, Shi & Tomasi 1994), so a corner whose smaller
-    eigenvalue is ``lambda`` is placed to ``sigma * sqrt(2 / lambda)`` along its weakest
-    direction.  Harris corners of a blurred or upsampled patch are found all the same
-    (``goodFeaturesToTrack``'s quality is relative to the patch's strongest corner), but seldom
-    pass :func:`verify_match`'s residual test.
+    A window matched between two views with independent noise of standard deviation sigma in
+    each pixel is placed at best with covariance ``2 sigma^2 T^-1``, ``T`` the tensor (the
+    Cramer-Rao bound of a window's translation: Foerstner 1987, Shi & Tomasi 1994), so a corner
+    whose smaller eigenvalue is ``lambda`` is placed to no better than ``sigma * sqrt(2 / lambda)``
+    along its weakest direction: a bound below which a corner cannot be verified, not one above
+    which it will be (in a patch upsampled from a small region the noise of neighbouring pixels
+    is correlated, and the bound is the more lenient).  Harris corners of a blurred or upsampled
+    patch are found all the same (``goodFeaturesToTrack``'s quality is relative to the patch's
+    strongest corner), but seldom pass :func:`verify_match`'s residual test.
 
     Parameters
     ----------
@@ -145,8 +147,10 @@ def corner_strength(pixels: np.ndarray, corners: np.ndarray, window: int = Verif
     # OpenCV scales the [-1, 0, 1] derivatives by 1 / side (float input), i.e. the summed tensor
     # by 1 / side^2 and the central differences' 1/2 by 2: undone here
     strength = cv2.cornerMinEigenVal(np.ascontiguousarray(pixels, dtype=np.float32), side, ksize=1)
-    at = np.rint(np.asarray(corners).reshape(-1, 2)).astype(int)
-    c = np.clip(at, 0, np.array(strength.shape[::-1]) - 1)
+    c = np.rint(np.asarray(corners, dtype=np.float64).reshape(-1, 2)).astype(int)
+    inside = (c >= window).all(axis=1) & (c < np.array(strength.shape[::-1]) - window).all(axis=1)
+    if not inside.all():
+        raise ValueError(f"corners within {window} px of the patch border: {c[~inside][:3].tolist()}")
     return strength[c[:, 1], c[:, 0]].astype(np.float64) * (side * side / 4.0)
 
 

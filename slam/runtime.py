@@ -20,10 +20,8 @@ import ctypes
 import ctypes.util
 import os
 import platform
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from threadpoolctl import threadpool_limits
+from threadpoolctl import threadpool_limits
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's ``mallopt`` parameters (malloc.h)
 MMAP_THRESHOLD = 32 * 2**20
@@ -66,7 +64,6 @@ def one_blas_thread() -> threadpool_limits:
     set to 1 here unless the environment sets it.
     """
     import numpy  # noqa: F401  -- its BLAS loaded first: threadpoolctl limits only loaded libraries
-    from threadpoolctl import threadpool_limits
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     return threadpool_limits(limits=1, user_api="blas")

@@ -98,8 +98,11 @@ print(json.dumps({"before": before, "inside": inside, "after": threads()}))
 
 def test_one_blas_thread_limits_every_loaded_blas_and_restores_them(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("OPENBLAS", "OMP_"))}
-    env["OPENBLAS_NUM_THREADS"] = "2"  # the default on a 2-core machine, whatever this one has
+    env["OPENBLAS_NUM_THREADS"] = "2"  # OpenBLAS takes no more threads than the cores it may use
     command = [sys.executable, "-c", _ONE_THREAD]
     out = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
     threads = json.loads(out.stdout.strip().splitlines()[-1])
-    assert threads == {"before": [2], "inside": [1], "after": [2]}
+    if threads["before"] == [1]:
+        pytest.skip("this process may use one core only: BLAS runs on one thread anyway")
+    assert threads["inside"] == [1]
+    assert threads["after"] == threads["before"]

@@ -188,7 +188,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     print(environment())
-    print("BLAS in the timed runs: one thread, as `slam` runs (slam.runtime.one_blas_thread)")
+    print("BLAS: one thread in the slam runs as `slam` runs (slam.runtime.one_blas_thread), not in rendering")
     print(f"sequence {args.sequence}, {args.repeats} repeat(s)\n")
 
     base, build, runs, plains, summaries = [], [], [], [], []

@@ -130,14 +130,16 @@ class KeyframeClock(MethodTimer):
 
 
 def front_end_cpu() -> float:
-    """CPU seconds so far of the calling thread and of the verification helpers
-    (``landmarks.threads``), which work only for the main thread's calls."""
+    """CPU seconds so far of the calling thread and of the helper threads (``landmarks.threads``:
+    verification, and the recognizers' detection and description), whose pool lives as long as
+    the process and works only for the main thread's calls.  Not counted: OpenCV's own worker
+    threads, and the location index's search threads (``landmarks.index``, large maps only)."""
     total = time.thread_time()
     for thread in threading.enumerate():
         if thread.name.startswith(THREAD_PREFIX) and thread.ident is not None:
             try:
                 total += time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
-            except (OSError, ProcessLookupError):  # the thread ended meanwhile
+            except OSError:  # its clock is gone: the thread ended between the listing and here
                 pass
     return total
 
@@ -170,7 +172,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=1, help="runs per dataset (median reported)")
     args = ap.parse_args()
     print(environment())
-    print("BLAS in the timed runs: one thread, as `slam` runs (slam.runtime.one_blas_thread)")
+    print("BLAS: one thread in the slam and odometry runs, as `slam` runs (slam.runtime.one_blas_thread)")
     for name in args.datasets:
         path = SHARED_DATA / DATASETS[name]
         if not path.is_dir():
